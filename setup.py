@@ -1,0 +1,30 @@
+"""Install wmr_control as an ament_python package (colcon) or with pip."""
+
+from glob import glob
+
+from setuptools import setup
+
+package_name = 'wmr_control'
+
+# Every executable: `ros2 run wmr_control <name>` after colcon build.
+console_scripts = [
+    'study = wmr_control.study:main',
+]
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=['wmr_control', 'wmr_control.core', 'wmr_sim'],
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='wmr_control developers',
+    maintainer_email='wmr-control@example.com',
+    description='Kanayama + computed-torque trajectory tracking for differential-drive robots',
+    license='Apache-2.0',
+    entry_points={'console_scripts': console_scripts},
+)

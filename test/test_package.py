@@ -1,0 +1,81 @@
+"""The package as ROS users get it: a colcon build's install tree, and the code's style."""
+
+import ast
+import os
+from pathlib import Path
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _console_scripts():
+    """List the executables setup.py declares, read from its source (no setuptools run)."""
+    tree = ast.parse((REPO / 'setup.py').read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Assign) and getattr(node.targets[0], 'id', '') == \
+                'console_scripts':
+            return [ast.literal_eval(item).split('=')[0].strip() for item in node.value.elts]
+    raise AssertionError('setup.py has no console_scripts list')
+
+
+def test_every_module_with_a_main_is_an_executable():
+    scripts = _console_scripts()
+    assert 'study' in scripts
+    assert len(scripts) == len(set(scripts))
+
+
+@pytest.fixture(scope='module')
+def install_tree(tmp_path_factory):
+    colcon = Path(sys.executable).with_name('colcon')
+    if not colcon.exists():
+        pytest.fail(f'colcon is not installed next to {sys.executable}; run tools/setup.sh')
+    work = tmp_path_factory.mktemp('colcon')
+    source = work / 'src' / 'wmr_control'
+    # Copy only what git would: a clean tree, like a fresh clone in a workspace.
+    files = subprocess.run(['git', 'ls-files', '--cached', '--others', '--exclude-standard'],
+                           cwd=REPO, capture_output=True, text=True, check=True).stdout.split()
+    for name in files:
+        if (REPO / name).is_file():
+            (source / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(REPO / name, source / name)
+    environment = dict(os.environ, PATH=f'{colcon.parent}:{os.environ["PATH"]}')
+    result = subprocess.run(
+        [str(colcon), 'build', '--base-paths', str(work / 'src'), '--build-base',
+         str(work / 'build'), '--install-base', str(work / 'install'),
+         '--event-handlers', 'console_direct-'],
+        cwd=work, capture_output=True, text=True, timeout=600, env=environment)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    return work / 'install' / 'wmr_control'
+
+
+def test_colcon_install_tree_is_what_ros2_run_expects(install_tree):
+    for script in _console_scripts():
+        executable = install_tree / 'lib' / 'wmr_control' / script
+        assert executable.is_file() and os.access(executable, os.X_OK), script
+    assert (install_tree / 'share' / 'ament_index' / 'resource_index' / 'packages'
+            / 'wmr_control').is_file()
+    assert (install_tree / 'share' / 'wmr_control' / 'package.xml').is_file()
+    for config in (REPO / 'config').glob('*.yaml'):
+        assert (install_tree / 'share' / 'wmr_control' / 'config' / config.name).is_file()
+
+
+def test_installed_study_runs(install_tree, tmp_path):
+    site = next((install_tree / 'lib').glob('python3*/site-packages'))
+    result = subprocess.run(
+        [sys.executable, str(install_tree / 'lib' / 'wmr_control' / 'study'), 'run',
+         '--trajectory', 'circle', '--duration', '25', '--quiet'],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path,
+        env=dict(os.environ, PYTHONPATH=str(site)))
+    assert result.returncode == 0, result.stderr
+    assert 'rms_position_error_m' in result.stdout
+
+
+def test_code_follows_ament_flake8_settings():
+    result = subprocess.run([sys.executable, '-m', 'flake8', 'wmr_control', 'wmr_sim', 'test',
+                             'bench', 'setup.py'], cwd=REPO, capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr

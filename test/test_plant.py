@@ -1,0 +1,65 @@
+"""The simulated robot: integration accuracy, motors, encoders, noise."""
+
+import math
+
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+
+from wmr_control.core.motor import MotorParams
+from wmr_control.core.odometry import EncoderOdometry
+from wmr_control.core.robot import RobotParams
+from wmr_sim.plant import derivative, EncoderParams, Plant, PlantParams
+
+
+def test_full_duty_reaches_the_no_load_speed():
+    plant = Plant()
+    for _ in range(300):
+        plant.step(0.01, 1.0, 1.0)
+    wheel_speed = MotorParams().no_load_speed_rad_s
+    assert plant.wheel_speeds_rad_s == pytest.approx((wheel_speed, wheel_speed), rel=1e-6)
+    assert plant.body_velocity[0] == pytest.approx(wheel_speed * 0.05, rel=1e-6)
+
+
+def test_rk4_matches_a_fine_reference_to_fourth_order():
+    """Halving the sub-step cuts the error about 16x, and steps agree with derivative()."""
+    def final_pose(substep):
+        plant = Plant(PlantParams(RobotParams(com_offset_m=0.1)), max_substep_s=substep)
+        for k in range(200):
+            plant.step(0.01, 0.6 + 0.3 * math.sin(k / 20), 0.2)
+        return np.array(plant.x)
+    reference = final_pose(1e-4)
+    coarse = np.abs(final_pose(1e-2) - reference).max()
+    fine = np.abs(final_pose(5e-3) - reference).max()
+    assert 10 < coarse / fine < 20
+    # One Euler step of derivative() from the same state agrees with a tiny RK4 step.
+    params = PlantParams()
+    plant = Plant(params, (0.0, 0.0, 0.3))
+    plant.step(0.1, 0.5, -0.2)
+    x0 = np.array(plant.x)
+    plant.step(1e-6, 0.5, -0.2)
+    assert_allclose((np.array(plant.x) - x0) / 1e-6,
+                    derivative(0.0, x0, [0.5, -0.2], params), rtol=1e-4, atol=1e-6)
+
+
+def test_encoders_quantise_and_odometry_follows_the_robot():
+    encoder = EncoderParams(counts_per_rev=3200)
+    plant = Plant(encoder=encoder, start_pose_p=(0.5, -0.5, 1.0))
+    odometry = EncoderOdometry(RobotParams(), encoder.counts_per_rev, plant.pose_p)
+    odometry.reset(plant.pose_p, plant.encoder_ticks())
+    for k in range(1000):
+        plant.step(0.01, 0.4, 0.3 + 0.1 * math.sin(k / 50))
+        odometry.update(plant.encoder_ticks(), 0.01)
+    ticks = plant.encoder_ticks()
+    assert all(isinstance(count, int) for count in ticks)
+    assert_allclose(odometry.pose[:2], plant.pose_p[:2], atol=0.01)
+    assert odometry.pose[2] == pytest.approx(plant.pose_p[2], abs=0.01)
+
+
+def test_noise_is_seeded():
+    def ticks(seed):
+        plant = Plant(encoder=EncoderParams(angle_noise_std_rad=0.01), seed=seed)
+        plant.step(0.5, 0.5, 0.5)
+        return [plant.encoder_ticks() for _ in range(20)]
+    assert ticks(3) == ticks(3)
+    assert ticks(3) != ticks(4)

@@ -1,0 +1,1 @@
+"""wmr_control: trajectory tracking for differential-drive robots without a motor controller."""

@@ -1,0 +1,196 @@
+"""Figures and the markdown report of a comparison (the paper's Figs. 5-16, side by side).
+
+matplotlib is used with its non-interactive Agg back end; nothing here opens a window.
+"""
+
+from pathlib import Path
+from typing import Dict, List, Mapping, Optional, Sequence
+
+import matplotlib
+
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt  # noqa: E402  (the back end must be chosen first)
+import numpy as np  # noqa: E402
+
+CONFIG_TITLES = {
+    'a': '(a) kinematic, ideal velocity plant',
+    'b': '(b) kinematic only, dynamic robot',
+    'c': '(c) kinematic + computed torque',
+}
+
+METRIC_LABELS = (
+    ('rms_position_error_m', 'RMS position error [m]', '{:.3g}'),
+    ('max_position_error_m', 'max position error [m]', '{:.3g}'),
+    ('convergence_time_s', 'convergence time [s]', '{:.2f}'),
+    ('rms_heading_error_rad', 'RMS heading error [rad]', '{:.3g}'),
+    ('iae_position_m_s', 'IAE position [m s]', '{:.3f}'),
+    ('control_effort_N2m2s', 'control effort [N^2 m^2 s]', '{:.3f}'),
+    ('peak_torque_Nm', 'peak wheel torque [N m]', '{:.3f}'),
+    ('saturation_fraction', 'saturated steps [fraction]', '{:.4f}'),
+)
+
+
+class Signals:
+    """What a figure needs of one run: named columns of equal length (numpy arrays)."""
+
+    def __init__(self, columns: Mapping[str, np.ndarray]):
+        self.columns = dict(columns)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+
+def _format(value: Optional[float], pattern: str) -> str:
+    return 'n/a' if value is None else pattern.format(value)
+
+
+def metrics_table(metrics_by_run: Mapping[str, Mapping[str, Optional[float]]]) -> str:
+    """Format the metrics as a markdown table, one column per run."""
+    names = list(metrics_by_run)
+    lines = ['| metric | ' + ' | '.join(names) + ' |',
+             '|---|' + '---|' * len(names)]
+    for key, label, pattern in METRIC_LABELS:
+        cells = [_format(metrics_by_run[name].get(key), pattern) for name in names]
+        lines.append(f'| {label} | ' + ' | '.join(cells) + ' |')
+    return '\n'.join(lines)
+
+
+def _columns(runs: Mapping[str, Signals], rows: int, title: str):
+    figure, axes = plt.subplots(rows, len(runs), figsize=(4.6 * len(runs), 2.6 * rows + 0.6),
+                                squeeze=False, sharex='row')
+    figure.suptitle(title)
+    return figure, axes
+
+
+def plot_paths(runs: Mapping[str, Signals], path: Path, title: str) -> None:
+    """x-y path of the tracked point against the reference (Figs. 5, 8, 11, 12)."""
+    figure, axes = plt.subplots(1, len(runs), figsize=(4.6 * len(runs), 4.8), squeeze=False)
+    figure.suptitle(title)
+    for axis, (name, run) in zip(axes[0], runs.items()):
+        axis.plot(run['x_ref'], run['y_ref'], 'k--', linewidth=1.0, label='reference')
+        axis.plot(run['x'], run['y'], color='tab:blue', linewidth=1.2, label='robot')
+        axis.plot(run['x'][:1], run['y'][:1], 'o', color='tab:green', label='robot start')
+        axis.plot(run['x_ref'][:1], run['y_ref'][:1], 'o', color='tab:red',
+                  label='reference start')
+        axis.set_title(CONFIG_TITLES.get(name, name), fontsize=9)
+        axis.set_xlabel('x [m]')
+        axis.set_ylabel('y [m]')
+        axis.set_aspect('equal', adjustable='datalim')
+        axis.grid(True, alpha=0.3)
+    axes[0][0].legend(fontsize=7, loc='best')
+    _save(figure, path)
+
+
+def plot_errors(runs: Mapping[str, Signals], path: Path, title: str) -> None:
+    """e_x, e_y, e_theta against time (Figs. 6, 9, 13, 14)."""
+    figure, axes = _columns(runs, 3, title)
+    for column, (name, run) in enumerate(runs.items()):
+        for row, (key, label) in enumerate((('e_x', 'e_x [m]'), ('e_y', 'e_y [m]'),
+                                            ('e_theta', 'e_theta [rad]'))):
+            axis = axes[row][column]
+            axis.plot(run['t'], run[key], linewidth=1.0)
+            axis.set_ylabel(label)
+            axis.grid(True, alpha=0.3)
+        axes[0][column].set_title(CONFIG_TITLES.get(name, name), fontsize=9)
+        axes[-1][column].set_xlabel('t [s]')
+    _save(figure, path)
+
+
+def plot_velocities(runs: Mapping[str, Signals], path: Path, title: str) -> None:
+    """Commanded and actual v and w (Figs. 7, 10, 15, 16)."""
+    figure, axes = _columns(runs, 2, title)
+    for column, (name, run) in enumerate(runs.items()):
+        for row, (commanded, actual, reference, label) in enumerate(
+                (('v_cmd', 'v', 'v_ref', 'v [m/s]'), ('w_cmd', 'w', 'w_ref', 'w [rad/s]'))):
+            axis = axes[row][column]
+            axis.plot(run['t'], run[reference], 'k--', linewidth=0.8, label='reference')
+            axis.plot(run['t'], run[commanded], linewidth=1.0, label='commanded')
+            axis.plot(run['t'], run[actual], linewidth=1.0, label='actual')
+            axis.set_ylabel(label)
+            axis.grid(True, alpha=0.3)
+        axes[0][column].set_title(CONFIG_TITLES.get(name, name), fontsize=9)
+        axes[-1][column].set_xlabel('t [s]')
+    axes[0][0].legend(fontsize=7)
+    _save(figure, path)
+
+
+def plot_torques(runs: Mapping[str, Signals], path: Path, title: str) -> None:
+    """Wheel torques of the runs that have them."""
+    with_torque = {name: run for name, run in runs.items()
+                   if np.isfinite(run['tau_right']).any()}
+    if not with_torque:
+        return
+    figure, axes = _columns(with_torque, 1, title)
+    for column, (name, run) in enumerate(with_torque.items()):
+        axis = axes[0][column]
+        axis.plot(run['t'], run['tau_right'], linewidth=1.0, label='right')
+        axis.plot(run['t'], run['tau_left'], linewidth=1.0, label='left')
+        axis.set_title(CONFIG_TITLES.get(name, name), fontsize=9)
+        axis.set_xlabel('t [s]')
+        axis.set_ylabel('wheel torque [N m]')
+        axis.grid(True, alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    _save(figure, path)
+
+
+def _save(figure, path: Path) -> None:
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+FIGURES = (('path.png', plot_paths, 'x-y path'),
+           ('errors.png', plot_errors, 'tracking errors in the robot frame'),
+           ('velocities.png', plot_velocities, 'commanded and actual velocities'),
+           ('torques.png', plot_torques, 'wheel torques'))
+
+
+def write_figures(runs: Mapping[str, Signals], out_dir: Path, label: str) -> List[str]:
+    """All the comparison figures into ``out_dir``; returns the file names written."""
+    written = []
+    for file_name, plot, what in FIGURES:
+        plot(runs, out_dir / file_name, f'{label}: {what}')
+        if (out_dir / file_name).exists():
+            written.append(file_name)
+    return written
+
+
+def write_report(out_dir: Path, heading: str, intro: Sequence[str],
+                 metrics_by_run: Mapping[str, Mapping[str, Optional[float]]],
+                 figures: Sequence[str], extra_sections: Sequence[str] = ()) -> Path:
+    """report.md: what was run, the metrics table, the figures, and any extra sections."""
+    lines = [f'# {heading}', '']
+    lines.extend(intro)
+    lines += ['', '## Metrics', '', metrics_table(metrics_by_run), '']
+    for section in extra_sections:
+        lines += [section, '']
+    lines += ['## Figures', '']
+    lines += [f'![{name}]({name})' for name in figures]
+    path = out_dir / 'report.md'
+    path.write_text('\n'.join(lines) + '\n', encoding='utf-8')
+    return path
+
+
+def signals_from_columns(names: Sequence[str], samples: np.ndarray) -> Signals:
+    """Signals from a 2-D array whose columns are ``names``."""
+    return Signals({name: samples[:, index] for index, name in enumerate(names)})
+
+
+def condition_table(rows: Sequence[Dict]) -> str:
+    """Markdown table of (b) against (c) under several conditions."""
+    lines = ['| condition | RMS error (b) [m] | RMS error (c) [m] | max error (b) [m] | '
+             'max error (c) [m] | convergence (b) [s] | convergence (c) [s] | '
+             'saturated (b) | saturated (c) |',
+             '|---|---|---|---|---|---|---|---|---|']
+    for row in rows:
+        b, c = row['b'], row['c']
+        lines.append(
+            f"| {row['condition']} | {_format(b['rms_position_error_m'], '{:.3g}')} | "
+            f"{_format(c['rms_position_error_m'], '{:.3g}')} | "
+            f"{_format(b['max_position_error_m'], '{:.3g}')} | "
+            f"{_format(c['max_position_error_m'], '{:.3g}')} | "
+            f"{_format(b['convergence_time_s'], '{:.2f}')} | "
+            f"{_format(c['convergence_time_s'], '{:.2f}')} | "
+            f"{_format(b['saturation_fraction'], '{:.3f}')} | "
+            f"{_format(c['saturation_fraction'], '{:.3f}')} |")
+    return '\n'.join(lines)

@@ -1,0 +1,206 @@
+"""The study's closed loop, simulated with no ROS.
+
+Reference -> Kanayama -> (dynamic controller) -> motors -> plant, sampled at ``rate_hz``
+with the wheel command held over each period.
+
+Configurations (the study's):
+  a: Kanayama on an ideal velocity plant: the body velocities equal the command at once;
+  b: Kanayama alone on the dynamic robot, (v_c, w_c) turned into duty by steady-state motor
+     inversion, as an Arduino robot with no low-level controller runs it;
+  c: Kanayama + computed torque on the dynamic robot (the paper's proposal).
+"""
+
+from dataclasses import asdict, dataclass, field
+import math
+from typing import Callable, Dict, Optional
+
+import numpy as np
+
+from wmr_control.core.computed_torque import (ComputedTorqueController, DynamicGains,
+                                              SteadyStateInversion)
+from wmr_control.core.kanayama import KanayamaController, KanayamaGains, tracking_error
+from wmr_control.core.metrics import tracking_metrics
+from wmr_control.core.motor import MotorParams
+from wmr_control.core.odometry import EncoderOdometry
+from wmr_control.core.robot import offset_pose, point_offset_m, Pose, RobotParams, wrap_angle
+from wmr_control.core.trajectories import Trajectory
+from wmr_control.core.validation import check_positive
+from wmr_control.errors import InvalidParameterError
+from wmr_sim.plant import EncoderParams, Plant, PlantParams
+
+CONFIGS = ('a', 'b', 'c')
+MEASUREMENTS = ('truth', 'encoders')
+
+#: Columns of RunLog.samples, in order.
+LOG_COLUMNS = ('t', 'x_ref', 'y_ref', 'theta_ref', 'v_ref', 'w_ref',
+               'x', 'y', 'theta', 'v', 'w', 'v_cmd', 'w_cmd',
+               'e_x', 'e_y', 'e_theta', 'tau_right', 'tau_left', 'duty_right', 'duty_left',
+               'saturated')
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """One closed-loop run.
+
+    ``start_pose`` is that of the tracked point (None: the trajectory's default).
+    """
+
+    config: str = 'c'
+    tracked_point: str = 'P'
+    rate_hz: float = 100.0
+    duration_s: Optional[float] = None
+    robot: RobotParams = field(default_factory=RobotParams)
+    motor: MotorParams = field(default_factory=MotorParams)
+    kanayama: KanayamaGains = field(default_factory=KanayamaGains)
+    dynamic: DynamicGains = field(default_factory=DynamicGains)
+    torque_limit_N_m: Optional[float] = None
+    start_pose: Optional[Pose] = None
+    measurement: str = 'truth'
+    encoder: EncoderParams = field(default_factory=EncoderParams)
+    seed: int = 0
+    max_substep_s: float = 1e-3
+    settle_time_s: float = 20.0
+    # The model the controllers use, when it differs from the plant's (model mismatch).
+    controller_robot: Optional[RobotParams] = None
+    controller_motor: Optional[MotorParams] = None
+
+    def __post_init__(self):
+        if self.config not in CONFIGS:
+            raise InvalidParameterError(f'config must be one of {CONFIGS}, got {self.config!r}')
+        if self.measurement not in MEASUREMENTS:
+            raise InvalidParameterError(
+                f'measurement must be one of {MEASUREMENTS}, got {self.measurement!r}')
+        point_offset_m(self.robot, self.tracked_point)  # validates the name
+        check_positive('LoopConfig', 'rate_hz', self.rate_hz)
+        if self.duration_s is not None:
+            check_positive('LoopConfig', 'duration_s', self.duration_s)
+        check_positive('LoopConfig', 'settle_time_s', self.settle_time_s)
+
+    def to_dict(self) -> Dict:
+        """Plain JSON-able form (everything needed to rerun)."""
+        return asdict(self)
+
+
+@dataclass
+class RunLog:
+    """Samples of a run, shape (N, len(LOG_COLUMNS)), one row per control period."""
+
+    samples: np.ndarray
+    config: LoopConfig
+
+    def column(self, name: str) -> np.ndarray:
+        """One signal by its LOG_COLUMNS name, shape (N,)."""
+        return self.samples[:, LOG_COLUMNS.index(name)]
+
+    def metrics(self) -> Dict[str, Optional[float]]:
+        """Compute the study's metrics of this run."""
+        column = self.column
+        position_error = np.hypot(column('e_x'), column('e_y'))
+        torques = None if self.config.config == 'a' else np.column_stack(
+            [column('tau_right'), column('tau_left')])
+        return tracking_metrics(column('t'), position_error, column('e_theta'), torques,
+                                column('saturated'), self.config.settle_time_s)
+
+
+class IdealVelocityPlant:
+    """Configuration (a)'s plant: P moves as a unicycle at exactly the commanded (v, w)."""
+
+    def __init__(self, start_pose_p: Pose):
+        self.x, self.y, self.theta = start_pose_p
+        self.v = self.w = 0.0
+
+    def step(self, dt_s: float, v: float, w: float) -> None:
+        """Exact arc integration over ``dt_s`` at constant (v, w)."""
+        if abs(w) < 1e-12:
+            self.x += v * dt_s * math.cos(self.theta)
+            self.y += v * dt_s * math.sin(self.theta)
+        else:
+            theta_new = self.theta + w * dt_s
+            self.x += v / w * (math.sin(theta_new) - math.sin(self.theta))
+            self.y -= v / w * (math.cos(theta_new) - math.cos(self.theta))
+            self.theta = theta_new
+        self.theta = wrap_angle(self.theta)
+        self.v, self.w = v, w
+
+    @property
+    def pose_p(self) -> Pose:
+        """Pose of P."""
+        return (self.x, self.y, self.theta)
+
+
+def simulate(trajectory: Trajectory, loop: LoopConfig,
+             progress: Optional[Callable[[float], None]] = None,
+             plant_factory: Optional[Callable[[PlantParams, Pose], Plant]] = None) -> RunLog:
+    """Run the closed loop over the trajectory; ``progress(fraction)`` is called now and then.
+
+    ``plant_factory(params, start_pose_p)`` replaces the dynamic plant by another with the same
+    interface (``step``, ``pose_p``, ``x``): the benchmark uses it to swap the integrator.
+    """
+    duration = trajectory.duration_s if loop.duration_s is None else loop.duration_s
+    dt = 1.0 / loop.rate_hz
+    steps = int(round(duration * loop.rate_hz)) + 1
+    robot = loop.robot
+    offset = point_offset_m(robot, loop.tracked_point)
+    start = trajectory.default_start_pose if loop.start_pose is None else loop.start_pose
+    start_p = offset_pose(start, -offset)
+    kanayama = KanayamaController(loop.kanayama)
+    ideal = loop.config == 'a'
+    if ideal:
+        plant = IdealVelocityPlant(start_p)
+    elif plant_factory is not None:
+        plant = plant_factory(PlantParams(robot, loop.motor), start_p)
+    else:
+        plant = Plant(PlantParams(robot, loop.motor), start_p, loop.encoder,
+                      loop.max_substep_s, seed=loop.seed)
+    model_robot = loop.controller_robot or robot
+    model_motor = loop.controller_motor or loop.motor
+    computed_torque = ComputedTorqueController(model_robot, model_motor, loop.dynamic,
+                                               loop.torque_limit_N_m)
+    inversion = SteadyStateInversion(model_robot, model_motor)
+    odometry = None
+    if loop.measurement == 'encoders' and not ideal:
+        odometry = EncoderOdometry(robot, loop.encoder.counts_per_rev, start_p)
+        odometry.reset(start_p, plant.encoder_ticks())
+    rows = []
+    report_every = max(1, steps // 20)
+    nan = math.nan
+    for k in range(steps):
+        t = k * dt
+        if odometry is not None:
+            if k:
+                odometry.update(plant.encoder_ticks(), dt)
+            pose_p = odometry.pose
+            v, w = odometry.v, odometry.w
+        elif ideal:
+            pose_p = plant.pose_p
+            v, w = plant.v, plant.w
+        else:
+            pose_p = plant.pose_p
+            v, w = plant.x[3], plant.x[4]
+        pose = offset_pose(pose_p, offset) if offset else pose_p
+        reference = trajectory.sample(t)
+        error = tracking_error(pose, reference.pose)
+        v_c, w_c = kanayama.command(error, reference)
+        # What is logged is the truth at t, even when the controller sees encoder odometry.
+        true_pose = pose if odometry is None else offset_pose(plant.pose_p, offset)
+        true_error = error if odometry is None else tracking_error(true_pose, reference.pose)
+        true_v, true_w = (v, w) if odometry is None else plant.body_velocity
+        if ideal:
+            plant.step(dt, v_c, w_c)
+            command = (nan, nan, nan, nan, False)
+        else:
+            if loop.config == 'c':
+                v_c_dot, w_c_dot = kanayama.command_rate(error, reference, v, w, offset)
+                command = computed_torque.command(v_c, w_c, v_c_dot, w_c_dot, v, w)
+            else:
+                command = inversion.command(v_c, w_c, v, w)
+            plant.step(dt, command[2], command[3])
+        rows.append((t, reference.x_m, reference.y_m, reference.theta_rad, reference.v_m_s,
+                     reference.w_rad_s, true_pose[0], true_pose[1], true_pose[2], true_v,
+                     true_w, v_c, w_c, true_error[0], true_error[1], true_error[2])
+                    + tuple(command))
+        if progress is not None and k % report_every == 0:
+            progress(k / steps)
+    if progress is not None:
+        progress(1.0)
+    return RunLog(np.array(rows, dtype=float), loop)

@@ -1,0 +1,227 @@
+"""The simulated robot: rigid body (eq. 38) driven by two DC motors, with encoders.
+
+State vector ``x``, shape (6,): ``[x_m, y_m, theta_rad, v_m_s, w_rad_s, distance_m]`` where
+(x, y, theta) is the pose of the axle midpoint P (theta not wrapped), (v, w) the body
+velocities and ``distance_m`` the signed path length of P. The wheel angles follow from
+it: phi_right = (distance + L theta) / r, phi_left = (distance - L theta) / r.
+
+Input ``u``, shape (2,), right then left: PWM duty in [-1, 1] (``actuation='duty'``, the
+motors of ``MotorParams`` between duty and torque) or wheel torque in N m
+(``actuation='torque'``, an ideal torque source, for checking control laws on the exact
+model). The input is held over each step (zero-order hold) and the step is integrated by
+classical RK4 in sub-steps of at most ``max_substep_s``.
+
+``derivative(t, x, u, params)`` is the model in python-control's f(t, x, u, params) form;
+``Plant`` steps the same function.
+"""
+
+from dataclasses import dataclass, field
+import math
+from typing import Callable, Optional, Sequence, Tuple
+
+import numpy as np
+
+from wmr_control.core.motor import DcMotor, MotorParams
+from wmr_control.core.robot import offset_pose, Pose, RobotParams, wrap_angle
+from wmr_control.core.validation import check_non_negative, check_positive
+from wmr_control.errors import InvalidCommandError, InvalidParameterError
+
+ACTUATIONS = ('duty', 'torque')
+
+
+@dataclass(frozen=True)
+class EncoderParams:
+    """Quadrature encoders on the wheels.
+
+    Default: the 64 CPR motor encoder (both edges of both channels) of the Pololu 37D behind
+    its 50:1 gearbox, 3200 counts per wheel turn. ``angle_noise_std_rad`` adds Gaussian noise
+    to the wheel angle before quantisation.
+    """
+
+    counts_per_rev: int = 3200
+    angle_noise_std_rad: float = 0.0
+
+    def __post_init__(self):
+        if isinstance(self.counts_per_rev, bool) or not isinstance(self.counts_per_rev, int) \
+                or self.counts_per_rev <= 0:
+            raise InvalidParameterError(
+                f'EncoderParams.counts_per_rev must be a positive integer, '
+                f'got {self.counts_per_rev!r}')
+        check_non_negative('EncoderParams', 'angle_noise_std_rad', self.angle_noise_std_rad)
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Everything the plant model needs."""
+
+    robot: RobotParams = field(default_factory=RobotParams)
+    motor: MotorParams = field(default_factory=MotorParams)
+    actuation: str = 'duty'
+
+    def __post_init__(self):
+        if self.actuation not in ACTUATIONS:
+            raise InvalidParameterError(
+                f'PlantParams.actuation must be one of {ACTUATIONS}, got {self.actuation!r}')
+
+
+class _Model:
+    """PlantParams flattened into floats for the integrator's inner loop."""
+
+    def __init__(self, params: PlantParams):
+        robot, motor = params.robot, params.motor
+        self.motor = DcMotor(motor)
+        self.by_duty = params.actuation == 'duty'
+        self.r = robot.wheel_radius_m
+        self.half_track = robot.half_track_m
+        self.m = robot.mass_kg
+        self.a = robot.com_offset_m
+        self.inertia_p = robot.inertia_about_p_kg_m2
+        self.viscous = robot.viscous_friction_N_m_s
+        self.coulomb = robot.coulomb_friction_N_m
+        self.coulomb_speed = robot.coulomb_speed_rad_s
+        self.gain = motor.torque_per_volt_N_m_per_V
+        self.emf = motor.wheel_back_emf_V_s_per_rad
+
+    def drive(self, u_right: float, u_left: float) -> Tuple[float, float, float]:
+        """Constant part of the wheel torques over a step, and the back-EMF slope.
+
+        Returns (tau0_right, tau0_left, slope): wheel torque = tau0 - slope * phi_dot.
+        """
+        if self.by_duty:
+            motor = self.motor
+            return (self.gain * motor.voltage_V(u_right), self.gain * motor.voltage_V(u_left),
+                    self.gain * self.emf)
+        return u_right, u_left, 0.0
+
+    def rates(self, x, tau0_right, tau0_left, slope):
+        """dx/dt for held drive torques; x = (x, y, theta, v, w, distance)."""
+        theta, v, w = x[2], x[3], x[4]
+        r = self.r
+        right_speed = (v + self.half_track * w) / r
+        left_speed = (v - self.half_track * w) / r
+        tau_right = tau0_right - (slope + self.viscous) * right_speed
+        tau_left = tau0_left - (slope + self.viscous) * left_speed
+        if self.coulomb:
+            tau_right -= self.coulomb * math.tanh(right_speed / self.coulomb_speed)
+            tau_left -= self.coulomb * math.tanh(left_speed / self.coulomb_speed)
+        m, a = self.m, self.a
+        v_dot = a * w * w + (tau_right + tau_left) / (m * r)
+        w_dot = (self.half_track * (tau_right - tau_left) / r - m * a * v * w) / self.inertia_p
+        return (v * math.cos(theta), v * math.sin(theta), w, v_dot, w_dot, v)
+
+
+def derivative(t: float, x: Sequence[float], u: Sequence[float],
+               params: PlantParams) -> np.ndarray:
+    """Give dx/dt, shape (6,): the model as f(t, x, u, params), for tests and other solvers."""
+    return np.array(rate_function(params)(t, x, u))
+
+
+RateFunction = Callable[[float, Sequence[float], Sequence[float]], Tuple[float, ...]]
+
+
+def rate_function(params: PlantParams) -> RateFunction:
+    """Give f(t, x, u) -> dx/dt with the parameters bound once (for external integrators)."""
+    model = _Model(params)
+
+    def rates(t: float, x: Sequence[float], u: Sequence[float]) -> Tuple[float, ...]:
+        return model.rates(x, *model.drive(u[0], u[1]))
+    return rates
+
+
+class Plant:
+    """One simulated robot, stepped by ``step(dt_s, u_right, u_left)``."""
+
+    def __init__(self, params: PlantParams = PlantParams(), start_pose_p: Pose = (0.0, 0.0, 0.0),
+                 encoder: EncoderParams = EncoderParams(), max_substep_s: float = 1e-3,
+                 seed: Optional[int] = None):
+        check_positive('Plant', 'max_substep_s', max_substep_s)
+        self.params = params
+        self.encoder = encoder
+        self.max_substep_s = max_substep_s
+        self._model = _Model(params)
+        self._rng = np.random.default_rng(seed)
+        self.t_s = 0.0
+        self._start_theta = float(start_pose_p[2])
+        self.x = (float(start_pose_p[0]), float(start_pose_p[1]), float(start_pose_p[2]),
+                  0.0, 0.0, 0.0)
+        self.last_drive_torques_N_m = (0.0, 0.0)
+
+    def step(self, dt_s: float, u_right: float, u_left: float) -> None:
+        """Advance ``dt_s`` seconds with the input held; a non-finite input raises."""
+        if not (math.isfinite(u_right) and math.isfinite(u_left)):
+            raise InvalidCommandError(
+                f'plant input must be finite, got right={u_right!r}, left={u_left!r}')
+        if not dt_s > 0.0:
+            raise InvalidParameterError(f'Plant.step: dt_s must be > 0, got {dt_s!r}')
+        model = self._model
+        tau0_right, tau0_left, slope = model.drive(u_right, u_left)
+        substeps = max(1, int(math.ceil(dt_s / self.max_substep_s - 1e-9)))
+        h = dt_s / substeps
+        rates = model.rates
+        x = self.x
+        half = 0.5 * h
+        sixth = h / 6.0
+        for _ in range(substeps):
+            # Classical RK4, unrolled over the six states: this is the simulator's hot loop.
+            x0, x1, x2, x3, x4, x5 = x
+            a = rates(x, tau0_right, tau0_left, slope)
+            b = rates((x0 + half * a[0], x1 + half * a[1], x2 + half * a[2],
+                       x3 + half * a[3], x4 + half * a[4], x5 + half * a[5]),
+                      tau0_right, tau0_left, slope)
+            c = rates((x0 + half * b[0], x1 + half * b[1], x2 + half * b[2],
+                       x3 + half * b[3], x4 + half * b[4], x5 + half * b[5]),
+                      tau0_right, tau0_left, slope)
+            d = rates((x0 + h * c[0], x1 + h * c[1], x2 + h * c[2],
+                       x3 + h * c[3], x4 + h * c[4], x5 + h * c[5]),
+                      tau0_right, tau0_left, slope)
+            x = (x0 + sixth * (a[0] + 2.0 * (b[0] + c[0]) + d[0]),
+                 x1 + sixth * (a[1] + 2.0 * (b[1] + c[1]) + d[1]),
+                 x2 + sixth * (a[2] + 2.0 * (b[2] + c[2]) + d[2]),
+                 x3 + sixth * (a[3] + 2.0 * (b[3] + c[3]) + d[3]),
+                 x4 + sixth * (a[4] + 2.0 * (b[4] + c[4]) + d[4]),
+                 x5 + sixth * (a[5] + 2.0 * (b[5] + c[5]) + d[5]))
+        self.x = x
+        self.t_s += dt_s
+        right_speed, left_speed = self.wheel_speeds_rad_s
+        self.last_drive_torques_N_m = (tau0_right - slope * right_speed,
+                                       tau0_left - slope * left_speed)
+
+    @property
+    def pose_p(self) -> Pose:
+        """Pose of the axle midpoint P, heading wrapped to (-pi, pi]."""
+        return (self.x[0], self.x[1], wrap_angle(self.x[2]))
+
+    def pose_of(self, offset_m: float) -> Pose:
+        """Pose of the point ``offset_m`` ahead of P (``com_offset_m`` gives C)."""
+        return offset_pose(self.pose_p, offset_m)
+
+    @property
+    def body_velocity(self) -> Tuple[float, float]:
+        """(v [m/s], w [rad/s])."""
+        return self.x[3], self.x[4]
+
+    @property
+    def wheel_speeds_rad_s(self) -> Tuple[float, float]:
+        """(right, left) wheel speeds."""
+        robot = self.params.robot
+        v, w = self.x[3], self.x[4]
+        return ((v + robot.half_track_m * w) / robot.wheel_radius_m,
+                (v - robot.half_track_m * w) / robot.wheel_radius_m)
+
+    @property
+    def wheel_angles_rad(self) -> Tuple[float, float]:
+        """(right, left) wheel angles since the start."""
+        robot = self.params.robot
+        distance, theta = self.x[5], self.x[2] - self._start_theta
+        return ((distance + robot.half_track_m * theta) / robot.wheel_radius_m,
+                (distance - robot.half_track_m * theta) / robot.wheel_radius_m)
+
+    def encoder_ticks(self) -> Tuple[int, int]:
+        """(right, left) encoder counts: the wheel angles, noisy if configured, quantised."""
+        scale = self.encoder.counts_per_rev / (2.0 * math.pi)
+        right, left = self.wheel_angles_rad
+        noise = self.encoder.angle_noise_std_rad
+        if noise:
+            right += self._rng.normal(0.0, noise)
+            left += self._rng.normal(0.0, noise)
+        return math.floor(right * scale), math.floor(left * scale)
