@@ -9,6 +9,11 @@ package_name = 'wmr_control'
 # Every executable: `ros2 run wmr_control <name>` after colcon build.
 console_scripts = [
     'study = wmr_control.study:main',
+    'tracker = wmr_control.tracker:main',
+    'trajectory_publisher = wmr_control.trajectory_publisher:main',
+    'kinematic_controller = wmr_control.kinematic_controller:main',
+    'dynamic_controller = wmr_control.dynamic_controller:main',
+    'sim_plant = wmr_sim.sim_plant:main',
 ]
 
 setup(

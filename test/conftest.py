@@ -1,5 +1,6 @@
 """Shared fixtures. Every test process gets a ROS domain of its own (see ros_env)."""
 
+import itertools
 import os
 from pathlib import Path
 
@@ -22,7 +23,22 @@ def repo() -> Path:
 
 
 def pytest_configure(config):
-    # One ROS domain per test process, derived from the pid, so that parallel test runs on
-    # the same machine never see each other's topics; discovery stays on this host.
-    os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    # Discovery stays on this host, and Fast DDS uses UDP on loopback only, so no
+    # shared-memory files are left in /dev/shm by processes a test kills.
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ['FASTDDS_BUILTIN_TRANSPORTS'] = 'UDPv4'
+
+
+_domains = itertools.count()
+
+
+@pytest.fixture
+def ros_domain(monkeypatch) -> int:
+    """Give each test a ROS domain of its own, also for the processes it starts.
+
+    Domains are spread by process id so that test runs in parallel on one machine do not
+    share one either.
+    """
+    domain = 1 + (os.getpid() * 37 + next(_domains)) % 200
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
+    return domain

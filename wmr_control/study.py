@@ -19,29 +19,10 @@ from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams, TRACKED_POINTS
 from wmr_control.core.trajectories import make_trajectory, Trajectory, TRAJECTORY_NAMES
 from wmr_control.errors import WmrError
+from wmr_control.progress import Progress
 from wmr_control.report import (condition_table, metrics_table, signals_from_columns,
                                 write_figures, write_report)
 from wmr_sim.closed_loop import CONFIGS, LOG_COLUMNS, LoopConfig, MEASUREMENTS, simulate
-
-
-class Progress:
-    """A one-line progress bar on stderr."""
-
-    def __init__(self, label: str, stream=None):
-        self.label = label
-        self.stream = sys.stderr if stream is None else stream
-        self._shown = -1
-
-    def __call__(self, fraction: float) -> None:
-        percent = int(fraction * 100)
-        # Redraw in place on a terminal; in a log, one line when each run ends.
-        if percent == self._shown or (percent < 100 and not self.stream.isatty()):
-            return
-        self._shown = percent
-        bar = '#' * (percent // 5)
-        end = '\n' if percent >= 100 else ''
-        self.stream.write(f'\r{self.label:<34} [{bar:<20}] {percent:3d}%{end}')
-        self.stream.flush()
 
 
 def _start_pose(text: Optional[str]):

@@ -1,0 +1,66 @@
+"""Helpers for the tests that use ROS: contexts, bounded spinning, message collectors."""
+
+import time
+from typing import Callable, List
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+from wmr_control.ros_runtime import init_context
+
+
+class RosHarness:
+    """A fresh context, an executor, and the nodes of one test; ``close`` cleans up."""
+
+    def __init__(self, domain_id: int, args=None):
+        self.context = init_context(args, domain_id=domain_id)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.nodes: List[Node] = []
+
+    def add(self, node: Node) -> Node:
+        """Spin ``node`` with the others."""
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def node(self, name: str) -> Node:
+        """Create a plain node for the test's own publishers and subscriptions."""
+        return self.add(Node(name, context=self.context))
+
+    def spin_until(self, condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+        """Spin until ``condition()`` holds or ``timeout_s`` passes; True if it held."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            self.executor.spin_once(timeout_sec=0.01)
+        return condition()
+
+    def spin_for(self, seconds: float) -> None:
+        """Spin for a fixed wall time (used only to show that something does NOT happen)."""
+        self.spin_until(lambda: False, seconds)
+
+    def close(self) -> None:
+        """Destroy nodes and shut the context down."""
+        self.executor.shutdown(timeout_sec=1.0)
+        for node in self.nodes:
+            node.destroy_node()
+        if self.context.ok():
+            rclpy.shutdown(context=self.context)
+
+
+class Collector:
+    """Subscribes to a topic and keeps every message."""
+
+    def __init__(self, node: Node, msg_type, topic: str, qos=100):
+        self.messages = []
+        node.create_subscription(msg_type, topic, self.messages.append, qos)
+
+    def __len__(self) -> int:
+        return len(self.messages)
+
+    @property
+    def last(self):
+        """The newest message."""
+        return self.messages[-1]

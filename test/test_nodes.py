@@ -1,0 +1,212 @@
+"""The nodes in-process over real DDS: safety, bad input, parameters, frames.
+
+Each test has its own context and ROS domain; every wait is bounded.
+"""
+
+import math
+
+from geometry_msgs.msg import AccelStamped, TwistStamped
+from nav_msgs.msg import Odometry, Path
+import pytest
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMessage
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from ros_helpers import Collector, RosHarness
+from wmr_control.dynamic_controller import DynamicController
+from wmr_control.errors import InvalidParameterError
+from wmr_control.kinematic_controller import KinematicController
+from wmr_control.ros_convert import fill_odometry, ns_to_stamp
+from wmr_control.trajectory_publisher import TrajectoryPublisher
+from wmr_sim.sim_plant import SimPlant
+
+
+@pytest.fixture
+def ros(ros_domain):
+    harness = RosHarness(ros_domain)
+    yield harness
+    harness.close()
+
+
+def _publish_measurement_and_command(node, odom_pub, accel_pub, cmd_pub, v_c=0.2, w_c=0.1,
+                                     v_c_dot=0.0):
+    stamp = node.get_clock().now().nanoseconds
+    odom_pub.publish(fill_odometry(Odometry(), stamp, 'odom', 'base_link', (0.0, 0.0, 0.0),
+                                   0.0, 0.0))
+    accel = AccelStamped()
+    accel.header.stamp = ns_to_stamp(stamp)
+    accel.accel.linear.x = v_c_dot
+    accel_pub.publish(accel)
+    command = TwistStamped()
+    command.header.stamp = ns_to_stamp(stamp)
+    command.twist.linear.x, command.twist.angular.z = v_c, w_c
+    cmd_pub.publish(command)
+
+
+@pytest.fixture
+def dynamic_setup(ros):
+    controller = ros.add(DynamicController(context=ros.context, parameter_overrides=[
+        Parameter('cmd_timeout', value=0.2)]))
+    driver = ros.node('test_driver')
+    publishers = (driver.create_publisher(Odometry, 'odom', 10),
+                  driver.create_publisher(AccelStamped, 'cmd_accel', 10),
+                  driver.create_publisher(TwistStamped, 'cmd_vel', 10))
+    duty = Collector(driver, Float64MultiArray, 'wheel_duty')
+    torque = Collector(driver, JointState, 'wheel_torque')
+    outputs = (controller.duty_publisher, controller.torque_publisher)
+    assert ros.spin_until(lambda: all(p.get_subscription_count() for p in publishers + outputs))
+    return controller, driver, publishers, duty, torque
+
+
+def test_stale_cmd_vel_gives_zero_torque_once(ros, dynamic_setup):
+    controller, driver, publishers, duty, torque = dynamic_setup
+    _publish_measurement_and_command(driver, *publishers)
+    assert ros.spin_until(lambda: len(duty) >= 1 and len(torque) >= 1)
+    assert duty.last.data[0] > 0 and duty.last.data[1] > 0  # accelerating forward
+    assert list(torque.last.name) == ['left_wheel_joint', 'right_wheel_joint']
+    assert ros.spin_until(lambda: list(duty.last.data) == [0.0, 0.0] and
+                          list(torque.last.effort) == [0.0, 0.0], timeout_s=2.0)
+    assert controller.counters['timeouts'] == 1
+    count = len(duty)
+    ros.spin_for(0.5)
+    assert controller.counters['timeouts'] == 1  # warned once, not once per cycle
+    assert len(duty) == count                     # and no stream of zeros either
+
+
+def test_non_finite_commands_are_refused_and_counted(ros, dynamic_setup):
+    controller, driver, (odom_pub, accel_pub, cmd_pub), duty, _ = dynamic_setup
+    for bad in (math.nan, math.inf):
+        _publish_measurement_and_command(driver, odom_pub, accel_pub, cmd_pub, v_c=bad)
+    assert ros.spin_until(lambda: controller.counters['rejected_non_finite'] == 2)
+    ros.spin_for(0.1)
+    assert len(duty) == 0 and controller.counters['commands'] == 0
+
+
+def test_speed_limits_clamp_and_count(ros, dynamic_setup):
+    controller, driver, publishers, duty, torque = dynamic_setup
+    result = controller.set_parameters([Parameter('max_v', value=0.1)])
+    assert result[0].successful
+    _publish_measurement_and_command(driver, *publishers, v_c=0.5)
+    assert ros.spin_until(lambda: controller.counters['commands'] == 1)
+    assert controller.counters['limited'] == 1
+
+
+@pytest.mark.parametrize('name, value, reason', [
+    ('k_p_v', -1.0, 'out of range'),
+    ('mode', 'turbo', 'mode must be one of computed_torque, inversion'),
+    ('motor.max_duty', 0.0005, 'out of range'),
+    ('robot.mass', math.nan, 'out of range'),
+])
+def test_bad_parameters_at_run_time_are_refused_and_old_values_kept(ros, dynamic_setup, name,
+                                                                    value, reason):
+    controller = dynamic_setup[0]
+    before = controller.get_parameter(name).value
+    result = controller.set_parameters([Parameter(name, value=value)])[0]
+    assert not result.successful and reason in result.reason
+    assert controller.get_parameter(name).value == before
+    assert controller.settings.mode == 'computed_torque'
+
+
+def test_cross_field_check_refuses_a_dead_band_above_max_duty(ros, dynamic_setup):
+    controller = dynamic_setup[0]
+    together = controller.set_parameters_atomically([Parameter('motor.deadband', value=0.5),
+                                                     Parameter('motor.max_duty', value=0.4)])
+    assert not together.successful and 'MotorParams.deadband_duty' in together.reason
+    assert controller.get_parameter('motor.max_duty').value == 1.0
+    # One at a time: the dead band is fine against max_duty 1, the new max_duty is not.
+    first, second = controller.set_parameters([Parameter('motor.deadband', value=0.5),
+                                               Parameter('motor.max_duty', value=0.4)])
+    assert first.successful and not second.successful
+    assert 'MotorParams.deadband_duty' in second.reason
+
+
+def test_good_parameter_change_takes_effect(ros, dynamic_setup):
+    controller = dynamic_setup[0]
+    assert controller.set_parameters([Parameter('k_p_v', value=4.0)])[0].successful
+    assert controller.settings.computed_torque.gains.k_p_v_1_s == 4.0
+
+
+def test_bad_parameters_at_start_are_errors(ros):
+    with pytest.raises(InvalidParameterError, match='mode must be one of'):
+        DynamicController(context=ros.context,
+                          parameter_overrides=[Parameter('mode', value='turbo')])
+    with pytest.raises(InvalidParameterValueException, match='k_x'):
+        KinematicController(context=ros.context,
+                            parameter_overrides=[Parameter('k_x', value=-3.0)])
+
+
+def test_stale_odometry_stops_the_kinematic_controller_once(ros):
+    ros.add(TrajectoryPublisher(context=ros.context, parameter_overrides=[
+        Parameter('trajectory', value='circle')]))
+    controller = ros.add(KinematicController(context=ros.context, parameter_overrides=[
+        Parameter('odom_timeout', value=0.2)]))
+    driver = ros.node('test_odometry')
+    odom_pub = driver.create_publisher(Odometry, 'odom', 10)
+    commands = Collector(driver, TwistStamped, 'cmd_vel')
+    assert ros.spin_until(lambda: odom_pub.get_subscription_count() > 0 and
+                          len(controller.references) > 0)
+    for _ in range(5):
+        odom_pub.publish(fill_odometry(Odometry(), driver.get_clock().now().nanoseconds, 'odom',
+                                       'base_link', (0.0, -0.25, 0.0), 0.0, 0.0))
+        ros.spin_for(0.02)
+    assert ros.spin_until(lambda: len(commands) >= 5)
+    assert commands.last.twist.linear.x != 0.0
+    assert ros.spin_until(lambda: commands.last.twist.linear.x == 0.0, timeout_s=2.0)
+    count = len(commands)
+    ros.spin_for(0.4)
+    assert len(commands) == count
+
+
+def test_reference_path_is_latched_and_reference_runs_ahead(ros):
+    publisher = ros.add(TrajectoryPublisher(context=ros.context, parameter_overrides=[
+        Parameter('trajectory', value='square'), Parameter('path_spacing', value=1.0),
+        Parameter('lookahead', value=0.2)]))
+    ros.spin_for(0.2)
+    late = ros.node('late_viewer')
+    latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                         reliability=ReliabilityPolicy.RELIABLE)
+    paths = Collector(late, Path, 'reference_path', latched)
+    references = Collector(late, Odometry, 'reference', QoSProfile(
+        depth=100, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        reliability=ReliabilityPolicy.RELIABLE))
+    assert ros.spin_until(lambda: len(paths) == 1 and len(references) > 30)
+    assert len(paths.last.poses) == 201 and paths.last.header.frame_id == 'odom'
+
+    def lead_ns():
+        newest = max(r.header.stamp.sec * 10**9 + r.header.stamp.nanosec
+                     for r in references.messages)
+        return newest - late.get_clock().now().nanoseconds
+    assert ros.spin_until(lambda: lead_ns() > 0.15e9)
+    assert publisher.trajectory.duration_s == 200.0
+
+
+def test_sim_plant_publishes_rep_105_frames_and_the_clock(ros):
+    sim = ros.add(SimPlant(context=ros.context, parameter_overrides=[
+        Parameter('lockstep', value=False), Parameter('real_time_factor', value=20.0),
+        Parameter('start.x', value=1.0)]))
+    listener = ros.node('listener')
+    odometry = Collector(listener, Odometry, 'odom')
+    joints = Collector(listener, JointState, 'joint_states')
+    clocks = Collector(listener, ClockMessage, '/clock')
+    duty_pub = listener.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+    assert ros.spin_until(lambda: len(odometry) > 20 and len(joints) > 20 and len(clocks) > 20)
+    duty_pub.publish(Float64MultiArray(data=[0.5, 0.5]))
+    assert ros.spin_until(lambda: odometry.last.twist.twist.linear.x > 0.1)
+    last = odometry.last
+    assert (last.header.frame_id, last.child_frame_id) == ('odom', 'base_link')
+    assert last.pose.pose.position.x > 1.0
+    assert list(joints.last.name) == ['left_wheel_joint', 'right_wheel_joint']
+    assert joints.last.velocity[0] == pytest.approx(joints.last.velocity[1])
+    assert clocks.last.clock.sec * 10**9 + clocks.last.clock.nanosec >= sim.now_ns - 10**8
+    # Without lockstep a command older than cmd_timeout is dropped: the robot coasts to rest.
+    assert ros.spin_until(lambda: abs(odometry.last.twist.twist.linear.x) < 1e-3,
+                          timeout_s=5.0)
+
+
+def test_sim_plant_refuses_use_sim_time(ros):
+    with pytest.raises(InvalidParameterError, match='owns the simulated clock'):
+        SimPlant(context=ros.context, parameter_overrides=[Parameter('use_sim_time',
+                                                                     value=True)])

@@ -1,0 +1,133 @@
+"""End to end: the tracker and the nodes as processes, talking over DDS."""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+
+from geometry_msgs.msg import Vector3Stamped
+import pytest
+from std_msgs.msg import Float64MultiArray
+
+from ros_helpers import Collector, RosHarness
+from wmr_control import study
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _start(module, *params):
+    arguments = [sys.executable, '-m', module, '--ros-args']
+    for param in params:
+        arguments += ['-p', param]
+    return subprocess.Popen(arguments, cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _finish(process, timeout_s=20.0):
+    try:
+        out, err = process.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        out, err = process.communicate()
+        raise AssertionError(f'{process.args} did not exit in {timeout_s} s:\n{err[-2000:]}')
+    return process.returncode, out, err
+
+
+@pytest.mark.parametrize('config', ['a', 'b', 'c'])
+def test_tracker_agrees_with_study_run(ros_domain, tmp_path, config):
+    """The ROS plumbing adds sampling and nothing else: same metrics to 1e-9 relative."""
+    tracker_json, study_json = tmp_path / 'tracker.json', tmp_path / 'study.json'
+    tracker = _start('wmr_control.tracker', 'trajectory:=figure8', f'config:={config}',
+                     'duration:=20.0', 'real_time_factor:=0.0', 'settle_time:=5.0',
+                     f'json:={tracker_json}')
+    code, out, err = _finish(tracker, 120.0)
+    assert code == 0, err[-3000:]
+    assert 'rms_position_error_m' in out and '100%' in err
+    study.main(['run', '--trajectory', 'figure8', '--config', config, '--duration', '20',
+                '--settle-time', '5', '--json', str(study_json), '--quiet'])
+    from_ros = json.loads(tracker_json.read_text())
+    from_study = json.loads(study_json.read_text())
+    assert from_ros['config']['samples'] == 2001
+    for key, expected in from_study['metrics'].items():
+        if expected is None:
+            assert from_ros['metrics'][key] is None, key
+        else:
+            assert from_ros['metrics'][key] == pytest.approx(expected, rel=1e-9, abs=1e-12), key
+
+
+def test_nodes_in_separate_processes_close_the_loop(ros_domain):
+    ros = RosHarness(ros_domain)
+    errors = Collector(ros.node('observer'), Vector3Stamped, 'tracking_error', 1000)
+    sim_time = 'use_sim_time:=true'
+    processes = [
+        _start('wmr_control.trajectory_publisher', sim_time, 'trajectory:=figure8',
+               'start_time:=0.0'),
+        _start('wmr_control.kinematic_controller', sim_time),
+        _start('wmr_control.dynamic_controller', sim_time),
+        _start('wmr_sim.sim_plant', 'real_time_factor:=0.0', 'start.x:=0.0', 'start.y:=1.0'),
+    ]
+    try:
+        def reached(seconds):
+            return errors.messages and errors.last.header.stamp.sec >= seconds
+        assert ros.spin_until(lambda: reached(8), timeout_s=90.0), \
+            [p.poll() for p in processes]
+        last = errors.last.vector
+        assert math.hypot(last.x, last.y) < 0.005
+    finally:
+        for process in processes:
+            process.send_signal(signal.SIGINT)
+        results = [_finish(process) for process in processes]
+        ros.close()
+    for code, _, err in results:
+        assert code == 0, err[-2000:]
+
+
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_during_a_run_commands_zero_and_exits_0(ros_domain, signum):
+    ros = RosHarness(ros_domain)
+    duty = Collector(ros.node('motor_watch'), Float64MultiArray, 'wheel_duty', 1000)
+    tracker = _start('wmr_control.tracker', 'trajectory:=square', 'real_time_factor:=1.0')
+    try:
+        assert ros.spin_until(lambda: len(duty) > 100, timeout_s=60.0)
+        assert any(abs(value) > 0.01 for value in duty.last.data)
+        tracker.send_signal(signum)
+        code, out, err = _finish(tracker)
+        ros.spin_for(0.3)
+    finally:
+        if tracker.poll() is None:
+            tracker.kill()
+        ros.close()
+    assert code == 0, err[-2000:]
+    assert list(duty.last.data) == [0.0, 0.0]
+    assert 'zero torque was commanded' in err and signal.Signals(signum).name in err
+
+
+@pytest.mark.parametrize('params, message', [
+    (['config:=d'], 'config must be one of a, b, c'),
+    (['trajectory:=spiral'], 'unknown trajectory'),
+    (['params_file:=/nonexistent.yaml'], 'params_file /nonexistent.yaml'),
+    (['backend:=serial'], 'serial bridge'),
+    (['start_pose:=[1.0, 2.0]'], 'start_pose must be [x, y, theta]'),
+])
+def test_tracker_refuses_bad_parameters_with_a_reason(ros_domain, params, message):
+    code, _, err = _finish(_start('wmr_control.tracker', *params))
+    assert code == 2 and message in err
+
+
+def test_tracker_loads_a_params_file(ros_domain, tmp_path):
+    params = tmp_path / 'heavy.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    robot:\n      mass: 40.0\n'
+                      'kinematic_controller:\n  ros__parameters:\n    k_x: 5.0\n')
+    out_json = tmp_path / 'heavy.json'
+    code, _, err = _finish(_start('wmr_control.tracker', 'duration:=5.0',
+                                  'real_time_factor:=0.0', f'params_file:={params}',
+                                  'settle_time:=1.0', f'json:={out_json}'), 60.0)
+    assert code == 0, err[-2000:]
+    default_json = tmp_path / 'default.json'
+    _finish(_start('wmr_control.tracker', 'duration:=5.0', 'real_time_factor:=0.0',
+                   'settle_time:=1.0', f'json:={default_json}'), 60.0)
+    heavy = json.loads(out_json.read_text())['metrics']
+    default = json.loads(default_json.read_text())['metrics']
+    assert heavy['peak_torque_Nm'] != pytest.approx(default['peak_torque_Nm'], rel=0.01)

@@ -1,0 +1,284 @@
+"""dynamic_controller: cmd_vel -> wheel torques and PWM duty.
+
+Modes: ``computed_torque`` (configuration c: the computed-torque law with the command's rate
+from ``cmd_accel`` as feedforward) and ``inversion`` (configuration b: steady-state motor
+inversion, no dynamic loop). The measured (v, w) come from ``odom``, taken at the command's
+stamp when there is one.
+
+Publishes ``wheel_torque`` (sensor_msgs/JointState: name = [left_wheel_joint,
+right_wheel_joint], effort = wheel torques [N m]) and then ``wheel_duty``
+(std_msgs/Float64MultiArray: data = [left, right] PWM duty in [-1, 1], the forward-command
+convention of ros2_control), plus counters on ``/diagnostics``.
+
+Safety: no fresh cmd_vel for ``cmd_timeout`` seconds or no fresh odometry -> zero torque and
+duty, and a warning once. Non-finite commands are refused and counted (the last good one
+stands until the timeout). Speed and acceleration limits clamp commands (and count them);
+``max_torque`` clips torques; duty saturates at the driver's limit. 0 means no limit.
+"""
+
+import math
+from typing import Any, Dict, Optional, Tuple
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import AccelStamped, Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from wmr_control import ros_params
+from wmr_control.core.computed_torque import (ComputedTorqueController, DynamicGains,
+                                              SteadyStateInversion, WheelCommand, ZERO_COMMAND)
+from wmr_control.core.limits import CommandLimits, SpeedLimiter
+from wmr_control.errors import InvalidCommandError
+from wmr_control.ros_convert import ns_to_stamp, odometry_velocity, stamp_to_ns, WHEEL_JOINTS
+from wmr_control.ros_runtime import run_node
+
+MODES = ('computed_torque', 'inversion')
+
+SPECS = [
+    ros_params.Spec('mode', 'computed_torque', 'computed_torque (config c) or inversion '
+                    '(config b: velocity to duty by steady-state motor inversion)',
+                    choices=MODES),
+    ros_params.Spec('k_p_v', 10.0, 'velocity-error gain for v [1/s]', 1e-6, 1e4),
+    ros_params.Spec('k_p_w', 10.0, 'velocity-error gain for w [1/s]', 1e-6, 1e4),
+    ros_params.Spec('cmd_timeout', 0.5, 'cmd_vel older than this stops the motors [s]', 1e-3,
+                    60.0),
+    ros_params.Spec('odom_timeout', 0.5, 'odometry older than this stops the motors [s]', 1e-3,
+                    60.0),
+    ros_params.Spec('max_v', 0.0, 'limit on |v| [m/s]; 0: none', 0.0, 100.0),
+    ros_params.Spec('max_w', 0.0, 'limit on |w| [rad/s]; 0: none', 0.0, 1000.0),
+    ros_params.Spec('max_accel_v', 0.0, 'limit on |dv/dt| of the command [m/s^2]; 0: none',
+                    0.0, 1000.0),
+    ros_params.Spec('max_accel_w', 0.0, 'limit on |dw/dt| of the command [rad/s^2]; 0: none',
+                    0.0, 1e4),
+    ros_params.Spec('max_torque', 0.0, 'limit on each wheel torque [N m]; 0: none', 0.0,
+                    1000.0),
+    ros_params.Spec('feedforward_wait', 0.02,
+                    'how long a command waits for its cmd_accel before going without [s]',
+                    0.0, 1.0),
+] + ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS
+
+STARTUP_SPECS = [ros_params.Spec('use_stamped', True, 'cmd_vel is TwistStamped (false: Twist)')]
+
+
+class Settings:
+    """The node's validated configuration: the controllers and limits it builds."""
+
+    def __init__(self, values: Dict[str, Any]):
+        ros_params.check_choices(SPECS, values)
+        robot = ros_params.robot_params(values)
+        motor = ros_params.motor_params(values)
+        self.mode = values['mode']
+        torque_limit = float(values['max_torque']) or None
+        self.computed_torque = ComputedTorqueController(
+            robot, motor, DynamicGains(float(values['k_p_v']), float(values['k_p_w'])),
+            torque_limit)
+        self.inversion = SteadyStateInversion(robot, motor)
+        self.limits = CommandLimits(float(values['max_v']), float(values['max_w']),
+                                    float(values['max_accel_v']), float(values['max_accel_w']))
+        self.cmd_timeout_ns = int(float(values['cmd_timeout']) * 1e9)
+        self.odom_timeout_ns = int(float(values['odom_timeout']) * 1e9)
+        self.feedforward_wait_ns = int(float(values['feedforward_wait']) * 1e9)
+
+
+class DynamicController(Node):
+    """Wheel torques and duty from commanded and measured velocities."""
+
+    def __init__(self, **kwargs):
+        super().__init__('dynamic_controller', **kwargs)
+        ros_params.declare(self, SPECS + STARTUP_SPECS)
+        self.settings = Settings(ros_params.values(self, SPECS))
+        self.limiter = SpeedLimiter(self.settings.limits)
+        use_stamped = bool(self.get_parameter('use_stamped').value)
+        self.counters = {'commands': 0, 'saturated': 0, 'rejected_non_finite': 0, 'limited': 0,
+                         'timeouts': 0, 'missing_feedforward': 0}
+        self._odom: Dict[int, Tuple[float, float]] = {}
+        self._latest_odom: Optional[Tuple[int, float, float]] = None  # (received_ns, v, w)
+        self._accels: Dict[int, Tuple[float, float]] = {}
+        self._pending: Optional[Tuple[int, float, float, int]] = None  # stamp, v, w, steady
+        self._last_cmd_ns: Optional[int] = None
+        self._last_applied_stamp: Optional[int] = None
+        self._stopped = True
+        self.shutting_down = False
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.add_on_set_parameters_callback(ros_params.validating_callback(
+            self, SPECS, Settings, self._apply))
+
+        self.torque_publisher = self.create_publisher(JointState, 'wheel_torque', 10)
+        self.duty_publisher = self.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+        self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(Odometry, 'odom', self.odom_callback, 10)
+        self.create_subscription(AccelStamped, 'cmd_accel', self.cmd_accel_callback, 10)
+        self.create_subscription(TwistStamped if use_stamped else Twist, 'cmd_vel',
+                                 self.cmd_vel_callback, 10)
+        self.watchdog = self.create_timer(0.05, self.watchdog_callback)
+        self.feedforward_timer = self.create_timer(0.005, self.feedforward_timer_callback,
+                                                   clock=self._steady)
+        self.diagnostics_timer = self.create_timer(1.0, self.diagnostics_callback)
+
+    def _apply(self, settings: Settings) -> None:
+        self.settings = settings
+        self.limiter.limits = settings.limits
+
+    # Inputs ------------------------------------------------------------------------------
+
+    def odom_callback(self, msg: Odometry) -> None:
+        """Keep the measured (v, w) by stamp."""
+        v, w = odometry_velocity(msg)
+        stamp = stamp_to_ns(msg.header.stamp)
+        self._odom[stamp] = (v, w)
+        if len(self._odom) > 200:
+            for old in sorted(self._odom)[:100]:
+                del self._odom[old]
+        self._latest_odom = (self.get_clock().now().nanoseconds, v, w)
+        self._try_pending()
+
+    def cmd_accel_callback(self, msg: AccelStamped) -> None:
+        """Keep the feedforward by stamp."""
+        self._accels[stamp_to_ns(msg.header.stamp)] = (msg.accel.linear.x, msg.accel.angular.z)
+        if len(self._accels) > 200:
+            for old in sorted(self._accels)[:100]:
+                del self._accels[old]
+        self._try_pending()
+
+    def cmd_vel_callback(self, msg) -> None:
+        """Validate the command and answer it as soon as its measurement is here."""
+        if self.shutting_down:
+            return  # after stop(): nothing may follow the zero command
+        twist = msg.twist if isinstance(msg, TwistStamped) else msg
+        stamp = (stamp_to_ns(msg.header.stamp) if isinstance(msg, TwistStamped)
+                 else self.get_clock().now().nanoseconds)
+        v_c, w_c = twist.linear.x, twist.angular.z
+        if not (math.isfinite(v_c) and math.isfinite(w_c)):
+            self.counters['rejected_non_finite'] += 1
+            self.get_logger().warning(
+                f'refused a non-finite cmd_vel (v={v_c!r}, w={w_c!r}); '
+                f'{self.counters["rejected_non_finite"]} refused so far',
+                throttle_duration_sec=5.0)
+            return
+        self._last_cmd_ns = self.get_clock().now().nanoseconds
+        if self._pending is not None:
+            self._answer(force=True)
+        self._pending = (stamp, v_c, w_c, self._steady.now().nanoseconds)
+        self._try_pending()
+
+    def feedforward_timer_callback(self) -> None:
+        """Answer a command whose cmd_accel is late."""
+        if self._pending is not None:
+            waited = self._steady.now().nanoseconds - self._pending[3]
+            if waited >= self.settings.feedforward_wait_ns:
+                self._answer(force=True)
+
+    # Control ----------------------------------------------------------------------------
+
+    def _try_pending(self) -> None:
+        if self._pending is None:
+            return
+        stamp = self._pending[0]
+        if stamp not in self._odom and not self._odom_newer_than(stamp):
+            return  # its measurement is still on the way
+        if self.settings.mode == 'computed_torque' and stamp not in self._accels:
+            return  # its feedforward is still on the way (the timer gives up on it)
+        self._answer()
+
+    def _odom_newer_than(self, stamp: int) -> bool:
+        return bool(self._odom) and max(self._odom) > stamp
+
+    def _answer(self, force: bool = False) -> None:
+        stamp, v_c, w_c, _ = self._pending
+        self._pending = None
+        if self.shutting_down:
+            return
+        measured = self._odom.get(stamp)
+        if measured is None and self._latest_odom is not None:
+            age = self.get_clock().now().nanoseconds - self._latest_odom[0]
+            if age <= self.settings.odom_timeout_ns:
+                measured = self._latest_odom[1:]
+        if measured is None:
+            self._stop('no fresh odometry')
+            return
+        accel = self._accels.get(stamp)
+        if accel is None:
+            accel = (0.0, 0.0)
+            if self.settings.mode == 'computed_torque':
+                self.counters['missing_feedforward'] += 1
+        dt = 0.0 if self._last_applied_stamp is None else (stamp - self._last_applied_stamp) * 1e-9
+        v_lim, w_lim, limited = self.limiter.limit(v_c, w_c, dt)
+        self.counters['limited'] += int(limited)
+        v, w = measured
+        try:
+            if self.settings.mode == 'computed_torque':
+                command = self.settings.computed_torque.command(v_lim, w_lim, accel[0], accel[1],
+                                                                v, w)
+            else:
+                command = self.settings.inversion.command(v_lim, w_lim, v, w)
+        except InvalidCommandError as error:
+            self.counters['rejected_non_finite'] += 1
+            self._stop(f'refused: {error}')
+            return
+        self._last_applied_stamp = stamp
+        if self._stopped:
+            self.get_logger().info('commands and odometry present: driving')
+            self._stopped = False
+        self.counters['commands'] += 1
+        self.counters['saturated'] += int(command.saturated)
+        self._publish(stamp, command)
+
+    def _publish(self, stamp_ns: int, command: WheelCommand) -> None:
+        torque = JointState()
+        torque.header.stamp = ns_to_stamp(stamp_ns)
+        torque.name = list(WHEEL_JOINTS)
+        torque.effort = [float(command.tau_left_N_m), float(command.tau_right_N_m)]
+        self.torque_publisher.publish(torque)
+        duty = Float64MultiArray()
+        duty.layout.dim = [MultiArrayDimension(label='left_wheel_joint,right_wheel_joint',
+                                               size=2, stride=2)]
+        duty.data = [float(command.duty_left), float(command.duty_right)]
+        self.duty_publisher.publish(duty)
+
+    def _stop(self, why: str) -> None:
+        if not self._stopped:
+            self.get_logger().warning(f'{why}: zero torque')
+            self._stopped = True
+        self.limiter.reset()
+        self._publish(self.get_clock().now().nanoseconds, ZERO_COMMAND)
+
+    def watchdog_callback(self) -> None:
+        """Zero torque, once, when cmd_vel has gone stale."""
+        if self._stopped or self._last_cmd_ns is None:
+            return
+        age = self.get_clock().now().nanoseconds - self._last_cmd_ns
+        if age > self.settings.cmd_timeout_ns:
+            self.counters['timeouts'] += 1
+            self._stop(f'no cmd_vel for {age * 1e-9:.2f} s')
+
+    def diagnostics_callback(self) -> None:
+        """Publish the counters."""
+        status = DiagnosticStatus(name='dynamic_controller: wheel commands',
+                                  hardware_id='wmr_control')
+        status.level = DiagnosticStatus.WARN if self._stopped else DiagnosticStatus.OK
+        status.message = 'stopped' if self._stopped else f'driving ({self.settings.mode})'
+        status.values = [KeyValue(key=key, value=str(value))
+                         for key, value in self.counters.items()]
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [status]
+        self.diagnostics_publisher.publish(array)
+
+    def stop(self) -> None:
+        """On shutdown: zero torque and duty, and the final counters."""
+        self.shutting_down = True
+        self._stopped = False
+        self._stop('shutting down')
+        self.diagnostics_callback()
+
+
+def main(args=None) -> int:
+    """Run the dynamic_controller node."""
+    return run_node(DynamicController, args)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,204 @@
+"""kinematic_controller: odometry + reference -> commanded (v, w) by Kanayama's law.
+
+Each odometry message is answered by one command with the same stamp, computed against the
+reference at that stamp (see ReferenceBuffer): ``cmd_accel`` (geometry_msgs/AccelStamped,
+the command's time derivative, the computed-torque feedforward), then ``cmd_vel``
+(geometry_msgs/TwistStamped, or Twist with ``use_stamped: false``), then ``tracking_error``
+(geometry_msgs/Vector3Stamped: x = e_x [m], y = e_y [m], z = e_theta [rad], robot frame).
+
+No odometry for ``odom_timeout`` seconds, or no reference covering it: a zero command, and a
+warning once (not once per cycle); it resumes by itself.
+"""
+
+from typing import Any, Dict, Optional, Tuple
+
+from geometry_msgs.msg import AccelStamped, Twist, TwistStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from wmr_control import ros_params
+from wmr_control.core.kanayama import KanayamaController, KanayamaGains, tracking_error
+from wmr_control.core.reference_buffer import ReferenceBuffer
+from wmr_control.core.robot import offset_pose, TRACKED_POINTS
+from wmr_control.core.trajectories import ReferenceSample
+from wmr_control.errors import InvalidParameterError
+from wmr_control.ros_convert import (ns_to_stamp, odometry_pose, odometry_velocity,
+                                     reference_from_messages, stamp_to_ns)
+from wmr_control.ros_runtime import run_node
+
+SPECS = [
+    ros_params.Spec('k_x', 10.0, 'Kanayama gain on the along-track error [1/s]', 1e-6, 1e4),
+    ros_params.Spec('k_y', 64.0, 'Kanayama gain on the cross-track error [1/m^2]', 1e-6, 1e6),
+    ros_params.Spec('k_theta', 16.0, 'Kanayama gain on the heading error [1/m]', 1e-6, 1e4),
+    ros_params.Spec('tracked_point', 'P', 'point that follows the reference: P, the axle '
+                    'midpoint, or C, the centre of mass (the paper)', choices=TRACKED_POINTS),
+    ros_params.Spec('robot.com_offset', 0.05, 'distance from P forward to C [m]', -10.0, 10.0),
+    ros_params.Spec('odom_timeout', 0.5, 'odometry older than this stops the output [s]', 1e-3,
+                    60.0),
+    ros_params.Spec('use_stamped', True, 'publish TwistStamped on cmd_vel (false: Twist)'),
+    ros_params.Spec('frame_id', 'base_link', 'frame of cmd_vel and tracking_error'),
+]
+
+
+class Settings:
+    """The node's validated configuration."""
+
+    def __init__(self, values: Dict[str, Any]):
+        ros_params.check_choices(SPECS, values)
+        self.gains = KanayamaGains(float(values['k_x']), float(values['k_y']),
+                                   float(values['k_theta']))
+        self.offset_m = (float(values['robot.com_offset'])
+                         if values['tracked_point'] == 'C' else 0.0)
+        self.odom_timeout_ns = int(float(values['odom_timeout']) * 1e9)
+        if self.odom_timeout_ns <= 0:
+            raise InvalidParameterError('odom_timeout must be > 0')
+
+
+class KinematicController(Node):
+    """Kanayama's law between odometry and cmd_vel."""
+
+    def __init__(self, **kwargs):
+        super().__init__('kinematic_controller', **kwargs)
+        ros_params.declare(self, SPECS)
+        current = ros_params.values(self, SPECS)
+        self.settings = Settings(current)
+        self.controller = KanayamaController(self.settings.gains)
+        self._use_stamped = bool(current['use_stamped'])
+        self._frame_id = current['frame_id']
+        self.references = ReferenceBuffer()
+        self._accels: Dict[int, AccelStamped] = {}
+        self._pending: Optional[Odometry] = None
+        self._last_odom_ns: Optional[int] = None
+        self._stopped = True
+        self.shutting_down = False
+        self.commands_sent = 0
+        self.add_on_set_parameters_callback(ros_params.validating_callback(
+            self, [spec for spec in SPECS if spec.name not in ('use_stamped', 'frame_id')],
+            Settings, self._apply))
+
+        self.accel_publisher = self.create_publisher(AccelStamped, 'cmd_accel', 10)
+        self.cmd_publisher = self.create_publisher(
+            TwistStamped if self._use_stamped else Twist, 'cmd_vel', 10)
+        self.error_publisher = self.create_publisher(Vector3Stamped, 'tracking_error', 10)
+        # Transient local, like the publisher: samples sent before we joined still arrive.
+        reference_qos = QoSProfile(depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                                   reliability=ReliabilityPolicy.RELIABLE)
+        self.create_subscription(AccelStamped, 'reference_accel', self.reference_accel_callback,
+                                 reference_qos)
+        self.create_subscription(Odometry, 'reference', self.reference_callback, reference_qos)
+        self.create_subscription(Odometry, 'odom', self.odom_callback, 10)
+        self.watchdog = self.create_timer(0.05, self.watchdog_callback)
+
+    def _apply(self, settings: Settings) -> None:
+        self.settings = settings
+        self.controller = KanayamaController(settings.gains)
+
+    def reference_accel_callback(self, msg: AccelStamped) -> None:
+        """Keep the feedforward accelerations until their reference pose arrives."""
+        self._accels[stamp_to_ns(msg.header.stamp)] = msg
+
+    def reference_callback(self, msg: Odometry) -> None:
+        """Store the sample; answer odometry that was waiting for it."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        accel = self._accels.pop(stamp, None) or AccelStamped()
+        if len(self._accels) > 1000:  # accelerations whose pose never came: forget them
+            self._accels.clear()
+        self.references.add(stamp, reference_from_messages(msg, accel))
+        if self._pending is not None and stamp >= stamp_to_ns(self._pending.header.stamp):
+            pending, self._pending = self._pending, None
+            self._control(pending)
+
+    def odom_callback(self, msg: Odometry) -> None:
+        """Answer the measurement with a command stamped like it."""
+        if self.shutting_down:
+            return  # after stop(): nothing may follow the zero command
+        self._last_odom_ns = self.get_clock().now().nanoseconds
+        if self._pending is not None:
+            # The reference for the older one never came: answer it with what there is.
+            pending, self._pending = self._pending, None
+            self._control(pending, force=True)
+        self._control(msg)
+
+    def _reference_for(self, stamp: int, force: bool) -> Tuple[Optional[ReferenceSample], bool]:
+        sample = self.references.at(stamp)
+        if sample is not None or not force:
+            return sample, sample is None
+        latest = self.references.latest_stamp_before(stamp)
+        if latest is not None and stamp - latest <= self.settings.odom_timeout_ns:
+            return self.references.latest_before(stamp), False
+        return None, False
+
+    def _control(self, msg: Odometry, force: bool = False) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        reference, wait = self._reference_for(stamp, force)
+        if reference is None:
+            if wait:
+                self._pending = msg
+            else:
+                self._stop('no reference covers the odometry stamped '
+                           f'{stamp * 1e-9:.3f} s; is trajectory_publisher running?')
+            return
+        pose = odometry_pose(msg)
+        v, w = odometry_velocity(msg)
+        tracked = offset_pose(pose, self.settings.offset_m)
+        error = tracking_error(tracked, reference.pose)
+        v_c, w_c = self.controller.command(error, reference)
+        v_c_dot, w_c_dot = self.controller.command_rate(error, reference, v, w,
+                                                        self.settings.offset_m)
+        if self._stopped:
+            self.get_logger().info('odometry and reference present: commanding')
+            self._stopped = False
+        self._publish(stamp, v_c, w_c, v_c_dot, w_c_dot)
+        error_msg = Vector3Stamped()
+        error_msg.header.stamp = ns_to_stamp(stamp)
+        error_msg.header.frame_id = self._frame_id
+        error_msg.vector.x, error_msg.vector.y, error_msg.vector.z = (float(e) for e in error)
+        self.error_publisher.publish(error_msg)
+
+    def _publish(self, stamp_ns: int, v: float, w: float, v_dot: float, w_dot: float) -> None:
+        accel = AccelStamped()
+        accel.header.stamp = ns_to_stamp(stamp_ns)
+        accel.header.frame_id = self._frame_id
+        accel.accel.linear.x = float(v_dot)
+        accel.accel.angular.z = float(w_dot)
+        self.accel_publisher.publish(accel)
+        if self._use_stamped:
+            command = TwistStamped()
+            command.header = accel.header
+            twist = command.twist
+        else:
+            command = twist = Twist()
+        twist.linear.x = float(v)
+        twist.angular.z = float(w)
+        self.cmd_publisher.publish(command)
+        self.commands_sent += 1
+
+    def _stop(self, why: str) -> None:
+        if not self._stopped:
+            self.get_logger().warning(f'{why}: commanding zero velocity')
+            self._stopped = True
+        self._publish(self.get_clock().now().nanoseconds, 0.0, 0.0, 0.0, 0.0)
+
+    def watchdog_callback(self) -> None:
+        """Zero command (once) when odometry has gone stale."""
+        if self._last_odom_ns is None or self._stopped:
+            return
+        age = self.get_clock().now().nanoseconds - self._last_odom_ns
+        if age > self.settings.odom_timeout_ns:
+            self._stop(f'no odometry for {age * 1e-9:.2f} s')
+
+    def stop(self) -> None:
+        """On shutdown: a last zero command."""
+        self.shutting_down = True
+        self._stopped = False
+        self._stop('shutting down')
+
+
+def main(args=None) -> int:
+    """Run the kinematic_controller node."""
+    return run_node(KinematicController, args)
+
+
+if __name__ == '__main__':
+    main()

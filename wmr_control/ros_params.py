@@ -1,0 +1,167 @@
+"""ROS parameters: declared with descriptions and ranges, validated into core dataclasses.
+
+Robot and motor parameters have the same names in every node (``robot.mass``, ``motor.gear_ratio``,
+...), so one YAML section ``/**: ros__parameters:`` sets them for the whole graph.
+"""
+
+from dataclasses import fields
+from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Tuple
+
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from wmr_control.core.motor import MotorParams
+from wmr_control.core.robot import RobotParams
+from wmr_control.errors import InvalidParameterError, WmrError
+
+BIG = 1.0e9
+
+
+class Spec:
+    """One parameter: name, default, description, and an optional numeric range."""
+
+    def __init__(self, name: str, default: Any, description: str,
+                 low: Optional[float] = None, high: Optional[float] = None,
+                 choices: Sequence[str] = (), field: Optional[str] = None):
+        self.name = name
+        self.default = default
+        self.description = description
+        self.low = low
+        self.high = high
+        self.choices = tuple(choices)
+        self.field = field
+
+    def descriptor(self) -> ParameterDescriptor:
+        """Build the ParameterDescriptor, ranges included, that `ros2 param describe` shows."""
+        text = self.description
+        if self.choices:
+            text += f' (one of: {", ".join(self.choices)})'
+        descriptor = ParameterDescriptor(description=text)
+        if self.low is not None or self.high is not None:
+            low = -BIG if self.low is None else self.low
+            high = BIG if self.high is None else self.high
+            if isinstance(self.default, bool):
+                pass
+            elif isinstance(self.default, int):
+                descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high),
+                                                         step=1)]
+            elif isinstance(self.default, float):
+                descriptor.floating_point_range = [FloatingPointRange(
+                    from_value=float(low), to_value=float(high), step=0.0)]
+        return descriptor
+
+
+def _robot_specs() -> List[Spec]:
+    defaults = RobotParams()
+    rows = [
+        ('robot.mass', 'mass_kg', 'robot mass [kg]', 1e-6, None),
+        ('robot.inertia', 'inertia_kg_m2', 'moment of inertia about the centre of mass [kg m^2]',
+         1e-9, None),
+        ('robot.wheel_radius', 'wheel_radius_m', 'wheel radius [m]', 1e-6, None),
+        ('robot.half_track', 'half_track_m', 'half the distance between the wheels [m]', 1e-6,
+         None),
+        ('robot.com_offset', 'com_offset_m',
+         'distance from the axle midpoint P forward to the centre of mass C [m]', -10.0, 10.0),
+        ('robot.viscous_friction', 'viscous_friction_N_m_s',
+         'viscous friction per wheel [N m per rad/s]', 0.0, None),
+        ('robot.coulomb_friction', 'coulomb_friction_N_m', 'Coulomb friction per wheel [N m]',
+         0.0, None),
+    ]
+    return [Spec(name, float(getattr(defaults, field)), text, low, high, field=field)
+            for name, field, text, low, high in rows]
+
+
+def _motor_specs() -> List[Spec]:
+    defaults = MotorParams()
+    rows = [
+        ('motor.resistance', 'armature_resistance_ohm', 'armature resistance [ohm]', 1e-6, None),
+        ('motor.torque_constant', 'torque_constant_N_m_per_A',
+         'torque constant at the motor shaft [N m/A]', 1e-9, None),
+        ('motor.back_emf_constant', 'back_emf_constant_V_s_per_rad',
+         'back-EMF constant at the motor shaft [V s/rad]', 1e-9, None),
+        ('motor.gear_ratio', 'gear_ratio', 'motor turns per wheel turn', 1e-6, None),
+        ('motor.efficiency', 'gearbox_efficiency', 'gearbox efficiency (0, 1]', 1e-6, 1.0),
+        ('motor.battery_voltage', 'battery_voltage_V', 'battery voltage at the driver [V]', 1e-3,
+         None),
+        ('motor.deadband', 'deadband_duty', 'duty at or below which the motor gets 0 V', 0.0,
+         0.99),
+        ('motor.max_duty', 'max_duty', 'largest duty the driver applies', 1e-3, 1.0),
+    ]
+    return [Spec(name, float(getattr(defaults, field)), text, low, high, field=field)
+            for name, field, text, low, high in rows]
+
+
+ROBOT_SPECS = _robot_specs()
+MOTOR_SPECS = _motor_specs()
+
+
+def declare(node: Node, specs: Iterable[Spec]) -> None:
+    """Declare every parameter of ``specs`` on ``node`` with its descriptor."""
+    for spec in specs:
+        node.declare_parameter(spec.name, spec.default, spec.descriptor())
+
+
+def values(node: Node, specs: Iterable[Spec],
+           changes: Sequence[Parameter] = ()) -> Dict[str, Any]:
+    """Give the current values of ``specs`` with the pending ``changes`` applied (by name)."""
+    pending = {parameter.name: parameter.value for parameter in changes}
+    return {spec.name: pending.get(spec.name, node.get_parameter(spec.name).value)
+            for spec in specs}
+
+
+def check_choices(specs: Iterable[Spec], current: Dict[str, Any]) -> None:
+    """Raise InvalidParameterError if a string parameter is not one of its choices."""
+    for spec in specs:
+        if spec.choices and current[spec.name] not in spec.choices:
+            raise InvalidParameterError(
+                f'{spec.name} must be one of {", ".join(spec.choices)}, '
+                f'got {current[spec.name]!r}')
+
+
+def robot_params(current: Dict[str, Any]) -> RobotParams:
+    """Build RobotParams from parameter values (raises InvalidParameterError naming the field)."""
+    return RobotParams(**{spec.field: float(current[spec.name]) for spec in ROBOT_SPECS})
+
+
+def motor_params(current: Dict[str, Any]) -> MotorParams:
+    """Build MotorParams from parameter values."""
+    return MotorParams(**{spec.field: float(current[spec.name]) for spec in MOTOR_SPECS})
+
+
+def validating_callback(node: Node, specs: Sequence[Spec],
+                        build: Callable[[Dict[str, Any]], Any],
+                        apply: Callable[[Any], None]):
+    """Make an on-set-parameters callback: rebuild the node's configuration, refuse if invalid.
+
+    ``build(values)`` turns the would-be values into the node's configuration (raising a
+    ValueError with a reason if they are invalid); on success ``apply`` installs it. A refused
+    change leaves the node running with its old values.
+    """
+    names = {spec.name for spec in specs}
+
+    def callback(changes: List[Parameter]) -> SetParametersResult:
+        relevant = [change for change in changes if change.name in names]
+        if not relevant:
+            return SetParametersResult(successful=True)
+        try:
+            configuration = build(values(node, specs, relevant))
+        except (WmrError, ValueError, TypeError) as error:
+            node.get_logger().warning(f'parameter change refused: {error}')
+            return SetParametersResult(successful=False, reason=str(error))
+        apply(configuration)
+        return SetParametersResult(successful=True)
+    return callback
+
+
+def dataclass_summary(instance) -> str:
+    """`name=value` pairs of a dataclass, for log lines."""
+    return ', '.join(f'{field.name}={getattr(instance, field.name)!r}'
+                     for field in fields(instance))
+
+
+def pose_param(values_: Dict[str, Any], prefix: str) -> Tuple[float, float, float]:
+    """(x, y, theta) from ``prefix.x``, ``prefix.y``, ``prefix.theta``."""
+    return (float(values_[f'{prefix}.x']), float(values_[f'{prefix}.y']),
+            float(values_[f'{prefix}.theta']))

@@ -1,0 +1,113 @@
+"""Running nodes: one executor, clean shutdown, and a stop hook that zeroes the motors.
+
+rclpy's own SIGINT handler shuts the context down before user code runs, after which nothing
+can be published. So ``spin_nodes`` installs its own SIGINT/SIGTERM handlers that only ask
+the loop to stop; the loop then calls each node's ``stop()`` (zero commands), gives the
+messages a moment to leave, and only then destroys the nodes and shuts the context down.
+"""
+
+import signal
+import sys
+import threading
+import time
+from typing import Callable, Iterable, List, Optional, Sequence
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+from wmr_control.errors import WmrError
+
+
+def init_context(args: Optional[Sequence[str]] = None,
+                 domain_id: Optional[int] = None) -> Context:
+    """Give a fresh context with rclpy's signal handlers off (spin_nodes installs its own)."""
+    context = Context()
+    rclpy.init(args=args, context=context, domain_id=domain_id,
+               signal_handler_options=SignalHandlerOptions.NO)
+    return context
+
+
+class StopRequest:
+    """Set by SIGINT/SIGTERM (or by a node) to end the spin loop."""
+
+    def __init__(self):
+        self.event = threading.Event()
+        self.reason = ''
+
+    def set(self, reason: str) -> None:
+        """Ask the loop to stop, remembering why (the first reason wins)."""
+        if not self.event.is_set():
+            self.reason = reason
+            self.event.set()
+
+    def __bool__(self) -> bool:
+        return self.event.is_set()
+
+
+def _install_signal_handlers(stop: StopRequest):
+    previous = {}
+
+    def handler(signum, _frame):
+        stop.set(signal.Signals(signum).name)
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        previous[signum] = signal.signal(signum, handler)
+    return previous
+
+
+def spin_nodes(context: Context, nodes: Iterable[Node], stop: Optional[StopRequest] = None,
+               until: Optional[Callable[[], bool]] = None, flush_s: float = 0.3) -> StopRequest:
+    """Spin ``nodes`` on one SingleThreadedExecutor until a signal, ``stop`` or ``until()``.
+
+    Then each node with a ``stop()`` method is stopped (it publishes its zero command), the
+    executor runs ``flush_s`` seconds more so those messages are delivered, and everything
+    is destroyed. Returns the StopRequest (its ``reason`` says why it ended).
+    """
+    stop = StopRequest() if stop is None else stop
+    node_list: List[Node] = list(nodes)
+    executor = SingleThreadedExecutor(context=context)
+    for node in node_list:
+        executor.add_node(node)
+    previous = _install_signal_handlers(stop)
+    try:
+        while not stop and context.ok():
+            executor.spin_once(timeout_sec=0.05)
+            if until is not None and until():
+                stop.set('done')
+    except (KeyboardInterrupt, ExternalShutdownException):
+        stop.set('interrupted')
+    finally:
+        for node in node_list:
+            stopper = getattr(node, 'stop', None)
+            if stopper is not None and context.ok():
+                stopper()
+        deadline = time.monotonic() + flush_s
+        while context.ok() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.02)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+        executor.shutdown(timeout_sec=1.0)
+        for node in node_list:
+            node.destroy_node()
+        if context.ok():
+            rclpy.shutdown(context=context)
+    return stop
+
+
+def run_node(node_class, args: Optional[Sequence[str]] = None) -> int:
+    """Entry point body for a single-node executable: build, spin, stop cleanly."""
+    context = init_context(args)
+    try:
+        node = node_class(context=context)
+    except WmrError as error:
+        # A bad parameter at start: say which and why, and exit non-zero.
+        sys.stderr.write(f'{node_class.__name__}: error: {error}\n')
+        rclpy.shutdown(context=context)
+        return 2
+    except Exception:
+        rclpy.shutdown(context=context)
+        raise
+    spin_nodes(context, [node])
+    return 0

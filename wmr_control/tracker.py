@@ -1,0 +1,302 @@
+"""tracker: the whole pipeline in one process, from the reference to the (simulated) wheels.
+
+    tracker --ros-args -p trajectory:=figure8 -p config:=c -p duration:=30.0 -p json:=out.json
+
+Runs trajectory_publisher, kinematic_controller, dynamic_controller (configurations b, c) and
+the back end (``backend: sim``: sim_plant, on simulated time) on one SingleThreadedExecutor,
+shows progress, stops by itself at the end of the trajectory, prints the metrics of
+``study run`` (computed from the topics: tracking_error, wheel_torque, and the dynamic
+controller's counters) and optionally writes the same JSON. SIGINT or SIGTERM stop it early:
+zero torque is commanded first, and it exits 0.
+
+Parameters of the pipeline's nodes come from ``params_file`` (or ``--ros-args --params-file``)
+in the usual ``node_name: ros__parameters:`` form; the tracker's own parameters win.
+"""
+
+import json
+import math
+from pathlib import Path
+import sys
+from typing import Any, Dict, List, Optional
+
+from geometry_msgs.msg import Vector3Stamped
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+import yaml
+
+from wmr_control import ros_params
+from wmr_control.core.metrics import tracking_metrics
+from wmr_control.core.robot import offset_pose, TRACKED_POINTS
+from wmr_control.dynamic_controller import DynamicController
+from wmr_control.errors import InvalidParameterError, WmrError
+from wmr_control.kinematic_controller import KinematicController
+from wmr_control.progress import Progress
+from wmr_control.ros_convert import stamp_to_ns
+from wmr_control.ros_runtime import init_context, spin_nodes
+from wmr_control.study import print_metrics
+from wmr_control.trajectory_publisher import build_trajectory, TrajectoryPublisher
+from wmr_sim.closed_loop import CONFIGS, MEASUREMENTS
+from wmr_sim.sim_plant import SimPlant
+
+BACKENDS = ('sim', 'serial')
+
+SPECS = [
+    ros_params.Spec('trajectory', 'figure8', 'square, figure8, circle or csv:FILE'),
+    ros_params.Spec('config', 'c', 'a: ideal velocity plant; b: kinematic only (motor '
+                    'inversion); c: kinematic + computed torque', choices=CONFIGS),
+    ros_params.Spec('duration', 0.0, 'seconds to run; 0: the whole trajectory', 0.0, 1e6),
+    ros_params.Spec('rate', 100.0, 'control rate [Hz]', 1.0, 1000.0),
+    ros_params.Spec('real_time_factor', 1.0, 'simulated seconds per wall second; 0: as fast '
+                    'as possible', 0.0, 1000.0),
+    ros_params.Spec('backend', 'sim', 'sim: sim_plant; serial: the Arduino robot',
+                    choices=BACKENDS),
+    ros_params.Spec('json', '', 'write {config, metrics} to this file; empty: do not'),
+    ros_params.Spec('params_file', '', 'YAML parameters for the pipeline nodes'),
+    ros_params.Spec('tracked_point', 'P', 'P (axle midpoint) or C (centre of mass)',
+                    choices=TRACKED_POINTS),
+    ros_params.Spec('time_scale', 1.0, 'figure8: stretch time by this factor', 1e-3, 1e3),
+    ros_params.Spec('settle_time', 20.0, 'RMS and max errors are taken after this [s]', 0.0,
+                    1e6),
+    ros_params.Spec('start_pose', [0.0], 'x, y, theta of the tracked point at t = 0; '
+                    "[] or [0.0]: the trajectory's default"),
+    ros_params.Spec('measurement', 'truth', 'what odom reports: truth or encoder odometry',
+                    choices=MEASUREMENTS),
+    ros_params.Spec('seed', 0, 'seed of the sensor noise', 0, 2**31 - 1),
+    ros_params.Spec('discovery_timeout', 10.0, 'wall seconds to wait for the nodes to see each '
+                    'other before starting anyway', 0.1, 600.0),
+]
+
+
+def load_params_file(path: str) -> Dict[str, Dict[str, Any]]:
+    """Node name -> {dotted parameter name: value} from a ros__parameters YAML file."""
+    try:
+        document = yaml.safe_load(Path(path).read_text(encoding='utf-8'))
+    except OSError as error:
+        raise InvalidParameterError(f'params_file {path}: {error.strerror}') from None
+    except yaml.YAMLError as error:
+        raise InvalidParameterError(f'params_file {path} is not valid YAML: {error}') from None
+    if not isinstance(document, dict):
+        raise InvalidParameterError(f'params_file {path}: expected a mapping of node names to '
+                                    '{ros__parameters: ...}')
+    result = {}
+    for node_name, section in document.items():
+        if not isinstance(section, dict) or 'ros__parameters' not in section:
+            raise InvalidParameterError(f'params_file {path}: section {node_name!r} has no '
+                                        'ros__parameters')
+        result[str(node_name).lstrip('/')] = _flatten(section['ros__parameters'])
+    return result
+
+
+def _flatten(tree: Dict[str, Any], prefix: str = '') -> Dict[str, Any]:
+    flat = {}
+    for key, value in (tree or {}).items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            flat.update(_flatten(value, name + '.'))
+        else:
+            flat[name] = value
+    return flat
+
+
+class Tracker(Node):
+    """Owns the run: builds the pipeline, listens to it, and judges it."""
+
+    def __init__(self, **kwargs):
+        super().__init__('tracker', **kwargs)
+        ros_params.declare(self, SPECS)
+        self.values = ros_params.values(self, SPECS)
+        ros_params.check_choices(SPECS, self.values)
+        self.trajectory = build_trajectory({'trajectory': self.values['trajectory'],
+                                            'time_scale': self.values['time_scale'],
+                                            'duration': self.values['duration']})
+        self.duration_s = self.trajectory.duration_s
+        self.dt_ns = int(round(1e9 / float(self.values['rate'])))
+        self.end_ns = int(round(self.duration_s * 1e9 / self.dt_ns)) * self.dt_ns
+        self.file_params = (load_params_file(self.values['params_file'])
+                            if self.values['params_file'] else {})
+        self.done = False
+        self.errors: Dict[int, tuple] = {}
+        self.torques: Dict[int, tuple] = {}
+        self.progress = Progress(f'tracker: {self.values["trajectory"]} '
+                                 f'({self.values["config"]}, {self.values["tracked_point"]})')
+        self.create_subscription(Vector3Stamped, 'tracking_error', self.tracking_error_callback,
+                                 1000)
+        self.create_subscription(JointState, 'wheel_torque', self.wheel_torque_callback, 1000)
+        self.pipeline: List[Node] = []
+        self.dynamic: Optional[DynamicController] = None
+        self.sim: Optional[SimPlant] = None
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._started_ns = self._steady.now().nanoseconds
+        self.start_timer = self.create_timer(0.02, self.start_callback, clock=self._steady)
+
+    # Building ---------------------------------------------------------------------------
+
+    def _overrides(self, node_name: str, own: Dict[str, Any]) -> List[Parameter]:
+        merged = dict(self.file_params.get('**', {}))
+        merged.update(self.file_params.get(node_name, {}))
+        merged.update(own)
+        return [Parameter(name, value=value) for name, value in merged.items()]
+
+    def start_pose_p(self, com_offset_m: float):
+        """Start pose of P: the tracked point's start pose moved back to the axle."""
+        given = [float(value) for value in self.values['start_pose']]
+        if given in ([], [0.0]):
+            start = self.trajectory.default_start_pose
+        elif len(given) == 3 and all(math.isfinite(value) for value in given):
+            start = tuple(given)
+        else:
+            raise InvalidParameterError(f'start_pose must be [x, y, theta], got {given!r}')
+        offset = com_offset_m if self.values['tracked_point'] == 'C' else 0.0
+        return offset_pose(start, -offset)
+
+    def build_pipeline(self) -> List[Node]:
+        """Create the pipeline's nodes in this node's context."""
+        values = self.values
+        config = values['config']
+        context = self.context
+        sim_time = {'use_sim_time': True}
+        trajectory = TrajectoryPublisher(context=context, parameter_overrides=self._overrides(
+            'trajectory_publisher', dict(sim_time, trajectory=values['trajectory'],
+                                         time_scale=float(values['time_scale']),
+                                         duration=float(values['duration']),
+                                         rate=float(values['rate']), start_time=0.0)))
+        kinematic = KinematicController(context=context, parameter_overrides=self._overrides(
+            'kinematic_controller', dict(sim_time, tracked_point=values['tracked_point'])))
+        self.pipeline = [trajectory, kinematic]
+        if config in ('b', 'c'):
+            self.dynamic = DynamicController(
+                context=context, parameter_overrides=self._overrides(
+                    'dynamic_controller', dict(sim_time, mode='computed_torque' if config == 'c'
+                                               else 'inversion')))
+            self.pipeline.append(self.dynamic)
+        self.pipeline += self._backend(config)
+        return self.pipeline
+
+    def _backend(self, config: str) -> List[Node]:
+        if self.values['backend'] == 'serial':
+            raise InvalidParameterError('backend serial: the serial bridge to the Arduino '
+                                        'robot is not available yet (issue "Firmware and '
+                                        'serial bridge"); use backend:=sim')
+        com_offset = float(self.file_params.get('sim_plant', {}).get(
+            'robot.com_offset', self.file_params.get('**', {}).get('robot.com_offset', 0.05)))
+        start = self.start_pose_p(com_offset)
+        self.sim = SimPlant(context=self.context, parameter_overrides=self._overrides(
+            'sim_plant', {'model': 'kinematic' if config == 'a' else 'dynamic',
+                          'rate': float(self.values['rate']),
+                          'real_time_factor': float(self.values['real_time_factor']),
+                          'start.x': start[0], 'start.y': start[1], 'start.theta': start[2],
+                          'measurement': self.values['measurement'],
+                          'seed': int(self.values['seed']), 'autostart': False}))
+        return [self.sim]
+
+    # Running ----------------------------------------------------------------------------
+
+    def _connected(self) -> bool:
+        checks = [self.sim.odom_publisher, self.pipeline[0].reference_publisher,
+                  self.pipeline[1].cmd_publisher, self.pipeline[1].error_publisher]
+        if self.dynamic is not None:
+            checks += [self.dynamic.duty_publisher, self.dynamic.torque_publisher]
+        return all(publisher.get_subscription_count() > 0 for publisher in checks)
+
+    def start_callback(self) -> None:
+        """Start the simulation once every node hears the others (bounded wait)."""
+        if self.sim is None or self.sim.started:
+            self.start_timer.cancel()
+            return
+        waited = (self._steady.now().nanoseconds - self._started_ns) * 1e-9
+        if self._connected() or waited > float(self.values['discovery_timeout']):
+            if waited > float(self.values['discovery_timeout']):
+                self.get_logger().warning(f'nodes still not all connected after {waited:.1f} s; '
+                                          'starting anyway')
+            self.start_timer.cancel()
+            self.sim.start()
+
+    def tracking_error_callback(self, msg: Vector3Stamped) -> None:
+        """Keep one error sample per control step."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        if 0 <= stamp <= self.end_ns and not self.done:
+            self.errors[stamp] = (msg.vector.x, msg.vector.y, msg.vector.z)
+            distance = math.hypot(msg.vector.x, msg.vector.y)
+            self.progress(stamp / max(self.end_ns, 1),
+                          f't = {stamp * 1e-9:7.2f} s  |e| = {distance:.4f} m')
+
+    def wheel_torque_callback(self, msg: JointState) -> None:
+        """Keep the commanded torques (right, left) by stamp."""
+        if len(msg.effort) == 2 and not self.done:
+            self.torques[stamp_to_ns(msg.header.stamp)] = (msg.effort[1], msg.effort[0])
+
+    def finished(self) -> bool:
+        """Tell whether the last step's error (and torque) is in; what comes after is ignored."""
+        if not self.done:
+            self.done = self.end_ns in self.errors and (
+                self.dynamic is None or self.end_ns in self.torques)
+        return self.done
+
+    def metrics(self) -> Optional[Dict[str, Optional[float]]]:
+        """Compute the study's metrics from what was heard (None if fewer than 2 samples)."""
+        stamps = sorted(self.errors)
+        if len(stamps) < 2:
+            return None
+        t = np.array(stamps) * 1e-9
+        errors = np.array([self.errors[stamp] for stamp in stamps])
+        torques = saturated = None
+        if self.dynamic is not None:
+            torques = np.array([self.torques.get(stamp, (math.nan, math.nan))
+                                for stamp in stamps])
+        settle = min(float(self.values['settle_time']), t[-1])
+        metrics = tracking_metrics(t, np.hypot(errors[:, 0], errors[:, 1]), errors[:, 2],
+                                   torques, saturated, settle)
+        counters = self.dynamic.counters if self.dynamic is not None else None
+        metrics['saturation_fraction'] = (
+            counters['saturated'] / counters['commands'] if counters and counters['commands']
+            else 0.0)
+        return metrics
+
+    def record(self) -> Dict[str, Any]:
+        """{config, metrics} in the form `study run --json` writes."""
+        values = self.values
+        config = {'config': values['config'], 'tracked_point': values['tracked_point'],
+                  'rate_hz': float(values['rate']), 'trajectory': values['trajectory'],
+                  'time_scale': float(values['time_scale']),
+                  'duration_s': self.end_ns * 1e-9,
+                  'settle_time_s': float(values['settle_time']),
+                  'measurement': values['measurement'], 'seed': int(values['seed']),
+                  'backend': values['backend'],
+                  'real_time_factor': float(values['real_time_factor']),
+                  'params_file': values['params_file'], 'samples': len(self.errors)}
+        return {'config': config, 'metrics': self.metrics()}
+
+
+def main(args=None) -> int:
+    """Entry point of `tracker`."""
+    context = init_context(args)
+    nodes: List[Node] = []
+    try:
+        tracker = Tracker(context=context)
+        nodes = [tracker] + tracker.build_pipeline()
+    except WmrError as error:
+        sys.stderr.write(f'tracker: error: {error}\n')
+        for node in nodes:
+            node.destroy_node()
+        context.try_shutdown()
+        return 2
+    # Stop the producers of commands before the consumers, so the last command is zero.
+    order = [node for node in nodes if node is not tracker] + [tracker]
+    stop = spin_nodes(context, order, until=tracker.finished)
+    record = tracker.record()
+    if stop.reason != 'done':
+        sys.stderr.write(f'\ntracker: stopped by {stop.reason} after '
+                         f'{len(tracker.errors)} control steps; zero torque was commanded\n')
+    if record['metrics'] is not None:
+        print_metrics(record['metrics'])
+    if tracker.values['json']:
+        Path(tracker.values['json']).write_text(json.dumps(record, indent=2) + '\n',
+                                                encoding='utf-8')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

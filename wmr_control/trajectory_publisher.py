@@ -1,0 +1,145 @@
+"""trajectory_publisher: the reference, sampled at a fixed rate, and the whole path once.
+
+Publishes ``reference`` (nav_msgs/Odometry: pose, v_r, w_r), ``reference_accel``
+(geometry_msgs/AccelStamped: v_r_dot, w_r_dot) with the same stamp, and ``reference_path``
+(nav_msgs/Path, transient local) for viewers. Each sample is published ``lookahead`` seconds
+before its stamp, so a controller that receives odometry stamped t already holds the
+reference for t (or the two samples around it) and never waits for it.
+"""
+
+import math
+from typing import Any, Dict, Optional
+
+from geometry_msgs.msg import AccelStamped, PoseStamped
+from nav_msgs.msg import Odometry, Path
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from wmr_control import ros_params
+from wmr_control.core.trajectories import make_trajectory, Trajectory
+from wmr_control.ros_convert import ns_to_stamp, reference_messages, yaw_to_quaternion
+from wmr_control.ros_runtime import run_node
+
+SPECS = [
+    ros_params.Spec('trajectory', 'figure8', 'reference: square, figure8, circle or csv:FILE'),
+    ros_params.Spec('time_scale', 1.0, 'figure8: stretch time by this factor', 1e-3, 1e3),
+    ros_params.Spec('duration', 0.0, "length of the reference [s]; 0: the trajectory's own",
+                    0.0, 1e6),
+    ros_params.Spec('rate', 100.0, 'samples per second [Hz]', 1.0, 1000.0),
+    ros_params.Spec('lookahead', 0.1, 'publish each sample this long before its stamp [s]',
+                    0.0, 10.0),
+    ros_params.Spec('start_time', -1.0,
+                    "clock time of the trajectory's t = 0 [s]; negative: when the node starts",
+                    -1.0, 1e9),
+    ros_params.Spec('frame_id', 'odom', 'frame of the reference poses'),
+    ros_params.Spec('path_spacing', 0.5, 'time between poses of reference_path [s]', 1e-3,
+                    1e3),
+]
+
+
+def reference_qos(lookahead_s: float, rate_hz: float) -> QoSProfile:
+    """Give the QoS of reference and reference_accel: reliable, transient local, deep."""
+    depth = max(50, int(math.ceil(2 * lookahead_s * rate_hz)) + 10)
+    return QoSProfile(depth=depth, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                      reliability=ReliabilityPolicy.RELIABLE)
+
+
+def build_trajectory(values: Dict[str, Any]) -> Trajectory:
+    """Build the trajectory the parameters describe (raises TrajectoryError if they don't)."""
+    duration = float(values['duration']) or None
+    return make_trajectory(values['trajectory'], time_scale=float(values['time_scale']),
+                           duration_s=duration)
+
+
+class TrajectoryPublisher(Node):
+    """Publishes the reference and its path."""
+
+    def __init__(self, **kwargs):
+        super().__init__('trajectory_publisher', **kwargs)
+        ros_params.declare(self, SPECS)
+        current = ros_params.values(self, SPECS)
+        self.trajectory = build_trajectory(current)
+        self._period_ns = int(round(1e9 / float(current['rate'])))
+        self._lookahead_ns = int(round(float(current['lookahead']) * 1e9))
+        self._frame_id = current['frame_id']
+        start = float(current['start_time'])
+        self._start_ns = (self.get_clock().now().nanoseconds if start < 0
+                          else int(round(start * 1e9)))
+        self._next_index = 0
+        self.add_on_set_parameters_callback(ros_params.validating_callback(
+            self, SPECS, self._check_change, lambda _: None))
+
+        # Transient local, deep enough for the look-ahead: a controller that subscribes late
+        # (or after the first batch went out) still gets every sample it will need.
+        ahead = reference_qos(float(current['lookahead']), float(current['rate']))
+        self.reference_publisher = self.create_publisher(Odometry, 'reference', ahead)
+        self.accel_publisher = self.create_publisher(AccelStamped, 'reference_accel', ahead)
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                             reliability=ReliabilityPolicy.RELIABLE)
+        self.path_publisher = self.create_publisher(Path, 'reference_path', latched)
+
+        self.publish_path(float(current['path_spacing']))
+        self.publish_due_callback()
+        self.timer = self.create_timer(self._period_ns * 1e-9, self.publish_due_callback)
+        self.get_logger().info(
+            f'publishing {current["trajectory"]} ({self.trajectory.duration_s:.1f} s) at '
+            f'{current["rate"]:g} Hz, {current["lookahead"]:g} s ahead')
+
+    @staticmethod
+    def _check_change(values: Dict[str, Any]) -> None:
+        raise ValueError('trajectory_publisher parameters are read at start; restart the node '
+                         'to change them')
+
+    @property
+    def start_ns(self) -> int:
+        """Clock time of the trajectory's t = 0 [ns]."""
+        return self._start_ns
+
+    def _last_index(self) -> int:
+        return int(math.floor(self.trajectory.duration_s * 1e9 / self._period_ns + 1e-9))
+
+    def publish_due_callback(self) -> Optional[int]:
+        """Publish every sample whose stamp is at most now + lookahead, once each."""
+        horizon = self.get_clock().now().nanoseconds + self._lookahead_ns
+        last_index = self._last_index()
+        published = 0
+        while True:
+            # After the end the reference holds its last pose at rest, one sample per tick.
+            stamp = self._start_ns + self._next_index * self._period_ns
+            if stamp > horizon:
+                break
+            t = min(self._next_index, last_index) * self._period_ns * 1e-9
+            sample = self.trajectory.sample(t)
+            if self._next_index > last_index:
+                sample = sample._replace(v_m_s=0.0, w_rad_s=0.0, v_dot_m_s2=0.0,
+                                         w_dot_rad_s2=0.0)
+            odometry, accel = reference_messages(sample, stamp, self._frame_id)
+            self.accel_publisher.publish(accel)
+            self.reference_publisher.publish(odometry)
+            self._next_index += 1
+            published += 1
+        return published
+
+    def publish_path(self, spacing_s: float) -> None:
+        """Publish the whole reference as a latched nav_msgs/Path."""
+        path = Path()
+        path.header.frame_id = self._frame_id
+        path.header.stamp = ns_to_stamp(max(self._start_ns, 0))
+        for sample in self.trajectory.path(spacing_s):
+            pose = PoseStamped()
+            pose.header.frame_id = self._frame_id
+            pose.header.stamp = ns_to_stamp(max(self._start_ns, 0) + int(sample.t_s * 1e9))
+            pose.pose.position.x = float(sample.x_m)
+            pose.pose.position.y = float(sample.y_m)
+            pose.pose.orientation = yaw_to_quaternion(sample.theta_rad)
+            path.poses.append(pose)
+        self.path_publisher.publish(path)
+
+
+def main(args=None) -> int:
+    """Run the trajectory_publisher node."""
+    return run_node(TrajectoryPublisher, args)
+
+
+if __name__ == '__main__':
+    main()
