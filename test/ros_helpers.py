@@ -4,10 +4,9 @@ import time
 from typing import Callable, List
 
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from wmr_control.ros_runtime import init_context
+from wmr_control.ros_runtime import init_context, make_executor
 
 
 class RosHarness:
@@ -15,7 +14,7 @@ class RosHarness:
 
     def __init__(self, domain_id: int, args=None):
         self.context = init_context(args, domain_id=domain_id)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = make_executor(self.context)
         self.nodes: List[Node] = []
 
     def add(self, node: Node) -> Node:

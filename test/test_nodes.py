@@ -65,8 +65,9 @@ def test_stale_cmd_vel_gives_zero_torque_once(ros, dynamic_setup):
     controller, driver, publishers, duty, torque = dynamic_setup
     _publish_measurement_and_command(driver, *publishers)
     assert ros.spin_until(lambda: len(duty) >= 1 and len(torque) >= 1)
-    assert duty.last.data[0] > 0 and duty.last.data[1] > 0  # accelerating forward
-    assert list(torque.last.name) == ['left_wheel_joint', 'right_wheel_joint']
+    first = duty.messages[0].data
+    assert first[0] > 0 and first[1] > 0  # accelerating forward
+    assert list(torque.messages[0].name) == ['left_wheel_joint', 'right_wheel_joint']
     assert ros.spin_until(lambda: list(duty.last.data) == [0.0, 0.0] and
                           list(torque.last.effort) == [0.0, 0.0], timeout_s=2.0)
     assert controller.counters['timeouts'] == 1
@@ -142,18 +143,19 @@ def test_stale_odometry_stops_the_kinematic_controller_once(ros):
     ros.add(TrajectoryPublisher(context=ros.context, parameter_overrides=[
         Parameter('trajectory', value='circle')]))
     controller = ros.add(KinematicController(context=ros.context, parameter_overrides=[
-        Parameter('odom_timeout', value=0.2)]))
+        Parameter('odom_timeout', value=0.3)]))
     driver = ros.node('test_odometry')
     odom_pub = driver.create_publisher(Odometry, 'odom', 10)
     commands = Collector(driver, TwistStamped, 'cmd_vel')
     assert ros.spin_until(lambda: odom_pub.get_subscription_count() > 0 and
+                          controller.cmd_publisher.get_subscription_count() > 0 and
                           len(controller.references) > 0)
     for _ in range(5):
         odom_pub.publish(fill_odometry(Odometry(), driver.get_clock().now().nanoseconds, 'odom',
                                        'base_link', (0.0, -0.25, 0.0), 0.0, 0.0))
         ros.spin_for(0.02)
     assert ros.spin_until(lambda: len(commands) >= 5)
-    assert commands.last.twist.linear.x != 0.0
+    assert all(command.twist.linear.x != 0.0 for command in commands.messages[:5])
     assert ros.spin_until(lambda: commands.last.twist.linear.x == 0.0, timeout_s=2.0)
     count = len(commands)
     ros.spin_for(0.4)
@@ -210,3 +212,22 @@ def test_sim_plant_refuses_use_sim_time(ros):
     with pytest.raises(InvalidParameterError, match='owns the simulated clock'):
         SimPlant(context=ros.context, parameter_overrides=[Parameter('use_sim_time',
                                                                      value=True)])
+
+
+def test_a_re_sent_odometry_is_answered_once(ros):
+    ros.add(TrajectoryPublisher(context=ros.context, parameter_overrides=[
+        Parameter('trajectory', value='circle')]))
+    controller = ros.add(KinematicController(context=ros.context))
+    driver = ros.node('test_odometry')
+    odom_pub = driver.create_publisher(Odometry, 'odom', 10)
+    commands = Collector(driver, TwistStamped, 'cmd_vel')
+    assert ros.spin_until(lambda: odom_pub.get_subscription_count() > 0 and
+                          controller.cmd_publisher.get_subscription_count() > 0 and
+                          len(controller.references) > 0)
+    stamp = driver.get_clock().now().nanoseconds
+    for _ in range(3):
+        odom_pub.publish(fill_odometry(Odometry(), stamp, 'odom', 'base_link',
+                                       (0.0, -0.25, 0.0), 0.0, 0.0))
+    assert ros.spin_until(lambda: len(commands) >= 1)
+    ros.spin_for(0.2)
+    assert len(commands) == 1

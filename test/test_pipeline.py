@@ -49,12 +49,14 @@ def test_tracker_agrees_with_study_run(ros_domain, tmp_path, config):
                 '--settle-time', '5', '--json', str(study_json), '--quiet'])
     from_ros = json.loads(tracker_json.read_text())
     from_study = json.loads(study_json.read_text())
-    assert from_ros['config']['samples'] == 2001
+    context = f'tracker {from_ros}\nstudy {from_study}\nstderr {err[-3000:]}'
+    assert from_ros['config']['samples'] == 2001, context
     for key, expected in from_study['metrics'].items():
         if expected is None:
-            assert from_ros['metrics'][key] is None, key
+            assert from_ros['metrics'][key] is None, context
         else:
-            assert from_ros['metrics'][key] == pytest.approx(expected, rel=1e-9, abs=1e-12), key
+            assert from_ros['metrics'][key] == pytest.approx(expected, rel=1e-9, abs=1e-12), \
+                f'{key}: {context}'
 
 
 def test_nodes_in_separate_processes_close_the_loop(ros_domain):

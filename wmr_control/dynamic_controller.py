@@ -33,7 +33,7 @@ from wmr_control.core.computed_torque import (ComputedTorqueController, DynamicG
 from wmr_control.core.limits import CommandLimits, SpeedLimiter
 from wmr_control.errors import InvalidCommandError
 from wmr_control.ros_convert import ns_to_stamp, odometry_velocity, stamp_to_ns, WHEEL_JOINTS
-from wmr_control.ros_runtime import run_node
+from wmr_control.ros_runtime import lean_publisher, lean_subscription, run_node
 
 MODES = ('computed_torque', 'inversion')
 
@@ -55,9 +55,9 @@ SPECS = [
                     0.0, 1e4),
     ros_params.Spec('max_torque', 0.0, 'limit on each wheel torque [N m]; 0: none', 0.0,
                     1000.0),
-    ros_params.Spec('feedforward_wait', 0.02,
-                    'how long a command waits for its cmd_accel before going without [s]',
-                    0.0, 1.0),
+    ros_params.Spec('feedforward_wait', 0.1,
+                    'how long a command waits for its cmd_accel (while cmd_accel is being '
+                    'published at all) before going without [s]', 0.0, 1.0),
 ] + ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS
 
 STARTUP_SPECS = [ros_params.Spec('use_stamped', True, 'cmd_vel is TwistStamped (false: Twist)')]
@@ -99,6 +99,7 @@ class DynamicController(Node):
         self._accels: Dict[int, Tuple[float, float]] = {}
         self._pending: Optional[Tuple[int, float, float, int]] = None  # stamp, v, w, steady
         self._last_cmd_ns: Optional[int] = None
+        self._last_accel_ns: Optional[int] = None
         self._last_applied_stamp: Optional[int] = None
         self._stopped = True
         self.shutting_down = False
@@ -106,16 +107,19 @@ class DynamicController(Node):
         self.add_on_set_parameters_callback(ros_params.validating_callback(
             self, SPECS, Settings, self._apply))
 
-        self.torque_publisher = self.create_publisher(JointState, 'wheel_torque', 10)
-        self.duty_publisher = self.create_publisher(Float64MultiArray, 'wheel_duty', 10)
-        self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(Odometry, 'odom', self.odom_callback, 10)
-        self.create_subscription(AccelStamped, 'cmd_accel', self.cmd_accel_callback, 10)
-        self.create_subscription(TwistStamped if use_stamped else Twist, 'cmd_vel',
-                                 self.cmd_vel_callback, 10)
+        self.torque_publisher = lean_publisher(self, JointState, 'wheel_torque', 10)
+        self.duty_publisher = lean_publisher(self, Float64MultiArray, 'wheel_duty', 10)
+        self.diagnostics_publisher = lean_publisher(self, DiagnosticArray, '/diagnostics', 10)
+        lean_subscription(self, Odometry, 'odom', self.odom_callback, 10)
+        lean_subscription(self, AccelStamped, 'cmd_accel', self.cmd_accel_callback, 10)
+        lean_subscription(self, TwistStamped if use_stamped else Twist, 'cmd_vel',
+                          self.cmd_vel_callback, 10)
         self.watchdog = self.create_timer(0.05, self.watchdog_callback)
-        self.feedforward_timer = self.create_timer(0.005, self.feedforward_timer_callback,
-                                                   clock=self._steady)
+        # One-shot: armed only while a command waits for its feedforward.
+        self.feedforward_timer = self.create_timer(
+            max(self.settings.feedforward_wait_ns, 1) * 1e-9, self.feedforward_timer_callback,
+            clock=self._steady)
+        self.feedforward_timer.cancel()
         self.diagnostics_timer = self.create_timer(1.0, self.diagnostics_callback)
 
     def _apply(self, settings: Settings) -> None:
@@ -138,6 +142,7 @@ class DynamicController(Node):
     def cmd_accel_callback(self, msg: AccelStamped) -> None:
         """Keep the feedforward by stamp."""
         self._accels[stamp_to_ns(msg.header.stamp)] = (msg.accel.linear.x, msg.accel.angular.z)
+        self._last_accel_ns = self.get_clock().now().nanoseconds
         if len(self._accels) > 200:
             for old in sorted(self._accels)[:100]:
                 del self._accels[old]
@@ -163,13 +168,19 @@ class DynamicController(Node):
             self._answer(force=True)
         self._pending = (stamp, v_c, w_c, self._steady.now().nanoseconds)
         self._try_pending()
+        if self._pending is not None and self._feedforward_expected():
+            self.feedforward_timer.reset()
 
     def feedforward_timer_callback(self) -> None:
-        """Answer a command whose cmd_accel is late."""
+        """Answer a command whose cmd_accel is late (one shot)."""
+        self.feedforward_timer.cancel()
         if self._pending is not None:
-            waited = self._steady.now().nanoseconds - self._pending[3]
-            if waited >= self.settings.feedforward_wait_ns:
-                self._answer(force=True)
+            self._answer(force=True)
+
+    def _feedforward_expected(self) -> bool:
+        # Wait for cmd_accel only if there is a stream of them (a teleop sends none).
+        return (self.settings.mode == 'computed_torque' and self._last_accel_ns is not None
+                and self.get_clock().now().nanoseconds - self._last_accel_ns < 1_000_000_000)
 
     # Control ----------------------------------------------------------------------------
 
@@ -179,7 +190,7 @@ class DynamicController(Node):
         stamp = self._pending[0]
         if stamp not in self._odom and not self._odom_newer_than(stamp):
             return  # its measurement is still on the way
-        if self.settings.mode == 'computed_torque' and stamp not in self._accels:
+        if stamp not in self._accels and self._feedforward_expected():
             return  # its feedforward is still on the way (the timer gives up on it)
         self._answer()
 
@@ -189,6 +200,7 @@ class DynamicController(Node):
     def _answer(self, force: bool = False) -> None:
         stamp, v_c, w_c, _ = self._pending
         self._pending = None
+        self.feedforward_timer.cancel()
         if self.shutting_down:
             return
         measured = self._odom.get(stamp)

@@ -25,7 +25,7 @@ from wmr_control.core.trajectories import ReferenceSample
 from wmr_control.errors import InvalidParameterError
 from wmr_control.ros_convert import (ns_to_stamp, odometry_pose, odometry_velocity,
                                      reference_from_messages, stamp_to_ns)
-from wmr_control.ros_runtime import run_node
+from wmr_control.ros_runtime import lean_publisher, lean_subscription, run_node
 
 SPECS = [
     ros_params.Spec('k_x', 10.0, 'Kanayama gain on the along-track error [1/s]', 1e-6, 1e4),
@@ -70,6 +70,7 @@ class KinematicController(Node):
         self._accels: Dict[int, AccelStamped] = {}
         self._pending: Optional[Odometry] = None
         self._last_odom_ns: Optional[int] = None
+        self._last_answered_ns: Optional[int] = None
         self._stopped = True
         self.shutting_down = False
         self.commands_sent = 0
@@ -77,17 +78,17 @@ class KinematicController(Node):
             self, [spec for spec in SPECS if spec.name not in ('use_stamped', 'frame_id')],
             Settings, self._apply))
 
-        self.accel_publisher = self.create_publisher(AccelStamped, 'cmd_accel', 10)
-        self.cmd_publisher = self.create_publisher(
-            TwistStamped if self._use_stamped else Twist, 'cmd_vel', 10)
-        self.error_publisher = self.create_publisher(Vector3Stamped, 'tracking_error', 10)
+        self.accel_publisher = lean_publisher(self, AccelStamped, 'cmd_accel', 10)
+        self.cmd_publisher = lean_publisher(self, TwistStamped if self._use_stamped else Twist,
+                                            'cmd_vel', 10)
+        self.error_publisher = lean_publisher(self, Vector3Stamped, 'tracking_error', 10)
         # Transient local, like the publisher: samples sent before we joined still arrive.
         reference_qos = QoSProfile(depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                                    reliability=ReliabilityPolicy.RELIABLE)
-        self.create_subscription(AccelStamped, 'reference_accel', self.reference_accel_callback,
-                                 reference_qos)
-        self.create_subscription(Odometry, 'reference', self.reference_callback, reference_qos)
-        self.create_subscription(Odometry, 'odom', self.odom_callback, 10)
+        lean_subscription(self, AccelStamped, 'reference_accel', self.reference_accel_callback,
+                          reference_qos)
+        lean_subscription(self, Odometry, 'reference', self.reference_callback, reference_qos)
+        lean_subscription(self, Odometry, 'odom', self.odom_callback, 10)
         self.watchdog = self.create_timer(0.05, self.watchdog_callback)
 
     def _apply(self, settings: Settings) -> None:
@@ -113,6 +114,14 @@ class KinematicController(Node):
         """Answer the measurement with a command stamped like it."""
         if self.shutting_down:
             return  # after stop(): nothing may follow the zero command
+        stamp = stamp_to_ns(msg.header.stamp)
+        if stamp == self._last_answered_ns:
+            return  # the same measurement again (a re-sent odometry): answered already
+        if self._last_answered_ns is not None and stamp < self._last_answered_ns:
+            self.get_logger().warning('odometry went back in time (a restarted simulation?): '
+                                      'forgetting the old reference samples')
+            self.references = ReferenceBuffer()
+        self._last_answered_ns = stamp
         self._last_odom_ns = self.get_clock().now().nanoseconds
         if self._pending is not None:
             # The reference for the older one never came: answer it with what there is.

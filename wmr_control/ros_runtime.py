@@ -6,6 +6,7 @@ the loop to stop; the loop then calls each node's ``stop()`` (zero commands), gi
 messages a moment to leave, and only then destroys the nodes and shuts the context down.
 """
 
+import os
 import signal
 import sys
 import threading
@@ -14,11 +15,52 @@ from typing import Callable, Iterable, List, Optional, Sequence
 
 import rclpy
 from rclpy.context import Context
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from wmr_control.errors import WmrError
+from wmr_control.errors import InvalidParameterError, WmrError
+
+
+def lean_publisher(node: Node, msg_type, topic: str, qos):
+    """Create a publisher without rclpy's default QoS-event handlers.
+
+    Each default handler is one more entry in the executor's wait set, which is rebuilt on
+    every spin; on the per-step topics they cost about a third of the pipeline's CPU time
+    (docs/BENCHMARKS.md). A QoS mismatch is still reported by the peer on the other end.
+    """
+    return node.create_publisher(msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(
+        use_default_callbacks=False))
+
+
+def lean_subscription(node: Node, msg_type, topic: str, callback, qos):
+    """Create a subscription without the default QoS-event handlers (see lean_publisher)."""
+    return node.create_subscription(msg_type, topic, callback, qos,
+                                    event_callbacks=SubscriptionEventCallbacks(
+                                        use_default_callbacks=False))
+
+
+EXECUTORS = ('events', 'single')
+
+
+def make_executor(context: Context):
+    """Give the executor every node of this package spins on.
+
+    ``WMR_EXECUTOR=events`` (the default): rclpy's EventsExecutor, driven by spin_once. Its
+    spin() is not used: in this rclpy build it busy-loops and ignores shutdown. Measured on the
+    tracker at 100 Hz real time (docs/BENCHMARKS.md) it halves the CPU of the
+    SingleThreadedExecutor, which rebuilds its wait set of every service, timer and
+    subscription on each wake. ``WMR_EXECUTOR=single`` selects the SingleThreadedExecutor.
+    """
+    choice = os.environ.get('WMR_EXECUTOR', 'events')
+    if choice not in EXECUTORS:
+        raise InvalidParameterError(
+            f'WMR_EXECUTOR must be one of {", ".join(EXECUTORS)}, got {choice!r}')
+    if choice == 'events':
+        return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
 
 
 def init_context(args: Optional[Sequence[str]] = None,
@@ -59,7 +101,7 @@ def _install_signal_handlers(stop: StopRequest):
 
 def spin_nodes(context: Context, nodes: Iterable[Node], stop: Optional[StopRequest] = None,
                until: Optional[Callable[[], bool]] = None, flush_s: float = 0.3) -> StopRequest:
-    """Spin ``nodes`` on one SingleThreadedExecutor until a signal, ``stop`` or ``until()``.
+    """Spin ``nodes`` on one executor (make_executor) until a signal, ``stop`` or ``until()``.
 
     Then each node with a ``stop()`` method is stopped (it publishes its zero command), the
     executor runs ``flush_s`` seconds more so those messages are delivered, and everything
@@ -67,7 +109,7 @@ def spin_nodes(context: Context, nodes: Iterable[Node], stop: Optional[StopReque
     """
     stop = StopRequest() if stop is None else stop
     node_list: List[Node] = list(nodes)
-    executor = SingleThreadedExecutor(context=context)
+    executor = make_executor(context)
     for node in node_list:
         executor.add_node(node)
     previous = _install_signal_handlers(stop)

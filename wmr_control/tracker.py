@@ -3,7 +3,7 @@
     tracker --ros-args -p trajectory:=figure8 -p config:=c -p duration:=30.0 -p json:=out.json
 
 Runs trajectory_publisher, kinematic_controller, dynamic_controller (configurations b, c) and
-the back end (``backend: sim``: sim_plant, on simulated time) on one SingleThreadedExecutor,
+the back end (``backend: sim``: sim_plant, on simulated time) on one executor (make_executor),
 shows progress, stops by itself at the end of the trajectory, prints the metrics of
 ``study run`` (computed from the topics: tracking_error, wheel_torque, and the dynamic
 controller's counters) and optionally writes the same JSON. SIGINT or SIGTERM stop it early:
@@ -35,7 +35,7 @@ from wmr_control.errors import InvalidParameterError, WmrError
 from wmr_control.kinematic_controller import KinematicController
 from wmr_control.progress import Progress
 from wmr_control.ros_convert import stamp_to_ns
-from wmr_control.ros_runtime import init_context, spin_nodes
+from wmr_control.ros_runtime import init_context, lean_subscription, spin_nodes
 from wmr_control.study import print_metrics
 from wmr_control.trajectory_publisher import build_trajectory, TrajectoryPublisher
 from wmr_sim.closed_loop import CONFIGS, MEASUREMENTS
@@ -122,9 +122,9 @@ class Tracker(Node):
         self.torques: Dict[int, tuple] = {}
         self.progress = Progress(f'tracker: {self.values["trajectory"]} '
                                  f'({self.values["config"]}, {self.values["tracked_point"]})')
-        self.create_subscription(Vector3Stamped, 'tracking_error', self.tracking_error_callback,
-                                 1000)
-        self.create_subscription(JointState, 'wheel_torque', self.wheel_torque_callback, 1000)
+        lean_subscription(self, Vector3Stamped, 'tracking_error', self.tracking_error_callback,
+                          1000)
+        lean_subscription(self, JointState, 'wheel_torque', self.wheel_torque_callback, 1000)
         self.pipeline: List[Node] = []
         self.dynamic: Optional[DynamicController] = None
         self.sim: Optional[SimPlant] = None

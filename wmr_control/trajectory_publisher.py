@@ -18,7 +18,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from wmr_control import ros_params
 from wmr_control.core.trajectories import make_trajectory, Trajectory
 from wmr_control.ros_convert import ns_to_stamp, reference_messages, yaw_to_quaternion
-from wmr_control.ros_runtime import run_node
+from wmr_control.ros_runtime import lean_publisher, run_node
 
 SPECS = [
     ros_params.Spec('trajectory', 'figure8', 'reference: square, figure8, circle or csv:FILE'),
@@ -72,11 +72,11 @@ class TrajectoryPublisher(Node):
         # Transient local, deep enough for the look-ahead: a controller that subscribes late
         # (or after the first batch went out) still gets every sample it will need.
         ahead = reference_qos(float(current['lookahead']), float(current['rate']))
-        self.reference_publisher = self.create_publisher(Odometry, 'reference', ahead)
-        self.accel_publisher = self.create_publisher(AccelStamped, 'reference_accel', ahead)
+        self.reference_publisher = lean_publisher(self, Odometry, 'reference', ahead)
+        self.accel_publisher = lean_publisher(self, AccelStamped, 'reference_accel', ahead)
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                              reliability=ReliabilityPolicy.RELIABLE)
-        self.path_publisher = self.create_publisher(Path, 'reference_path', latched)
+        self.path_publisher = lean_publisher(self, Path, 'reference_path', latched)
 
         self.publish_path(float(current['path_spacing']))
         self.publish_due_callback()

@@ -29,7 +29,7 @@ from wmr_control import ros_params
 from wmr_control.core.odometry import EncoderOdometry
 from wmr_control.errors import InvalidParameterError
 from wmr_control.ros_convert import fill_odometry, ns_to_stamp, WHEEL_JOINTS
-from wmr_control.ros_runtime import run_node
+from wmr_control.ros_runtime import lean_publisher, lean_subscription, run_node
 from wmr_sim.closed_loop import IdealVelocityPlant, MEASUREMENTS
 from wmr_sim.plant import EncoderParams, Plant, PlantParams
 
@@ -79,14 +79,14 @@ class SimPlant(Node):
             self, SPECS, self._refuse, lambda _: None))
         self._build(values)
 
-        self.clock_publisher = self.create_publisher(ClockMessage, '/clock', 10)
-        self.odom_publisher = self.create_publisher(Odometry, 'odom', 10)
-        self.joint_publisher = self.create_publisher(JointState, 'joint_states', 10)
+        self.clock_publisher = lean_publisher(self, ClockMessage, '/clock', 10)
+        self.odom_publisher = lean_publisher(self, Odometry, 'odom', 10)
+        self.joint_publisher = lean_publisher(self, JointState, 'joint_states', 10)
         if self.kinematic:
-            self.create_subscription(TwistStamped, 'cmd_vel', self.cmd_vel_callback, 10)
+            lean_subscription(self, TwistStamped, 'cmd_vel', self.cmd_vel_callback, 10)
         else:
-            self.create_subscription(Float64MultiArray, 'wheel_duty', self.wheel_duty_callback,
-                                     10)
+            lean_subscription(self, Float64MultiArray, 'wheel_duty', self.wheel_duty_callback,
+                              10)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         rtf = float(values['real_time_factor'])
         period = self.dt_ns * 1e-9 / rtf if rtf > 0 else 0.05
