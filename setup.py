@@ -14,6 +14,9 @@ console_scripts = [
     'kinematic_controller = wmr_control.kinematic_controller:main',
     'dynamic_controller = wmr_control.dynamic_controller:main',
     'sim_plant = wmr_sim.sim_plant:main',
+    'recorder = wmr_control.recorder:main',
+    'analyze = wmr_control.analyze:main',
+    'bag_recover = wmr_control.bag:recover_main',
 ]
 
 setup(

@@ -231,3 +231,43 @@ def test_a_re_sent_odometry_is_answered_once(ros):
     assert ros.spin_until(lambda: len(commands) >= 1)
     ros.spin_for(0.2)
     assert len(commands) == 1
+
+
+def test_reference_arriving_before_its_accelerations_still_gets_them(ros):
+    """Wait for a reference's accelerations when its pose comes first.
+
+    reference and reference_accel may arrive in either order; the command must not be
+    computed with zero feedforward because the pose came first.
+    """
+    controller = ros.add(KinematicController(context=ros.context))
+    driver = ros.node('test_reference')
+    latched = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                         reliability=ReliabilityPolicy.RELIABLE)
+    reference_pub = driver.create_publisher(Odometry, 'reference', latched)
+    accel_pub = driver.create_publisher(AccelStamped, 'reference_accel', latched)
+    odom_pub = driver.create_publisher(Odometry, 'odom', 10)
+    rates = Collector(driver, AccelStamped, 'cmd_accel')
+    assert ros.spin_until(lambda: reference_pub.get_subscription_count() and
+                          accel_pub.get_subscription_count() and
+                          odom_pub.get_subscription_count() and
+                          controller.accel_publisher.get_subscription_count())
+    stamp = 5 * 10**9
+    reference_pub.publish(fill_odometry(Odometry(), stamp, 'odom', 'reference',
+                                        (1.0, 0.0, 0.0), 0.3, 0.2))
+    assert ros.spin_until(lambda: controller.references.exact(stamp) is not None)
+    odom_pub.publish(fill_odometry(Odometry(), stamp, 'odom', 'base_link', (0.9, 0.05, 0.1),
+                                   0.25, 0.1))
+    ros.spin_for(0.1)
+    assert len(rates) == 0  # it waits for the accelerations
+    accel = AccelStamped()
+    accel.header.stamp = ns_to_stamp(stamp)
+    accel.accel.linear.x, accel.accel.angular.z = 0.5, -0.4
+    accel_pub.publish(accel)
+    assert ros.spin_until(lambda: len(rates) == 1)
+    from wmr_control.core.kanayama import tracking_error
+    from wmr_control.core.trajectories import ReferenceSample
+    reference = ReferenceSample(5.0, 1.0, 0.0, 0.0, 0.3, 0.2, 0.5, -0.4)
+    error = tracking_error((0.9, 0.05, 0.1), reference.pose)
+    expected = controller.controller.command_rate(
+        error, reference, 0.25, 0.1, 0.0)
+    assert (rates.last.accel.linear.x, rates.last.accel.angular.z) == pytest.approx(expected)

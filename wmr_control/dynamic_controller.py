@@ -99,7 +99,7 @@ class DynamicController(Node):
         self._accels: Dict[int, Tuple[float, float]] = {}
         self._pending: Optional[Tuple[int, float, float, int]] = None  # stamp, v, w, steady
         self._last_cmd_ns: Optional[int] = None
-        self._last_accel_ns: Optional[int] = None
+        self._accel_stream: Optional[bool] = None  # None: not known yet
         self._last_applied_stamp: Optional[int] = None
         self._stopped = True
         self.shutting_down = False
@@ -142,7 +142,7 @@ class DynamicController(Node):
     def cmd_accel_callback(self, msg: AccelStamped) -> None:
         """Keep the feedforward by stamp."""
         self._accels[stamp_to_ns(msg.header.stamp)] = (msg.accel.linear.x, msg.accel.angular.z)
-        self._last_accel_ns = self.get_clock().now().nanoseconds
+        self._accel_stream = True
         if len(self._accels) > 200:
             for old in sorted(self._accels)[:100]:
                 del self._accels[old]
@@ -175,12 +175,14 @@ class DynamicController(Node):
         """Answer a command whose cmd_accel is late (one shot)."""
         self.feedforward_timer.cancel()
         if self._pending is not None:
+            # No cmd_accel came: whoever sends cmd_vel sends none (a teleop, say). Stop
+            # waiting for them until one arrives again.
+            self._accel_stream = False
             self._answer(force=True)
 
     def _feedforward_expected(self) -> bool:
-        # Wait for cmd_accel only if there is a stream of them (a teleop sends none).
-        return (self.settings.mode == 'computed_torque' and self._last_accel_ns is not None
-                and self.get_clock().now().nanoseconds - self._last_accel_ns < 1_000_000_000)
+        # Until shown otherwise (a timeout), each command's cmd_accel is on its way.
+        return self.settings.mode == 'computed_torque' and self._accel_stream is not False
 
     # Control ----------------------------------------------------------------------------
 

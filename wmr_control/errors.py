@@ -24,3 +24,7 @@ class InvalidCommandError(WmrError, ValueError):
 
 class ControlFault(WmrError, RuntimeError):
     """Something went wrong while running: the motors must stop."""
+
+
+class RecordingError(WmrError, RuntimeError):
+    """A recording cannot be written (unwritable path, disk full) or read back."""

@@ -68,6 +68,8 @@ class KinematicController(Node):
         self._frame_id = current['frame_id']
         self.references = ReferenceBuffer()
         self._accels: Dict[int, AccelStamped] = {}
+        self._incomplete = set()
+        self._warned_accel = False
         self._pending: Optional[Odometry] = None
         self._last_odom_ns: Optional[int] = None
         self._last_answered_ns: Optional[int] = None
@@ -95,17 +97,35 @@ class KinematicController(Node):
         self.settings = settings
         self.controller = KanayamaController(settings.gains)
 
+    # A reference sample is complete with its pose (reference) and its accelerations
+    # (reference_accel); the two topics may arrive in either order.
+
     def reference_accel_callback(self, msg: AccelStamped) -> None:
-        """Keep the feedforward accelerations until their reference pose arrives."""
-        self._accels[stamp_to_ns(msg.header.stamp)] = msg
+        """Complete the sample of this stamp, or keep the accelerations until its pose."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        sample = self.references.exact(stamp) if stamp in self._incomplete else None
+        if sample is None:
+            self._accels[stamp] = msg
+            if len(self._accels) > 1000:  # accelerations whose pose never came: forget them
+                self._accels.clear()
+            return
+        self._incomplete.discard(stamp)
+        self.references.add(stamp, sample._replace(v_dot_m_s2=msg.accel.linear.x,
+                                                   w_dot_rad_s2=msg.accel.angular.z))
+        self._resume(stamp)
 
     def reference_callback(self, msg: Odometry) -> None:
         """Store the sample; answer odometry that was waiting for it."""
         stamp = stamp_to_ns(msg.header.stamp)
-        accel = self._accels.pop(stamp, None) or AccelStamped()
-        if len(self._accels) > 1000:  # accelerations whose pose never came: forget them
-            self._accels.clear()
-        self.references.add(stamp, reference_from_messages(msg, accel))
+        accel = self._accels.pop(stamp, None)
+        if accel is None:
+            self._incomplete.add(stamp)
+            if len(self._incomplete) > 1000:
+                self._incomplete = {s for s in self._incomplete if s > stamp - 2_000_000_000}
+        self.references.add(stamp, reference_from_messages(msg, accel or AccelStamped()))
+        self._resume(stamp)
+
+    def _resume(self, stamp: int) -> None:
         if self._pending is not None and stamp >= stamp_to_ns(self._pending.header.stamp):
             pending, self._pending = self._pending, None
             self._control(pending)
@@ -131,12 +151,21 @@ class KinematicController(Node):
 
     def _reference_for(self, stamp: int, force: bool) -> Tuple[Optional[ReferenceSample], bool]:
         sample = self.references.at(stamp)
-        if sample is not None or not force:
-            return sample, sample is None
+        if not force and (sample is None or self._incomplete_at(stamp)):
+            return None, True  # wait for the sample (or its accelerations)
+        if sample is not None:
+            if self._incomplete_at(stamp) and not self._warned_accel:
+                self.get_logger().warning("reference_accel missing: taking the reference's "
+                                          'accelerations as zero (warned once)')
+                self._warned_accel = True
+            return sample, False
         latest = self.references.latest_stamp_before(stamp)
         if latest is not None and stamp - latest <= self.settings.odom_timeout_ns:
             return self.references.latest_before(stamp), False
         return None, False
+
+    def _incomplete_at(self, stamp: int) -> bool:
+        return any(used in self._incomplete for used in self.references.stamps_used(stamp))
 
     def _control(self, msg: Odometry, force: bool = False) -> None:
         stamp = stamp_to_ns(msg.header.stamp)

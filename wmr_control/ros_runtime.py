@@ -35,9 +35,13 @@ def lean_publisher(node: Node, msg_type, topic: str, qos):
         use_default_callbacks=False))
 
 
-def lean_subscription(node: Node, msg_type, topic: str, callback, qos):
-    """Create a subscription without the default QoS-event handlers (see lean_publisher)."""
-    return node.create_subscription(msg_type, topic, callback, qos,
+def lean_subscription(node: Node, msg_type, topic: str, callback, qos, raw: bool = False):
+    """Create a subscription without the default QoS-event handlers (see lean_publisher).
+
+    ``raw=True`` hands the callback the serialized bytes (and a MessageInfo if it takes two
+    arguments), with no deserialisation.
+    """
+    return node.create_subscription(msg_type, topic, callback, qos, raw=raw,
                                     event_callbacks=SubscriptionEventCallbacks(
                                         use_default_callbacks=False))
 
@@ -100,16 +104,19 @@ def _install_signal_handlers(stop: StopRequest):
 
 
 def spin_nodes(context: Context, nodes: Iterable[Node], stop: Optional[StopRequest] = None,
-               until: Optional[Callable[[], bool]] = None, flush_s: float = 0.3) -> StopRequest:
+               until: Optional[Callable[[], bool]] = None, flush_s: float = 0.3,
+               executor=None, background: Sequence['BackgroundSpinner'] = ()) -> StopRequest:
     """Spin ``nodes`` on one executor (make_executor) until a signal, ``stop`` or ``until()``.
 
     Then each node with a ``stop()`` method is stopped (it publishes its zero command), the
     executor runs ``flush_s`` seconds more so those messages are delivered, and everything
-    is destroyed. Returns the StopRequest (its ``reason`` says why it ended).
+    is destroyed. Returns the StopRequest (its ``reason`` says why it ended). Nodes spun by
+    ``background`` spinners (their own executor and thread) are stopped after the flush, then
+    finalized like the others.
     """
     stop = StopRequest() if stop is None else stop
     node_list: List[Node] = list(nodes)
-    executor = make_executor(context)
+    executor = make_executor(context) if executor is None else executor
     for node in node_list:
         executor.add_node(node)
     previous = _install_signal_handlers(stop)
@@ -128,14 +135,55 @@ def spin_nodes(context: Context, nodes: Iterable[Node], stop: Optional[StopReque
         deadline = time.monotonic() + flush_s
         while context.ok() and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.02)
+        for spinner in background:
+            spinner.stop()
+        for node in node_list + [spinner.node for spinner in background]:
+            # After the last messages are out: e.g. the recorder closes its bag here.
+            finalizer = getattr(node, 'finalize', None)
+            if finalizer is not None:
+                finalizer()
         for signum, handler in previous.items():
             signal.signal(signum, handler)
         executor.shutdown(timeout_sec=1.0)
-        for node in node_list:
+        for node in node_list + [spinner.node for spinner in background]:
             node.destroy_node()
         if context.ok():
             rclpy.shutdown(context=context)
     return stop
+
+
+class BackgroundSpinner:
+    """Spin one node on its own SingleThreadedExecutor in a thread of its own.
+
+    For the recorder: it needs MessageInfo callbacks (the EventsExecutor cannot deliver them)
+    and its file writes should never hold up the control loop.
+    """
+
+    def __init__(self, context: Context, node: Node):
+        self.node = node
+        self._executor = SingleThreadedExecutor(context=context)
+        self._executor.add_node(node)
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f'spin-{node.get_name()}',
+                                        daemon=True)
+
+    def start(self) -> 'BackgroundSpinner':
+        """Start spinning."""
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        try:
+            while not self._done.is_set() and self._executor.context.ok():
+                self._executor.spin_once(timeout_sec=0.05)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+
+    def stop(self) -> None:
+        """Stop spinning and wait for the thread."""
+        self._done.set()
+        self._thread.join(timeout=5.0)
+        self._executor.shutdown(timeout_sec=1.0)
 
 
 def run_node(node_class, args: Optional[Sequence[str]] = None) -> int:

@@ -34,8 +34,10 @@ from wmr_control.dynamic_controller import DynamicController
 from wmr_control.errors import InvalidParameterError, WmrError
 from wmr_control.kinematic_controller import KinematicController
 from wmr_control.progress import Progress
+from wmr_control.recorder import Recorder
 from wmr_control.ros_convert import stamp_to_ns
-from wmr_control.ros_runtime import init_context, lean_subscription, spin_nodes
+from wmr_control.ros_runtime import (BackgroundSpinner, init_context, lean_subscription,
+                                     spin_nodes, StopRequest)
 from wmr_control.study import print_metrics
 from wmr_control.trajectory_publisher import build_trajectory, TrajectoryPublisher
 from wmr_sim.closed_loop import CONFIGS, MEASUREMENTS
@@ -54,6 +56,8 @@ SPECS = [
     ros_params.Spec('backend', 'sim', 'sim: sim_plant; serial: the Arduino robot',
                     choices=BACKENDS),
     ros_params.Spec('json', '', 'write {config, metrics} to this file; empty: do not'),
+    ros_params.Spec('record', '', 'record every pipeline topic into this new bag folder '
+                    '(rosbag2 layout, MCAP); empty: do not'),
     ros_params.Spec('params_file', '', 'YAML parameters for the pipeline nodes'),
     ros_params.Spec('tracked_point', 'P', 'P (axle midpoint) or C (centre of mass)',
                     choices=TRACKED_POINTS),
@@ -127,6 +131,7 @@ class Tracker(Node):
         lean_subscription(self, JointState, 'wheel_torque', self.wheel_torque_callback, 1000)
         self.pipeline: List[Node] = []
         self.dynamic: Optional[DynamicController] = None
+        self.recorder: Optional[Recorder] = None
         self.sim: Optional[SimPlant] = None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._started_ns = self._steady.now().nanoseconds
@@ -166,6 +171,10 @@ class Tracker(Node):
         kinematic = KinematicController(context=context, parameter_overrides=self._overrides(
             'kinematic_controller', dict(sim_time, tracked_point=values['tracked_point'])))
         self.pipeline = [trajectory, kinematic]
+        if values['record']:
+            # First, so that it listens before anything is published.
+            self.recorder = Recorder(context=context, parameter_overrides=[
+                Parameter('bag', value=values['record'])])
         if config in ('b', 'c'):
             self.dynamic = DynamicController(
                 context=context, parameter_overrides=self._overrides(
@@ -180,9 +189,7 @@ class Tracker(Node):
             raise InvalidParameterError('backend serial: the serial bridge to the Arduino '
                                         'robot is not available yet (issue "Firmware and '
                                         'serial bridge"); use backend:=sim')
-        com_offset = float(self.file_params.get('sim_plant', {}).get(
-            'robot.com_offset', self.file_params.get('**', {}).get('robot.com_offset', 0.05)))
-        start = self.start_pose_p(com_offset)
+        start = self.start_pose_p(self._com_offset())
         self.sim = SimPlant(context=self.context, parameter_overrides=self._overrides(
             'sim_plant', {'model': 'kinematic' if config == 'a' else 'dynamic',
                           'rate': float(self.values['rate']),
@@ -199,7 +206,10 @@ class Tracker(Node):
                   self.pipeline[1].cmd_publisher, self.pipeline[1].error_publisher]
         if self.dynamic is not None:
             checks += [self.dynamic.duty_publisher, self.dynamic.torque_publisher]
-        return all(publisher.get_subscription_count() > 0 for publisher in checks)
+        recorded = ['reference', 'odom', 'cmd_vel', 'tracking_error'] + (
+            ['wheel_torque', 'wheel_duty'] if self.dynamic is not None else [])
+        return (all(publisher.get_subscription_count() > 0 for publisher in checks)
+                and (self.recorder is None or self.recorder.ready(recorded)))
 
     def start_callback(self) -> None:
         """Start the simulation once every node hears the others (bounded wait)."""
@@ -255,6 +265,19 @@ class Tracker(Node):
             else 0.0)
         return metrics
 
+    def stop(self) -> None:
+        """At the end of the run: say in the bag what the run was."""
+        if self.recorder is not None:
+            config = self.record()['config']
+            config['complete'] = self.done
+            config['com_offset_m'] = self._com_offset()
+            self.recorder.add_run_metadata({key: json.dumps(value)
+                                            for key, value in config.items()})
+
+    def _com_offset(self) -> float:
+        return float(self.file_params.get('sim_plant', {}).get(
+            'robot.com_offset', self.file_params.get('**', {}).get('robot.com_offset', 0.05)))
+
     def record(self) -> Dict[str, Any]:
         """{config, metrics} in the form `study run --json` writes."""
         values = self.values
@@ -266,7 +289,8 @@ class Tracker(Node):
                   'measurement': values['measurement'], 'seed': int(values['seed']),
                   'backend': values['backend'],
                   'real_time_factor': float(values['real_time_factor']),
-                  'params_file': values['params_file'], 'samples': len(self.errors)}
+                  'params_file': values['params_file'], 'record': values['record'],
+                  'samples': len(self.errors)}
         return {'config': config, 'metrics': self.metrics()}
 
 
@@ -279,13 +303,21 @@ def main(args=None) -> int:
         nodes = [tracker] + tracker.build_pipeline()
     except WmrError as error:
         sys.stderr.write(f'tracker: error: {error}\n')
+        if getattr(tracker, 'recorder', None) is not None:
+            nodes.append(tracker.recorder)
         for node in nodes:
             node.destroy_node()
         context.try_shutdown()
         return 2
     # Stop the producers of commands before the consumers, so the last command is zero.
     order = [node for node in nodes if node is not tracker] + [tracker]
-    stop = spin_nodes(context, order, until=tracker.finished)
+    stop = StopRequest()
+    if tracker.recorder is not None:
+        # A recording that fails stops the robot: no driving on while data is lost.
+        tracker.recorder.on_failure = lambda reason: stop.set('a recording failure')
+    background = ([BackgroundSpinner(context, tracker.recorder).start()]
+                  if tracker.recorder is not None else [])
+    spin_nodes(context, order, stop=stop, until=tracker.finished, background=background)
     record = tracker.record()
     if stop.reason != 'done':
         sys.stderr.write(f'\ntracker: stopped by {stop.reason} after '
@@ -295,6 +327,9 @@ def main(args=None) -> int:
     if tracker.values['json']:
         Path(tracker.values['json']).write_text(json.dumps(record, indent=2) + '\n',
                                                 encoding='utf-8')
+    if tracker.recorder is not None and tracker.recorder.failed:
+        sys.stderr.write(f'tracker: error: {tracker.recorder.failed}\n')
+        return 1
     return 0
 
 

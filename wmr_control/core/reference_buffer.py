@@ -32,6 +32,22 @@ class ReferenceBuffer:
         self._stamps.insert(index, stamp_ns)
         self._samples.insert(index, sample)
 
+    def exact(self, stamp_ns: int) -> Optional[ReferenceSample]:
+        """Give the sample stamped exactly ``stamp_ns``, or None."""
+        index = bisect.bisect_left(self._stamps, stamp_ns)
+        if index < len(self._stamps) and self._stamps[index] == stamp_ns:
+            return self._samples[index]
+        return None
+
+    def stamps_used(self, stamp_ns: int) -> List[int]:
+        """Stamps of the samples ``at(stamp_ns)`` uses: the exact one, or the two around it."""
+        index = bisect.bisect_left(self._stamps, stamp_ns)
+        if index < len(self._stamps) and self._stamps[index] == stamp_ns:
+            return [stamp_ns]
+        if index == 0 or index == len(self._stamps):
+            return []
+        return [self._stamps[index - 1], self._stamps[index]]
+
     def newest_ns(self) -> Optional[int]:
         """Stamp of the newest sample, or None."""
         return self._stamps[-1] if self._stamps else None

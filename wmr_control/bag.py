@@ -1,0 +1,306 @@
+"""Bags as rosbag2 writes them: a folder with one MCAP file and metadata.yaml (version 9).
+
+Pure: no rclpy. Messages arrive already serialized (CDR) and are stored as they are, with
+"ros2msg" schemas holding the complete message definition (dependencies included, each
+after a line of 80 '=' and a line ``MSG: pkg/msg/Type``), read from the .msg files of the
+installed interface packages. Files are chunked and zstd-compressed and end with their
+summary and indexes. ``flush()`` closes the current chunk: a writer killed without warning
+loses only what came after its last flush, and ``recover()`` rewrites what is left as a
+complete, indexed bag.
+"""
+
+from dataclasses import dataclass, field
+import os
+from pathlib import Path
+import re
+import sys
+from typing import Dict, Iterable, List, Optional
+
+from mcap.reader import make_reader
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+import yaml
+
+from wmr_control.errors import RecordingError
+
+SEPARATOR = '=' * 80
+PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
+              'int32', 'uint32', 'int64', 'uint64', 'string', 'wstring'}
+RUN_METADATA = 'wmr_control.run'
+
+
+def interface_search_paths() -> List[Path]:
+    """Share folders to look for .msg files in: AMENT_PREFIX_PATH, then this Python's prefix."""
+    prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+    prefixes.append(sys.prefix)
+    return [Path(prefix) / 'share' for prefix in prefixes]
+
+
+def _msg_file(type_name: str, search_paths: Iterable[Path]) -> Path:
+    package, _, name = type_name.split('/')
+    for share in search_paths:
+        candidate = share / package / 'msg' / f'{name}.msg'
+        if candidate.is_file():
+            return candidate
+    raise RecordingError(f'no definition of {type_name} (looked for {package}/msg/{name}.msg '
+                         'under the share folders of AMENT_PREFIX_PATH)')
+
+
+def _field_types(text: str, package: str) -> List[str]:
+    """Full names (pkg/msg/Type) of the non-primitive field types of a .msg text."""
+    types = []
+    for raw in text.splitlines():
+        line = raw.split('#', 1)[0].strip()
+        if not line:
+            continue
+        if '=' in line.split(None, 1)[-1].replace('<=', ''):
+            continue  # a constant: "type NAME=value"
+        base = re.sub(r'\[.*\]$', '', line.split()[0])
+        base = re.sub(r'<=\d+', '', base)  # bounded strings: string<=10
+        if base in PRIMITIVES:
+            continue
+        if base == 'Header':
+            types.append('std_msgs/msg/Header')
+        elif '/' in base:
+            pkg, name = base.split('/')[0], base.split('/')[-1]
+            types.append(f'{pkg}/msg/{name}')
+        else:
+            types.append(f'{package}/msg/{base}')
+    return types
+
+
+def ros2msg_definition(type_name: str, search_paths: Optional[Iterable[Path]] = None) -> str:
+    """Give the complete ros2msg definition of ``type_name`` (e.g. nav_msgs/msg/Odometry)."""
+    paths = list(interface_search_paths() if search_paths is None else search_paths)
+    top = _msg_file(type_name, paths).read_text(encoding='utf-8')
+    parts = [top.rstrip('\n')]
+    seen = {type_name}
+    queue = _field_types(top, type_name.split('/')[0])
+    while queue:
+        dependency = queue.pop(0)
+        if dependency in seen:
+            continue
+        seen.add(dependency)
+        text = _msg_file(dependency, paths).read_text(encoding='utf-8')
+        parts.append(f'{SEPARATOR}\nMSG: {dependency}\n{text.rstrip(chr(10))}')
+        queue.extend(_field_types(text, dependency.split('/')[0]))
+    return '\n'.join(parts) + '\n'
+
+
+def qos_dict(reliability: str, durability: str, depth: int, history: str = 'keep_last') -> Dict:
+    """One offered QoS profile in rosbag2's version-9 form."""
+    infinite = {'sec': 2147483647, 'nsec': 4294967295}
+    return {'history': history, 'depth': depth, 'reliability': reliability,
+            'durability': durability, 'deadline': dict(infinite), 'lifespan': dict(infinite),
+            'liveliness': 'automatic', 'liveliness_lease_duration': dict(infinite),
+            'avoid_ros_namespace_conventions': False}
+
+
+@dataclass
+class TopicRecord:
+    """A topic being recorded."""
+
+    name: str
+    type_name: str
+    type_hash: str
+    offered_qos: List[Dict]
+    channel_id: int = 0
+    count: int = 0
+    sequence: int = 0
+
+
+@dataclass
+class BagWriter:
+    """Write a rosbag2-layout MCAP bag into folder ``path`` (it must not exist yet)."""
+
+    path: Path
+    chunk_size: int = 1024 * 1024
+    topics: Dict[str, TopicRecord] = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.path = Path(self.path)
+        if self.path.exists():
+            raise RecordingError(f'{self.path} exists already; choose a new bag folder (rosbag2 '
+                                 'does not overwrite either)')
+        try:
+            self.path.mkdir(parents=True)
+            self.file_path = self.path / f'{self.path.name}_0.mcap'
+            self._stream = open(self.file_path, 'wb')
+        except OSError as error:
+            raise RecordingError(f'cannot create the bag {self.path}: {error.strerror}') from None
+        self._writer = Writer(self._stream, chunk_size=self.chunk_size,
+                              compression=CompressionType.ZSTD)
+        self._guard(lambda: self._writer.start(profile='ros2', library='wmr_control'))
+        self._schemas: Dict[str, int] = {}
+        self.first_ns: Optional[int] = None
+        self.last_ns: Optional[int] = None
+        self.closed = False
+        self._guard(self.flush)  # the header is on disk: a full disk shows up now, not later
+
+    def _guard(self, action):
+        try:
+            return action()
+        except OSError as error:
+            raise RecordingError(f'writing the bag {self.path} failed: {error.strerror}; the '
+                                 'recording stops here') from None
+
+    def add_topic(self, name: str, type_name: str, type_hash: str,
+                  offered_qos: List[Dict]) -> TopicRecord:
+        """Register a topic (its schema once per type) before its first message."""
+        if type_name not in self._schemas:
+            definition = ros2msg_definition(type_name)
+            self._schemas[type_name] = self._guard(lambda: self._writer.register_schema(
+                name=type_name, encoding='ros2msg', data=definition.encode('utf-8')))
+        metadata = {'offered_qos_profiles': yaml.safe_dump(offered_qos, sort_keys=False),
+                    'topic_type_hash': type_hash}
+        channel_id = self._guard(lambda: self._writer.register_channel(
+            topic=name, message_encoding='cdr', schema_id=self._schemas[type_name],
+            metadata=metadata))
+        record = TopicRecord(name, type_name, type_hash, offered_qos, channel_id)
+        self.topics[name] = record
+        return record
+
+    def write(self, topic: TopicRecord, data: bytes, log_time_ns: int,
+              publish_time_ns: int) -> None:
+        """Store one serialized message."""
+        self._guard(lambda: self._writer.add_message(
+            channel_id=topic.channel_id, log_time=log_time_ns, data=data,
+            publish_time=publish_time_ns, sequence=topic.sequence))
+        topic.sequence += 1
+        topic.count += 1
+        if self.first_ns is None or log_time_ns < self.first_ns:
+            self.first_ns = log_time_ns
+        if self.last_ns is None or log_time_ns > self.last_ns:
+            self.last_ns = log_time_ns
+
+    def add_run_metadata(self, data: Dict[str, str]) -> None:
+        """Add an MCAP metadata record about the run (what analyze needs beyond the topics)."""
+        self._guard(lambda: self._writer.add_metadata(RUN_METADATA, data))
+
+    def flush(self) -> None:
+        """Close the current chunk and push it to the file."""
+        self._guard(self._writer.flush)
+
+    def close(self) -> None:
+        """Write the summary and indexes, then metadata.yaml; safe to call twice."""
+        if self.closed:
+            return
+        self.closed = True
+        self._guard(self._writer.finish)
+        self._guard(self._stream.close)
+        self._guard(lambda: write_metadata(self.path, self.file_path.name,
+                                           list(self.topics.values()), self.first_ns,
+                                           self.last_ns))
+
+
+def write_metadata(folder: Path, file_name: str, topics: List[TopicRecord],
+                   first_ns: Optional[int], last_ns: Optional[int]) -> None:
+    """metadata.yaml in rosbag2's version 9 form."""
+    start = first_ns or 0
+    duration = max(0, (last_ns or start) - start)
+    count = sum(topic.count for topic in topics)
+    information = {
+        'version': 9,
+        'storage_identifier': 'mcap',
+        'duration': {'nanoseconds': duration},
+        'starting_time': {'nanoseconds_since_epoch': start},
+        'message_count': count,
+        'topics_with_message_count': [
+            {'topic_metadata': {'name': topic.name, 'type': topic.type_name,
+                                'serialization_format': 'cdr',
+                                'offered_qos_profiles': topic.offered_qos,
+                                'type_description_hash': topic.type_hash},
+             'message_count': topic.count} for topic in topics],
+        'compression_format': '',
+        'compression_mode': '',
+        'relative_file_paths': [file_name],
+        'files': [{'path': file_name, 'starting_time': {'nanoseconds_since_epoch': start},
+                   'duration': {'nanoseconds': duration}, 'message_count': count}],
+        'custom_data': None,
+        'ros_distro': 'jazzy',
+    }
+    text = yaml.safe_dump({'rosbag2_bagfile_information': information}, sort_keys=False)
+    (Path(folder) / 'metadata.yaml').write_text(text, encoding='utf-8')
+
+
+def mcap_file(bag: Path) -> Path:
+    """Find the .mcap file of a bag folder (or take the file itself)."""
+    bag = Path(bag)
+    if bag.is_file():
+        return bag
+    files = sorted(bag.glob('*.mcap'))
+    if not files:
+        raise RecordingError(f'{bag}: no .mcap file in it; is it a bag folder?')
+    return files[0]
+
+
+def recover(source: Path, destination: Path) -> Dict[str, int]:
+    """Copy every readable message of a bag cut short (no summary) into a complete bag.
+
+    Returns messages recovered per topic. Reading stops at the first damaged record.
+    """
+    source_file = mcap_file(source)
+    schemas: Dict[int, Schema] = {}
+    channels: Dict[int, Channel] = {}
+    writer: Optional[BagWriter] = None
+    topics: Dict[int, TopicRecord] = {}
+    counts: Dict[str, int] = {}
+    try:
+        with open(source_file, 'rb') as stream:
+            try:
+                for record in StreamReader(stream, skip_magic=False).records:
+                    if isinstance(record, Schema):
+                        schemas[record.id] = record
+                    elif isinstance(record, Channel):
+                        channels[record.id] = record
+                    elif isinstance(record, Message):
+                        if writer is None:
+                            writer = BagWriter(Path(destination))
+                        if record.channel_id not in topics:
+                            channel = channels[record.channel_id]
+                            topics[record.channel_id] = writer.add_topic(
+                                channel.topic, schemas[channel.schema_id].name,
+                                channel.metadata.get('topic_type_hash', ''),
+                                yaml.safe_load(channel.metadata.get('offered_qos_profiles',
+                                                                    '[]')) or [])
+                        writer.write(topics[record.channel_id], record.data, record.log_time,
+                                     record.publish_time)
+                        counts[channels[record.channel_id].topic] = counts.get(
+                            channels[record.channel_id].topic, 0) + 1
+            except Exception:  # noqa: B902 - a truncated file ends in any kind of error
+                pass
+    except OSError as error:
+        raise RecordingError(f'cannot read {source_file}: {error.strerror}') from None
+    if writer is None:
+        raise RecordingError(f'{source_file}: no message could be read')
+    writer.close()
+    return counts
+
+
+def read_summary(bag: Path) -> Dict[str, int]:
+    """Message count per topic from a complete bag's summary (raises if it has none)."""
+    with open(mcap_file(bag), 'rb') as stream:
+        summary = make_reader(stream).get_summary()
+    if summary is None or summary.statistics is None:
+        raise RecordingError(f'{bag}: the file has no summary (cut short?); run bag_recover')
+    return {summary.channels[channel_id].topic: count
+            for channel_id, count in summary.statistics.channel_message_counts.items()}
+
+
+def recover_main(argv=None) -> int:
+    """Entry point of `bag_recover SOURCE DESTINATION`: save what a killed recording holds."""
+    import argparse
+    parser = argparse.ArgumentParser(
+        prog='bag_recover', description='Copy the readable messages of a bag that was cut '
+        'short (recorder killed, power lost) into a new, complete bag folder.')
+    parser.add_argument('source', help='the damaged bag folder or .mcap file')
+    parser.add_argument('destination', help='the bag folder to create')
+    args = parser.parse_args(argv)
+    try:
+        counts = recover(Path(args.source), Path(args.destination))
+    except RecordingError as error:
+        parser.exit(2, f'bag_recover: error: {error}\n')
+    total = sum(counts.values())
+    print(f'recovered {total} messages on {len(counts)} topics into {args.destination}')
+    return 0

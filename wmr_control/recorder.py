@@ -1,0 +1,187 @@
+"""recorder: record topics of a running graph into a rosbag2-layout MCAP bag.
+
+    recorder --ros-args -p bag:=out/run1                          # the pipeline's topics
+    recorder --ros-args -p bag:=out/run1 -p "topics:=['/odom', '/cmd_vel']"
+
+Messages are taken serialized (raw CDR, no decoding) and written with their receive time as
+log time and their source timestamp as publish time. Every ``flush_period`` seconds the
+current chunk is closed and written, so a recorder killed with SIGKILL loses at most that
+much (``bag_recover`` makes a complete bag of the rest). SIGINT or SIGTERM end the bag with
+its summary, indexes and metadata.yaml. A bag that cannot be written is an error at start,
+or as soon as it happens; the recorder then stops (and the tracker stops the robot).
+"""
+
+import importlib
+import sys
+from typing import Callable, Dict, List, Optional
+
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from wmr_control import ros_params
+from wmr_control.bag import BagWriter, qos_dict, TopicRecord
+from wmr_control.errors import RecordingError, WmrError
+from wmr_control.ros_runtime import init_context, lean_subscription, spin_nodes, StopRequest
+
+#: What the pipeline publishes: topic -> type. Transient-local ones are marked.
+PIPELINE_TOPICS = {
+    'reference': 'nav_msgs/msg/Odometry',
+    'reference_accel': 'geometry_msgs/msg/AccelStamped',
+    'reference_path': 'nav_msgs/msg/Path',
+    'odom': 'nav_msgs/msg/Odometry',
+    'joint_states': 'sensor_msgs/msg/JointState',
+    'cmd_vel': 'geometry_msgs/msg/TwistStamped',
+    'cmd_accel': 'geometry_msgs/msg/AccelStamped',
+    'tracking_error': 'geometry_msgs/msg/Vector3Stamped',
+    'wheel_torque': 'sensor_msgs/msg/JointState',
+    'wheel_duty': 'std_msgs/msg/Float64MultiArray',
+    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+    '/clock': 'rosgraph_msgs/msg/Clock',
+}
+TRANSIENT_LOCAL = {'reference', 'reference_accel', 'reference_path'}
+
+SPECS = [
+    ros_params.Spec('bag', '', 'bag folder to create (it must not exist)'),
+    ros_params.Spec('topics', [''], 'topics to record; [] or [""]: all the pipeline publishes'),
+    ros_params.Spec('flush_period', 0.5, 'close and write a chunk this often [s]: the most a '
+                    'SIGKILL can lose', 0.01, 60.0),
+]
+
+
+def pipeline_type(topic: str) -> str:
+    """Type of one of the pipeline's topics, named with or without the leading slash."""
+    for candidate in (topic, topic.lstrip('/'), '/' + topic.lstrip('/')):
+        if candidate in PIPELINE_TOPICS:
+            return PIPELINE_TOPICS[candidate]
+    raise RecordingError(f"recorder: {topic!r} is not one of the pipeline's topics "
+                         f'({", ".join(PIPELINE_TOPICS)})')
+
+
+def message_class(type_name: str):
+    """Import the Python class of ``pkg/msg/Type``."""
+    package, _, name = type_name.split('/')
+    try:
+        return getattr(importlib.import_module(f'{package}.msg'), name)
+    except (ImportError, AttributeError):
+        raise RecordingError(f'message type {type_name} is not installed') from None
+
+
+def type_hash_text(type_hash) -> str:
+    """RIHS01_<hex> as rclpy and rosbag2 print it."""
+    return f'RIHS{type_hash.version:02d}_{bytes(type_hash.value).hex()}'
+
+
+class Recorder(Node):
+    """Subscribes to topics raw and writes them to a bag."""
+
+    def __init__(self, **kwargs):
+        super().__init__('recorder', **kwargs)
+        ros_params.declare(self, SPECS)
+        values = ros_params.values(self, SPECS)
+        if not values['bag']:
+            raise RecordingError('recorder: set the bag folder, e.g. -p bag:=out/run1')
+        self.on_failure: Callable[[str], None] = lambda reason: None
+        self.failed: Optional[str] = None
+        self.bag = BagWriter(values['bag'])
+        wanted = [topic for topic in values['topics'] if topic]
+        self._topics = {topic: pipeline_type(topic) for topic in wanted or PIPELINE_TOPICS}
+        self._records: Dict[str, TopicRecord] = {}
+        self.subscriptions_by_topic = {}
+        for topic, type_name in self._topics.items():
+            transient = topic.lstrip('/') in TRANSIENT_LOCAL
+            qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=(DurabilityPolicy.TRANSIENT_LOCAL if transient
+                                         else DurabilityPolicy.VOLATILE))
+            self.subscriptions_by_topic[topic] = lean_subscription(
+                self, message_class(type_name), topic, self._callback_for(topic), qos, raw=True)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.flush_timer = self.create_timer(float(values['flush_period']),
+                                             self.flush_callback, clock=self._steady)
+        self.get_logger().info(f'recording {len(self._topics)} topics into {self.bag.path}')
+
+    def _callback_for(self, topic: str):
+        def callback(data, info):
+            self.message_callback(topic, data, info)
+        return callback
+
+    def ready(self, topics: List[str]) -> bool:
+        """Tell whether each of ``topics`` has a publisher matched to our subscription."""
+        return all(self.subscriptions_by_topic[topic].get_publisher_count() > 0
+                   for topic in topics if topic in self.subscriptions_by_topic)
+
+    def _register(self, topic: str) -> TopicRecord:
+        name = self.resolve_topic_name(topic)
+        publishers = self.get_publishers_info_by_topic(name)
+        type_hash = type_hash_text(publishers[0].topic_type_hash) if publishers else ''
+        offered = [qos_dict(info.qos_profile.reliability.name.lower(),
+                            info.qos_profile.durability.name.lower(), info.qos_profile.depth)
+                   for info in publishers]
+        record = self.bag.add_topic(name, self._topics[topic], type_hash, offered)
+        self._records[topic] = record
+        return record
+
+    def message_callback(self, topic: str, data: bytes, info) -> None:
+        """Store one serialized message."""
+        if self.failed or self.bag.closed:
+            return
+        try:
+            record = self._records.get(topic) or self._register(topic)
+            self.bag.write(record, data, info['received_timestamp'], info['source_timestamp'])
+        except RecordingError as error:
+            self._fail(str(error))
+
+    def flush_callback(self) -> None:
+        """Close and write the current chunk."""
+        if self.failed or self.bag.closed:
+            return
+        try:
+            self.bag.flush()
+        except RecordingError as error:
+            self._fail(str(error))
+
+    def _fail(self, reason: str) -> None:
+        self.failed = reason
+        self.get_logger().error(reason)
+        self.on_failure(reason)
+
+    def add_run_metadata(self, data: Dict[str, str]) -> None:
+        """Store facts about the run (the tracker's configuration) in the bag."""
+        if not self.failed and not self.bag.closed:
+            try:
+                self.bag.add_run_metadata(data)
+            except RecordingError as error:
+                self._fail(str(error))
+
+    def finalize(self) -> None:
+        """After everyone's last messages: summary, indexes, metadata.yaml."""
+        try:
+            self.bag.close()
+        except RecordingError as error:
+            self._fail(str(error))
+        counts = {record.name: record.count for record in self._records.values()}
+        self.get_logger().info(f'bag {self.bag.path} closed: {sum(counts.values())} messages')
+
+
+def main(args=None) -> int:
+    """Entry point of `recorder`."""
+    context = init_context(args)
+    try:
+        recorder = Recorder(context=context)
+    except WmrError as error:
+        sys.stderr.write(f'recorder: error: {error}\n')
+        context.try_shutdown()
+        return 2
+    stop = StopRequest()
+    recorder.on_failure = lambda reason: stop.set('recording failed')
+    # Its own SingleThreadedExecutor: MessageInfo callbacks (the source timestamp) need it.
+    spin_nodes(context, [recorder], stop=stop, executor=SingleThreadedExecutor(context=context))
+    if recorder.failed:
+        sys.stderr.write(f'recorder: error: {recorder.failed}\n')
+        return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
