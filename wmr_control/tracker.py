@@ -298,6 +298,7 @@ def main(args=None) -> int:
     """Entry point of `tracker`."""
     context = init_context(args)
     nodes: List[Node] = []
+    tracker = None
     try:
         tracker = Tracker(context=context)
         nodes = [tracker] + tracker.build_pipeline()
