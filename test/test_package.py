@@ -59,7 +59,7 @@ def test_colcon_install_tree_is_what_ros2_run_expects(install_tree):
     assert (install_tree / 'share' / 'ament_index' / 'resource_index' / 'packages'
             / 'wmr_control').is_file()
     assert (install_tree / 'share' / 'wmr_control' / 'package.xml').is_file()
-    for config in (REPO / 'config').glob('*.yaml'):
+    for config in list((REPO / 'config').glob('*.yaml')) + list((REPO / 'config').glob('*.json')):
         assert (install_tree / 'share' / 'wmr_control' / 'config' / config.name).is_file()
 
 

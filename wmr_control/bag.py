@@ -16,6 +16,7 @@ import re
 import sys
 from typing import Dict, Iterable, List, Optional
 
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
@@ -280,8 +281,11 @@ def recover(source: Path, destination: Path) -> Dict[str, int]:
 
 def read_summary(bag: Path) -> Dict[str, int]:
     """Message count per topic from a complete bag's summary (raises if it has none)."""
-    with open(mcap_file(bag), 'rb') as stream:
-        summary = make_reader(stream).get_summary()
+    try:
+        with open(mcap_file(bag), 'rb') as stream:
+            summary = make_reader(stream).get_summary()
+    except McapError:
+        summary = None  # the end of the file is not a summary: it was cut short
     if summary is None or summary.statistics is None:
         raise RecordingError(f'{bag}: the file has no summary (cut short?); run bag_recover')
     return {summary.channels[channel_id].topic: count

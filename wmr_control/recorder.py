@@ -16,14 +16,14 @@ import sys
 from typing import Callable, Dict, List, Optional
 
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from wmr_control import ros_params
 from wmr_control.bag import BagWriter, qos_dict, TopicRecord
 from wmr_control.errors import RecordingError, WmrError
-from wmr_control.ros_runtime import init_context, lean_subscription, spin_nodes, StopRequest
+from wmr_control.ros_runtime import (BackgroundSpinner, init_context, lean_subscription,
+                                     spin_nodes, StopRequest)
 
 #: What the pipeline publishes: topic -> type. Transient-local ones are marked.
 PIPELINE_TOPICS = {
@@ -104,7 +104,20 @@ class Recorder(Node):
     def _callback_for(self, topic: str):
         def callback(data, info):
             self.message_callback(topic, data, info)
+            self._drain(topic)
         return callback
+
+    def _drain(self, topic: str, most: int = 10000) -> None:
+        # The middleware marks a subscription ready once per arrival, not per queued message,
+        # so one message per wake would leave the rest queued behind it: take them all here,
+        # the way rclpy's executor takes one (Subscription.handle.take_message).
+        subscription = self.subscriptions_by_topic[topic]
+        for _ in range(most):
+            with subscription.handle:
+                taken = subscription.handle.take_message(subscription.msg_type, True)
+            if taken is None:
+                return
+            self.message_callback(topic, taken[0], taken[1])
 
     def ready(self, topics: List[str]) -> bool:
         """Tell whether each of ``topics`` has a publisher matched to our subscription."""
@@ -164,6 +177,15 @@ class Recorder(Node):
         self.get_logger().info(f'bag {self.bag.path} closed: {sum(counts.values())} messages')
 
 
+#: Seconds between the recorder's rounds of taking messages (see BackgroundSpinner).
+BATCH_S = 0.02
+
+
+def recording_spinner(context, recorder: Recorder) -> BackgroundSpinner:
+    """Start the recorder on its own thread and executor, taking messages in batches."""
+    return BackgroundSpinner(context, recorder, batch_s=BATCH_S).start()
+
+
 def main(args=None) -> int:
     """Entry point of `recorder`."""
     context = init_context(args)
@@ -175,8 +197,8 @@ def main(args=None) -> int:
         return 2
     stop = StopRequest()
     recorder.on_failure = lambda reason: stop.set('recording failed')
-    # Its own SingleThreadedExecutor: MessageInfo callbacks (the source timestamp) need it.
-    spin_nodes(context, [recorder], stop=stop, executor=SingleThreadedExecutor(context=context))
+    # Its own SingleThreadedExecutor (MessageInfo callbacks need it), in batches.
+    spin_nodes(context, [], stop=stop, background=[recording_spinner(context, recorder)])
     if recorder.failed:
         sys.stderr.write(f'recorder: error: {recorder.failed}\n')
         return 1

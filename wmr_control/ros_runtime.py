@@ -16,7 +16,8 @@ from typing import Callable, Iterable, List, Optional, Sequence
 import rclpy
 from rclpy.context import Context
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import (ExternalShutdownException, ShutdownException,
+                             SingleThreadedExecutor, TimeoutException)
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -159,8 +160,12 @@ class BackgroundSpinner:
     and its file writes should never hold up the control loop.
     """
 
-    def __init__(self, context: Context, node: Node):
+    def __init__(self, context: Context, node: Node, batch_s: float = 0.0):
         self.node = node
+        # With batch_s > 0 the thread sleeps that long between rounds and then takes
+        # everything that is ready in one pass: one wait-set rebuild per round instead of one
+        # per message (the queue depth must hold batch_s worth of messages).
+        self.batch_s = batch_s
         self._executor = SingleThreadedExecutor(context=context)
         self._executor.add_node(node)
         self._done = threading.Event()
@@ -175,9 +180,24 @@ class BackgroundSpinner:
     def _run(self) -> None:
         try:
             while not self._done.is_set() and self._executor.context.ok():
-                self._executor.spin_once(timeout_sec=0.05)
-        except (KeyboardInterrupt, ExternalShutdownException):
+                if self.batch_s:
+                    self._drain()
+                    self._done.wait(self.batch_s)
+                else:
+                    self._executor.spin_once(timeout_sec=0.05)
+        except (KeyboardInterrupt, ExternalShutdownException, ShutdownException):
             pass
+
+    def _drain(self) -> None:
+        """Run every callback that is ready, until a wait that does not block finds none."""
+        while not self._done.is_set():
+            try:
+                handler, _, _ = self._executor.wait_for_ready_callbacks(timeout_sec=0.0)
+            except TimeoutException:
+                return
+            handler()
+            if handler.exception() is not None:
+                raise handler.exception()
 
     def stop(self) -> None:
         """Stop spinning and wait for the thread."""

@@ -34,10 +34,9 @@ from wmr_control.dynamic_controller import DynamicController
 from wmr_control.errors import InvalidParameterError, WmrError
 from wmr_control.kinematic_controller import KinematicController
 from wmr_control.progress import Progress
-from wmr_control.recorder import Recorder
+from wmr_control.recorder import Recorder, recording_spinner
 from wmr_control.ros_convert import stamp_to_ns
-from wmr_control.ros_runtime import (BackgroundSpinner, init_context, lean_subscription,
-                                     spin_nodes, StopRequest)
+from wmr_control.ros_runtime import init_context, lean_subscription, spin_nodes, StopRequest
 from wmr_control.study import print_metrics
 from wmr_control.trajectory_publisher import build_trajectory, TrajectoryPublisher
 from wmr_sim.closed_loop import CONFIGS, MEASUREMENTS
@@ -316,7 +315,7 @@ def main(args=None) -> int:
     if tracker.recorder is not None:
         # A recording that fails stops the robot: no driving on while data is lost.
         tracker.recorder.on_failure = lambda reason: stop.set('a recording failure')
-    background = ([BackgroundSpinner(context, tracker.recorder).start()]
+    background = ([recording_spinner(context, tracker.recorder)]
                   if tracker.recorder is not None else [])
     spin_nodes(context, order, stop=stop, until=tracker.finished, background=background)
     record = tracker.record()

@@ -1,0 +1,262 @@
+"""Recording: what the bag holds, who can read it, and what survives faults."""
+
+import json
+import os
+from pathlib import Path
+import resource
+import signal
+import subprocess
+import sys
+import time
+
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+import pytest
+from std_msgs.msg import Float64MultiArray
+import yaml
+
+from ros_helpers import Collector, RosHarness
+from wmr_control import analyze
+from wmr_control.bag import BagWriter, read_summary, recover, ros2msg_definition
+from wmr_control.errors import RecordingError
+from wmr_control.recorder import message_class, PIPELINE_TOPICS, type_hash_text
+
+REPO = Path(__file__).resolve().parents[1]
+PIPELINE_TYPES = {'/' + name.lstrip('/'): kind for name, kind in PIPELINE_TOPICS.items()}
+
+
+def _run(module, *params, timeout=120, **kwargs):
+    arguments = [sys.executable, '-m', module, '--ros-args']
+    for param in params:
+        arguments += ['-p', param]
+    return subprocess.run(arguments, cwd=REPO, capture_output=True, text=True, timeout=timeout,
+                          **kwargs)
+
+
+@pytest.fixture(scope='module')
+def recorded(tmp_path_factory):
+    """Record a 10 s figure-eight with the tracker; give the bag and what it printed."""
+    folder = tmp_path_factory.mktemp('recorded')
+    bag, report = folder / 'run', folder / 'run.json'
+    domain = str(1 + (os.getpid() * 37 + 150) % 200)
+    result = _run('wmr_control.tracker', 'duration:=10.0', 'real_time_factor:=0.0',
+                  'settle_time:=5.0', f'record:={bag}', f'json:={report}',
+                  env=dict(os.environ, ROS_DOMAIN_ID=domain))
+    assert result.returncode == 0, result.stderr[-3000:]
+    return bag, json.loads(report.read_text())
+
+
+def test_bag_is_a_complete_indexed_compressed_mcap_with_ros2msg_schemas(recorded):
+    bag, _ = recorded
+    with open(next(bag.glob('*.mcap')), 'rb') as stream:
+        reader = make_reader(stream)
+        summary = reader.get_summary()
+        assert reader.get_header().profile == 'ros2'
+    assert summary.chunk_indexes and {c.compression for c in summary.chunk_indexes} == {'zstd'}
+    topics = {channel.topic: channel for channel in summary.channels.values()}
+    assert set(topics) == {'/' + name.lstrip('/') for name in PIPELINE_TOPICS}
+    for channel in topics.values():
+        schema = summary.schemas[channel.schema_id]
+        assert channel.message_encoding == 'cdr' and schema.encoding == 'ros2msg'
+        assert schema.data.decode() == ros2msg_definition(schema.name)
+        assert channel.metadata['topic_type_hash'].startswith('RIHS01_')
+        assert yaml.safe_load(channel.metadata['offered_qos_profiles'])
+    odometry = summary.schemas[topics['/odom'].schema_id].data.decode()
+    assert '\n' + '=' * 80 + '\nMSG: geometry_msgs/msg/Point\n' in odometry
+
+
+def test_type_hashes_are_the_ones_rclpy_reports(recorded, ros_domain):
+    bag, _ = recorded
+    info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert info['version'] == 9 and info['storage_identifier'] == 'mcap'
+    harness = RosHarness(ros_domain)
+    try:
+        node = harness.node('hash_probe')
+        for entry in info['topics_with_message_count']:
+            topic = entry['topic_metadata']
+            assert entry['message_count'] > 0, topic['name']
+            publisher = node.create_publisher(message_class(topic['type']),
+                                              '/probe' + topic['name'], 1)
+            reported = node.get_publishers_info_by_topic('/probe' + topic['name'])[0]
+            assert topic['type_description_hash'] == type_hash_text(reported.topic_type_hash)
+            node.destroy_publisher(publisher)
+    finally:
+        harness.close()
+
+
+def test_mcap_ros2_decoder_reads_every_message_with_both_times(recorded):
+    bag, _ = recorded
+    counts = {}
+    with open(next(bag.glob('*.mcap')), 'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for _, channel, message, decoded in reader.iter_decoded_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            assert message.log_time > 0 and 0 < message.publish_time <= message.log_time
+            assert type(decoded).__name__ == PIPELINE_TYPES[channel.topic].split('/')[-1]
+    assert counts == read_summary(bag)
+    assert counts['/tracking_error'] >= 1001
+
+
+def test_rosbags_anyreader_reads_it_with_types_checked(recorded):
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import get_typestore, Stores
+    bag, _ = recorded
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        assert {c.topic for c in reader.connections} == set(read_summary(bag))
+        errors = [c for c in reader.connections if c.topic == '/tracking_error']
+        values = [reader.deserialize(raw, c.msgtype).vector.y
+                  for c, _, raw in reader.messages(connections=errors)]
+        odometry = [c for c in reader.connections if c.topic == '/odom']
+        first = next(reader.messages(connections=odometry))
+        assert reader.deserialize(first[2], first[0].msgtype).child_frame_id == 'base_link'
+    assert len(values) >= 1001 and abs(values[0] + 0.2) < 1e-6  # the robot starts 0.2 m off
+
+
+def test_analyze_agrees_with_what_the_tracker_printed(recorded, tmp_path, capsys):
+    bag, report = recorded
+    assert analyze.main([str(bag), '--out', str(tmp_path / 'analysis')]) == 0
+    from_bag = json.loads((tmp_path / 'analysis' / 'metrics.json').read_text())
+    metrics = next(iter(from_bag.values()))['metrics']
+    for key, value in report['metrics'].items():
+        assert metrics[key] == pytest.approx(value, rel=1e-12, abs=1e-15), key
+    for name in ('path.png', 'errors.png', 'velocities.png', 'torques.png', 'report.md'):
+        assert (tmp_path / 'analysis' / name).is_file()
+    assert 'rms_position_error_m' in capsys.readouterr().out
+
+
+def test_analyze_compares_several_bags_side_by_side(recorded, capsys):
+    bag, _ = recorded
+    assert analyze.main([str(bag), str(bag)]) == 0
+    header = capsys.readouterr().out.splitlines()[0]
+    assert header.count('run') == 2
+
+
+def test_killed_recorder_loses_at_most_a_second_and_can_be_recovered(tmp_path, ros_domain):
+    bag = tmp_path / 'killed'
+    recorder = subprocess.Popen(
+        [sys.executable, '-m', 'wmr_control.recorder', '--ros-args', '-p', f'bag:={bag}'],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    tracker = subprocess.Popen(
+        [sys.executable, '-m', 'wmr_control.tracker', '--ros-args', '-p',
+         'trajectory:=square', '-p', 'real_time_factor:=1.0'], cwd=REPO,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        harness = RosHarness(ros_domain)
+        duty = Collector(harness.node('watch'), Float64MultiArray, 'wheel_duty', 1000)
+        assert harness.spin_until(lambda: len(duty) > 300, timeout_s=60.0)
+        harness.close()
+        killed_at_ns = time.time_ns()
+        recorder.send_signal(signal.SIGKILL)
+        recorder.wait(timeout=10)
+    finally:
+        tracker.send_signal(signal.SIGINT)
+        tracker.communicate(timeout=30)
+        if recorder.poll() is None:
+            recorder.kill()
+    with pytest.raises(RecordingError, match='no summary'):
+        read_summary(bag)
+    counts = recover(bag, tmp_path / 'recovered')
+    assert counts['/odom'] > 200
+    with open(next((tmp_path / 'recovered').glob('*.mcap')), 'rb') as stream:
+        last_ns = max(message.log_time for _, _, message in make_reader(stream).iter_messages())
+    assert killed_at_ns - last_ns < 1_000_000_000
+    assert read_summary(tmp_path / 'recovered') == counts
+    assert (tmp_path / 'recovered' / 'metadata.yaml').is_file()
+
+
+def test_sigint_ends_a_standalone_recording_with_a_complete_file(tmp_path, ros_domain):
+    bag = tmp_path / 'interrupted'
+    recorder = subprocess.Popen(
+        [sys.executable, '-m', 'wmr_control.recorder', '--ros-args', '-p', f'bag:={bag}',
+         '-p', 'topics:=[wheel_duty]'], cwd=REPO, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True)
+    harness = RosHarness(ros_domain)
+    try:
+        node = harness.node('duty_source')
+        publisher = node.create_publisher(Float64MultiArray, 'wheel_duty', 100)
+        assert harness.spin_until(lambda: publisher.get_subscription_count() > 0, 30.0)
+        for _ in range(50):
+            publisher.publish(Float64MultiArray(data=[0.1, 0.2]))
+        harness.spin_for(0.5)
+        recorder.send_signal(signal.SIGINT)
+        _, err = recorder.communicate(timeout=30)
+    finally:
+        harness.close()
+    assert recorder.returncode == 0, err[-2000:]
+    assert read_summary(bag) == {'/wheel_duty': 50}
+
+
+@pytest.mark.parametrize('setup, message', [
+    (lambda tmp: '/proc/no_such_place/bag', 'cannot create the bag'),
+    (lambda tmp: str(tmp), 'exists already'),
+])
+def test_an_unwritable_bag_is_an_error_at_start(tmp_path, ros_domain, setup, message):
+    result = _run('wmr_control.tracker', 'duration:=2.0', 'real_time_factor:=0.0',
+                  f'record:={setup(tmp_path)}')
+    assert result.returncode == 2 and message in result.stderr
+    result = _run('wmr_control.recorder', f'bag:={setup(tmp_path)}')
+    assert result.returncode == 2 and message in result.stderr
+
+
+def test_a_full_disk_stops_the_robot_and_says_so(tmp_path, ros_domain):
+    """Past the file-size limit writes fail like on a full disk (Python ignores SIGXFSZ)."""
+    def limit_file_size():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (400_000, 400_000))
+    harness = RosHarness(ros_domain)
+    duty = Collector(harness.node('watch'), Float64MultiArray, 'wheel_duty', 1000)
+    tracker = subprocess.Popen(
+        [sys.executable, '-m', 'wmr_control.tracker', '--ros-args', '-p', 'duration:=120.0',
+         '-p', 'real_time_factor:=1.0', '-p', f'record:={tmp_path / "full"}'], cwd=REPO,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=limit_file_size,
+        env=dict(os.environ, ROS_LOG_DIR=str(tmp_path / 'log')))
+    try:
+        assert harness.spin_until(lambda: tracker.poll() is not None, timeout_s=120.0)
+        harness.spin_for(0.3)
+        _, err = tracker.communicate(timeout=10)
+    finally:
+        if tracker.poll() is None:
+            tracker.kill()
+        harness.close()
+    assert tracker.returncode == 1, err[-2000:]
+    assert 'File too large' in err and 'recording stops here' in err
+    assert 'zero torque was commanded' in err
+    assert len(duty) > 100 and list(duty.last.data) == [0.0, 0.0]
+
+
+def test_bag_writer_refuses_unknown_types(tmp_path):
+    writer = BagWriter(tmp_path / 'bag')
+    with pytest.raises(RecordingError, match='no definition of my_msgs/msg/Thing'):
+        writer.add_topic('/thing', 'my_msgs/msg/Thing', '', [])
+    writer.close()
+
+
+def test_unknown_message_types_are_refused_by_name():
+    with pytest.raises(RecordingError, match='my_msgs/msg/Thing is not installed'):
+        message_class('my_msgs/msg/Thing')
+
+
+def test_foxglove_layout_shows_only_what_the_pipeline_publishes():
+    layout = json.loads((REPO / 'config' / 'foxglove_layout.json').read_text())
+    panels = set()
+
+    def walk(node):
+        if isinstance(node, str):
+            panels.add(node)
+        else:
+            walk(node['first'])
+            walk(node['second'])
+    walk(layout['layout'])
+    assert panels == set(layout['configById'])
+    published = set(PIPELINE_TYPES)
+    referenced = set()
+    for config in layout['configById'].values():
+        for path in config.get('paths', []):
+            referenced.add(path['value'].split('.')[0])
+        referenced.update(config.get('topics', {}))
+        if 'topicToRender' in config:
+            referenced.add(config['topicToRender'])
+    assert referenced and referenced <= published
+    # What the issue asks to see: path vs reference, errors, velocities, torques, duty.
+    for topic in ('/reference_path', '/tracking_error', '/cmd_vel', '/odom', '/wheel_torque',
+                  '/wheel_duty'):
+        assert topic in referenced
