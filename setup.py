@@ -17,6 +17,7 @@ console_scripts = [
     'recorder = wmr_control.recorder:main',
     'analyze = wmr_control.analyze:main',
     'bag_recover = wmr_control.bag:recover_main',
+    'serial_bridge = wmr_control.serial_bridge:main',
 ]
 
 setup(

@@ -110,7 +110,7 @@ def test_a_signal_during_a_run_commands_zero_and_exits_0(ros_domain, signum):
     (['config:=d'], 'config must be one of a, b, c'),
     (['trajectory:=spiral'], 'unknown trajectory'),
     (['params_file:=/nonexistent.yaml'], 'params_file /nonexistent.yaml'),
-    (['backend:=serial'], 'serial bridge'),
+    (['backend:=serial', 'config:=a'], 'config a is the ideal velocity plant'),
     (['start_pose:=[1.0, 2.0]'], 'start_pose must be [x, y, theta]'),
 ])
 def test_tracker_refuses_bad_parameters_with_a_reason(ros_domain, params, message):
@@ -133,3 +133,11 @@ def test_tracker_loads_a_params_file(ros_domain, tmp_path):
     heavy = json.loads(out_json.read_text())['metrics']
     default = json.loads(default_json.read_text())['metrics']
     assert heavy['peak_torque_Nm'] != pytest.approx(default['peak_torque_Nm'], rel=0.01)
+
+
+def test_a_robot_that_never_answers_ends_the_run_with_a_reason(ros_domain):
+    code, _, err = _finish(_start('wmr_control.tracker', 'backend:=serial',
+                                  'port:=/nonexistent/tty', 'duration:=1.0',
+                                  'start_delay:=0.5'), 30.0)
+    assert code == 1
+    assert 'did not follow the run' in err and '/nonexistent/tty' in err

@@ -7,8 +7,10 @@ root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 venv="${WMR_VENV:-$root/.venv}"
 python="${WMR_PYTHON:-python3}"
 
-# Debian packages: the AVR toolchain and simulator for the firmware, and venv support.
-apt_packages=(gcc-avr avr-libc arduino-core-avr simavr libsimavr-dev libelf-dev pkg-config make)
+# Debian packages: the AVR toolchain and simulator for the firmware, a host C compiler for
+# the harness and the codec's tests, and venv support.
+apt_packages=(gcc-avr avr-libc arduino-core-avr simavr libsimavr-dev libelf-dev pkg-config make
+              gcc libc6-dev)
 "$python" -c 'import ensurepip, venv' 2>/dev/null || apt_packages+=(python3-venv)
 missing=()
 for package in "${apt_packages[@]}"; do

@@ -37,6 +37,7 @@ from wmr_control.progress import Progress
 from wmr_control.recorder import Recorder, recording_spinner
 from wmr_control.ros_convert import stamp_to_ns
 from wmr_control.ros_runtime import init_context, lean_subscription, spin_nodes, StopRequest
+from wmr_control.serial_bridge import SerialBridge
 from wmr_control.study import print_metrics
 from wmr_control.trajectory_publisher import build_trajectory, TrajectoryPublisher
 from wmr_sim.closed_loop import CONFIGS, MEASUREMENTS
@@ -52,8 +53,11 @@ SPECS = [
     ros_params.Spec('rate', 100.0, 'control rate [Hz]', 1.0, 1000.0),
     ros_params.Spec('real_time_factor', 1.0, 'simulated seconds per wall second; 0: as fast '
                     'as possible', 0.0, 1000.0),
-    ros_params.Spec('backend', 'sim', 'sim: sim_plant; serial: the Arduino robot',
-                    choices=BACKENDS),
+    ros_params.Spec('backend', 'sim', 'sim: sim_plant; serial: the Arduino robot through '
+                    'serial_bridge', choices=BACKENDS),
+    ros_params.Spec('port', '/dev/ttyACM0', "backend serial: the Arduino's serial port"),
+    ros_params.Spec('start_delay', 3.0, 'backend serial: seconds from start to the '
+                    "trajectory's t = 0 (time to connect)", 0.0, 600.0),
     ros_params.Spec('json', '', 'write {config, metrics} to this file; empty: do not'),
     ros_params.Spec('record', '', 'record every pipeline topic into this new bag folder '
                     '(rosbag2 layout, MCAP); empty: do not'),
@@ -121,6 +125,8 @@ class Tracker(Node):
         self.file_params = (load_params_file(self.values['params_file'])
                             if self.values['params_file'] else {})
         self.done = False
+        self.timed_out = False
+        self._latest_ns = -1
         self.errors: Dict[int, tuple] = {}
         self.torques: Dict[int, tuple] = {}
         self.progress = Progress(f'tracker: {self.values["trajectory"]} '
@@ -132,6 +138,11 @@ class Tracker(Node):
         self.dynamic: Optional[DynamicController] = None
         self.recorder: Optional[Recorder] = None
         self.sim: Optional[SimPlant] = None
+        self.bridge: Optional[SerialBridge] = None
+        self.serial = self.values['backend'] == 'serial'
+        # Clock time of the trajectory's t = 0: sim time 0, or a moment after start.
+        self.t0_ns = (self.get_clock().now().nanoseconds
+                      + int(float(self.values['start_delay']) * 1e9)) if self.serial else 0
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._started_ns = self._steady.now().nanoseconds
         self.start_timer = self.create_timer(0.02, self.start_callback, clock=self._steady)
@@ -161,12 +172,13 @@ class Tracker(Node):
         values = self.values
         config = values['config']
         context = self.context
-        sim_time = {'use_sim_time': True}
+        sim_time = {} if self.serial else {'use_sim_time': True}
         trajectory = TrajectoryPublisher(context=context, parameter_overrides=self._overrides(
             'trajectory_publisher', dict(sim_time, trajectory=values['trajectory'],
                                          time_scale=float(values['time_scale']),
                                          duration=float(values['duration']),
-                                         rate=float(values['rate']), start_time=0.0)))
+                                         rate=float(values['rate']),
+                                         start_time=self.t0_ns * 1e-9)))
         kinematic = KinematicController(context=context, parameter_overrides=self._overrides(
             'kinematic_controller', dict(sim_time, tracked_point=values['tracked_point'])))
         self.pipeline = [trajectory, kinematic]
@@ -184,11 +196,17 @@ class Tracker(Node):
         return self.pipeline
 
     def _backend(self, config: str) -> List[Node]:
-        if self.values['backend'] == 'serial':
-            raise InvalidParameterError('backend serial: the serial bridge to the Arduino '
-                                        'robot is not available yet (issue "Firmware and '
-                                        'serial bridge"); use backend:=sim')
         start = self.start_pose_p(self._com_offset())
+        if self.serial:
+            if config == 'a':
+                raise InvalidParameterError('config a is the ideal velocity plant: it exists '
+                                            'only in simulation; use config b or c with '
+                                            'backend serial')
+            # The robot is assumed placed at the trajectory's start pose.
+            self.bridge = SerialBridge(context=self.context, parameter_overrides=self._overrides(
+                'serial_bridge', {'port': self.values['port'], 'start.x': start[0],
+                                  'start.y': start[1], 'start.theta': start[2]}))
+            return [self.bridge]
         self.sim = SimPlant(context=self.context, parameter_overrides=self._overrides(
             'sim_plant', {'model': 'kinematic' if config == 'a' else 'dynamic',
                           'rate': float(self.values['rate']),
@@ -201,7 +219,8 @@ class Tracker(Node):
     # Running ----------------------------------------------------------------------------
 
     def _connected(self) -> bool:
-        checks = [self.sim.odom_publisher, self.pipeline[0].reference_publisher,
+        backend = self.bridge if self.serial else self.sim
+        checks = [backend.odom_publisher, self.pipeline[0].reference_publisher,
                   self.pipeline[1].cmd_publisher, self.pipeline[1].error_publisher]
         if self.dynamic is not None:
             checks += [self.dynamic.duty_publisher, self.dynamic.torque_publisher]
@@ -212,6 +231,9 @@ class Tracker(Node):
 
     def start_callback(self) -> None:
         """Start the simulation once every node hears the others (bounded wait)."""
+        if self.serial:
+            self.start_timer.cancel()
+            return  # real time: the trajectory starts at t0 whatever happens
         if self.sim is None or self.sim.started:
             self.start_timer.cancel()
             return
@@ -225,7 +247,8 @@ class Tracker(Node):
 
     def tracking_error_callback(self, msg: Vector3Stamped) -> None:
         """Keep one error sample per control step."""
-        stamp = stamp_to_ns(msg.header.stamp)
+        stamp = stamp_to_ns(msg.header.stamp) - self.t0_ns
+        self._latest_ns = max(self._latest_ns, stamp)
         if 0 <= stamp <= self.end_ns and not self.done:
             self.errors[stamp] = (msg.vector.x, msg.vector.y, msg.vector.z)
             distance = math.hypot(msg.vector.x, msg.vector.y)
@@ -235,13 +258,25 @@ class Tracker(Node):
     def wheel_torque_callback(self, msg: JointState) -> None:
         """Keep the commanded torques (right, left) by stamp."""
         if len(msg.effort) == 2 and not self.done:
-            self.torques[stamp_to_ns(msg.header.stamp)] = (msg.effort[1], msg.effort[0])
+            self.torques[stamp_to_ns(msg.header.stamp) - self.t0_ns] = (msg.effort[1],
+                                                                        msg.effort[0])
 
     def finished(self) -> bool:
         """Tell whether the last step's error (and torque) is in; what comes after is ignored."""
+        if self.serial and not self.done and self.get_clock().now().nanoseconds > \
+                self.t0_ns + self.end_ns + 2_000_000_000:
+            self.timed_out = True  # real time ran out without the robot's last step
+            return True
         if not self.done:
-            self.done = self.end_ns in self.errors and (
-                self.dynamic is None or self.end_ns in self.torques)
+            # Simulation: the step at the end stamp. Real time: the first one past the end.
+            if self.serial:
+                last = max(self.errors) if self.errors else None
+            else:
+                last = self.end_ns
+            reached = self.end_ns in self.errors or (self.serial and
+                                                     self._latest_ns >= self.end_ns)
+            self.done = reached and last is not None and (
+                self.dynamic is None or last in self.torques)
         return self.done
 
     def metrics(self) -> Optional[Dict[str, Optional[float]]]:
@@ -329,6 +364,12 @@ def main(args=None) -> int:
                                                 encoding='utf-8')
     if tracker.recorder is not None and tracker.recorder.failed:
         sys.stderr.write(f'tracker: error: {tracker.recorder.failed}\n')
+        return 1
+    if tracker.timed_out:
+        link = tracker.bridge.link
+        sys.stderr.write(f'tracker: error: the robot on {link.port} did not follow the run to '
+                         f'its end ({len(tracker.errors)} control steps heard); link: '
+                         f'{"up" if link.connected else "down: " + (link.last_error or "?")}\n')
         return 1
     return 0
 

@@ -30,7 +30,7 @@ SPECS = [
                     0.0, 10.0),
     ros_params.Spec('start_time', -1.0,
                     "clock time of the trajectory's t = 0 [s]; negative: when the node starts",
-                    -1.0, 1e9),
+                    -1.0, 1e10),
     ros_params.Spec('frame_id', 'odom', 'frame of the reference poses'),
     ros_params.Spec('path_spacing', 0.5, 'time between poses of reference_path [s]', 1e-3,
                     1e3),

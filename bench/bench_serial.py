@@ -1,0 +1,102 @@
+"""The serial link to the firmware (running in simavr under the harness, in real time).
+
+1. Command-to-telemetry round trip over the pty: Ping -> Pong, median and p99.
+2. The highest telemetry and command rate that holds with no loss at 115200 baud: the
+   firmware sends telemetry at R Hz while the host sends SetDuty at R Hz for 5 s; lost
+   telemetry shows as gaps in its sequence numbers, lost or broken commands as frame errors
+   and as the echoed last command sequence falling behind.
+3. Flash and RAM of the firmware (avr-size).
+
+    python -m bench.bench_serial
+"""
+
+from pathlib import Path
+import statistics
+import sys
+import tempfile
+import time
+
+import serial
+
+from wmr_control import protocol
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
+from firmware_helpers import build, Harness  # noqa: E402,I100 (the tests' build and harness)
+
+
+def round_trips(link, count=500):
+    decoder = protocol.FrameDecoder()
+    times = []
+    for token in range(count):
+        sent = time.perf_counter()
+        link.write(protocol.encode(protocol.Ping(token & 0xFF, token)))
+        deadline = sent + 0.5
+        while time.perf_counter() < deadline:
+            records = decoder.feed(link.read(64))
+            if any(isinstance(r, protocol.Pong) and r.token == token for r in records):
+                times.append((time.perf_counter() - sent) * 1e3)
+                break
+        time.sleep(0.002)
+    return times
+
+
+def rate_test(link, rate_hz, seconds=5.0):
+    decoder = protocol.FrameDecoder()
+    link.write(protocol.encode(protocol.SetTelemetryRate(0, rate_hz)))
+    time.sleep(0.2)
+    link.reset_input_buffer()
+    # The flush may cut a frame in half: start after the next delimiter, not inside a frame.
+    deadline = time.perf_counter() + 1.0
+    while b'\x00' not in link.read(1) and time.perf_counter() < deadline:
+        pass
+    telemetry = []
+    sent = 0
+    start = time.perf_counter()
+    next_send = start
+    while time.perf_counter() - start < seconds:
+        now = time.perf_counter()
+        if now >= next_send:
+            link.write(protocol.encode(protocol.SetDuty(sent & 0xFF, 1000, 1000)))
+            sent += 1
+            next_send += 1.0 / rate_hz
+        telemetry += [r for r in decoder.feed(link.read(4096))
+                      if isinstance(r, protocol.Telemetry)]
+    time.sleep(0.1)
+    telemetry += [r for r in decoder.feed(link.read(65536))
+                  if isinstance(r, protocol.Telemetry)]
+    gaps = sum((b.seq - a.seq - 1) & 0xFF for a, b in zip(telemetry, telemetry[1:]))
+    expected = rate_hz * seconds
+    return {'sent': sent, 'telemetry': len(telemetry), 'expected_telemetry': expected,
+            'lost_telemetry': gaps, 'host_frame_errors': decoder.errors,
+            'firmware_frame_errors': telemetry[-1].frame_errors - telemetry[0].frame_errors,
+            'last_echo_ok': telemetry[-1].last_command_seq == (sent - 1) & 0xFF}
+
+
+def main():
+    sizes = build()
+    with tempfile.TemporaryDirectory() as folder:
+        harness = Harness(Path(folder) / 'link').start()
+        try:
+            link = serial.Serial(str(harness.link), 115200, timeout=0.0005)
+            times = round_trips(link)
+            times.sort()
+            p99 = times[int(len(times) * 0.99)]
+            print(f'Ping -> Pong round trip over the pty, {len(times)} of 500: median '
+                  f'{statistics.median(times):.2f} ms, p99 {p99:.2f} ms, max {times[-1]:.2f} ms')
+            print('| rate [Hz] both ways | commands sent | telemetry received (expected) | '
+                  'telemetry lost | frame errors host / firmware |')
+            print('|---|---|---|---|---|')
+            for rate in (100, 200, 300, 400, 500):
+                result = rate_test(link, rate)
+                print(f'| {rate} | {result["sent"]} | {result["telemetry"]} '
+                      f'({result["expected_telemetry"]:.0f}) | {result["lost_telemetry"]} | '
+                      f'{result["host_frame_errors"]} / {result["firmware_frame_errors"]} |',
+                      flush=True)
+            link.close()
+        finally:
+            harness.stop()
+    print(f'firmware: flash {sizes["flash"]} bytes, RAM {sizes["ram"]} bytes static')
+
+
+if __name__ == '__main__':
+    main()
