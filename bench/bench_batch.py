@@ -1,0 +1,49 @@
+"""Batch simulator speed: N robots stepped together against N runs of the single-robot one.
+
+The figure-eight, configuration c, 100 Hz control, 20 s, N = 1000 robots with the default
+parameters; robot-steps per second = N x control steps / wall time. The single-robot simulator
+is timed on 20 robots and its rate per robot-step taken as it is (it does not depend on N).
+Both at the default RK4 sub-step (1 ms, 10 per control period) and at one RK4 step per period
+(10 ms), with the largest difference in tracking error between the two.
+
+    python -m bench.bench_batch
+"""
+
+import time
+
+import numpy as np
+
+from wmr_control.core.motor import MotorParams
+from wmr_control.core.robot import RobotParams
+from wmr_control.core.trajectories import FigureEight
+from wmr_sim.batch import BatchModel, simulate_batch
+from wmr_sim.closed_loop import LoopConfig, simulate
+
+
+def main():
+    n, duration = 1000, 20.0
+    trajectory = FigureEight()
+    model = BatchModel.from_params([RobotParams()] * n, [MotorParams()] * n)
+    print(f'numpy {np.__version__}; N = {n}, {duration:g} s at 100 Hz, one core')
+    print('| simulator | RK4 sub-step | robot-steps/s | batch / single |')
+    print('|---|---|---|---|')
+    results = {}
+    for substep in (1e-3, 1e-2):
+        start = time.perf_counter()
+        batch = simulate_batch(trajectory, model, 'c', duration_s=duration, max_substep_s=substep)
+        batch_rate = n * batch.t.size / (time.perf_counter() - start)
+        start = time.perf_counter()
+        for _ in range(20):
+            single = simulate(trajectory, LoopConfig(duration_s=duration, max_substep_s=substep))
+        single_rate = 20 * single.samples.shape[0] / (time.perf_counter() - start)
+        results[substep] = batch
+        print(f'| batch (numpy) | {substep * 1e3:g} ms | {batch_rate:,.0f} | '
+              f'{batch_rate / single_rate:.1f} |')
+        print(f'| single-robot, N runs | {substep * 1e3:g} ms | {single_rate:,.0f} | 1 |')
+    difference = max(np.abs(getattr(results[1e-3], name) - getattr(results[1e-2], name)).max()
+                     for name in ('e_x', 'e_y'))
+    print(f'largest |e| difference between the two sub-steps: {difference:.1e} m')
+
+
+if __name__ == '__main__':
+    main()
