@@ -88,16 +88,12 @@ class Record:
 
     def body(self) -> Tuple:
         """Give the fields after seq, in FORMAT order."""
-        return ()
+        return tuple(getattr(self, item.name) for item in fields(self) if item.name != 'seq')
 
     def payload(self) -> bytes:
         """version, type, seq and the body."""
         return struct.pack('<BBB' + self.FORMAT, PROTOCOL_VERSION, self.TYPE, self.seq & 0xFF,
                            *self.body())
-
-
-def _fields(record) -> Tuple:
-    return tuple(getattr(record, item.name) for item in fields(record) if item.name != 'seq')
 
 
 @dataclass(frozen=True)
@@ -108,10 +104,6 @@ class SetDuty(Record):
     FORMAT: ClassVar[str] = 'hh'
     left: int = 0
     right: int = 0
-
-    def body(self) -> Tuple:
-        """Left, right."""
-        return _fields(self)
 
     @staticmethod
     def from_duty(seq: int, left: float, right: float) -> 'SetDuty':
@@ -129,10 +121,6 @@ class SetTelemetryRate(Record):
     FORMAT: ClassVar[str] = 'H'
     rate_hz: int = 100
 
-    def body(self) -> Tuple:
-        """Rate."""
-        return _fields(self)
-
 
 @dataclass(frozen=True)
 class SetWatchdog(Record):
@@ -141,10 +129,6 @@ class SetWatchdog(Record):
     TYPE: ClassVar[int] = 0x03
     FORMAT: ClassVar[str] = 'H'
     timeout_ms: int = 200
-
-    def body(self) -> Tuple:
-        """Timeout."""
-        return _fields(self)
 
 
 @dataclass(frozen=True)
@@ -155,10 +139,6 @@ class EStop(Record):
     FORMAT: ClassVar[str] = 'B'
     engage: int = 1
 
-    def body(self) -> Tuple:
-        """Engage."""
-        return _fields(self)
-
 
 @dataclass(frozen=True)
 class Ping(Record):
@@ -167,10 +147,6 @@ class Ping(Record):
     TYPE: ClassVar[int] = 0x05
     FORMAT: ClassVar[str] = 'I'
     token: int = 0
-
-    def body(self) -> Tuple:
-        """Token."""
-        return _fields(self)
 
 
 @dataclass(frozen=True)
@@ -191,10 +167,6 @@ class Hello(Record):
     watchdog_ms: int = 200
     driver: int = 0  # 0: TB6612FNG, 1: L298N
 
-    def body(self) -> Tuple:
-        """Fields."""
-        return _fields(self)
-
 
 @dataclass(frozen=True)
 class Telemetry(Record):
@@ -211,10 +183,6 @@ class Telemetry(Record):
     frame_errors: int = 0
     last_command_seq: int = 0
 
-    def body(self) -> Tuple:
-        """Fields."""
-        return _fields(self)
-
 
 @dataclass(frozen=True)
 class Pong(Record):
@@ -223,10 +191,6 @@ class Pong(Record):
     TYPE: ClassVar[int] = 0x85
     FORMAT: ClassVar[str] = 'I'
     token: int = 0
-
-    def body(self) -> Tuple:
-        """Token."""
-        return _fields(self)
 
 
 RECORDS: Dict[int, Type[Record]] = {cls.TYPE: cls for cls in (
