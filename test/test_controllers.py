@@ -118,7 +118,7 @@ def test_non_finite_commands_are_refused(bad):
     (lambda: DynamicGains(k_p_w_1_s=-1.0), 'DynamicGains.k_p_w_1_s'),
     (lambda: ComputedTorqueController(RobotParams(), MotorParams(), torque_limit_N_m=0.0),
      'torque_limit_N_m'),
-    (lambda: LoopConfig(config='d'), "config must be one of \\('a', 'b', 'c'\\)"),
+    (lambda: LoopConfig(config='e'), "config must be one of \\('a', 'b', 'c', 'd'\\)"),
     (lambda: LoopConfig(tracked_point='Q'), 'tracked_point must be one of'),
 ])
 def test_invalid_controller_settings_are_named(factory, message):

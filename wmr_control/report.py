@@ -16,6 +16,7 @@ CONFIG_TITLES = {
     'a': '(a) kinematic, ideal velocity plant',
     'b': '(b) kinematic only, dynamic robot',
     'c': '(c) kinematic + computed torque',
+    'd': '(d) kinematic + adaptive computed torque',
 }
 
 METRIC_LABELS = (

@@ -133,7 +133,7 @@ def command_compare(args) -> int:
     trajectory = _trajectory(args)
     records = {config: run_record(args, trajectory, _loop_config(args, config),
                                   f'{args.trajectory}: config {config}')
-               for config in CONFIGS}
+               for config in ('a', 'b', 'c')}
     condition_rows = []
     for condition in conditions():
         changes = dict(condition['changes'])

@@ -40,7 +40,7 @@ from wmr_control.ros_runtime import init_context, lean_subscription, spin_nodes,
 from wmr_control.serial_bridge import SerialBridge
 from wmr_control.study import print_metrics
 from wmr_control.trajectory_publisher import build_trajectory, TrajectoryPublisher
-from wmr_sim.closed_loop import CONFIGS, MEASUREMENTS
+from wmr_sim.closed_loop import MEASUREMENTS
 from wmr_sim.sim_plant import SimPlant
 
 BACKENDS = ('sim', 'serial')
@@ -48,7 +48,7 @@ BACKENDS = ('sim', 'serial')
 SPECS = [
     ros_params.Spec('trajectory', 'figure8', 'square, figure8, circle or csv:FILE'),
     ros_params.Spec('config', 'c', 'a: ideal velocity plant; b: kinematic only (motor '
-                    'inversion); c: kinematic + computed torque', choices=CONFIGS),
+                    'inversion); c: kinematic + computed torque', choices=('a', 'b', 'c')),
     ros_params.Spec('duration', 0.0, 'seconds to run; 0: the whole trajectory', 0.0, 1e6),
     ros_params.Spec('rate', 100.0, 'control rate [Hz]', 1.0, 1000.0),
     ros_params.Spec('real_time_factor', 1.0, 'simulated seconds per wall second; 0: as fast '

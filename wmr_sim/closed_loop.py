@@ -7,7 +7,9 @@ Configurations (the study's):
   a: Kanayama on an ideal velocity plant: the body velocities equal the command at once;
   b: Kanayama alone on the dynamic robot, (v_c, w_c) turned into duty by steady-state motor
      inversion, as an Arduino robot with no low-level controller runs it;
-  c: Kanayama + computed torque on the dynamic robot (the paper's proposal).
+  c: Kanayama + computed torque on the dynamic robot (the paper's proposal);
+  d: Kanayama + adaptive computed torque: the model's parameters learnt on line
+     (core/adaptive.py), starting from the controllers' model.
 """
 
 from dataclasses import asdict, dataclass, field
@@ -16,6 +18,7 @@ from typing import Callable, Dict, Optional
 
 import numpy as np
 
+from wmr_control.core.adaptive import AdaptiveComputedTorque
 from wmr_control.core.computed_torque import (ComputedTorqueController, DynamicGains,
                                               SteadyStateInversion)
 from wmr_control.core.kanayama import KanayamaController, KanayamaGains, tracking_error
@@ -28,7 +31,7 @@ from wmr_control.core.validation import check_positive
 from wmr_control.errors import InvalidParameterError
 from wmr_sim.plant import EncoderParams, Plant, PlantParams
 
-CONFIGS = ('a', 'b', 'c')
+CONFIGS = ('a', 'b', 'c', 'd')
 MEASUREMENTS = ('truth', 'encoders')
 
 #: Columns of RunLog.samples, in order.
@@ -157,6 +160,8 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
     computed_torque = ComputedTorqueController(model_robot, model_motor, loop.dynamic,
                                                loop.torque_limit_N_m)
     inversion = SteadyStateInversion(model_robot, model_motor)
+    adaptive = AdaptiveComputedTorque(model_robot, model_motor, loop.dynamic,
+                                      torque_limit_N_m=loop.torque_limit_N_m)
     odometry = None
     if loop.measurement == 'encoders' and not ideal:
         odometry = EncoderOdometry(robot, loop.encoder.counts_per_rev, start_p)
@@ -189,9 +194,12 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
             plant.step(dt, v_c, w_c)
             command = (nan, nan, nan, nan, False)
         else:
-            if loop.config == 'c':
+            if loop.config in ('c', 'd'):
                 v_c_dot, w_c_dot = kanayama.command_rate(error, reference, v, w, offset)
-                command = computed_torque.command(v_c, w_c, v_c_dot, w_c_dot, v, w)
+                if loop.config == 'c':
+                    command = computed_torque.command(v_c, w_c, v_c_dot, w_c_dot, v, w)
+                else:
+                    command = adaptive.command(v_c, w_c, v_c_dot, w_c_dot, v, w, dt)
             else:
                 command = inversion.command(v_c, w_c, v, w)
             plant.step(dt, command[2], command[3])
