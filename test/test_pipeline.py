@@ -13,6 +13,7 @@ from std_msgs.msg import Float64MultiArray
 
 from ros_helpers import Collector, RosHarness
 from wmr_control import study
+from wmr_control.bag import read_summary
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -87,10 +88,12 @@ def test_nodes_in_separate_processes_close_the_loop(ros_domain):
 
 
 @pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_during_a_run_commands_zero_and_exits_0(ros_domain, signum):
+def test_a_signal_during_a_run_commands_zero_and_exits_0(ros_domain, signum, tmp_path):
     ros = RosHarness(ros_domain)
     duty = Collector(ros.node('motor_watch'), Float64MultiArray, 'wheel_duty', 1000)
-    tracker = _start('wmr_control.tracker', 'trajectory:=square', 'real_time_factor:=1.0')
+    bag = tmp_path / 'interrupted'
+    tracker = _start('wmr_control.tracker', 'trajectory:=square', 'real_time_factor:=1.0',
+                     f'record:={bag}')
     try:
         assert ros.spin_until(lambda: len(duty) > 100, timeout_s=60.0)
         assert any(abs(value) > 0.01 for value in duty.last.data)
@@ -104,6 +107,16 @@ def test_a_signal_during_a_run_commands_zero_and_exits_0(ros_domain, signum):
     assert code == 0, err[-2000:]
     assert list(duty.last.data) == [0.0, 0.0]
     assert 'zero torque was commanded' in err and signal.Signals(signum).name in err
+    # The recording ends complete and indexed, the zero commands in it.
+    counts = read_summary(bag)
+    assert counts['/wheel_duty'] > 100 and (bag / 'metadata.yaml').is_file()
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    with open(next(bag.glob('*.mcap')), 'rb') as stream:
+        duties = [list(msg.data) for _, _, _, msg in make_reader(
+            stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                topics=['/wheel_duty'])]
+    assert duties[-1] == [0.0, 0.0]
 
 
 @pytest.mark.parametrize('params, message', [
