@@ -28,3 +28,7 @@ class ControlFault(WmrError, RuntimeError):
 
 class RecordingError(WmrError, RuntimeError):
     """A recording cannot be written (unwritable path, disk full) or read back."""
+
+
+class IdentificationError(WmrError, ValueError):
+    """The data cannot identify the parameters (too little excitation, too few samples)."""
