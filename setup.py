@@ -18,6 +18,7 @@ console_scripts = [
     'analyze = wmr_control.analyze:main',
     'bag_recover = wmr_control.bag:recover_main',
     'serial_bridge = wmr_control.serial_bridge:main',
+    'identify = wmr_control.identify:main',
 ]
 
 setup(

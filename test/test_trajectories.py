@@ -99,3 +99,26 @@ def test_missing_csv_and_unknown_names_are_clear(tmp_path):
         make_trajectory(f'csv:{tmp_path}/none.csv')
     with pytest.raises(TrajectoryError, match='unknown trajectory .spiral.; choose one of'):
         make_trajectory('spiral')
+
+
+def test_excitation_stays_forward_small_and_consistent():
+    from wmr_control.core.trajectories import Excitation
+    excitation = make_trajectory('excitation')
+    assert isinstance(excitation, Excitation) and excitation.duration_s == 60.0
+    samples = [excitation.sample(t) for t in np.linspace(0.0, 60.0, 3001)]
+    assert min(s.v_m_s for s in samples) > 0.0          # Kanayama needs v_r > 0
+    assert min(s.w_rad_s for s in samples) < 0.0 < max(s.w_rad_s for s in samples)
+    assert max(math.hypot(s.x_m, s.y_m) for s in samples) < 1.5
+    h = 1e-5
+    for t in np.linspace(1.0, 59.0, 40):
+        before, now, after = (excitation.sample(t + d) for d in (-h, 0.0, h))
+        assert (after.v_m_s - before.v_m_s) / (2 * h) == pytest.approx(now.v_dot_m_s2, abs=1e-5)
+        w_slope = (after.w_rad_s - before.w_rad_s) / (2 * h)
+        assert w_slope == pytest.approx(now.w_dot_rad_s2, abs=1e-5)
+    for t in np.linspace(1.0, 59.0, 40):  # the pose is integrated on a 1 ms grid
+        before, after = excitation.sample(t - 0.01), excitation.sample(t + 0.01)
+        now = excitation.sample(t)
+        assert (after.x_m - before.x_m) / 0.02 == pytest.approx(
+            now.v_m_s * math.cos(now.theta_rad), abs=2e-3)
+        assert (after.y_m - before.y_m) / 0.02 == pytest.approx(
+            now.v_m_s * math.sin(now.theta_rad), abs=2e-3)

@@ -393,7 +393,84 @@ class CsvWaypoints(Trajectory):
                             self._chord_headings[i])
 
 
-TRAJECTORY_NAMES = ('square', 'figure8', 'circle', 'csv:FILE')
+class Excitation(Trajectory):
+    """Chirps in v and w around a slow circle, for identifying the dynamics (``identify``).
+
+    v(t) = v_mean + v_amplitude sin(phase_v(t)) stays positive (Kanayama's law needs
+    v_r > 0); w(t) = w_mean + w_amplitude sin(phase_w(t)) swings through both signs, so that
+    each wheel runs forwards and backwards. Each phase is a chirp whose frequency rises
+    linearly from ``low_rad_s`` to ``high_rad_s`` (w's starting higher, so the two never move in
+    step). The mean turn curls the path up: it stays within about a metre of the start. The
+    pose is integrated once, at construction (RK4 at 1 ms), and interpolated.
+    """
+
+    default_start_pose: Pose = (0.0, 0.0, 0.0)
+
+    def __init__(self, duration_s: float = 60.0, v_mean_m_s: float = 0.15,
+                 v_amplitude_m_s: float = 0.1, w_mean_rad_s: float = 0.5,
+                 w_amplitude_rad_s: float = 0.8, low_rad_s: float = 0.4,
+                 high_rad_s: float = 3.0):
+        check_positive('Excitation', 'duration_s', duration_s)
+        check_range('Excitation', 'v_amplitude_m_s', v_amplitude_m_s, 0.0, v_mean_m_s,
+                    high_open=True)
+        check_positive('Excitation', 'w_amplitude_rad_s', w_amplitude_rad_s)
+        check_range('Excitation', 'low_rad_s', low_rad_s, 0.0, high_rad_s, low_open=True)
+        self._duration = duration_s
+        self._v0, self._v = v_mean_m_s, v_amplitude_m_s
+        self._w0, self._w = w_mean_rad_s, w_amplitude_rad_s
+        self._low, self._high = low_rad_s, high_rad_s
+        grid = 1e-3
+        count = int(math.ceil(duration_s / grid)) + 1
+        self._grid = grid
+        xs, ys, thetas = [0.0], [0.0], [0.0]
+        x = y = theta = 0.0
+
+        def rates(t, theta_now):
+            v, w = self._speeds(t)[:2]
+            return v * math.cos(theta_now), v * math.sin(theta_now), w
+        for k in range(count - 1):
+            t = k * grid
+            a = rates(t, theta)
+            b = rates(t + grid / 2, theta + grid / 2 * a[2])
+            c = rates(t + grid / 2, theta + grid / 2 * b[2])
+            d = rates(t + grid, theta + grid * c[2])
+            x += grid / 6 * (a[0] + 2 * b[0] + 2 * c[0] + d[0])
+            y += grid / 6 * (a[1] + 2 * b[1] + 2 * c[1] + d[1])
+            theta += grid / 6 * (a[2] + 2 * b[2] + 2 * c[2] + d[2])
+            xs.append(x)
+            ys.append(y)
+            thetas.append(theta)
+        self._poses = (xs, ys, thetas)
+
+    def _phase(self, t: float, start: float) -> Tuple[float, float, float]:
+        rise = (self._high - start) / self._duration
+        return start * t + 0.5 * rise * t * t, start + rise * t, rise
+
+    def _speeds(self, t: float) -> Tuple[float, float, float, float]:
+        phase_v, rate_v, _ = self._phase(t, self._low)
+        phase_w, rate_w, _ = self._phase(t, 1.7 * self._low)
+        return (self._v0 + self._v * math.sin(phase_v), self._w0 + self._w * math.sin(phase_w),
+                self._v * rate_v * math.cos(phase_v), self._w * rate_w * math.cos(phase_w))
+
+    @property
+    def duration_s(self) -> float:
+        """As given."""
+        return self._duration
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        """Give the reference at ``t_s`` (at rest on the end pose after the end)."""
+        t = min(max(t_s, 0.0), self._duration)
+        position = t / self._grid
+        k = min(int(position), len(self._poses[0]) - 2)
+        f = position - k
+        x, y, theta = (p[k] + f * (p[k + 1] - p[k]) for p in self._poses)
+        if t != t_s:
+            return ReferenceSample(t_s, x, y, wrap_angle(theta), 0.0, 0.0, 0.0, 0.0)
+        v, w, v_dot, w_dot = self._speeds(t)
+        return ReferenceSample(t_s, x, y, wrap_angle(theta), v, w, v_dot, w_dot)
+
+
+TRAJECTORY_NAMES = ('square', 'figure8', 'circle', 'excitation', 'csv:FILE')
 
 
 def make_trajectory(spec: str, time_scale: float = 1.0,
@@ -405,6 +482,8 @@ def make_trajectory(spec: str, time_scale: float = 1.0,
         return FigureEight(time_scale=time_scale, duration_s=duration_s)
     if spec == 'circle':
         return Circle(duration_s=duration_s)
+    if spec == 'excitation':
+        return Excitation() if duration_s is None else Excitation(duration_s=duration_s)
     if spec.startswith('csv:') and len(spec) > 4:
         return CsvWaypoints.from_csv(spec[4:])
     raise TrajectoryError(f'unknown trajectory {spec!r}; choose one of '
