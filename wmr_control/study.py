@@ -179,6 +179,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(compare, 'square')
     compare.add_argument('--out', required=True, help='folder for metrics.json, report.md, PNGs')
     compare.set_defaults(handler=command_compare)
+    from wmr_control.robustness import command_robustness, FACTORS
+    robustness = commands.add_parser('robustness', help='how tracking holds up when the model '
+                                     'is wrong or the sensing poor')
+    robustness.add_argument('--out', required=True, help='folder for the report')
+    robustness.add_argument('--trajectory', default='figure8')
+    robustness.add_argument('--duration', type=float, default=60.0)
+    robustness.add_argument('--settle-time', type=float, default=10.0)
+    robustness.add_argument('--samples', type=int, default=5, help='values per factor')
+    robustness.add_argument('--factors', nargs='*', choices=list(FACTORS), default=None)
+    robustness.set_defaults(handler=command_robustness)
     return parser
 
 

@@ -12,6 +12,7 @@ Configurations (the study's):
      (core/adaptive.py), starting from the controllers' model.
 """
 
+import collections
 from dataclasses import asdict, dataclass, field
 import math
 from typing import Callable, Dict, Optional
@@ -66,6 +67,8 @@ class LoopConfig:
     # The model the controllers use, when it differs from the plant's (model mismatch).
     controller_robot: Optional[RobotParams] = None
     controller_motor: Optional[MotorParams] = None
+    # Control periods between computing a wheel command and applying it (a slow link).
+    command_delay_steps: int = 0
 
     def __post_init__(self):
         if self.config not in CONFIGS:
@@ -78,6 +81,9 @@ class LoopConfig:
         if self.duration_s is not None:
             check_positive('LoopConfig', 'duration_s', self.duration_s)
         check_positive('LoopConfig', 'settle_time_s', self.settle_time_s)
+        if not isinstance(self.command_delay_steps, int) or self.command_delay_steps < 0:
+            raise InvalidParameterError('LoopConfig.command_delay_steps must be an integer >= 0, '
+                                        f'got {self.command_delay_steps!r}')
 
     def to_dict(self) -> Dict:
         """Plain JSON-able form (everything needed to rerun)."""
@@ -167,6 +173,7 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
         odometry = EncoderOdometry(robot, loop.encoder.counts_per_rev, start_p)
         odometry.reset(start_p, plant.encoder_ticks())
     rows = []
+    delayed = collections.deque([(0.0, 0.0)] * loop.command_delay_steps)
     report_every = max(1, steps // 20)
     nan = math.nan
     for k in range(steps):
@@ -202,7 +209,8 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
                     command = adaptive.command(v_c, w_c, v_c_dot, w_c_dot, v, w, dt)
             else:
                 command = inversion.command(v_c, w_c, v, w)
-            plant.step(dt, command[2], command[3])
+            delayed.append((command[2], command[3]))
+            plant.step(dt, *delayed.popleft())
         rows.append((t, reference.x_m, reference.y_m, reference.theta_rad, reference.v_m_s,
                      reference.w_rad_s, true_pose[0], true_pose[1], true_pose[2], true_v,
                      true_w, v_c, w_c, true_error[0], true_error[1], true_error[2])
