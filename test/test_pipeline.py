@@ -36,7 +36,7 @@ def _finish(process, timeout_s=20.0):
     return process.returncode, out, err
 
 
-@pytest.mark.parametrize('config', ['a', 'b', 'c'])
+@pytest.mark.parametrize('config', ['a', 'b', 'c', 'd'])
 def test_tracker_agrees_with_study_run(ros_domain, tmp_path, config):
     """The ROS plumbing adds sampling and nothing else: same metrics to 1e-9 relative."""
     tracker_json, study_json = tmp_path / 'tracker.json', tmp_path / 'study.json'
@@ -120,7 +120,7 @@ def test_a_signal_during_a_run_commands_zero_and_exits_0(ros_domain, signum, tmp
 
 
 @pytest.mark.parametrize('params, message', [
-    (['config:=d'], 'config must be one of a, b, c'),
+    (['config:=e'], 'config must be one of a, b, c, d'),
     (['trajectory:=spiral'], 'unknown trajectory'),
     (['params_file:=/nonexistent.yaml'], 'params_file /nonexistent.yaml'),
     (['backend:=serial', 'config:=a'], 'config a is the ideal velocity plant'),

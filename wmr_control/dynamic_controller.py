@@ -28,6 +28,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from wmr_control import ros_params
+from wmr_control.core.adaptive import AdaptiveComputedTorque, PARAMETERS as ADAPTED
 from wmr_control.core.computed_torque import (ComputedTorqueController, DynamicGains,
                                               SteadyStateInversion, WheelCommand, ZERO_COMMAND)
 from wmr_control.core.limits import CommandLimits, SpeedLimiter
@@ -35,12 +36,12 @@ from wmr_control.errors import InvalidCommandError
 from wmr_control.ros_convert import ns_to_stamp, odometry_velocity, stamp_to_ns, WHEEL_JOINTS
 from wmr_control.ros_runtime import lean_publisher, lean_subscription, run_node
 
-MODES = ('computed_torque', 'inversion')
+MODES = ('computed_torque', 'inversion', 'adaptive')
 
 SPECS = [
-    ros_params.Spec('mode', 'computed_torque', 'computed_torque (config c) or inversion '
-                    '(config b: velocity to duty by steady-state motor inversion)',
-                    choices=MODES),
+    ros_params.Spec('mode', 'computed_torque', 'computed_torque (config c), inversion '
+                    '(config b: velocity to duty by steady-state motor inversion) or adaptive '
+                    '(config d: computed torque learning its model)', choices=MODES),
     ros_params.Spec('k_p_v', 10.0, 'velocity-error gain for v [1/s]', 1e-6, 1e4),
     ros_params.Spec('k_p_w', 10.0, 'velocity-error gain for w [1/s]', 1e-6, 1e4),
     ros_params.Spec('cmd_timeout', 0.5, 'cmd_vel older than this stops the motors [s]', 1e-3,
@@ -76,6 +77,10 @@ class Settings:
             robot, motor, DynamicGains(float(values['k_p_v']), float(values['k_p_w'])),
             torque_limit)
         self.inversion = SteadyStateInversion(robot, motor)
+        # Built fresh: a parameter change restarts the adaptation from the new model.
+        self.adaptive = AdaptiveComputedTorque(
+            robot, motor, DynamicGains(float(values['k_p_v']), float(values['k_p_w'])),
+            torque_limit_N_m=torque_limit)
         self.limits = CommandLimits(float(values['max_v']), float(values['max_w']),
                                     float(values['max_accel_v']), float(values['max_accel_w']))
         self.cmd_timeout_ns = int(float(values['cmd_timeout']) * 1e9)
@@ -182,7 +187,7 @@ class DynamicController(Node):
 
     def _feedforward_expected(self) -> bool:
         # Until shown otherwise (a timeout), each command's cmd_accel is on its way.
-        return self.settings.mode == 'computed_torque' and self._accel_stream is not False
+        return self.settings.mode != 'inversion' and self._accel_stream is not False
 
     # Control ----------------------------------------------------------------------------
 
@@ -216,7 +221,7 @@ class DynamicController(Node):
         accel = self._accels.get(stamp)
         if accel is None:
             accel = (0.0, 0.0)
-            if self.settings.mode == 'computed_torque':
+            if self.settings.mode != 'inversion':
                 self.counters['missing_feedforward'] += 1
         dt = 0.0 if self._last_applied_stamp is None else (stamp - self._last_applied_stamp) * 1e-9
         v_lim, w_lim, limited = self.limiter.limit(v_c, w_c, dt)
@@ -226,6 +231,9 @@ class DynamicController(Node):
             if self.settings.mode == 'computed_torque':
                 command = self.settings.computed_torque.command(v_lim, w_lim, accel[0], accel[1],
                                                                 v, w)
+            elif self.settings.mode == 'adaptive':
+                command = self.settings.adaptive.command(v_lim, w_lim, accel[0], accel[1], v, w,
+                                                         dt)
             else:
                 command = self.settings.inversion.command(v_lim, w_lim, v, w)
         except InvalidCommandError as error:
@@ -276,6 +284,9 @@ class DynamicController(Node):
         status.message = 'stopped' if self._stopped else f'driving ({self.settings.mode})'
         status.values = [KeyValue(key=key, value=str(value))
                          for key, value in self.counters.items()]
+        if self.settings.mode == 'adaptive':
+            status.values += [KeyValue(key=f'estimate.{name}', value=f'{value:.6g}')
+                              for name, value in zip(ADAPTED, self.settings.adaptive.parameters())]
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
         array.status = [status]

@@ -48,7 +48,8 @@ BACKENDS = ('sim', 'serial')
 SPECS = [
     ros_params.Spec('trajectory', 'figure8', 'square, figure8, circle or csv:FILE'),
     ros_params.Spec('config', 'c', 'a: ideal velocity plant; b: kinematic only (motor '
-                    'inversion); c: kinematic + computed torque', choices=('a', 'b', 'c')),
+                    'inversion); c: kinematic + computed torque; d: c learning its model',
+                    choices=('a', 'b', 'c', 'd')),
     ros_params.Spec('duration', 0.0, 'seconds to run; 0: the whole trajectory', 0.0, 1e6),
     ros_params.Spec('rate', 100.0, 'control rate [Hz]', 1.0, 1000.0),
     ros_params.Spec('real_time_factor', 1.0, 'simulated seconds per wall second; 0: as fast '
@@ -186,11 +187,11 @@ class Tracker(Node):
             # First, so that it listens before anything is published.
             self.recorder = Recorder(context=context, parameter_overrides=[
                 Parameter('bag', value=values['record'])])
-        if config in ('b', 'c'):
+        if config in ('b', 'c', 'd'):
+            mode = {'b': 'inversion', 'c': 'computed_torque', 'd': 'adaptive'}[config]
             self.dynamic = DynamicController(
                 context=context, parameter_overrides=self._overrides(
-                    'dynamic_controller', dict(sim_time, mode='computed_torque' if config == 'c'
-                                               else 'inversion')))
+                    'dynamic_controller', dict(sim_time, mode=mode)))
             self.pipeline.append(self.dynamic)
         self.pipeline += self._backend(config)
         return self.pipeline

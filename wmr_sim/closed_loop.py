@@ -206,7 +206,9 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
                 if loop.config == 'c':
                     command = computed_torque.command(v_c, w_c, v_c_dot, w_c_dot, v, w)
                 else:
-                    command = adaptive.command(v_c, w_c, v_c_dot, w_c_dot, v, w, dt)
+                    # No update on the first command: there is no previous one (as in ROS).
+                    command = adaptive.command(v_c, w_c, v_c_dot, w_c_dot, v, w,
+                                               dt if k else 0.0)
             else:
                 command = inversion.command(v_c, w_c, v, w)
             delayed.append((command[2], command[3]))
