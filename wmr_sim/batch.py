@@ -61,6 +61,10 @@ class BatchModel:
             column([m.deadband_duty for m in motors]),
             column([m.max_duty for m in motors]))
 
+    def __post_init__(self):
+        # Most robots have no dead band: then the duty maps are plain products.
+        self._no_deadband = not np.any(self.deadband)
+
     @property
     def size(self) -> int:
         """Number of robots."""
@@ -77,7 +81,9 @@ class BatchModel:
 
     def voltage(self, duty: np.ndarray) -> np.ndarray:
         """Armature voltage for duty, like DcMotor.voltage_V."""
-        duty = np.clip(duty, -self.max_duty, self.max_duty)
+        duty = np.minimum(np.maximum(duty, -self.max_duty), self.max_duty)
+        if self._no_deadband:
+            return duty * self.battery
         magnitude = np.abs(duty)
         scaled = self.max_duty * (magnitude - self.deadband) / (self.max_duty - self.deadband)
         return np.where(magnitude <= self.deadband, 0.0,
@@ -86,6 +92,10 @@ class BatchModel:
     def duty_for_torque(self, torque: np.ndarray, wheel_speed: np.ndarray):
         """Duty and saturation flags, like DcMotor.duty_for_torque."""
         voltage = torque / self.torque_per_volt + self.back_emf * wheel_speed
+        if self._no_deadband:
+            duty = voltage / self.battery
+            saturated = np.abs(duty) > self.max_duty
+            return np.minimum(np.maximum(duty, -self.max_duty), self.max_duty), saturated
         scaled = np.abs(voltage) / self.battery
         saturated = scaled > self.max_duty
         scaled = np.minimum(scaled, self.max_duty)
@@ -120,8 +130,8 @@ class BatchResult:
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:
-    wrapped = np.remainder(angle + np.pi, TWO_PI) - np.pi
-    return np.where(wrapped == -np.pi, np.pi, wrapped)
+    # Like math.remainder(angle, 2 pi), for the small angles the loop produces.
+    return angle - TWO_PI * np.rint(angle / TWO_PI)
 
 
 def simulate_batch(trajectory: Trajectory, plant: BatchModel, config: str = 'c',
@@ -157,7 +167,7 @@ def simulate_batch(trajectory: Trajectory, plant: BatchModel, config: str = 'c',
         t = k * dt
         ref = trajectory.sample(t)
         x, y, v, w = state[0], state[1], state[3], state[4]
-        theta = _wrap(state[2])
+        theta = state[2]  # cos and sin do not need it wrapped
         cos_t, sin_t = np.cos(theta), np.sin(theta)
         px, py = x + offset * cos_t, y + offset * sin_t
         dx, dy = ref.x_m - px, ref.y_m - py
