@@ -8,8 +8,10 @@ from wmr_control import study
 def test_robustness_sweeps_write_tables_and_figures(tmp_path):
     out = tmp_path / 'robustness'
     assert study.main(['robustness', '--out', str(out), '--samples', '2', '--duration', '20',
-                       '--factors', 'mass', 'rate', 'delay']) == 0
-    sweeps = json.loads((out / 'robustness.json').read_text())
+                       '--factors', 'mass', 'rate', 'delay', '--monte-carlo', '16',
+                       '--monte-carlo-scalar', '2']) == 0
+    summary = json.loads((out / 'robustness.json').read_text())
+    sweeps = summary['sweeps']
     assert set(sweeps) == {'mass', 'rate', 'delay'}
     assert sweeps['delay']['values'] == [0.0, 1.0]
     report = (out / 'report.md').read_text()
@@ -22,3 +24,7 @@ def test_robustness_sweeps_write_tables_and_figures(tmp_path):
         'rms_position_error_m'][-1]
     rate = sweeps['rate']['results']['c']['rms_position_error_m']
     assert rate[0] > rate[-1]  # 10 Hz control tracks worse than 200 Hz
+    monte_carlo = summary['monte_carlo']['rms_position_error_m']
+    assert [len(monte_carlo[c]) for c in ('b', 'c', 'c_identified', 'd')] == [16, 16, 2, 2]
+    assert (out / 'robustness_monte_carlo.png').is_file() and '## Monte Carlo' in report
+    assert sorted(monte_carlo['c'])[8] < sorted(monte_carlo['b'])[8]  # medians

@@ -125,6 +125,73 @@ def run_factor(name: str, values: List[float], trajectory_name: str, duration_s:
     return {'label': label, 'values': list(values), 'results': results}
 
 
+MONTE_CARLO_FACTORS = ('mass', 'inertia', 'friction', 'motor_constant', 'battery')
+
+
+def _plant_for(draw: Dict[str, float]) -> Tuple[RobotParams, MotorParams]:
+    robot = dataclasses.replace(
+        NOMINAL_ROBOT, mass_kg=NOMINAL_ROBOT.mass_kg * draw['mass'],
+        inertia_kg_m2=NOMINAL_ROBOT.inertia_kg_m2 * draw['inertia'],
+        viscous_friction_N_m_s=NOMINAL_ROBOT.viscous_friction_N_m_s * draw['friction'],
+        coulomb_friction_N_m=NOMINAL_ROBOT.coulomb_friction_N_m * draw['friction'])
+    motor = dataclasses.replace(_scaled_motor(draw['motor_constant']),
+                                battery_voltage_V=NOMINAL_MOTOR.battery_voltage_V
+                                * draw['battery'])
+    return robot, motor
+
+
+def monte_carlo(draws: int, scalar_draws: int, trajectory_name: str, duration_s: float,
+                settle_time_s: float, seed: int, progress: Callable[[float], None]) -> Dict:
+    """All five plant factors drawn at once, uniformly in their ranges (seeded).
+
+    (b) and (c) run every draw at once on the batch simulator; (c identified) and (d), which
+    it does not have, run the first ``scalar_draws`` draws on the single-robot simulator.
+    """
+    from wmr_sim.batch import BatchModel, simulate_batch
+    rng = np.random.default_rng(seed)
+    samples = [{name: float(rng.uniform(*FACTORS[name][1])) for name in MONTE_CARLO_FACTORS}
+               for _ in range(draws)]
+    plants = [_plant_for(draw) for draw in samples]
+    trajectory = make_trajectory(trajectory_name, duration_s=duration_s)
+    plant_model = BatchModel.from_params([p[0] for p in plants], [p[1] for p in plants])
+    nominal = BatchModel.from_params([NOMINAL_ROBOT] * draws, [NOMINAL_MOTOR] * draws)
+    rms: Dict[str, List[float]] = {}
+    for step, config in enumerate(('b', 'c')):
+        result = simulate_batch(trajectory, plant_model, config, controller=nominal,
+                                duration_s=duration_s, max_substep_s=5e-3)
+        rms[config] = [float(v) for v in result.metrics(settle_time_s)['rms_position_error_m']]
+        progress((step + 1) / 3)
+    for controller in ('c_identified', 'd'):
+        rms[controller] = []
+    for index, (robot, motor) in enumerate(plants[:scalar_draws]):
+        identified = identified_model(robot, motor)
+        for controller, model in (('c_identified', identified),
+                                  ('d', (NOMINAL_ROBOT, NOMINAL_MOTOR))):
+            loop = LoopConfig(config=controller[0], duration_s=duration_s,
+                              settle_time_s=settle_time_s, robot=robot, motor=motor,
+                              controller_robot=model[0], controller_motor=model[1],
+                              max_substep_s=5e-3)
+            rms[controller].append(simulate(trajectory, loop).metrics()['rms_position_error_m'])
+        progress(2 / 3 + (index + 1) / (3 * max(scalar_draws, 1)))
+    return {'draws': samples, 'rms_position_error_m': rms, 'seed': seed}
+
+
+def plot_monte_carlo(result: Dict, path: Path) -> None:
+    """Box plot of the RMS errors per controller (log scale)."""
+    figure, axis = plt.subplots(figsize=(6.4, 4.0))
+    data = [result['rms_position_error_m'][c] for c in CONTROLLERS]
+    axis.boxplot(data)
+    axis.set_xticks(range(1, len(data) + 1),
+                    [f'{c}\n({len(d)} runs)' for c, d in zip(CONTROLLERS, data)])
+    axis.set_yscale('log')
+    axis.set_ylabel('RMS position error [m]')
+    axis.set_title('Monte Carlo over the plant factors, drawn at once')
+    axis.grid(True, which='both', alpha=0.3)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
 def plot_factor(name: str, sweep: Dict, path: Path) -> None:
     """Error against the factor's value, one line per controller."""
     figure, axis = plt.subplots(figsize=(6.4, 4.0))
@@ -156,7 +223,14 @@ def command_robustness(args) -> int:
         sweeps[name] = run_factor(name, values, args.trajectory, args.duration, args.settle_time,
                                   Progress(f'robustness: {name}'))
         plot_factor(name, sweeps[name], out / f'robustness_{name}.png')
-    (out / 'robustness.json').write_text(json.dumps(sweeps, indent=2) + '\n', encoding='utf-8')
+    summary = {'sweeps': sweeps}
+    if args.monte_carlo:
+        summary['monte_carlo'] = monte_carlo(args.monte_carlo, args.monte_carlo_scalar,
+                                             args.trajectory, args.duration, args.settle_time,
+                                             args.seed, Progress('robustness: Monte Carlo'))
+        plot_monte_carlo(summary['monte_carlo'], out / 'robustness_monte_carlo.png')
+    (out / 'robustness.json').write_text(json.dumps(summary, indent=2) + '\n',
+                                         encoding='utf-8')
     lines = ['# Robustness study', '',
              f'Trajectory `{args.trajectory}`, {args.duration:g} s, RMS position error after '
              f'{args.settle_time:g} s, one factor at a time; nominal model: the robot of the '
@@ -172,6 +246,18 @@ def command_robustness(args) -> int:
                      for c in CONTROLLERS]
             lines.append(f'| {value:g} | ' + ' | '.join(cells) + ' |')
         lines += ['', f'![{name}](robustness_{name}.png)', '']
+    if args.monte_carlo:
+        result = summary['monte_carlo']['rms_position_error_m']
+        lines += ['## Monte Carlo: every plant factor drawn at once', '',
+                  f'Mass, inertia, friction and motor constant uniform in [0.5, 1.5] x nominal, '
+                  f'battery in [0.7, 1.0] x nominal, seed {args.seed}.', '',
+                  '| controller | runs | median | 90th percentile | max |',
+                  '|---|---|---|---|---|']
+        for controller in CONTROLLERS:
+            values = np.array(result[controller])
+            lines.append(f'| {controller} | {values.size} | {np.median(values):.3g} | '
+                         f'{np.percentile(values, 90):.3g} | {values.max():.3g} |')
+        lines += ['', '![Monte Carlo](robustness_monte_carlo.png)', '']
     (out / 'report.md').write_text('\n'.join(lines) + '\n', encoding='utf-8')
     sys.stdout.write(f'wrote {out}/robustness.json, report.md and {len(sweeps)} figures\n')
     return 0

@@ -188,6 +188,11 @@ def build_parser() -> argparse.ArgumentParser:
     robustness.add_argument('--settle-time', type=float, default=10.0)
     robustness.add_argument('--samples', type=int, default=5, help='values per factor')
     robustness.add_argument('--factors', nargs='*', choices=list(FACTORS), default=None)
+    robustness.add_argument('--monte-carlo', type=int, default=1000,
+                            help='draws of all plant factors at once (0: none)')
+    robustness.add_argument('--monte-carlo-scalar', type=int, default=50,
+                            help='how many of them also run c_identified and d')
+    robustness.add_argument('--seed', type=int, default=0)
     robustness.set_defaults(handler=command_robustness)
     return parser
 
