@@ -122,3 +122,21 @@ def test_excitation_stays_forward_small_and_consistent():
             now.v_m_s * math.cos(now.theta_rad), abs=2e-3)
         assert (after.y_m - before.y_m) / 0.02 == pytest.approx(
             now.v_m_s * math.sin(now.theta_rad), abs=2e-3)
+
+
+def test_excitation_keeps_inside_the_floor_area_and_the_motor_limits():
+    from wmr_control.core.motor import MotorParams
+    from wmr_control.core.robot import body_to_wheels, RobotParams
+    from wmr_control.core.trajectories import Excitation
+    from wmr_sim.closed_loop import LoopConfig, simulate
+    with pytest.raises(TrajectoryError, match='beyond floor_radius_m = 0.3'):
+        Excitation(floor_radius_m=0.3)
+    excitation = Excitation()
+    top_speed = MotorParams().no_load_speed_rad_s
+    for t in np.linspace(0.0, 60.0, 3001):
+        sample = excitation.sample(t)
+        wheels = body_to_wheels(RobotParams(), sample.v_m_s, sample.w_rad_s)
+        assert max(abs(speed) for speed in wheels) < 0.9 * top_speed
+    log = simulate(excitation, LoopConfig(config='c', settle_time_s=5.0))
+    late = log.column('t') > 1.0
+    assert not log.column('saturated')[late].any()  # within the torque the motors have

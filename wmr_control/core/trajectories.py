@@ -401,7 +401,8 @@ class Excitation(Trajectory):
     each wheel runs forwards and backwards. Each phase is a chirp whose frequency rises
     linearly from ``low_rad_s`` to ``high_rad_s`` (w's starting higher, so the two never move in
     step). The mean turn curls the path up: it stays within about a metre of the start. The
-    pose is integrated once, at construction (RK4 at 1 ms), and interpolated.
+    pose is integrated once, at construction (RK4 at 1 ms), and interpolated; amplitudes that
+    would take the robot farther than ``floor_radius_m`` from its start are refused.
     """
 
     default_start_pose: Pose = (0.0, 0.0, 0.0)
@@ -409,8 +410,9 @@ class Excitation(Trajectory):
     def __init__(self, duration_s: float = 60.0, v_mean_m_s: float = 0.15,
                  v_amplitude_m_s: float = 0.1, w_mean_rad_s: float = 0.5,
                  w_amplitude_rad_s: float = 0.8, low_rad_s: float = 0.4,
-                 high_rad_s: float = 3.0):
+                 high_rad_s: float = 3.0, floor_radius_m: float = 1.0):
         check_positive('Excitation', 'duration_s', duration_s)
+        check_positive('Excitation', 'floor_radius_m', floor_radius_m)
         check_range('Excitation', 'v_amplitude_m_s', v_amplitude_m_s, 0.0, v_mean_m_s,
                     high_open=True)
         check_positive('Excitation', 'w_amplitude_rad_s', w_amplitude_rad_s)
@@ -441,6 +443,12 @@ class Excitation(Trajectory):
             ys.append(y)
             thetas.append(theta)
         self._poses = (xs, ys, thetas)
+        reach = max(math.hypot(x_i, y_i) for x_i, y_i in zip(xs, ys))
+        if reach > floor_radius_m:
+            raise TrajectoryError(
+                f'Excitation: with these amplitudes the robot goes {reach:.2f} m from its start, '
+                f'beyond floor_radius_m = {floor_radius_m:g}; raise w_mean_rad_s or lower '
+                'v_mean_m_s')
 
     def _phase(self, t: float, start: float) -> Tuple[float, float, float]:
         rise = (self._high - start) / self._duration
