@@ -145,6 +145,16 @@ def test_killed_recorder_loses_at_most_a_second_and_can_be_recovered(tmp_path, r
         duty = Collector(harness.node('watch'), Float64MultiArray, 'wheel_duty', 1000)
         assert harness.spin_until(lambda: len(duty) > 300, timeout_s=60.0)
         harness.close()
+
+        def recorded_bytes():
+            files = list(bag.glob('*.mcap'))
+            return files[0].stat().st_size if files else 0
+        # The recorder may have joined later than the observer: wait until it has flushed a
+        # few chunks of data (bounded), then pull the plug.
+        deadline = time.monotonic() + 30.0
+        while recorded_bytes() < 100_000 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert recorded_bytes() >= 100_000, 'the recorder wrote nothing in 30 s'
         killed_at_ns = time.time_ns()
         recorder.send_signal(signal.SIGKILL)
         recorder.wait(timeout=10)
@@ -156,7 +166,7 @@ def test_killed_recorder_loses_at_most_a_second_and_can_be_recovered(tmp_path, r
     with pytest.raises(RecordingError, match='no summary'):
         read_summary(bag)
     counts = recover(bag, tmp_path / 'recovered')
-    assert counts['/odom'] > 200
+    assert counts['/odom'] > 100
     with open(next((tmp_path / 'recovered').glob('*.mcap')), 'rb') as stream:
         last_ns = max(message.log_time for _, _, message in make_reader(stream).iter_messages())
     assert killed_at_ns - last_ns < 1_000_000_000

@@ -25,7 +25,7 @@ import numpy as np
 import yaml
 
 from wmr_control.bag import mcap_file
-from wmr_control.core.identification import fit_motor, fit_rigid_body
+from wmr_control.core.identification import fit_motor, fit_rigid_body, to_params
 from wmr_control.core.motor import DcMotor, MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.errors import IdentificationError, WmrError
@@ -68,10 +68,6 @@ def identify(bag: Path, wheel_radius_m: float, half_track_m: float, motor_guess:
     dt = float(np.median(np.diff(stamps)))
     body = fit_rigid_body(dt, speeds[:, 0], speeds[:, 1], torques[:, 0], torques[:, 1],
                           wheel_radius_m, half_track_m, window=window)
-    m, j_p, m_a, b, c = body.values
-    robot = RobotParams(mass_kg=m, inertia_kg_m2=j_p - m_a * m_a / m, com_offset_m=m_a / m,
-                        wheel_radius_m=wheel_radius_m, half_track_m=half_track_m,
-                        viscous_friction_N_m_s=max(b, 0.0), coulomb_friction_N_m=max(c, 0.0))
     # Motor: interval k has duty k, mean torque sample k+1, mean speed ~ between samples.
     motor = DcMotor(motor_guess)
     valid = ~np.isnan(duties[:-1, 0])
@@ -80,14 +76,8 @@ def identify(bag: Path, wheel_radius_m: float, half_track_m: float, motor_guess:
     mean_speed = ((speeds[1:] + speeds[:-1]) / 2.0)[valid]
     drive = fit_motor(effective.ravel(), mean_speed.ravel(), torques[1:][valid].ravel(),
                       motor_guess.battery_voltage_V)
-    gain, emf = drive.values
-    k_motor = emf / motor_guess.gear_ratio
-    identified_motor = MotorParams(
-        armature_resistance_ohm=motor_guess.gearbox_efficiency * emf / gain,
-        torque_constant_N_m_per_A=k_motor, back_emf_constant_V_s_per_rad=k_motor,
-        gear_ratio=motor_guess.gear_ratio, gearbox_efficiency=motor_guess.gearbox_efficiency,
-        battery_voltage_V=motor_guess.battery_voltage_V, deadband_duty=motor_guess.deadband_duty,
-        max_duty=motor_guess.max_duty)
+    robot, identified_motor = to_params(body, drive, RobotParams(
+        wheel_radius_m=wheel_radius_m, half_track_m=half_track_m), motor_guess)
     return robot, identified_motor, body, drive
 
 

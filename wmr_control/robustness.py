@@ -19,7 +19,7 @@ from typing import Callable, Dict, List, Tuple
 
 import numpy as np
 
-from wmr_control.core.identification import fit_motor, fit_rigid_body
+from wmr_control.core.identification import fit_motor, fit_rigid_body, to_params
 from wmr_control.core.motor import DcMotor, MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.trajectories import make_trajectory
@@ -81,20 +81,12 @@ def identified_model(robot: RobotParams, motor: MotorParams) -> Tuple[RobotParam
     data = np.array(rows)
     body = fit_rigid_body(dt, data[:, 0], data[:, 1], data[:, 2], data[:, 3],
                           robot.wheel_radius_m, robot.half_track_m)
-    m, j_p, m_a, b, c = body.values
-    found_robot = dataclasses.replace(NOMINAL_ROBOT, mass_kg=m, inertia_kg_m2=j_p - m_a ** 2 / m,
-                                      com_offset_m=m_a / m, viscous_friction_N_m_s=max(b, 0.0),
-                                      coulomb_friction_N_m=max(c, 0.0))
     driver = DcMotor(NOMINAL_MOTOR)  # the duty -> voltage map the user believes in
     effective = (np.array([driver.voltage_V(u) for u in data[:-1, 6]])
                  / NOMINAL_MOTOR.battery_voltage_V)
-    fit = fit_motor(effective, np.diff(data[:, 4]) / dt, data[1:, 2],
-                    NOMINAL_MOTOR.battery_voltage_V)
-    gain, emf = fit.values
-    k = emf / NOMINAL_MOTOR.gear_ratio
-    found_motor = dataclasses.replace(
-        NOMINAL_MOTOR, armature_resistance_ohm=NOMINAL_MOTOR.gearbox_efficiency * emf / gain,
-        torque_constant_N_m_per_A=k, back_emf_constant_V_s_per_rad=k)
+    drive = fit_motor(effective, np.diff(data[:, 4]) / dt, data[1:, 2],
+                      NOMINAL_MOTOR.battery_voltage_V)
+    found_robot, found_motor = to_params(body, drive, NOMINAL_ROBOT, NOMINAL_MOTOR)
     return found_robot, found_motor
 
 

@@ -19,6 +19,7 @@ Torque must be known (sim_plant's joint_states effort has it). With duty only, t
 not identifiable (docs/MODEL.md): every parameter can be multiplied by the motor's gain.
 """
 
+import dataclasses
 from dataclasses import dataclass
 import math
 from typing import Dict, Sequence
@@ -158,3 +159,24 @@ def fit_motor(duty, wheel_speed, torque, battery_voltage_V: float,
     return Fit(('torque_per_volt_N_m_per_V', 'wheel_back_emf_V_s_per_rad'),
                np.array([gain, emf]), np.array([ci_gain, ci_emf]), fit.rms_residual,
                fit.condition, fit.samples)
+
+
+def to_params(body: Fit, drive: Fit, robot_guess, motor_guess):
+    """Turn the fits into the (RobotParams, MotorParams) controllers and params files use.
+
+    Geometry comes from ``robot_guess`` (measured with a ruler); the motor's gear ratio and
+    gearbox efficiency from ``motor_guess`` (only G and K are identified: k_e = K / N, k_t = k_e,
+    R_a = eta K / G).
+    """
+    m, j_p, m_a, b, c = body.values
+    robot = dataclasses.replace(robot_guess, mass_kg=float(m),
+                                inertia_kg_m2=float(j_p - m_a * m_a / m),
+                                com_offset_m=float(m_a / m),
+                                viscous_friction_N_m_s=max(float(b), 0.0),
+                                coulomb_friction_N_m=max(float(c), 0.0))
+    gain, emf = drive.values
+    k_motor = float(emf / motor_guess.gear_ratio)
+    motor = dataclasses.replace(
+        motor_guess, armature_resistance_ohm=float(motor_guess.gearbox_efficiency * emf / gain),
+        torque_constant_N_m_per_A=k_motor, back_emf_constant_V_s_per_rad=k_motor)
+    return robot, motor
