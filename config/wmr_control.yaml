@@ -52,7 +52,7 @@ dynamic_controller:
     max_accel_v: 0.0          # m/s^2
     max_accel_w: 0.0          # rad/s^2
     max_torque: 0.0           # N m per wheel
-    feedforward_wait: 0.02    # s
+    feedforward_wait: 0.1     # s
     use_stamped: true
 
 sim_plant:

@@ -100,6 +100,7 @@ class DynamicController(Node):
         self.counters = {'commands': 0, 'saturated': 0, 'rejected_non_finite': 0, 'limited': 0,
                          'timeouts': 0, 'missing_feedforward': 0}
         self._odom: Dict[int, Tuple[float, float]] = {}
+        self._newest_odom_ns = -1
         self._latest_odom: Optional[Tuple[int, float, float]] = None  # (received_ns, v, w)
         self._accels: Dict[int, Tuple[float, float]] = {}
         self._pending: Optional[Tuple[int, float, float, int]] = None  # stamp, v, w, steady
@@ -138,6 +139,7 @@ class DynamicController(Node):
         v, w = odometry_velocity(msg)
         stamp = stamp_to_ns(msg.header.stamp)
         self._odom[stamp] = (v, w)
+        self._newest_odom_ns = max(self._newest_odom_ns, stamp)
         if len(self._odom) > 200:
             for old in sorted(self._odom)[:100]:
                 del self._odom[old]
@@ -202,7 +204,7 @@ class DynamicController(Node):
         self._answer()
 
     def _odom_newer_than(self, stamp: int) -> bool:
-        return bool(self._odom) and max(self._odom) > stamp
+        return self._newest_odom_ns > stamp
 
     def _answer(self, force: bool = False) -> None:
         stamp, v_c, w_c, _ = self._pending

@@ -39,12 +39,12 @@ class Spec:
         if self.choices:
             text += f' (one of: {", ".join(self.choices)})'
         descriptor = ParameterDescriptor(description=text)
-        if self.low is not None or self.high is not None:
+        # Ranges for numbers only (bool is an int in Python, but not a ROS integer).
+        numeric = not isinstance(self.default, bool)
+        if numeric and (self.low is not None or self.high is not None):
             low = -BIG if self.low is None else self.low
             high = BIG if self.high is None else self.high
-            if isinstance(self.default, bool):
-                pass
-            elif isinstance(self.default, int):
+            if isinstance(self.default, int):
                 descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high),
                                                          step=1)]
             elif isinstance(self.default, float):

@@ -180,14 +180,14 @@ class Plant:
                  x3 + sixth * (a[3] + 2.0 * (b[3] + c[3]) + d[3]),
                  x4 + sixth * (a[4] + 2.0 * (b[4] + c[4]) + d[4]),
                  x5 + sixth * (a[5] + 2.0 * (b[5] + c[5]) + d[5]))
-        right_before, left_before = self.wheel_angles_rad
+        # The mean drive torque over the step (exact: the back-EMF term is linear in the wheel
+        # speed, whose mean is the wheel's angle change over dt), as a torque sensor reports.
+        along = (x[5] - self.x[5]) / dt_s
+        turn = model.half_track * (x[2] - self.x[2]) / dt_s
         self.x = x
         self.t_s += dt_s
-        # The mean drive torque over the step (exact: the back-EMF term is linear in the wheel
-        # speed, whose mean is the angle change over dt), as a sampled torque sensor reports.
-        right_after, left_after = self.wheel_angles_rad
-        self.last_drive_torques_N_m = (tau0_right - slope * (right_after - right_before) / dt_s,
-                                       tau0_left - slope * (left_after - left_before) / dt_s)
+        self.last_drive_torques_N_m = (tau0_right - slope * (along + turn) / model.r,
+                                       tau0_left - slope * (along - turn) / model.r)
 
     @property
     def pose_p(self) -> Pose:
