@@ -1,11 +1,20 @@
-"""Building the firmware and running it in simavr under the project's harness."""
+"""Building the firmware and running it in simavr under the project's harness.
+
+The harness prints what it sees (docs in firmware/sim/harness.c): boots, the frames the host
+sent, every change of the motor outputs, and profiling stats. ``Harness`` collects those
+events on a thread, so a test can assert what the motors did, in simulated time.
+"""
 
 import os
 from pathlib import Path
 import re
 import signal
 import subprocess
+import threading
 import time
+from typing import Dict, List, NamedTuple, Optional
+
+from wmr_control import protocol
 
 REPO = Path(__file__).resolve().parents[1]
 FIRMWARE = REPO / 'firmware'
@@ -13,34 +22,117 @@ ELF = FIRMWARE / 'build' / 'wmr_firmware.elf'
 HARNESS = FIRMWARE / 'build' / 'host' / 'wmr_harness'
 
 
-def build() -> dict:
-    """Make the firmware and the harness; return {'flash': bytes, 'ram': bytes}."""
-    result = subprocess.run(['make', '-C', str(FIRMWARE), 'all', 'sim'], capture_output=True,
-                            text=True, timeout=600)
+def build(build_dir: Optional[Path] = None, **options: str) -> dict:
+    """Make the firmware (and the harness); return {'flash': bytes, 'ram': bytes, 'elf': path}.
+
+    ``options`` are make variables, e.g. DRIVER='TB6612', ENCODER='X4'.
+    """
+    command = ['make', '-C', str(FIRMWARE), 'all', 'sim']
+    if build_dir is not None:
+        command = ['make', '-C', str(FIRMWARE), f'BUILD={build_dir}', 'all']
+        subprocess.run(['make', '-s', '-C', str(FIRMWARE), 'sim'], check=True, timeout=600,
+                       capture_output=True)
+    command += [f'{key}={value}' for key, value in options.items()]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=600)
     if result.returncode != 0:
         raise AssertionError(result.stdout[-3000:] + result.stderr[-3000:])
     sizes = dict(re.findall(r'^(flash|ram): (\d+) bytes', result.stdout, re.MULTILINE))
-    return {key: int(value) for key, value in sizes.items()}
+    elf = (Path(build_dir) if build_dir is not None else FIRMWARE / 'build') / 'wmr_firmware.elf'
+    return {**{key: int(value) for key, value in sizes.items()}, 'elf': elf}
+
+
+class Pwm(NamedTuple):
+    """One change of the motor outputs, as the harness saw it."""
+
+    sim_us: float
+    wall_ns: int
+    left: float
+    right: float
+    left_mode: str
+    right_mode: str
+    hz: float
+
+
+class Received(NamedTuple):
+    """One frame the host sent, at the time its delimiter reached the UART."""
+
+    sim_us: float
+    wall_ns: int
+    record: Optional[protocol.Record]   # None if it does not decode
 
 
 class Harness:
     """One simulated robot on a pty whose link path is ours alone."""
 
-    def __init__(self, link: Path):
+    def __init__(self, link: Path, elf: Path = ELF, driver: str = 'pwm_dir'):
         self.link = Path(link)
+        self.elf = Path(elf)
+        self.driver = driver
         self.process = None
+        self.boots: List[float] = []
+        self.boot_wall_ns: List[int] = []
+        self.pwm: List[Pwm] = []
+        self.received: List[Received] = []
+        self.stats: List[Dict[str, str]] = []
+        self._lock = threading.Lock()
+        self._reader = None
 
     def start(self) -> 'Harness':
         """Start it and wait (bounded) for the link to appear."""
-        self.process = subprocess.Popen([str(HARNESS), str(ELF), str(self.link)],
-                                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                        text=True)
+        self.process = subprocess.Popen(
+            [str(HARNESS), str(self.elf), str(self.link), '--driver', self.driver],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
         deadline = time.monotonic() + 10
         while not self.link.exists():
             if time.monotonic() > deadline or self.process.poll() is not None:
                 raise AssertionError('the harness did not create its link')
             time.sleep(0.01)
         return self
+
+    def _read(self) -> None:
+        for line in self.process.stdout:
+            kind, _, rest = line.strip().partition(' ')
+            fields = rest.split()
+            with self._lock:
+                if kind == 'boot':
+                    self.boots.append(float(fields[0]))
+                    self.boot_wall_ns.append(int(fields[1]))
+                elif kind == 'pwm':
+                    self.pwm.append(Pwm(float(fields[0]), int(fields[1]), float(fields[2]),
+                                        float(fields[3]), fields[4], fields[5],
+                                        float(fields[6])))
+                elif kind == 'rx':
+                    try:
+                        record = protocol.decode(bytes.fromhex(fields[2]))
+                    except protocol.ProtocolError:
+                        record = None
+                    self.received.append(Received(float(fields[0]), int(fields[1]), record))
+                elif kind == 'stats':
+                    values = dict(item.split('=', 1) for item in fields[1:])
+                    values['sim_us'] = fields[0]
+                    self.stats.append(values)
+
+    def snapshot(self):
+        """Copies of (boots, pwm changes, received frames) so far."""
+        with self._lock:
+            return list(self.boots), list(self.pwm), list(self.received)
+
+    def reset(self) -> None:
+        """An external reset of the AVR (the reset button, or DTR)."""
+        self.process.send_signal(signal.SIGUSR1)
+
+    def profile(self, timeout_s: float = 5.0) -> Dict[str, str]:
+        """The profiling counters since the last call (cycles, loop busy, vectors, stack)."""
+        count = len(self.stats)
+        self.process.send_signal(signal.SIGUSR2)
+        deadline = time.monotonic() + timeout_s
+        while len(self.stats) == count:
+            if time.monotonic() > deadline:
+                raise AssertionError('the harness gave no stats')
+            time.sleep(0.01)
+        return self.stats[-1]
 
     def kill(self) -> None:
         """SIGKILL, as if the board was unplugged."""
@@ -57,3 +149,13 @@ class Harness:
                 self.process.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 self.process.kill()
+        if self._reader is not None:
+            self._reader.join(timeout=5)
+
+
+def first_stop_after(pwm: List[Pwm], sim_us: float) -> Optional[Pwm]:
+    """The first output change after ``sim_us`` that has both motors at zero duty."""
+    for change in pwm:
+        if change.sim_us > sim_us and change.left == 0.0 and change.right == 0.0:
+            return change
+    return None

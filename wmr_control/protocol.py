@@ -1,81 +1,63 @@
 """The serial protocol between the host and the Arduino firmware (docs/PROTOCOL.md).
 
 Pure: bytes in, typed records out, and back; pyserial lives only in the serial_bridge node.
-A frame on the wire is COBS(payload + CRC-16) followed by one 0x00 byte, where
+A frame on the wire is
 
-    payload = version:u8, type:u8, seq:u8, body (little-endian fields, per type)
-    CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF) over the payload, appended little-endian.
+    0x00, COBS(payload + CRC-32 little-endian), 0x00
+    payload = version:u8, type:u8, seq:u8, length:u8, body (little-endian fields, per type)
 
-The firmware's C codec (firmware/protocol.c) implements the same; both are tested against
-firmware/protocol_vectors.txt.
+CRC-32/ISO-HDLC (zlib.crc32) over the payload. The leading 0x00 ends any half frame before
+it. A frame is accepted only if its COBS decodes, its length byte matches both the frame's
+size and its type's body length, its CRC matches and its version is this one. COBS and the
+CRC come from kept libraries (the `cobs` package, zlib); the firmware's C codec
+(firmware/wmr_firmware/protocol.c) implements the same, and both are tested against
+firmware/protocol_vectors.txt and the same fuzzer.
 """
 
 from dataclasses import dataclass, fields
+import math
 import struct
-from typing import ClassVar, Dict, Iterable, List, Optional, Tuple, Type
+from typing import ClassVar, Dict, Iterable, List, Tuple, Type
+import zlib
 
-from wmr_control.errors import WmrError
+from cobs import cobs
 
-PROTOCOL_VERSION = 1
-MAX_PAYLOAD = 32
-DUTY_SCALE = 10000          # duty travels as int16 in [-10000, 10000]
+from wmr_control.errors import InvalidCommandError, WmrError
 
-FLAG_WATCHDOG = 0x01        # no valid command within the watchdog timeout: motors off
+PROTOCOL_VERSION = 2
+HEADER = struct.Struct('<BBBB')   # version, type, seq, length
+CRC = struct.Struct('<I')
+MAX_BODY = 24
+MAX_ENCODED = HEADER.size + MAX_BODY + CRC.size + 1
+DUTY_SCALE = 10000                # duty travels as int16 in [-10000, 10000]
+
+FLAG_WATCHDOG = 0x01        # no SET_DUTY within the watchdog timeout (and at boot): motors off
 FLAG_ESTOP = 0x02           # e-stop engaged: motors off until released
-FLAG_FRAME_ERROR = 0x04     # a malformed frame arrived since the last telemetry
+FLAG_FRAME_ERROR = 0x04     # a malformed or robot-typed frame arrived since the last telemetry
+FLAG_UNCONFIGURED = 0x08    # no SET_WATCHDOG since boot: the board has reset
+FLAG_REPLY_DROPPED = 0x10   # a reply was dropped by the firmware's rate limit
+
+RESET_POWER_ON, RESET_EXTERNAL, RESET_BROWN_OUT, RESET_WATCHDOG = 0x01, 0x02, 0x04, 0x08
+DRIVERS = {0: 'TB6612FNG', 1: 'L298N', 2: 'PWM+DIR (Cytron MD10C/MDD10A)'}
+NACK_REASONS = {1: 'out of range', 2: 'not supported by this driver'}
+STOP_MODES = ('coast', 'brake')
 
 
 class ProtocolError(WmrError, ValueError):
-    """A frame that is not valid: bad COBS, CRC, version, type or length."""
+    """A frame that is not valid: bad COBS, length, CRC, version or type."""
 
 
-def crc16(data: bytes, crc: int = 0xFFFF) -> int:
-    """CRC-16/CCITT-FALSE of ``data`` (check value of b'123456789': 0x29B1)."""
-    for byte in data:
-        crc ^= byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else crc << 1
-            crc &= 0xFFFF
-    return crc
+def crc32(data: bytes) -> int:
+    """CRC-32/ISO-HDLC of ``data`` (check value of b'123456789': 0xCBF43926)."""
+    return zlib.crc32(data)
 
 
-def cobs_encode(data: bytes) -> bytes:
-    """Consistent Overhead Byte Stuffing: the result has no 0x00 byte."""
-    out = bytearray()
-    block = bytearray()
-    for byte in data:
-        if byte == 0:
-            out.append(len(block) + 1)
-            out += block
-            block.clear()
-        else:
-            block.append(byte)
-            if len(block) == 254:
-                out.append(255)
-                out += block
-                block.clear()
-    out.append(len(block) + 1)
-    out += block
-    return bytes(out)
-
-
-def cobs_decode(data: bytes) -> bytes:
-    """Inverse of cobs_encode; raises ProtocolError on a malformed block."""
-    out = bytearray()
-    index = 0
-    while index < len(data):
-        code = data[index]
-        end = index + code
-        if code == 0 or end > len(data):
-            raise ProtocolError('COBS: a block code points past the end of the frame')
-        block = data[index + 1:end]
-        if 0 in block:
-            raise ProtocolError('COBS: a zero byte inside a block')
-        out += block
-        index = end
-        if code < 255 and index < len(data):
-            out.append(0)
-    return bytes(out)
+def reset_causes(cause: int) -> List[str]:
+    """Names of the reset-cause bits of a HELLO (the AVR's MCUSR), 'unknown' if none."""
+    names = [name for bit, name in ((RESET_POWER_ON, 'power-on'), (RESET_EXTERNAL, 'external'),
+                                    (RESET_BROWN_OUT, 'brown-out'),
+                                    (RESET_WATCHDOG, 'watchdog')) if cause & bit]
+    return names or ['unknown']
 
 
 @dataclass(frozen=True)
@@ -91,14 +73,14 @@ class Record:
         return tuple(getattr(self, item.name) for item in fields(self) if item.name != 'seq')
 
     def payload(self) -> bytes:
-        """version, type, seq and the body."""
-        return struct.pack('<BBB' + self.FORMAT, PROTOCOL_VERSION, self.TYPE, self.seq & 0xFF,
-                           *self.body())
+        """version, type, seq, length and the body."""
+        body = struct.pack('<' + self.FORMAT, *self.body())
+        return HEADER.pack(PROTOCOL_VERSION, self.TYPE, self.seq & 0xFF, len(body)) + body
 
 
 @dataclass(frozen=True)
 class SetDuty(Record):
-    """Host -> robot: PWM duty per wheel, in 1/10000 (sign = direction)."""
+    """Host -> robot: PWM duty per wheel, in 1/10000 (sign = direction). Feeds the watchdog."""
 
     TYPE: ClassVar[int] = 0x01
     FORMAT: ClassVar[str] = 'hh'
@@ -107,15 +89,22 @@ class SetDuty(Record):
 
     @staticmethod
     def from_duty(seq: int, left: float, right: float) -> 'SetDuty':
-        """Clamp duties in [-1, 1] and scale them to the wire's integers."""
-        def scale(duty):
-            return int(round(max(-1.0, min(1.0, duty)) * DUTY_SCALE))
-        return SetDuty(seq, scale(left), scale(right))
+        """Scale duties in [-1, 1] to the wire's integers; anything else is refused.
+
+        Raises InvalidCommandError for a non-finite duty or one outside [-1, 1]: a command
+        that is not what its sender meant must not reach the motors, clamped or not.
+        """
+        for name, duty in (('left', left), ('right', right)):
+            if not (isinstance(duty, (int, float)) and math.isfinite(duty)
+                    and -1.0 <= duty <= 1.0):
+                raise InvalidCommandError(
+                    f'{name} duty must be a finite number in [-1, 1], got {duty!r}')
+        return SetDuty(seq, int(round(left * DUTY_SCALE)), int(round(right * DUTY_SCALE)))
 
 
 @dataclass(frozen=True)
 class SetTelemetryRate(Record):
-    """Host -> robot: telemetry frames per second (0: off)."""
+    """Host -> robot: telemetry frames per second (0: off, at most 250)."""
 
     TYPE: ClassVar[int] = 0x02
     FORMAT: ClassVar[str] = 'H'
@@ -124,7 +113,7 @@ class SetTelemetryRate(Record):
 
 @dataclass(frozen=True)
 class SetWatchdog(Record):
-    """Host -> robot: motors off if no valid command comes for this long [ms]."""
+    """Host -> robot: motors off if no SET_DUTY comes for this long [ms], 20 to 1000."""
 
     TYPE: ClassVar[int] = 0x03
     FORMAT: ClassVar[str] = 'H'
@@ -142,7 +131,7 @@ class EStop(Record):
 
 @dataclass(frozen=True)
 class Ping(Record):
-    """Host -> robot: answered by Pong with the same token."""
+    """Host -> robot: answered by Pong with the same token (rate-limited)."""
 
     TYPE: ClassVar[int] = 0x05
     FORMAT: ClassVar[str] = 'I'
@@ -157,31 +146,46 @@ class HelloRequest(Record):
 
 
 @dataclass(frozen=True)
+class SetStopMode(Record):
+    """Host -> robot: what zero duty does, 0 coast or 1 brake."""
+
+    TYPE: ClassVar[int] = 0x07
+    FORMAT: ClassVar[str] = 'B'
+    brake: int = 1
+
+
+@dataclass(frozen=True)
 class Hello(Record):
-    """Robot -> host, after a reset or on request: who it is and how it is set."""
+    """Robot -> host, after a reset or on request: who it is, how it is set, why it booted."""
 
     TYPE: ClassVar[int] = 0x81
-    FORMAT: ClassVar[str] = 'BHHB'
+    FORMAT: ClassVar[str] = 'BBBBBHHIH'
     protocol_version: int = PROTOCOL_VERSION
+    driver: int = 2            # DRIVERS
+    reset_cause: int = 0       # RESET_* bits (the AVR's MCUSR at boot)
+    stop_mode: int = 1         # 0 coast, 1 brake
+    encoder_decoding: int = 2  # 2: both edges of A, 4: both edges of both channels
     telemetry_hz: int = 100
     watchdog_ms: int = 200
-    driver: int = 0  # 0: TB6612FNG, 1: L298N
+    boot_count: int = 0        # incremented in EEPROM at every boot
+    pwm_hz_10: int = 2000      # PWM frequency / 10
 
 
 @dataclass(frozen=True)
 class Telemetry(Record):
-    """Robot -> host: encoder counts, time, applied duty, status."""
+    """Robot -> host: encoder counts, time, applied duty, status. seq counts telemetry only."""
 
     TYPE: ClassVar[int] = 0x82
-    FORMAT: ClassVar[str] = 'IiihhBHB'
+    FORMAT: ClassVar[str] = 'IiihhBIBH'
     micros: int = 0
     left_count: int = 0
     right_count: int = 0
     left_duty: int = 0
     right_duty: int = 0
     flags: int = 0
-    frame_errors: int = 0
-    last_command_seq: int = 0
+    frame_errors: int = 0      # malformed frames since boot, 32-bit, saturating
+    last_duty_seq: int = 0     # seq of the last SET_DUTY acted on
+    battery_mv: int = 0        # 0: not measured
 
 
 @dataclass(frozen=True)
@@ -193,73 +197,84 @@ class Pong(Record):
     token: int = 0
 
 
+@dataclass(frozen=True)
+class Nack(Record):
+    """Robot -> host: a setting was refused (NACK_REASONS) and not applied."""
+
+    TYPE: ClassVar[int] = 0x86
+    FORMAT: ClassVar[str] = 'BBB'
+    refused_type: int = 0
+    refused_seq: int = 0
+    reason: int = 0
+
+
 RECORDS: Dict[int, Type[Record]] = {cls.TYPE: cls for cls in (
-    SetDuty, SetTelemetryRate, SetWatchdog, EStop, Ping, HelloRequest, Hello, Telemetry, Pong)}
+    SetDuty, SetTelemetryRate, SetWatchdog, EStop, Ping, HelloRequest, SetStopMode, Hello,
+    Telemetry, Pong, Nack)}
+_BODY = {kind: struct.Struct('<' + cls.FORMAT) for kind, cls in RECORDS.items()}
 
 
 def encode(record: Record) -> bytes:
-    """Encode ``record`` as the bytes on the wire, delimiter included."""
+    """Encode ``record`` as the bytes on the wire, both delimiters included."""
     payload = record.payload()
-    return cobs_encode(payload + struct.pack('<H', crc16(payload))) + b'\x00'
+    return b'\x00' + cobs.encode(payload + CRC.pack(crc32(payload))) + b'\x00'
 
 
 def decode(frame: bytes) -> Record:
-    """Decode one frame (COBS bytes without the delimiter) into a record."""
-    data = cobs_decode(frame)
-    if len(data) < 5:
+    """Decode one frame (the COBS bytes between delimiters) into a record."""
+    if len(frame) > MAX_ENCODED:
+        raise ProtocolError(f'frame of {len(frame)} bytes, at most {MAX_ENCODED}')
+    try:
+        data = cobs.decode(frame)
+    except cobs.DecodeError as error:
+        raise ProtocolError(f'COBS: {error}') from None
+    if len(data) < HEADER.size + CRC.size:
         raise ProtocolError(f'frame too short ({len(data)} bytes)')
-    payload, (crc,) = data[:-2], struct.unpack('<H', data[-2:])
-    if crc16(payload) != crc:
+    payload = data[:-CRC.size]
+    version, kind, seq, length = HEADER.unpack_from(payload)
+    if length != len(payload) - HEADER.size:
+        raise ProtocolError(f'length byte says {length}, the frame carries '
+                            f'{len(payload) - HEADER.size} body bytes')
+    body = _BODY.get(kind)
+    if body is None:
+        raise ProtocolError(f'unknown message type 0x{kind:02x}')
+    if length != body.size:
+        raise ProtocolError(f'{RECORDS[kind].__name__} body is {length} bytes, '
+                            f'expected {body.size}')
+    if crc32(payload) != CRC.unpack_from(data, len(payload))[0]:
         raise ProtocolError('CRC mismatch')
-    version, kind, seq = payload[0], payload[1], payload[2]
     if version != PROTOCOL_VERSION:
         raise ProtocolError(f'protocol version {version}, this end speaks {PROTOCOL_VERSION}')
-    cls = RECORDS.get(kind)
-    if cls is None:
-        raise ProtocolError(f'unknown message type 0x{kind:02x}')
-    size = struct.calcsize('<' + cls.FORMAT)
-    if len(payload) - 3 != size:
-        raise ProtocolError(f'{cls.__name__} body is {len(payload) - 3} bytes, expected {size}')
-    return cls(seq, *struct.unpack('<' + cls.FORMAT, payload[3:]))
+    return RECORDS[kind](seq, *body.unpack_from(payload, HEADER.size))
 
 
 class FrameDecoder:
     """Split a byte stream into records; count (and skip) what is malformed."""
 
-    def __init__(self, max_frame: int = 2 * MAX_PAYLOAD):
-        self.max_frame = max_frame
-        self._buffer = bytearray()
-        self.errors = 0
+    def __init__(self):
+        self._pending = b''
         self._overflow = False
+        self.errors = 0
 
     def feed(self, data: bytes) -> List[Record]:
         """Take ``data``; give the records it completes, in order."""
+        parts = data.split(b'\x00')
         records = []
-        for byte in data:
-            if byte != 0:
-                if len(self._buffer) < self.max_frame:
-                    self._buffer.append(byte)
-                else:
-                    self._overflow = True
-                continue
-            if self._buffer or self._overflow:
-                record = self._finish()
-                if record is not None:
-                    records.append(record)
+        for part in parts[:-1]:            # each of these ends at a delimiter
+            frame, overflow = self._pending + part, self._overflow
+            self._pending, self._overflow = b'', False
+            if overflow or len(frame) > MAX_ENCODED:
+                self.errors += 1           # an overlong run is one error, however long
+            elif frame:                    # (empty: a leading or idle delimiter)
+                try:
+                    records.append(decode(frame))
+                except ProtocolError:
+                    self.errors += 1
+        if not self._overflow:
+            self._pending += parts[-1]
+            if len(self._pending) > MAX_ENCODED:
+                self._pending, self._overflow = b'', True
         return records
-
-    def _finish(self) -> Optional[Record]:
-        frame, overflow = bytes(self._buffer), self._overflow
-        self._buffer.clear()
-        self._overflow = False
-        if overflow:
-            self.errors += 1
-            return None
-        try:
-            return decode(frame)
-        except ProtocolError:
-            self.errors += 1
-            return None
 
 
 def decode_stream(data: bytes) -> Tuple[List[Record], int]:
@@ -275,3 +290,88 @@ def vectors(path) -> Iterable[Tuple[str, bytes, bytes]]:
         if line:
             name, payload, frame = line.split()
             yield name, bytes.fromhex(payload), bytes.fromhex(frame)
+
+
+
+def wrapped_difference(new: int, old: int, bits: int = 32) -> int:
+    """``new - old`` for counters that wrap at 2**bits, as a signed number."""
+    half = 1 << (bits - 1)
+    return ((new - old + half) % (1 << bits)) - half
+
+
+@dataclass(frozen=True)
+class TelemetryStep:
+    """What one telemetry frame means: the count and time steps since the previous frame.
+
+    ``continuous`` is False on the first frame after a connection or a reset: then there is
+    no previous frame of this boot to take a step from, and the odometry must re-baseline.
+    """
+
+    continuous: bool
+    d_left: int = 0          # counts
+    d_right: int = 0         # counts
+    dt_us: int = 0           # firmware microseconds
+    reset: bool = False      # this frame revealed a firmware reset
+
+
+class LinkMonitor:
+    """Follow the firmware through one connection: telemetry loss, resets, settings.
+
+    Pure: fed the records in order, it says what they mean. A reset shows either as a HELLO
+    with a new boot count, or as a telemetry frame that says UNCONFIGURED after the board had
+    reported itself configured (the flag clears when SET_WATCHDOG arrives, so frames already
+    in flight while the host configures still carry it: only a frame seen after a
+    configured one counts). Either way it is counted once and ``needs_configuration`` says
+    the settings must be sent again.
+    """
+
+    def __init__(self, hello: Hello):
+        self.boot_count = hello.boot_count
+        self.reset_cause = hello.reset_cause
+        self.resets = 0
+        self.telemetry = 0
+        self.lost_telemetry = 0
+        self.needs_configuration = True
+        self._configured = False
+        self._counted_before_hello = False   # a reset seen in telemetry, its HELLO not yet
+        self._previous: 'Telemetry | None' = None
+
+    def configuration_sent(self) -> None:
+        """The host has just sent its settings."""
+        self.needs_configuration = False
+
+    def _reset(self) -> None:
+        self.resets += 1
+        self._configured = False
+        self._previous = None
+        self.needs_configuration = True
+
+    def on_hello(self, hello: Hello) -> bool:
+        """Take a HELLO; True if it reveals a reset not yet counted."""
+        self.reset_cause = hello.reset_cause
+        if hello.boot_count == self.boot_count:
+            return False
+        self.boot_count = hello.boot_count
+        if self._counted_before_hello:
+            self._counted_before_hello = False
+            return False   # a telemetry frame already told us of this boot
+        self._reset()
+        return True
+
+    def on_telemetry(self, record: Telemetry) -> TelemetryStep:
+        """Take a telemetry frame; give its steps, or say that the board has reset."""
+        self.telemetry += 1
+        unconfigured = bool(record.flags & FLAG_UNCONFIGURED)
+        reset = unconfigured and self._configured
+        if reset:
+            self._reset()
+            self._counted_before_hello = True
+        previous, self._previous = self._previous, record
+        if not unconfigured:
+            self._configured = True
+        if previous is None:
+            return TelemetryStep(continuous=False, reset=reset)
+        self.lost_telemetry += (record.seq - previous.seq - 1) & 0xFF
+        return TelemetryStep(True, wrapped_difference(record.left_count, previous.left_count),
+                             wrapped_difference(record.right_count, previous.right_count),
+                             wrapped_difference(record.micros, previous.micros) & 0xFFFFFFFF)

@@ -2,13 +2,19 @@
 
 Subscribes to ``wheel_duty`` (std_msgs/Float64MultiArray, [left, right]) and sends it to the
 firmware; publishes ``odom`` (nav_msgs/Odometry, from the encoder counts) and
-``joint_states`` at the telemetry rate, and ``/diagnostics`` (link state, CRC/frame errors
-on both ends, dropped telemetry, ping round-trip time).
+``joint_states`` at the telemetry rate, and ``/diagnostics`` (link state, firmware resets,
+refused commands, frame errors on both ends, lost telemetry, ping round-trip time).
 
-All serial I/O runs on a thread of its own, so the executor never waits for the port. On a
-dead link (unplugged, no telemetry for ``link_timeout``) it reports, keeps the node alive,
-and reopens the port every ``reconnect_period`` until it answers. On shutdown it sends zero
-duty. The firmware's own watchdog stops the motors if commands stop coming.
+A wheel_duty that is not two finite numbers in [-1, 1] is refused, counted and never sent.
+A good one is written to the port at once, on the thread that received it (the port has a
+lock), so it reaches the UART within a couple of milliseconds. Reading runs on a thread of
+its own, so the executor never waits for the port. On a dead link (unplugged, no telemetry
+for ``link_timeout``) it reports, keeps the node alive, and reopens the port every
+``reconnect_period`` until it answers. A firmware reset (a new boot count in HELLO, or
+telemetry that says UNCONFIGURED) is logged, counted at WARN and answered by sending the
+settings again; the odometry re-baselines on the new counts, so the pose does not jump. On
+shutdown it sends zero duty. The firmware's own watchdog stops the motors no later than
+``watchdog_ms`` after the last wheel_duty, whatever else the bridge keeps sending.
 """
 
 import collections
@@ -26,7 +32,8 @@ from std_msgs.msg import Float64MultiArray
 
 from wmr_control import protocol, ros_params
 from wmr_control.core.odometry import EncoderOdometry
-from wmr_control.core.robot import RobotParams
+from wmr_control.core.robot import body_to_wheels, RobotParams
+from wmr_control.errors import InvalidCommandError
 from wmr_control.ros_convert import fill_odometry, ns_to_stamp, WHEEL_JOINTS
 from wmr_control.ros_runtime import lean_publisher, lean_subscription, run_node
 
@@ -34,11 +41,14 @@ SPECS = [
     ros_params.Spec('port', '/dev/ttyACM0', 'serial port of the Arduino'),
     ros_params.Spec('baud', 115200, 'baud rate (the firmware uses 115200)', 1200, 2_000_000),
     ros_params.Spec('telemetry_rate', 100, 'telemetry frames per second asked of the firmware',
-                    1, 500),
-    ros_params.Spec('watchdog_ms', 200, 'firmware watchdog: motors off without commands [ms]',
-                    10, 5000),
-    ros_params.Spec('encoder.counts_per_rev', 1600, 'encoder counts per wheel turn (x2 '
-                    'decoding of a 64 CPR motor encoder behind 50:1)', 1, 10_000_000),
+                    1, 250),
+    ros_params.Spec('watchdog_ms', 200, 'firmware watchdog: motors at zero no later than this '
+                    'long after the last wheel_duty [ms]', 20, 1000),
+    ros_params.Spec('stop_mode', 'brake', 'what zero duty does at the driver (PWM+DIR boards '
+                    'can only brake)', choices=protocol.STOP_MODES),
+    ros_params.Spec('encoder.counts_per_rev', 1600, 'encoder counts per wheel turn at the '
+                    "firmware's decoding (x2: 1600, x4: 3200 for a 64 CPR motor encoder behind "
+                    '50:1)', 1, 10_000_000),
     ros_params.Spec('start.x', 0.0, 'start position of P, x [m]', -1e6, 1e6),
     ros_params.Spec('start.y', 0.0, 'start position of P, y [m]', -1e6, 1e6),
     ros_params.Spec('start.theta', 0.0, 'start heading [rad]', -10.0, 10.0),
@@ -50,13 +60,15 @@ SPECS = [
                     60.0),
     ros_params.Spec('odom_frame', 'odom', 'frame of the odometry pose'),
     ros_params.Spec('base_frame', 'base_link', 'frame of the robot'),
+    ros_params.Spec('warn_hold', 10.0, '/diagnostics stays at WARN this long after a reset, a '
+                    'refused command, a NACK or lost telemetry [s]', 0.0, 3600.0),
 ]
 SPECS += [spec for spec in ros_params.ROBOT_SPECS
           if spec.name in ('robot.wheel_radius', 'robot.half_track')]
 
 
 class SerialLink:
-    """The port and its thread: frames out from a queue, records in to a queue."""
+    """The port, its reading thread, and writes from any thread under one lock."""
 
     def __init__(self, port: str, baud: int, hello_timeout_s: float, link_timeout_s: float,
                  reconnect_period_s: float, on_connect, logger):
@@ -67,22 +79,34 @@ class SerialLink:
         self.on_connect = on_connect
         self.logger = logger
         self.inbox = collections.deque(maxlen=10000)
-        self.outbox = collections.deque(maxlen=100)
         self.decoder = protocol.FrameDecoder()
         self.connected = False
         self.connections = 0
         self.last_error = ''
+        self.hello: Optional[protocol.Hello] = None
+        self._port = None
+        self._write_lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name='serial-link', daemon=True)
 
     def start(self) -> None:
-        """Start the I/O thread."""
+        """Start the reading thread."""
         self._thread.start()
 
-    def send(self, record: protocol.Record) -> None:
-        """Queue a record for the port (dropped while the link is down)."""
-        if self.connected:
-            self.outbox.append(protocol.encode(record))
+    def send(self, record: protocol.Record) -> bool:
+        """Write a record to the port now; False (not sent) while the link is down."""
+        frame = protocol.encode(record)
+        with self._write_lock:
+            port = self._port if self.connected else None
+            if port is None:
+                return False
+            try:
+                port.write(frame)
+            except Exception as error:  # noqa: B902 - any port error means the link is down
+                self.last_error = f'write failed: {error}'
+                self.connected = False
+                return False
+        return True
 
     def _run(self) -> None:
         import serial  # only here: the node's I/O thread is the one place pyserial is used
@@ -95,52 +119,60 @@ class SerialLink:
                     self.logger.warning(f'serial link {self.port}: {error}; retrying every '
                                         f'{self.reconnect_period_s:g} s')
                 self.last_error = str(error)
-            self.connected = False
+            with self._write_lock:
+                self.connected = False
+                self._port = None
             self._stop.wait(self.reconnect_period_s)
 
-    def _session(self, port) -> None:
+    def _handshake(self, port) -> protocol.Hello:
         port.reset_input_buffer()
         port.write(protocol.encode(protocol.HelloRequest(0)))
         deadline = time.monotonic() + self.hello_timeout_s
-        hello = None
-        while hello is None and time.monotonic() < deadline and not self._stop.is_set():
+        asked_again = False
+        while time.monotonic() < deadline and not self._stop.is_set():
             for record in self.decoder.feed(port.read(256)):
                 if isinstance(record, protocol.Hello):
-                    hello = record
-            if hello is None and time.monotonic() > deadline - self.hello_timeout_s / 2:
-                port.write(protocol.encode(protocol.HelloRequest(0)))
-        if hello is None:
-            raise OSError(f'no HELLO from the firmware within {self.hello_timeout_s:g} s')
+                    return record
+            if not asked_again and time.monotonic() > deadline - self.hello_timeout_s / 2:
+                port.write(protocol.encode(protocol.HelloRequest(0)))  # an Uno was booting
+                asked_again = True
+        raise OSError(f'no HELLO from the firmware within {self.hello_timeout_s:g} s')
+
+    def _session(self, port) -> None:
+        hello = self._handshake(port)
         if hello.protocol_version != protocol.PROTOCOL_VERSION:
             raise OSError(f'firmware speaks protocol {hello.protocol_version}, this bridge '
                           f'{protocol.PROTOCOL_VERSION}: flash the matching firmware')
-        self.outbox.clear()
-        for record in self.on_connect():
-            port.write(protocol.encode(record))
-        self.connected = True
+        with self._write_lock:
+            self.hello = hello
+            for record in self.on_connect(hello):
+                port.write(protocol.encode(record))
+            self._port = port
+            self.connected = True
         self.connections += 1
         self.last_error = ''
-        self.logger.info(f'serial link {self.port} up (firmware driver {hello.driver})')
+        self.logger.info(
+            f'serial link {self.port} up: driver {protocol.DRIVERS.get(hello.driver, "?")}, '
+            f'x{hello.encoder_decoding} encoders, boot {hello.boot_count} '
+            f'({", ".join(protocol.reset_causes(hello.reset_cause))} reset)')
         last_heard = time.monotonic()
-        while not self._stop.is_set():
-            while self.outbox:
-                port.write(self.outbox.popleft())
+        while not self._stop.is_set() and self.connected:
             data = port.read(512)
             if data:
                 records = self.decoder.feed(data)
                 if records:
                     last_heard = time.monotonic()
-                    self.inbox.extend((time.monotonic_ns(), record) for record in records)
+                    now = time.monotonic_ns()
+                    self.inbox.extend((now, record) for record in records)
             elif time.monotonic() - last_heard > self.link_timeout_s:
                 raise OSError(f'no telemetry for {self.link_timeout_s:g} s')
+        if not self._stop.is_set():
+            raise OSError(self.last_error or 'link lost')
 
     def stop(self, last: Optional[protocol.Record] = None) -> None:
         """Send ``last`` if the link is up, then end the thread."""
         if last is not None:
             self.send(last)
-            deadline = time.monotonic() + 0.5
-            while self.outbox and self.connected and time.monotonic() < deadline:
-                time.sleep(0.005)
         self._stop.set()
         self._thread.join(timeout=2.0)
 
@@ -152,21 +184,23 @@ class SerialBridge(Node):
         super().__init__('serial_bridge', **kwargs)
         ros_params.declare(self, SPECS)
         values = ros_params.values(self, SPECS)
+        ros_params.check_choices(SPECS, values)
         self.values = values
         self.robot = RobotParams(wheel_radius_m=float(values['robot.wheel_radius']),
                                  half_track_m=float(values['robot.half_track']))
         self.counts_per_rev = int(values['encoder.counts_per_rev'])
         self.odometry = EncoderOdometry(self.robot, self.counts_per_rev,
                                         ros_params.pose_param(values, 'start'))
-        self._last_micros: Optional[int] = None
-        self._last_seq: Optional[int] = None
+        self.monitor: Optional[protocol.LinkMonitor] = None
         self._seq = 0
-        self.stats: Dict[str, Any] = {'telemetry': 0, 'dropped_telemetry': 0, 'rtt_ms': None,
+        self.stats: Dict[str, Any] = {'telemetry': 0, 'lost_telemetry': 0, 'firmware_resets': 0,
+                                      'rejected_commands': 0, 'nacks': 0, 'rtt_ms': None,
                                       'firmware_frame_errors': 0, 'flags': 0}
+        self._last_trouble: Dict[str, float] = {}
         self._ping_sent: Dict[int, int] = {}
         self.link = SerialLink(values['port'], int(values['baud']),
                                float(values['hello_timeout']), float(values['link_timeout']),
-                               float(values['reconnect_period']), self._configuration,
+                               float(values['reconnect_period']), self._connected,
                                self.get_logger())
         self.add_on_set_parameters_callback(ros_params.validating_callback(
             self, SPECS, self._refuse, lambda _: None))
@@ -185,22 +219,42 @@ class SerialBridge(Node):
         raise ValueError('serial_bridge parameters are read at start; restart the node')
 
     def _configuration(self):
-        """Give what the firmware is told on every (re)connection."""
-        self._last_micros = self._last_seq = None
+        """Give what the firmware is told on every (re)connection and after every reset.
+
+        SET_WATCHDOG comes last: it is the one that clears the firmware's UNCONFIGURED flag.
+        """
         return [protocol.SetTelemetryRate(self._next_seq(), int(self.values['telemetry_rate'])),
+                protocol.SetStopMode(self._next_seq(),
+                                     protocol.STOP_MODES.index(self.values['stop_mode'])),
                 protocol.SetWatchdog(self._next_seq(), int(self.values['watchdog_ms']))]
+
+    def _connected(self, hello: protocol.Hello):
+        """On the link thread, at each connection: a fresh monitor, and the settings."""
+        self.monitor = protocol.LinkMonitor(hello)
+        self.monitor.configuration_sent()
+        return self._configuration()
 
     def _next_seq(self) -> int:
         self._seq = (self._seq + 1) & 0xFF
         return self._seq
 
+    def _trouble(self, counter: str, amount: int = 1) -> None:
+        self.stats[counter] += amount
+        self._last_trouble[counter] = time.monotonic()
+
     def wheel_duty_callback(self, msg: Float64MultiArray) -> None:
-        """Send the duty [left, right] (clamped to [-1, 1]); non-finite ones are refused."""
-        if len(msg.data) != 2 or not all(math.isfinite(value) for value in msg.data):
-            self.get_logger().warning(f'ignoring wheel_duty {list(msg.data)!r}: expected two '
-                                      'finite numbers [left, right]', throttle_duration_sec=5.0)
+        """Send the duty [left, right]; anything but two finite numbers in [-1, 1] is refused."""
+        try:
+            if len(msg.data) != 2:
+                raise InvalidCommandError(f'expected two duties [left, right], got '
+                                          f'{len(msg.data)}')
+            record = protocol.SetDuty.from_duty(self._next_seq(), msg.data[0], msg.data[1])
+        except InvalidCommandError as error:
+            self._trouble('rejected_commands')
+            self.get_logger().warning(f'wheel_duty {list(msg.data)!r} refused, not sent: '
+                                      f'{error}', throttle_duration_sec=5.0)
             return
-        self.link.send(protocol.SetDuty.from_duty(self._next_seq(), msg.data[0], msg.data[1]))
+        self.link.send(record)
 
     def inbox_callback(self) -> None:
         """Turn what the link thread received into messages."""
@@ -208,28 +262,48 @@ class SerialBridge(Node):
             received_ns, record = self.link.inbox.popleft()
             if isinstance(record, protocol.Telemetry):
                 self._telemetry(record)
+            elif isinstance(record, protocol.Hello):
+                if self.monitor is not None and self.monitor.on_hello(record):
+                    self._firmware_reset(record)
             elif isinstance(record, protocol.Pong):
                 sent = self._ping_sent.pop(record.token, None)
                 if sent is not None:
                     self.stats['rtt_ms'] = (received_ns - sent) * 1e-6
+            elif isinstance(record, protocol.Nack):
+                self._trouble('nacks')
+                self.get_logger().error(
+                    f'the firmware refused message type 0x{record.refused_type:02x} (seq '
+                    f'{record.refused_seq}): '
+                    f'{protocol.NACK_REASONS.get(record.reason, record.reason)}')
+
+    def _firmware_reset(self, hello: Optional[protocol.Hello]) -> None:
+        """A reset mid-session: say so, count it, send the settings again."""
+        self._trouble('firmware_resets', 0)
+        self.stats['firmware_resets'] = self.monitor.resets
+        cause = ('unknown cause (asking for its HELLO)' if hello is None else
+                 ', '.join(protocol.reset_causes(hello.reset_cause)) + ' reset, boot '
+                 f'{hello.boot_count}')
+        self.get_logger().warning(f'the firmware has reset ({cause}): sending the settings '
+                                  'again; the odometry continues from its last pose')
+        for record in self._configuration():
+            self.link.send(record)
+        if hello is None:
+            self.link.send(protocol.HelloRequest(self._next_seq()))
+        self.monitor.configuration_sent()
 
     def _telemetry(self, record: protocol.Telemetry) -> None:
+        monitor = self.monitor
+        step = monitor.on_telemetry(record)
+        if step.reset:
+            self._firmware_reset(None)
         stats = self.stats
-        stats['telemetry'] += 1
-        if self._last_seq is not None:
-            stats['dropped_telemetry'] += (record.seq - self._last_seq - 1) & 0xFF
-        self._last_seq = record.seq
+        stats['telemetry'] = monitor.telemetry
+        if monitor.lost_telemetry != stats['lost_telemetry']:
+            self._trouble('lost_telemetry', monitor.lost_telemetry - stats['lost_telemetry'])
         stats['firmware_frame_errors'] = record.frame_errors
         stats['flags'] = record.flags
-        ticks = (record.right_count, record.left_count)
-        if self._last_micros is None:
-            self.odometry.reset(self.odometry.pose, ticks)
-            dt = 0.0
-        else:
-            dt = ((record.micros - self._last_micros) & 0xFFFFFFFF) * 1e-6
-        self._last_micros = record.micros
-        if dt > 0.0:
-            self.odometry.update(ticks, dt)
+        if step.continuous and step.dt_us > 0:
+            self.odometry.advance(step.d_right, step.d_left, step.dt_us * 1e-6)
         stamp = self.get_clock().now().nanoseconds
         self.odom_publisher.publish(fill_odometry(
             Odometry(), stamp, self.values['odom_frame'], self.values['base_frame'],
@@ -239,10 +313,7 @@ class SerialBridge(Node):
         joints.name = list(WHEEL_JOINTS)
         scale = 2.0 * math.pi / self.counts_per_rev
         joints.position = [record.left_count * scale, record.right_count * scale]
-        right_speed, left_speed = ((self.odometry.v + self.robot.half_track_m * self.odometry.w)
-                                   / self.robot.wheel_radius_m,
-                                   (self.odometry.v - self.robot.half_track_m * self.odometry.w)
-                                   / self.robot.wheel_radius_m)
+        right_speed, left_speed = body_to_wheels(self.robot, self.odometry.v, self.odometry.w)
         joints.velocity = [left_speed, right_speed]
         self.joint_publisher.publish(joints)
 
@@ -253,18 +324,28 @@ class SerialBridge(Node):
         self.link.send(protocol.Ping(self._next_seq(), token))
         status = DiagnosticStatus(name='serial_bridge: link', hardware_id=self.values['port'])
         flags = self.stats['flags']
+        hold = float(self.values['warn_hold'])
+        recent = [name for name, when in self._last_trouble.items()
+                  if time.monotonic() - when <= hold]
         if not self.link.connected:
             status.level, status.message = DiagnosticStatus.ERROR, 'link down: ' + \
                 (self.link.last_error or 'connecting')
-        elif flags & (protocol.FLAG_WATCHDOG | protocol.FLAG_ESTOP):
+        elif flags & protocol.FLAG_ESTOP:
+            status.level, status.message = DiagnosticStatus.WARN, 'motors off: e-stop'
+        elif recent:
             status.level = DiagnosticStatus.WARN
-            reason = 'e-stop' if flags & protocol.FLAG_ESTOP else 'firmware watchdog'
-            status.message = f'motors off: {reason}'
+            status.message = 'link up; in the last {:g} s: {}'.format(
+                hold, ', '.join(sorted(recent)))
+        elif flags & protocol.FLAG_WATCHDOG:
+            status.level, status.message = DiagnosticStatus.OK, 'link up; motors off (no wheel_duty)'
         else:
             status.level, status.message = DiagnosticStatus.OK, 'link up'
         values = dict(self.stats, connected=self.link.connected,
                       connections=self.link.connections,
                       host_frame_errors=self.link.decoder.errors)
+        if self.monitor is not None:
+            values.update(boot_count=self.monitor.boot_count,
+                          reset_cause=','.join(protocol.reset_causes(self.monitor.reset_cause)))
         status.values = [KeyValue(key=key, value=str(value)) for key, value in values.items()]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()

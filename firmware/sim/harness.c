@@ -1,14 +1,26 @@
 /* wmr_harness: run the firmware in simavr with its UART on a pseudo-terminal and two
- * simulated DC motors with encoders, in real time.
+ * simulated DC motors with quadrature encoders, in real time.
  *
- *   wmr_harness build/wmr_firmware.elf /tmp/wmr_link [--fast]
+ *   wmr_harness FIRMWARE.elf LINK_PATH [--fast] [--driver pwm_dir|tb6612|l298n]
  *
  * The link path (a symlink to the pty's slave side) is an argument, so tests can run side by
- * side. Motors: the duty the firmware applies is read from Timer0's compare registers and the
- * direction pins (simavr 1.6 does not model Arduino's phase-correct PWM on Timer1/2, and
- * reading the registers is exact anyway); each wheel follows a first-order model
- * w' = (duty * w_no_load - w) / tau, and quadrature edges of its angle are fed back to the
- * encoder pins, one edge at most every 50 us so that no interrupt is lost.
+ * side. What the harness sees is printed on stdout, one event a line, times in simulated
+ * microseconds and in CLOCK_MONOTONIC nanoseconds (comparable with other processes):
+ *   boot SIM_US WALL_NS                    the AVR started (power-on or reset)
+ *   rx SIM_US WALL_NS HEX                  a frame the host sent, at its delimiter byte
+ *   pwm SIM_US WALL_NS L R LMODE RMODE HZ  the motor outputs changed: signed duty per wheel,
+ *                                          drive/brake/coast, PWM frequency
+ *   stats SIM_US key=value ...             on SIGUSR2 and at exit: cycles, loop busy cycles,
+ *                                          per-vector interrupt counts and cycles, peak stack,
+ *                                          each wheel's quadrature phase (x4 counts)
+ * SIGUSR1 resets the AVR (an external reset, as DTR or the reset button does).
+ *
+ * Motors: the duty is read from Timer1's registers (simavr 1.6 does not drive the pins for
+ * every PWM mode, and the registers are exact anyway) and the driver's direction pins; each
+ * wheel follows a first-order model w' = (duty * w_no_load - w) / tau, braking at zero duty,
+ * or coasting w' = -w / tau_coast. Quadrature phases of the wheel angle go to the encoder
+ * pins, at most one phase change per wheel every 50 us. Received bytes are fed to the UART no
+ * faster than the wire carries them (10 bits per byte at the firmware's baud rate).
  * SIGINT/SIGTERM remove the link and exit.
  */
 #include <errno.h>
@@ -27,36 +39,81 @@
 #include "avr_uart.h"
 #include "sim_avr.h"
 #include "sim_elf.h"
+#include "sim_interrupts.h"
+#include "sim_io.h"
 #include "sim_time.h"
 
 /* ATmega328P data-space addresses (datasheet, register summary). */
 #define REG_PORTB 0x25
 #define REG_PORTD 0x2B
-#define REG_TCCR0A 0x44
-#define REG_OCR0A 0x47
-#define REG_OCR0B 0x48
+#define REG_GPIOR0 0x3E
+#define REG_MCUSR 0x54
+#define REG_TCCR1A 0x80
+#define REG_TCCR1B 0x81
+#define REG_ICR1L 0x86
+#define REG_OCR1AL 0x88
+#define REG_OCR1BL 0x8A
+#define REG_UBRR0L 0xC4
+#define REG_UBRR0H 0xC5
+#define REG_UCSR0A 0xC0
+#define MCUSR_PORF 0x01
+#define MCUSR_EXTRF 0x02
+#define RAMEND 0x8FF
+#define STACK_PAINT 0xC5
 
 #define NO_LOAD_RAD_S 20.94   /* 200 rpm: the Pololu 37D 50:1 at 12 V */
-#define TAU_S 0.15            /* a loaded wheel's time constant */
-#define EDGES_PER_REV 1600.0  /* both edges of channel A: 64 CPR x 50 / 2 */
+#define TAU_S 0.15            /* a loaded wheel's time constant, driven or braked */
+#define TAU_COAST_S 1.5       /* coasting: only friction slows it */
+#define PHASES_PER_REV 3200.0 /* quadrature states per wheel turn: 64 CPR x 50 */
 #define STEP_US 50
+#define NVECTORS 26
+
+enum driver_kind { DRIVER_PWM_DIR, DRIVER_TB6612, DRIVER_L298N };
+enum mode { MODE_DRIVE, MODE_BRAKE, MODE_COAST };
+static const char *MODE_NAMES[] = {"drive", "brake", "coast"};
 
 typedef struct {
   double speed, angle;   /* rad/s, rad */
-  long edges;            /* edges fed to the firmware so far (signed) */
-  int a, b;              /* channel levels */
+  long phase;            /* quadrature phase fed to the firmware so far (signed) */
   avr_irq_t *irq_a, *irq_b;
+  uint8_t bit_a, bit_b;  /* A on port D, B on port C */
 } wheel_t;
+
+typedef struct {
+  double duty;
+  int mode;
+} output_t;
 
 static avr_t *avr;
 static int master_fd = -1;
 static const char *link_path;
-static volatile sig_atomic_t stopping = 0;
+static volatile sig_atomic_t stopping = 0, reset_requested = 0, stats_requested = 0;
 static int uart_ready = 1;
 static wheel_t left, right;
 static int fast = 0;
+static int driver = DRIVER_PWM_DIR;
+static output_t last_left = {0, -1}, last_right = {0, -1};
+static double last_hz = -1;
+static uint8_t rx_frame[256];
+static size_t rx_length = 0;
+/* Profiling: interrupt cycles per vector, and the loop's busy cycles (GPIOR0 = 1). */
+static unsigned long long vector_count[NVECTORS], vector_cycles[NVECTORS];
+static avr_cycle_count_t vector_started[NVECTORS];
+static avr_cycle_count_t busy_since = 0, busy_cycles = 0, profile_from = 0;
 
-static void on_signal(int signum) { (void)signum; stopping = 1; }
+static void on_signal(int signum) {
+  if (signum == SIGUSR1) reset_requested = 1;
+  else if (signum == SIGUSR2) stats_requested = 1;
+  else stopping = 1;
+}
+
+static long long wall_ns(void) {
+  struct timespec now;
+  clock_gettime(CLOCK_MONOTONIC, &now);
+  return (long long)now.tv_sec * 1000000000LL + now.tv_nsec;
+}
+
+static double sim_us(void) { return avr->cycle / (avr->frequency / 1e6); }
 
 static void uart_output(struct avr_irq_t *irq, uint32_t value, void *param) {
   (void)irq; (void)param;
@@ -70,32 +127,93 @@ static void uart_xoff(struct avr_irq_t *irq, uint32_t value, void *param) {
   (void)irq; (void)value; (void)param; uart_ready = 0;
 }
 
-/* Duty in [-1, 1] of one motor: magnitude from Timer0 (or the pin level when the PWM output is
- * disconnected, as analogWrite does for 0 and 255), sign from the two direction pins. */
-static double duty(int compare_bit, uint8_t ocr, int pwm_port_bit, int in1, int in2) {
-  uint8_t tccr0a = avr->data[REG_TCCR0A];
-  double magnitude;
-  if (tccr0a & (1 << compare_bit)) magnitude = (ocr + 1) / 256.0;
-  else magnitude = (avr->data[REG_PORTD] >> pwm_port_bit) & 1 ? 1.0 : 0.0;
-  if (in1 && !in2) return magnitude;
-  if (in2 && !in1) return -magnitude;
-  return 0.0; /* brake or coast */
+static void vector_running(struct avr_irq_t *irq, uint32_t value, void *param) {
+  (void)irq;
+  int vector = (int)(long)param;
+  if (value) {
+    vector_started[vector] = avr->cycle;
+  } else if (vector_started[vector]) {
+    vector_count[vector]++;
+    vector_cycles[vector] += avr->cycle - vector_started[vector];
+    vector_started[vector] = 0;
+  }
 }
 
+static void gpior0_write(struct avr_t *a, avr_io_addr_t addr, uint8_t v, void *param) {
+  (void)param;
+  if (v && !a->data[addr]) busy_since = a->cycle;
+  else if (!v && a->data[addr] && busy_since) busy_cycles += a->cycle - busy_since;
+  a->data[addr] = v;
+}
+
+/* Timer1: the PWM frequency, and the duty of one compare channel (or the pin level when
+ * the channel is disconnected from the timer). */
+static double timer1_hz(void) {
+  static const int prescale[8] = {0, 1, 8, 64, 256, 1024, 0, 0};
+  uint8_t a = avr->data[REG_TCCR1A], b = avr->data[REG_TCCR1B];
+  int wgm = (a & 3) | ((b >> 1) & 0x0C), n = prescale[b & 7];
+  uint16_t icr = avr->data[REG_ICR1L] | (avr->data[REG_ICR1L + 1] << 8);
+  if (!n) return 0.0;
+  if (wgm == 14) return avr->frequency / (double)n / (icr + 1.0);
+  if (wgm == 5) return avr->frequency / (double)n / 256.0;
+  if (wgm == 1) return avr->frequency / (double)n / 510.0;
+  return 0.0;
+}
+
+static double timer1_duty(int com_bit, int ocr_address, int port_bit) {
+  uint8_t a = avr->data[REG_TCCR1A];
+  if (!(a & (1 << com_bit))) return (avr->data[REG_PORTB] >> port_bit) & 1 ? 1.0 : 0.0;
+  uint16_t icr = avr->data[REG_ICR1L] | (avr->data[REG_ICR1L + 1] << 8);
+  uint16_t ocr = avr->data[ocr_address] | (avr->data[ocr_address + 1] << 8);
+  return ocr >= icr ? 1.0 : (ocr + 1.0) / (icr + 1.0);
+}
+
+static output_t output(double magnitude, int in1, int in2) {
+  output_t out = {0.0, MODE_BRAKE};
+  if (driver == DRIVER_PWM_DIR) {
+    if (magnitude > 0) out = (output_t){in1 ? magnitude : -magnitude, MODE_DRIVE};
+  } else if (in1 != in2) {
+    if (magnitude > 0) out = (output_t){in1 ? magnitude : -magnitude, MODE_DRIVE};
+    else out.mode = driver == DRIVER_TB6612 ? MODE_BRAKE : MODE_COAST;
+  } else if (driver == DRIVER_TB6612) {
+    out.mode = in1 ? MODE_BRAKE : MODE_COAST;       /* IN1 = IN2 = H: short brake */
+  } else {
+    out.mode = magnitude > 0 ? MODE_BRAKE : MODE_COAST;  /* L298N: enable H brakes */
+  }
+  return out;
+}
+
+/* The encoder outputs drive their pins harder than the AVR's pull-ups. simavr re-applies the
+ * pull-ups to every input pin on each write to its PORT register (the firmware writes PORTD
+ * for the direction pins) unless the pin is declared externally driven: so the levels are
+ * declared, as well as raised. */
+static void declare_encoder_levels(void) {
+  static const int A[4] = {0, 1, 1, 0}, B[4] = {0, 0, 1, 1};
+  uint8_t mask_a = left.bit_a | right.bit_a, mask_b = left.bit_b | right.bit_b;
+  uint8_t value_a = (A[left.phase & 3] ? left.bit_a : 0) | (A[right.phase & 3] ? right.bit_a : 0);
+  uint8_t value_b = (B[left.phase & 3] ? left.bit_b : 0) | (B[right.phase & 3] ? right.bit_b : 0);
+  avr_ioport_external_t d = {.name = 'D', .mask = mask_a, .value = value_a};
+  avr_ioport_external_t c = {.name = 'C', .mask = mask_b, .value = value_b};
+  avr_ioctl(avr, AVR_IOCTL_IOPORT_SET_EXTERNAL('D'), &d);
+  avr_ioctl(avr, AVR_IOCTL_IOPORT_SET_EXTERNAL('C'), &c);
+}
+
+/* Forward is the Gray sequence (A, B) = 00, 10, 11, 01. */
 static void feed_encoder(wheel_t *wheel) {
-  long target = (long)floor(wheel->angle / (2 * M_PI) * EDGES_PER_REV);
-  if (target == wheel->edges) return;
-  int forward = target > wheel->edges;
-  /* Firmware: on an A edge, A == B counts down, A != B counts up. */
-  wheel->a = !wheel->a;
-  wheel->b = forward ? !wheel->a : wheel->a;
-  avr_raise_irq(wheel->irq_b, wheel->b);
-  avr_raise_irq(wheel->irq_a, wheel->a);
-  wheel->edges += forward ? 1 : -1;
+  static const int A[4] = {0, 1, 1, 0}, B[4] = {0, 0, 1, 1};
+  long target = (long)floor(wheel->angle / (2 * M_PI) * PHASES_PER_REV);
+  if (target == wheel->phase) return;
+  long previous = wheel->phase & 3;
+  wheel->phase += target > wheel->phase ? 1 : -1;
+  long now = wheel->phase & 3;
+  declare_encoder_levels();
+  if (A[now] != A[previous]) avr_raise_irq(wheel->irq_a, A[now]);
+  if (B[now] != B[previous]) avr_raise_irq(wheel->irq_b, B[now]);
 }
 
-static void step_wheel(wheel_t *wheel, double u, double dt) {
-  wheel->speed += dt * (u * NO_LOAD_RAD_S - wheel->speed) / TAU_S;
+static void step_wheel(wheel_t *wheel, output_t out, double dt) {
+  if (out.mode == MODE_COAST) wheel->speed -= dt * wheel->speed / TAU_COAST_S;
+  else wheel->speed += dt * (out.duty * NO_LOAD_RAD_S - wheel->speed) / TAU_S;
   wheel->angle += dt * wheel->speed;
   feed_encoder(wheel);
 }
@@ -103,19 +221,63 @@ static void step_wheel(wheel_t *wheel, double u, double dt) {
 static avr_cycle_count_t motors(struct avr_t *a, avr_cycle_count_t when, void *param) {
   (void)a; (void)param;
   uint8_t portd = avr->data[REG_PORTD], portb = avr->data[REG_PORTB];
-  /* Left: PWM pin 5 = OC0B (COM0B1 = bit 5 of TCCR0A, PD5), IN1 = pin 7 (PD7), IN2 = 8 (PB0).
-   * Right: PWM pin 6 = OC0A (COM0A1 = bit 7, PD6), IN1 = pin 9 (PB1), IN2 = pin 10 (PB2). */
-  double u_left = duty(5, avr->data[REG_OCR0B], 5, (portd >> 7) & 1, portb & 1);
-  double u_right = duty(7, avr->data[REG_OCR0A], 6, (portb >> 1) & 1, (portb >> 2) & 1);
-  step_wheel(&left, u_left, STEP_US * 1e-6);
-  step_wheel(&right, u_right, STEP_US * 1e-6);
+  /* Left: PWM pin 9 = OC1A (COM1A1 = bit 7 of TCCR1A, PB1), IN1 = pin 7 (PD7), IN2 = 8 (PB0).
+   * Right: PWM pin 10 = OC1B (COM1B1 = bit 5, PB2), IN1 = pin 12 (PB4), IN2 = pin 11 (PB3). */
+  output_t out_left = output(timer1_duty(7, REG_OCR1AL, 1), (portd >> 7) & 1, portb & 1);
+  output_t out_right = output(timer1_duty(5, REG_OCR1BL, 2), (portb >> 4) & 1,
+                              (portb >> 3) & 1);
+  double hz = timer1_hz();
+  if (out_left.duty != last_left.duty || out_left.mode != last_left.mode ||
+      out_right.duty != last_right.duty || out_right.mode != last_right.mode || hz != last_hz) {
+    printf("pwm %.1f %lld %.5f %.5f %s %s %.1f\n", sim_us(), wall_ns(), out_left.duty,
+           out_right.duty, MODE_NAMES[out_left.mode], MODE_NAMES[out_right.mode], hz);
+    last_left = out_left;
+    last_right = out_right;
+    last_hz = hz;
+  }
+  step_wheel(&left, out_left, STEP_US * 1e-6);
+  step_wheel(&right, out_right, STEP_US * 1e-6);
   return when + avr_usec_to_cycles(avr, STEP_US);
 }
 
-static double wall_s(void) {
-  struct timespec now;
-  clock_gettime(CLOCK_MONOTONIC, &now);
-  return now.tv_sec + now.tv_nsec * 1e-9;
+/* The firmware paints the RAM above .bss at boot. The painted area starts at the first run
+ * of 16 painted bytes; the lowest byte above it that is no longer painted is as deep as the
+ * stack has ever reached (local arrays leave painted holes inside the stack, so the scan
+ * goes up from the bottom, not down from the top). */
+static int stack_peak_bytes(void) {
+  int address = 0x100, run = 0;
+  for (; address <= RAMEND && run < 16; ++address) {
+    run = avr->data[address] == STACK_PAINT ? run + 1 : 0;
+  }
+  if (run < 16) return -1;
+  while (address <= RAMEND && avr->data[address] == STACK_PAINT) ++address;
+  return RAMEND + 1 - address;
+}
+
+static void print_stats(void) {
+  printf("stats %.1f cycles=%llu loop_busy=%llu stack_peak=%d left_phase=%ld right_phase=%ld",
+         sim_us(), (unsigned long long)(avr->cycle - profile_from),
+         (unsigned long long)busy_cycles, stack_peak_bytes(), left.phase, right.phase);
+  for (int vector = 1; vector < NVECTORS; ++vector) {
+    if (vector_count[vector]) {
+      printf(" vector%d=%llu:%llu", vector, vector_count[vector], vector_cycles[vector]);
+    }
+  }
+  printf("\n");
+  fflush(stdout);
+}
+
+static void reset_profile(void) {
+  memset(vector_count, 0, sizeof(vector_count));
+  memset(vector_cycles, 0, sizeof(vector_cycles));
+  busy_cycles = 0;
+  profile_from = avr->cycle;
+}
+
+static void boot(uint8_t cause) {
+  avr->data[REG_MCUSR] |= cause;
+  printf("boot %.1f %lld\n", sim_us(), wall_ns());
+  fflush(stdout);
 }
 
 static int open_link(void) {
@@ -141,13 +303,37 @@ static int open_link(void) {
   return 0;
 }
 
+/* One byte's time on the wire at the baud rate the firmware set (10 bits a byte). */
+static avr_cycle_count_t byte_cycles(void) {
+  unsigned ubrr = avr->data[REG_UBRR0L] | ((avr->data[REG_UBRR0H] & 0x0F) << 8);
+  unsigned divisor = (avr->data[REG_UCSR0A] & 0x02) ? 8 : 16;  /* U2X0 */
+  return (avr_cycle_count_t)10 * divisor * (ubrr + 1);
+}
+
 int main(int argc, char **argv) {
   if (argc < 3) {
-    fprintf(stderr, "usage: %s FIRMWARE.elf LINK_PATH [--fast]\n", argv[0]);
+    fprintf(stderr, "usage: %s FIRMWARE.elf LINK_PATH [--fast] [--driver pwm_dir|tb6612|"
+            "l298n]\n", argv[0]);
     return 2;
   }
   link_path = argv[2];
-  fast = argc > 3 && strcmp(argv[3], "--fast") == 0;
+  for (int i = 3; i < argc; ++i) {
+    if (strcmp(argv[i], "--fast") == 0) fast = 1;
+    else if (strcmp(argv[i], "--driver") == 0 && i + 1 < argc) {
+      const char *name = argv[++i];
+      if (strcmp(name, "pwm_dir") == 0) driver = DRIVER_PWM_DIR;
+      else if (strcmp(name, "tb6612") == 0) driver = DRIVER_TB6612;
+      else if (strcmp(name, "l298n") == 0) driver = DRIVER_L298N;
+      else {
+        fprintf(stderr, "wmr_harness: unknown driver %s (pwm_dir, tb6612, l298n)\n", name);
+        return 2;
+      }
+    } else {
+      fprintf(stderr, "wmr_harness: unknown argument %s\n", argv[i]);
+      return 2;
+    }
+  }
+  setvbuf(stdout, NULL, _IOLBF, 0);
   elf_firmware_t firmware;
   memset(&firmware, 0, sizeof(firmware));
   if (elf_read_firmware(argv[1], &firmware) != 0) {
@@ -175,30 +361,74 @@ int main(int argc, char **argv) {
   left.irq_b = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('C'), 0);
   right.irq_a = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 3);
   right.irq_b = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('C'), 1);
+  left.bit_a = 1 << 2; right.bit_a = 1 << 3; left.bit_b = 1 << 0; right.bit_b = 1 << 1;
+  declare_encoder_levels();
+  for (int vector = 1; vector < NVECTORS; ++vector) {
+    avr_irq_t *irq = avr_get_interrupt_irq(avr, (uint8_t)vector);
+    if (irq) avr_irq_register_notify(irq + AVR_INT_IRQ_RUNNING, vector_running,
+                                     (void *)(long)vector);
+  }
+  avr_register_io_write(avr, REG_GPIOR0, gpior0_write, NULL);
   avr_cycle_timer_register_usec(avr, STEP_US, motors, NULL);
 
   if (open_link() < 0) return 1;
   signal(SIGINT, on_signal);
   signal(SIGTERM, on_signal);
+  signal(SIGUSR1, on_signal);
+  signal(SIGUSR2, on_signal);
   signal(SIGPIPE, SIG_IGN);
 
-  double start = wall_s();
-  avr_cycle_count_t next_poll = 0;
+  boot(MCUSR_PORF);
+  long long start_ns = wall_ns();
+  avr_cycle_count_t start_cycle = avr->cycle, next_poll = 0;
+  int at_reset_vector = 1;
   while (!stopping) {
     int state = avr_run(avr);
     if (state == cpu_Done || state == cpu_Crashed) {
       fprintf(stderr, "wmr_harness: the firmware stopped (state %d)\n", state);
       break;
     }
+    if (reset_requested) {
+      reset_requested = 0;
+      avr_reset(avr);
+      avr_cycle_timer_register_usec(avr, STEP_US, motors, NULL); /* reset cleared the timers */
+      boot(MCUSR_EXTRF);
+      at_reset_vector = 1;
+    } else if (avr->pc == 0 && !at_reset_vector) {
+      /* A reset from inside: the hardware watchdog (simavr sets WDRF itself). */
+      avr_cycle_timer_cancel(avr, motors, NULL);
+      avr_cycle_timer_register_usec(avr, STEP_US, motors, NULL);
+      boot(0);
+      at_reset_vector = 1;
+    } else if (avr->pc != 0) {
+      at_reset_vector = 0;
+    }
+    if (stats_requested) {
+      stats_requested = 0;
+      print_stats();
+      reset_profile();
+    }
     if (avr->cycle < next_poll) continue;
-    next_poll = avr->cycle + avr_usec_to_cycles(avr, 100);
+    next_poll = avr->cycle + byte_cycles();  /* the wire carries one byte per byte time */
     uint8_t byte;
-    while (uart_ready && read(master_fd, &byte, 1) == 1) avr_raise_irq(uart_in, byte);
+    if (uart_ready && read(master_fd, &byte, 1) == 1) {
+      avr_raise_irq(uart_in, byte);
+      if (byte != 0) {
+        if (rx_length < sizeof(rx_frame)) rx_frame[rx_length++] = byte;
+      } else if (rx_length) {
+        printf("rx %.1f %lld ", sim_us(), wall_ns());
+        for (size_t i = 0; i < rx_length; ++i) printf("%02x", rx_frame[i]);
+        printf("\n");
+        rx_length = 0;
+      }
+    }
     if (!fast) {
-      double ahead = avr->cycle / 16e6 - (wall_s() - start);
+      double ahead = (avr->cycle - start_cycle) / (double)avr->frequency -
+                     (wall_ns() - start_ns) * 1e-9;
       if (ahead > 0.001) usleep((useconds_t)(ahead * 1e6));
     }
   }
+  print_stats();
   unlink(link_path);
   return 0;
 }

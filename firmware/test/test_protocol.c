@@ -4,7 +4,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "../protocol.h"
+#include "protocol.h"
 
 static int passed, failed;
 
@@ -45,6 +45,7 @@ int main(int argc, char **argv) {
     perror(argv[1]);
     return 2;
   }
+  check(wmr_crc32((const uint8_t *)"123456789", 9) == 0xCBF43926UL, "check value", "crc32");
   char line[512], name[64], in_hex[200], out_hex[200];
   uint8_t valid_frames[16][WMR_MAX_FRAME + 1];
   size_t valid_lengths[16], valid_count = 0;
@@ -64,7 +65,10 @@ int main(int argc, char **argv) {
       wmr_decoder decoder;
       wmr_decoder_init(&decoder);
       int got = 0;
-      for (size_t i = 0; i < expected_length; ++i) got = wmr_decoder_feed(&decoder, expected[i], payload);
+      for (size_t i = 0; i < expected_length; ++i) {
+        int n_out = wmr_decoder_feed(&decoder, expected[i], payload);
+        if (n_out) got = n_out;
+      }
       check(got == (int)in_length && memcmp(payload, in, in_length) == 0, "frame decode", name);
       if (valid_count < 16) {
         memcpy(valid_frames[valid_count], expected, expected_length);

@@ -37,12 +37,19 @@ class EncoderOdometry:
         if self._last_ticks is None:
             self._last_ticks = ticks
             return
+        previous, self._last_ticks = self._last_ticks, ticks
+        self.advance(ticks[0] - previous[0], ticks[1] - previous[1], dt_s)
+
+    def advance(self, d_right_counts: int, d_left_counts: int, dt_s: float) -> None:
+        """Advance by count steps measured over ``dt_s`` seconds.
+
+        For a link whose counters wrap or restart, the caller forms the steps (see
+        protocol.LinkMonitor), and the pose never jumps.
+        """
         if not dt_s > 0.0:
             raise InvalidParameterError(f'odometry dt_s must be > 0, got {dt_s!r}')
-        d_right = (ticks[0] - self._last_ticks[0]) * self._rad_per_count
-        d_left = (ticks[1] - self._last_ticks[1]) * self._rad_per_count
-        self._last_ticks = ticks
-        distance, rotation = wheels_to_body(self.robot, d_right, d_left)
+        distance, rotation = wheels_to_body(self.robot, d_right_counts * self._rad_per_count,
+                                            d_left_counts * self._rad_per_count)
         # Second-order (midpoint) integration of the arc, as diff_drive_controller does.
         heading = self.theta + rotation / 2.0
         self.x += distance * math.cos(heading)

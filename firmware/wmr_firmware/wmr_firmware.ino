@@ -1,0 +1,408 @@
+/* wmr_firmware: the Arduino Uno side of wmr_control (docs/PROTOCOL.md).
+ *
+ * Applies the signed PWM duty the host sends to two DC motors (20 kHz on Timer1), counts two
+ * quadrature encoders by interrupts, and sends telemetry (counts, microseconds, applied duty,
+ * status) at a set rate.
+ *
+ * Safety, all of it in a 1 kHz tick (Timer2) that the main loop cannot delay:
+ * - Only SET_DUTY feeds the watchdog. The motors are at zero no later than watchdog_ms after
+ *   the last one, whatever else arrives (pings, telemetry echoes, garbage).
+ * - An e-stop holds the motors off until released; a reversal passes through zero with a
+ *   dead time; duty changes are slew-limited.
+ * - The AVR's hardware watchdog (250 ms) resets a hung loop. Every boot increments a counter
+ *   in EEPROM and reports it, with the reset cause, in HELLO; telemetry says UNCONFIGURED
+ *   until the host has set the watchdog, so a host sees a reset at the first frame.
+ * - Input is decoded at most WMR_RX_BYTES_PER_PASS bytes per loop pass and replies are
+ *   rate-limited and never block, so a flood cannot starve the loop or the telemetry.
+ */
+#include <Arduino.h>
+#include <avr/eeprom.h>
+#include <avr/wdt.h>
+#include <util/atomic.h>
+
+#include "config.h"
+#include "protocol.h"
+
+/* MCUSR must be read and cleared before the watchdog can be disabled (WDRF overrides WDE),
+ * and before .bss is zeroed: so in .init3, into a .noinit variable. Optiboot clears MCUSR
+ * itself and passes its value in r2; that is the fallback when MCUSR reads 0. */
+static uint8_t reset_cause __attribute__((section(".noinit")));
+void early_init(void) __attribute__((naked, used, section(".init3")));
+void early_init(void) {
+  uint8_t r2_value;
+  __asm__ __volatile__("mov %0, r2" : "=r"(r2_value));
+  reset_cause = MCUSR ? MCUSR : (r2_value & 0x0F);
+  MCUSR = 0;
+  wdt_disable();
+  /* Paint the free RAM above .bss, so that the peak stack can be measured (see
+   * docs/BENCHMARKS.md). Nothing is on the stack yet: this code is inlined into the
+   * start-up sequence, not called. */
+  extern uint8_t _end;
+  for (uint8_t *p = &_end; p < (uint8_t *)RAMEND; ++p) *p = 0xC5;
+}
+
+/* Encoders: counted in the interrupts, read atomically by the loop. */
+static volatile int32_t left_count = 0, right_count = 0;
+static volatile uint8_t last_pinc = 0;
+
+/* Motor channels: the loop sets the target, the tick moves the output toward it. */
+typedef struct {
+  int16_t target;   /* wanted duty, 1/10000 */
+  int16_t applied;  /* duty at the outputs now, 1/10000 */
+  uint8_t dead_ms;  /* ticks the stop state is still held before a reversal */
+} channel_t;
+static volatile channel_t left_motor, right_motor;
+static volatile uint16_t watchdog_ticks_left = 0;  /* 0: tripped (motors off) */
+static volatile uint8_t flags = WMR_FLAG_WATCHDOG | WMR_FLAG_UNCONFIGURED;
+static volatile uint16_t reply_tokens = WMR_REPLY_BURST;
+static volatile uint8_t reply_refill_ms = WMR_REPLY_PERIOD_MS;
+static volatile uint8_t stop_mode = WMR_STOP_MODE_DEFAULT;
+
+static wmr_decoder decoder;
+static uint16_t telemetry_hz = WMR_TELEMETRY_HZ_DEFAULT;
+static uint16_t watchdog_ms = WMR_WATCHDOG_MS_DEFAULT;
+static uint32_t next_telemetry_us = 0;
+static uint32_t boot_count = 0;
+static uint8_t frame_error_seen = 0, reply_dropped = 0;
+static uint32_t reported_errors = 0;
+static uint8_t telemetry_seq = 0, reply_seq = 0, last_duty_seq = 0;
+
+/* ---- Encoders: direct port reads (an edge costs a few dozen cycles, not 16 us). ----
+ * Forward is the Gray sequence (A, B) = 00, 10, 11, 01: after an A edge A != B counts up,
+ * after a B edge A == B counts up. */
+ISR(INT0_vect) {
+  uint8_t a = PIND & _BV(PD2), b = PINC & _BV(PC0);
+  if ((a != 0) != (b != 0)) left_count++; else left_count--;
+}
+ISR(INT1_vect) {
+  uint8_t a = PIND & _BV(PD3), b = PINC & _BV(PC1);
+  if ((a != 0) != (b != 0)) right_count++; else right_count--;
+}
+#if WMR_ENCODER == WMR_ENCODER_X4
+ISR(PCINT1_vect) {
+  uint8_t c = PINC, d = PIND;
+  uint8_t changed = c ^ last_pinc;
+  last_pinc = c;
+  if (changed & _BV(PC0)) {
+    if (((d & _BV(PD2)) != 0) == ((c & _BV(PC0)) != 0)) left_count++; else left_count--;
+  }
+  if (changed & _BV(PC1)) {
+    if (((d & _BV(PD3)) != 0) == ((c & _BV(PC1)) != 0)) right_count++; else right_count--;
+  }
+}
+#endif
+
+/* ---- Motor outputs, written to the ports directly (the tick runs in an interrupt). ---- */
+static void set_pwm(uint8_t right, uint16_t counts) {
+  /* counts 0: the pin is disconnected from the timer and held low (fast PWM would still
+   * give a one-cycle pulse at OCR = 0); else OCR = counts - 1 gives counts / 800. */
+  uint8_t com = right ? _BV(COM1B1) : _BV(COM1A1);
+  uint8_t pin = right ? _BV(PB2) : _BV(PB1);
+  if (counts == 0) {
+    TCCR1A &= (uint8_t)~com;
+    PORTB &= (uint8_t)~pin;
+    return;
+  }
+  if (right) OCR1B = counts - 1; else OCR1A = counts - 1;
+  TCCR1A |= com;
+}
+
+static void set_direction(uint8_t right, uint8_t in1, uint8_t in2) {
+  if (right) {
+    if (in1) PORTB |= _BV(PB4); else PORTB &= (uint8_t)~_BV(PB4);
+    if (in2) PORTB |= _BV(PB3); else PORTB &= (uint8_t)~_BV(PB3);
+  } else {
+    if (in1) PORTD |= _BV(PD7); else PORTD &= (uint8_t)~_BV(PD7);
+    if (in2) PORTB |= _BV(PB0); else PORTB &= (uint8_t)~_BV(PB0);
+  }
+}
+
+static void write_output(uint8_t right, int16_t duty) {
+  uint16_t magnitude = (uint16_t)(duty < 0 ? -duty : duty);
+  uint16_t counts = (uint16_t)(((uint32_t)magnitude * (WMR_PWM_TOP + 1) + 5000u) / 10000u);
+  if (counts == 0) {
+#if WMR_DRIVER == WMR_DRIVER_TB6612
+    set_pwm(right, 0);
+    set_direction(right, stop_mode, stop_mode);   /* IN1 = IN2 = H brakes, L coasts */
+#elif WMR_DRIVER == WMR_DRIVER_L298N
+    set_direction(right, 0, 0);                   /* enable H brakes, enable L coasts */
+    if (stop_mode) set_pwm(right, WMR_PWM_TOP + 1); else set_pwm(right, 0);
+#else
+    set_pwm(right, 0);                            /* PWM low: the board brakes */
+#endif
+    return;
+  }
+#if WMR_DRIVER == WMR_DRIVER_PWM_DIR
+  set_direction(right, duty > 0, 0);              /* DIR high: forward */
+#else
+  set_direction(right, duty > 0, duty < 0);
+#endif
+  set_pwm(right, counts);
+}
+
+/* One millisecond of a channel: toward the target by at most the slew, through zero, and
+ * a reversal holds the stop state for the dead time first. */
+static void channel_tick(volatile channel_t *channel, uint8_t right) {
+  if (channel->dead_ms) {
+    channel->dead_ms--;
+    return;
+  }
+  int16_t applied = channel->applied, target = channel->target;
+  int16_t goal = ((applied > 0 && target < 0) || (applied < 0 && target > 0)) ? 0 : target;
+  int16_t next;
+  if (goal > applied) next = (goal - applied > WMR_SLEW_PER_MS) ? applied + WMR_SLEW_PER_MS : goal;
+  else next = (applied - goal > WMR_SLEW_PER_MS) ? applied - WMR_SLEW_PER_MS : goal;
+  if (next == applied) return;
+  if (next == 0 && goal != target) channel->dead_ms = WMR_DEAD_TIME_MS;
+  channel->applied = next;
+  write_output(right, next);
+}
+
+/* Zero at once, skipping the slew (watchdog, e-stop); a reversal after it waits the dead
+ * time too. Called with interrupts off or from the tick. */
+static void channel_stop(volatile channel_t *channel, uint8_t right) {
+  channel->target = 0;
+  if (channel->applied != 0) channel->dead_ms = WMR_DEAD_TIME_MS;
+  channel->applied = 0;
+  write_output(right, 0);
+}
+
+/* Timer2 compare match, 1 kHz: the software watchdog, the motor outputs, the reply bucket. */
+ISR(TIMER2_COMPA_vect) {
+  if (watchdog_ticks_left && --watchdog_ticks_left == 0) {
+    flags |= WMR_FLAG_WATCHDOG;
+    channel_stop(&left_motor, 0);
+    channel_stop(&right_motor, 1);
+  }
+  channel_tick(&left_motor, 0);
+  channel_tick(&right_motor, 1);
+  if (--reply_refill_ms == 0) {
+    reply_refill_ms = WMR_REPLY_PERIOD_MS;
+    if (reply_tokens < WMR_REPLY_BURST) reply_tokens++;
+  }
+}
+
+/* ---- Frames out: never blocking. ---- */
+static void put16(uint8_t *p, uint16_t v) { p[0] = (uint8_t)v; p[1] = (uint8_t)(v >> 8); }
+static void put32(uint8_t *p, uint32_t v) { put16(p, (uint16_t)v); put16(p + 2, (uint16_t)(v >> 16)); }
+static uint16_t get16(const uint8_t *p) { return (uint16_t)p[0] | ((uint16_t)p[1] << 8); }
+
+/* Queue a frame if the UART's buffer has room for all of it; else drop it, return 0. */
+static uint8_t send(uint8_t type, uint8_t seq, const uint8_t *body, uint8_t length) {
+  uint8_t payload[WMR_MAX_PAYLOAD];
+  uint8_t frame[WMR_MAX_FRAME];
+  payload[0] = WMR_PROTOCOL_VERSION;
+  payload[1] = type;
+  payload[2] = seq;
+  payload[3] = length;
+  memcpy(payload + WMR_HEADER, body, length);
+  size_t n = wmr_frame_encode(payload, (size_t)length + WMR_HEADER, frame);
+  if ((size_t)Serial.availableForWrite() < n) return 0;
+  Serial.write(frame, n);
+  return 1;
+}
+
+/* A reply (PONG, HELLO, NACK) goes out only if the rate limit and the UART allow. */
+static void reply(uint8_t type, const uint8_t *body, uint8_t length) {
+  uint8_t allowed = 0;
+  ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+    if (reply_tokens) {
+      reply_tokens--;
+      allowed = 1;
+    }
+  }
+  if (allowed && send(type, reply_seq, body, length)) reply_seq++;
+  else reply_dropped = 1;
+}
+
+static void send_hello() {
+  uint8_t body[15];
+  body[0] = WMR_PROTOCOL_VERSION;
+  body[1] = WMR_DRIVER;
+  body[2] = reset_cause;
+  body[3] = stop_mode;
+  body[4] = WMR_ENCODER;
+  put16(body + 5, telemetry_hz);
+  put16(body + 7, watchdog_ms);
+  put32(body + 9, boot_count);
+  put16(body + 13, WMR_PWM_HZ / 10);
+  reply(WMR_HELLO, body, sizeof(body));
+}
+
+static void nack(const uint8_t *payload, uint8_t reason) {
+  uint8_t body[3] = {payload[1], payload[2], reason};
+  reply(WMR_NACK, body, sizeof(body));
+}
+
+/* Returns 0 if the UART had no room: the loop tries again on its next pass. */
+static uint8_t send_telemetry(uint32_t now_us) {
+  uint8_t body[24];
+  int32_t left, right;
+  int16_t left_duty, right_duty;
+  uint8_t status;
+  ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+    left = left_count;
+    right = right_count;
+    left_duty = left_motor.applied;
+    right_duty = right_motor.applied;
+    status = flags;
+  }
+  if (frame_error_seen || decoder.errors != reported_errors) status |= WMR_FLAG_FRAME_ERROR;
+  if (reply_dropped) status |= WMR_FLAG_REPLY_DROPPED;
+  put32(body, now_us);
+  put32(body + 4, (uint32_t)left);
+  put32(body + 8, (uint32_t)right);
+  put16(body + 12, (uint16_t)left_duty);
+  put16(body + 14, (uint16_t)right_duty);
+  body[16] = status;
+  put32(body + 17, decoder.errors);
+  body[21] = last_duty_seq;
+  put16(body + 22, 0); /* battery_mv: not measured in this build */
+  if (!send(WMR_TELEMETRY, telemetry_seq, body, sizeof(body))) return 0;
+  telemetry_seq++;
+  frame_error_seen = reply_dropped = 0;
+  reported_errors = decoder.errors;
+  return 1;
+}
+
+/* ---- Frames in. ---- */
+static void set_duty(int16_t left, int16_t right) {
+  if (left > 10000) left = 10000;
+  if (left < -10000) left = -10000;
+  if (right > 10000) right = 10000;
+  if (right < -10000) right = -10000;
+  ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+    if (flags & WMR_FLAG_ESTOP) {
+      left_motor.target = right_motor.target = 0;
+    } else {
+      left_motor.target = left;
+      right_motor.target = right;
+      flags &= (uint8_t)~WMR_FLAG_WATCHDOG;
+    }
+    /* The tick stops the motors when this reaches 0. Loaded one short, the stop lands
+     * (watchdog_ms - 2, watchdog_ms - 1] ms after this frame is handled: the spare
+     * millisecond covers the frame's way through the UART and the loop, so the motors are
+     * at zero no later than watchdog_ms after the frame's last byte. */
+    watchdog_ticks_left = watchdog_ms - 1;
+  }
+}
+
+static void handle(const uint8_t *payload) {
+  const uint8_t *body = payload + WMR_HEADER;
+  switch (payload[1]) {
+    case WMR_SET_DUTY:
+      last_duty_seq = payload[2];
+      set_duty((int16_t)get16(body), (int16_t)get16(body + 2));
+      break;
+    case WMR_SET_TELEMETRY: {
+      uint16_t hz = get16(body);
+      if (hz > WMR_TELEMETRY_HZ_MAX) nack(payload, WMR_NACK_OUT_OF_RANGE);
+      else telemetry_hz = hz;
+      break;
+    }
+    case WMR_SET_WATCHDOG: {
+      uint16_t ms = get16(body);
+      if (ms < WMR_WATCHDOG_MS_MIN || ms > WMR_WATCHDOG_MS_MAX) {
+        nack(payload, WMR_NACK_OUT_OF_RANGE);
+      } else {
+        ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+          watchdog_ms = ms;
+          if (watchdog_ticks_left > ms - 1) watchdog_ticks_left = ms - 1;
+          flags &= (uint8_t)~WMR_FLAG_UNCONFIGURED;
+        }
+      }
+      break;
+    }
+    case WMR_ESTOP:
+      if (body[0] > 1) {
+        nack(payload, WMR_NACK_OUT_OF_RANGE);
+      } else {
+        ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+          if (body[0]) {
+            flags |= WMR_FLAG_ESTOP;
+            channel_stop(&left_motor, 0);
+            channel_stop(&right_motor, 1);
+          } else {
+            flags &= (uint8_t)~WMR_FLAG_ESTOP;  /* stays still until the next SET_DUTY */
+          }
+        }
+      }
+      break;
+    case WMR_SET_STOP_MODE:
+      if (body[0] > 1) nack(payload, WMR_NACK_OUT_OF_RANGE);
+#if WMR_DRIVER == WMR_DRIVER_PWM_DIR
+      else if (body[0] == 0) nack(payload, WMR_NACK_UNSUPPORTED);   /* it cannot coast */
+#endif
+      else stop_mode = body[0];
+      break;
+    case WMR_PING:
+      reply(WMR_PONG, body, 4);
+      break;
+    case WMR_HELLO_REQUEST:
+      send_hello();
+      break;
+    default:
+      frame_error_seen = 1; /* a valid frame of a type only the robot sends */
+      break;
+  }
+}
+
+void setup() {
+  /* Outputs first, all off: direction pins, PWM pins, the TB6612's standby. */
+  DDRB |= _BV(PB0) | _BV(PB1) | _BV(PB2) | _BV(PB3) | _BV(PB4);
+  DDRD |= _BV(PD7) | _BV(PD4);
+  PORTD |= _BV(PD4);                                   /* STBY high: TB6612 enabled */
+  /* Timer1: fast PWM, TOP = ICR1 (mode 14), no prescaler: 20 kHz. */
+  TCCR1A = _BV(WGM11);
+  TCCR1B = _BV(WGM13) | _BV(WGM12) | _BV(CS10);
+  ICR1 = WMR_PWM_TOP;
+  write_output(0, 0);
+  write_output(1, 0);
+  /* Encoders: pull-ups, any change on INT0/INT1 (and on PC0/PC1 for x4). */
+  DDRD &= (uint8_t)~(_BV(PD2) | _BV(PD3));
+  DDRC &= (uint8_t)~(_BV(PC0) | _BV(PC1));
+  PORTD |= _BV(PD2) | _BV(PD3);
+  PORTC |= _BV(PC0) | _BV(PC1);
+  EICRA = _BV(ISC00) | _BV(ISC10);
+  EIMSK = _BV(INT0) | _BV(INT1);
+#if WMR_ENCODER == WMR_ENCODER_X4
+  last_pinc = PINC;
+  PCMSK1 = _BV(PCINT8) | _BV(PCINT9);
+  PCICR |= _BV(PCIE1);
+#endif
+  /* Timer2: CTC, clk/64, OCR2A = 249: a 1 kHz tick. */
+  TCCR2A = _BV(WGM21);
+  TCCR2B = _BV(CS22);
+  OCR2A = 249;
+  TIMSK2 = _BV(OCIE2A);
+
+  boot_count = eeprom_read_dword((uint32_t *)0);
+  boot_count = boot_count == 0xFFFFFFFFUL ? 1 : boot_count + 1;   /* erased EEPROM: first */
+  eeprom_update_dword((uint32_t *)0, boot_count);
+
+  wmr_decoder_init(&decoder);
+  Serial.begin(WMR_BAUD);
+  send_hello();
+  next_telemetry_us = micros();
+  wdt_enable(WDTO_250MS); /* a loop that hangs for 250 ms resets the board: motors off */
+}
+
+void loop() {
+  wdt_reset();
+  /* GPIOR0 is 1 while a pass does work: the harness measures the loop's CPU share from it
+   * (an idle pass, which only looks for work, counts as idle). */
+  uint8_t payload[WMR_MAX_PAYLOAD];
+  for (uint8_t n = 0; n < WMR_RX_BYTES_PER_PASS && Serial.available() > 0; ++n) {
+    GPIOR0 = 1;
+    if (wmr_decoder_feed(&decoder, (uint8_t)Serial.read(), payload) > 0) handle(payload);
+  }
+  uint32_t now_us = micros();
+  if (telemetry_hz && (int32_t)(now_us - next_telemetry_us) >= 0) {
+    GPIOR0 = 1;
+    if (send_telemetry(now_us)) {
+      next_telemetry_us += 1000000UL / telemetry_hz;
+      if ((int32_t)(now_us - next_telemetry_us) > 0) next_telemetry_us = now_us; /* behind */
+    }
+  }
+  GPIOR0 = 0;
+}
