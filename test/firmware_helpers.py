@@ -115,16 +115,16 @@ class Harness:
                     self.stats.append(values)
 
     def snapshot(self):
-        """Copies of (boots, pwm changes, received frames) so far."""
+        """Give copies of (boots, pwm changes, received frames) so far."""
         with self._lock:
             return list(self.boots), list(self.pwm), list(self.received)
 
     def reset(self) -> None:
-        """An external reset of the AVR (the reset button, or DTR)."""
+        """Reset the AVR from outside (as the reset button, or DTR, does)."""
         self.process.send_signal(signal.SIGUSR1)
 
     def profile(self, timeout_s: float = 5.0) -> Dict[str, str]:
-        """The profiling counters since the last call (cycles, loop busy, vectors, stack)."""
+        """Give the profiling counters since the last call (cycles, loop, vectors, stack)."""
         count = len(self.stats)
         self.process.send_signal(signal.SIGUSR2)
         deadline = time.monotonic() + timeout_s
@@ -154,7 +154,7 @@ class Harness:
 
 
 def first_stop_after(pwm: List[Pwm], sim_us: float) -> Optional[Pwm]:
-    """The first output change after ``sim_us`` that has both motors at zero duty."""
+    """Give the first output change after ``sim_us`` with both motors at zero duty."""
     for change in pwm:
         if change.sim_us > sim_us and change.left == 0.0 and change.right == 0.0:
             return change

@@ -14,7 +14,7 @@ import time
 import pytest
 import serial
 
-from firmware_helpers import build, first_stop_after, FIRMWARE, Harness
+from firmware_helpers import build, FIRMWARE, first_stop_after, Harness
 from wmr_control import protocol
 
 WIRE_BYTE_S = 10 / 115200
@@ -60,7 +60,7 @@ class Link:
         self.port.write(b''.join(protocol.encode(record) for record in records))
 
     def read(self, seconds):
-        """Records received within ``seconds``."""
+        """Give the records received within ``seconds``."""
         got = []
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
@@ -241,7 +241,7 @@ def test_a_reset_is_told_by_boot_count_and_cause_and_leaves_the_board_unconfigur
 
 
 def _standing_still(link, timeout_s=20.0):
-    """The telemetry once both wheels have stood still for 20 frames."""
+    """Give the telemetry once both wheels have stood still for 20 frames."""
     recent = []
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

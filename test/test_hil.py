@@ -9,13 +9,14 @@ import subprocess
 import sys
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 import pytest
 from rclpy.parameter import Parameter
 import serial
 from std_msgs.msg import Float64MultiArray
 
-from firmware_helpers import build, Harness, REPO
+from firmware_helpers import build, first_stop_after, Harness, REPO
 from ros_helpers import Collector, RosHarness
 from wmr_control import protocol
 from wmr_control.serial_bridge import SerialBridge
@@ -44,10 +45,10 @@ def test_tracker_drives_the_firmware_along_a_trajectory_and_converges(tmp_path, 
     assert json.loads(report.read_text())['config']['samples'] > 1000  # 100 Hz telemetry
 
 
-def _bridge(ros, link):
+def _bridge(ros, link, *extra):
     return ros.add(SerialBridge(context=ros.context, parameter_overrides=[
         Parameter('port', value=str(link)), Parameter('reconnect_period', value=0.2),
-        Parameter('link_timeout', value=0.3)]))
+        Parameter('link_timeout', value=0.3), *extra]))
 
 
 def test_bridge_reconnects_after_the_board_goes_away_and_comes_back(tmp_path, ros_domain):
@@ -100,5 +101,115 @@ def test_bridge_drives_the_wheels_and_stops_them_on_shutdown(tmp_path, ros_domai
         port.close()
         assert records and (records[-1].left_duty, records[-1].right_duty) == (0, 0)
     finally:
+        ros.close()
+        harness.stop()
+
+
+def _drive(ros, publisher, seconds, duty=(0.5, 0.5)):
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        publisher.publish(Float64MultiArray(data=list(duty)))
+        ros.spin_for(0.02)
+
+
+def test_a_firmware_reset_is_seen_at_once_settings_come_back_and_the_pose_does_not_jump(
+        tmp_path, ros_domain):
+    harness = Harness(tmp_path / 'link').start()
+    ros = RosHarness(ros_domain)
+    try:
+        bridge = _bridge(ros, harness.link, Parameter('telemetry_rate', value=50),
+                         Parameter('watchdog_ms', value=300))
+        driver = ros.node('driver')
+        duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+        odometry = Collector(driver, Odometry, 'odom', 1000)
+        diagnostics = Collector(driver, DiagnosticArray, '/diagnostics', 100)
+        assert ros.spin_until(lambda: bridge.link.connected and len(odometry) > 10, 20.0)
+        _drive(ros, duty, 1.5)
+        before = odometry.last.pose.pose.position.x
+        assert before > 0.05
+        harness.reset()
+        assert ros.spin_until(lambda: bridge.stats['firmware_resets'] == 1, 10.0)
+        # Seen in the new boot's HELLO (0) or its first telemetry frame (1): within one period.
+        assert bridge.stats['reset_seen_after_frames'] in (0, 1)
+        count = len(odometry)
+        ros.spin_until(lambda: len(odometry) > count, 5.0)
+        after = odometry.messages[count].pose.pose.position.x
+        assert abs(after - before) < 0.02, 'the pose jumped at the reset'
+        # The settings were sent again: 50 Hz telemetry, not the firmware's default 100 Hz.
+        bridge.link.send(protocol.HelloRequest(200))
+        harness_boots, _, received = harness.snapshot()
+        after_reset = [frame.record for frame in received if frame.sim_us > harness_boots[-1]]
+        assert any(isinstance(r, protocol.SetTelemetryRate) and r.rate_hz == 50
+                   for r in after_reset)
+        assert any(isinstance(r, protocol.SetWatchdog) and r.timeout_ms == 300
+                   for r in after_reset)
+        assert ros.spin_until(lambda: any(
+            status.level == DiagnosticStatus.WARN and 'firmware_resets' in status.message
+            for message in diagnostics.messages for status in message.status), 5.0)
+        _drive(ros, duty, 1.0)                      # and it drives on from where it was
+        assert odometry.last.pose.pose.position.x > after + 0.02
+    finally:
+        ros.close()
+        harness.stop()
+
+
+def test_bad_wheel_duty_is_counted_and_never_reaches_the_firmware(tmp_path, ros_domain):
+    harness = Harness(tmp_path / 'link').start()
+    ros = RosHarness(ros_domain)
+    try:
+        bridge = _bridge(ros, harness.link)
+        driver = ros.node('driver')
+        duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+        diagnostics = Collector(driver, DiagnosticArray, '/diagnostics', 100)
+        assert ros.spin_until(lambda: bridge.link.connected, 20.0)
+        _drive(ros, duty, 0.2, (0.1, 0.1))
+        ros.spin_for(0.3)
+        sent_before = len([f for f in harness.snapshot()[2]
+                           if isinstance(f.record, protocol.SetDuty)])
+        for data in ([float('nan'), 0.2], [0.2, float('inf')], [5.0, 0.0], [0.1, 0.1, 0.1]):
+            duty.publish(Float64MultiArray(data=data))
+        assert ros.spin_until(lambda: bridge.stats['rejected_commands'] == 4, 5.0)
+        ros.spin_for(0.5)
+        sent_after = len([f for f in harness.snapshot()[2]
+                          if isinstance(f.record, protocol.SetDuty)])
+        assert sent_after == sent_before
+        assert ros.spin_until(lambda: any(
+            status.level == DiagnosticStatus.WARN and 'rejected_commands' in status.message
+            for message in diagnostics.messages for status in message.status), 5.0)
+    finally:
+        ros.close()
+        harness.stop()
+
+
+def test_kill_9_of_the_bridge_while_driving_stops_the_motors_within_200_ms(tmp_path, ros_domain):
+    harness = Harness(tmp_path / 'link').start()
+    bridge = subprocess.Popen([sys.executable, '-m', 'wmr_control.serial_bridge', '--ros-args',
+                               '-p', f'port:={harness.link}'], cwd=REPO,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ros = RosHarness(ros_domain)
+    try:
+        driver = ros.node('driver')
+        duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+        deadline = time.monotonic() + 30.0
+        while not any(change.left > 0.3 for change in harness.snapshot()[1]):
+            assert time.monotonic() < deadline, 'the bridge never drove the motors'
+            _drive(ros, duty, 0.1)
+        _drive(ros, duty, 0.5)
+        bridge.kill()                                  # SIGKILL: no shutdown code runs
+        bridge.wait(timeout=10)
+        _drive(ros, duty, 1.0)                         # the planner keeps publishing
+        _, pwm, received = harness.snapshot()
+        last_duty = max(frame.sim_us for frame in received
+                        if isinstance(frame.record, protocol.SetDuty))
+        stop = first_stop_after(pwm, last_duty)
+        assert stop is not None, 'the motors kept running'
+        # In the firmware's time (simavr runs slower than real time here): at zero no later
+        # than the watchdog's 200 ms after the last command the dead bridge sent.
+        assert (stop.sim_us - last_duty) / 1000 <= 200.0
+        assert all(change.left == 0 and change.right == 0 for change in pwm
+                   if change.sim_us >= stop.sim_us)
+    finally:
+        if bridge.poll() is None:
+            bridge.kill()
         ros.close()
         harness.stop()

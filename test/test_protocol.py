@@ -1,73 +1,83 @@
 """The serial protocol's Python codec, against the vectors the C codec is tested with too."""
 
 import struct
+import zlib
 
+from cobs import cobs
 import pytest
 
+from bench.bench_fuzz import fuzz
 from conftest import REPO
 from wmr_control import protocol
-from wmr_control.protocol import (cobs_decode, cobs_encode, crc16, decode, decode_stream,
-                                  encode, FrameDecoder, ProtocolError, SetDuty, Telemetry)
+from wmr_control.errors import InvalidCommandError
+from wmr_control.protocol import (decode, decode_stream, encode, FrameDecoder, Hello,
+                                  LinkMonitor, ProtocolError, SetDuty, Telemetry,
+                                  wrapped_difference)
 
 VECTORS = list(protocol.vectors(REPO / 'firmware' / 'protocol_vectors.txt'))
 
 
-def test_crc16_is_ccitt_false():
-    assert crc16(b'123456789') == 0x29B1
-    assert crc16(b'') == 0xFFFF
+def test_crc_is_zlibs_crc32():
+    assert protocol.crc32(b'123456789') == 0xCBF43926
 
 
 @pytest.mark.parametrize('name, data, wire', [v for v in VECTORS if v[0].startswith('cobs')],
                          ids=lambda value: value if isinstance(value, str) else None)
 def test_cobs_published_examples(name, data, wire):
-    assert cobs_encode(data) + b'\x00' == wire
-    assert cobs_decode(wire[:-1]) == data
+    assert cobs.encode(data) + b'\x00' == wire
 
 
 @pytest.mark.parametrize('name, payload, wire', [v for v in VECTORS if v[0].startswith('frame')],
                          ids=lambda value: value if isinstance(value, str) else None)
 def test_frames_match_the_shared_vectors(name, payload, wire):
-    record = decode(wire[:-1])
+    assert wire[0] == 0 and wire[-1] == 0            # a delimiter before and after
+    record = decode(wire[1:-1])
     assert record.payload() == payload
     assert encode(record) == wire
 
 
 def test_every_message_type_has_a_vector():
-    names = {type(decode(wire[:-1])).__name__ for name, _, wire in VECTORS
+    names = {type(decode(wire[1:-1])).__name__ for name, _, wire in VECTORS
              if name.startswith('frame')}
     assert names == {cls.__name__ for cls in protocol.RECORDS.values()}
 
 
 def test_telemetry_layout_is_the_documented_one():
     record = Telemetry(1, micros=10, left_count=-2, right_count=3, left_duty=-100,
-                       right_duty=200, flags=5, frame_errors=6, last_command_seq=7)
-    body = struct.pack('<IiihhBHB', 10, -2, 3, -100, 200, 5, 6, 7)
-    assert record.payload() == bytes([1, 0x82, 1]) + body
+                       right_duty=200, flags=5, frame_errors=70000, last_duty_seq=7,
+                       battery_mv=11900)
+    body = struct.pack('<IiihhBIBH', 10, -2, 3, -100, 200, 5, 70000, 7, 11900)
+    assert record.payload() == bytes([2, 0x82, 1, 24]) + body
 
 
-def test_duty_is_clamped_and_scaled():
-    assert SetDuty.from_duty(0, 0.25, -2.0) == SetDuty(0, 2500, -10000)
+def test_duty_is_scaled():
+    assert SetDuty.from_duty(0, 0.25, -1.0) == SetDuty(0, 2500, -10000)
+
+
+@pytest.mark.parametrize('left', [float('nan'), float('inf'), -float('inf'), 5.0, 1e300,
+                                  -1.0001, '0.5', None])
+def test_a_duty_that_is_not_finite_or_beyond_full_is_refused_not_clamped(left):
+    with pytest.raises(InvalidCommandError, match='left duty must be a finite number in'):
+        SetDuty.from_duty(0, left, 0.0)
+
+
+def _framed(payload):
+    return cobs.encode(payload + struct.pack('<I', zlib.crc32(payload)))
 
 
 @pytest.mark.parametrize('frame, message', [
     (b'\x05\x01', 'COBS'),
-    (cobs_encode(b'\x01\x01\x00\x00'), 'too short'),
-    (cobs_encode(b'\x01\x05\x04\x01\x02\x03\x04\x00\x00'), 'CRC'),
+    (cobs.encode(b'\x02\x01\x00\x00'), 'too short'),
+    (_framed(bytes([2, 0x05, 0, 5, 1, 2, 3, 4])), 'length byte says 5, the frame carries 4'),
+    (_framed(bytes([2, 0x7F, 0, 0])), 'unknown message type 0x7f'),
+    (_framed(bytes([2, 0x01, 0, 3, 1, 2, 3])), 'SetDuty body is 3 bytes, expected 4'),
+    (_framed(bytes([1, 0x05, 0, 4, 1, 2, 3, 4])), 'protocol version 1, this end speaks 2'),
+    (cobs.encode(bytes([2, 0x05, 0, 4, 1, 2, 3, 4, 0, 0, 0, 0])), 'CRC'),
+    (b'\x01' * 40, 'at most'),
 ])
 def test_bad_frames_are_named(frame, message):
     with pytest.raises(ProtocolError, match=message):
         decode(frame)
-
-
-def test_version_type_and_length_are_checked():
-    def framed(payload):
-        return cobs_encode(payload + struct.pack('<H', crc16(payload)))
-    with pytest.raises(ProtocolError, match='protocol version 2'):
-        decode(framed(bytes([2, 0x05, 0, 1, 2, 3, 4])))
-    with pytest.raises(ProtocolError, match='unknown message type 0x7f'):
-        decode(framed(bytes([1, 0x7F, 0])))
-    with pytest.raises(ProtocolError, match='SetDuty body is 3 bytes, expected 4'):
-        decode(framed(bytes([1, 0x01, 0, 1, 2, 3])))
 
 
 def test_random_bytes_never_make_a_frame(rng):
@@ -77,26 +87,83 @@ def test_random_bytes_never_make_a_frame(rng):
     assert records == [] and errors > 1000
 
 
-def test_damaged_frames_are_counted_and_the_next_good_one_decodes(rng):
+def test_a_half_frame_cannot_swallow_the_next_one():
     good = [wire for name, _, wire in VECTORS if name.startswith('frame')]
     decoder = FrameDecoder()
-    for _ in range(3000):
-        frame = bytearray(good[rng.integers(len(good))])
-        if rng.random() < 0.5:
-            frame = frame[:rng.integers(1, len(frame) - 1)] + b'\x00'      # truncated
-        else:
-            position = rng.integers(len(frame) - 1)                        # corrupted,
-            flip = int(rng.integers(1, 256))                                # never into a
-            while frame[position] ^ flip == 0:                              # delimiter
-                flip = int(rng.integers(1, 256))
-            frame[position] ^= flip
-        errors_before = decoder.errors
-        assert decoder.feed(bytes(frame)) == []
-        assert decoder.errors == errors_before + 1
-        follow = good[rng.integers(len(good))]
-        assert decoder.feed(follow) == [decode(follow[:-1])]
+    # A frame cut off mid-way (a reset, a killed sender), then a whole one: the whole one's
+    # leading delimiter ends the half frame, which is one error, and the whole one decodes.
+    assert decoder.feed(good[0][:7] + good[1]) == [decode(good[1][1:-1])]
+    assert decoder.errors == 1
 
 
 def test_an_overlong_frame_is_one_error():
     decoder = FrameDecoder()
+    assert decoder.feed(b'\x07' * 500) == []
     assert decoder.feed(b'\x07' * 500 + b'\x00') == [] and decoder.errors == 1
+
+
+def test_one_million_mutated_frames_no_false_accept_on_either_decoder():
+    # The C driver mutates and decodes; the Python decoder decodes the same bytes.
+    result = fuzz(1_000_000, seed=20261213)
+    assert result['trials'] == 1_000_000 and result['mutated'] > 990_000
+    assert result['c_false_accepts'] == 0
+    assert result['python_false_accepts'] == 0
+    assert result['python_accepted'] == result['c_accepted'] > 0   # the two agree
+
+
+@pytest.mark.parametrize('new, old, step', [(5, 3, 2), (3, 5, -2), (-2**31, 2**31 - 1, 1),
+                                            (2**31 - 1, -2**31, -1), (0, 0xFFFFFFFF, 1)])
+def test_counter_steps_survive_the_wrap(new, old, step):
+    assert wrapped_difference(new, old) == step
+
+
+def _telemetry(seq, micros, left=0, right=0, flags=0):
+    return Telemetry(seq, micros=micros, left_count=left, right_count=right, flags=flags)
+
+
+UNCONFIGURED = protocol.FLAG_UNCONFIGURED
+
+
+def test_link_monitor_counts_loss_only_over_telemetry():
+    monitor = LinkMonitor(Hello(0, boot_count=7))
+    steps = [monitor.on_telemetry(_telemetry(seq, 1000 * seq, left=seq)) for seq in
+             (254, 255, 0, 3)]
+    assert monitor.lost_telemetry == 2 and monitor.resets == 0
+    assert [step.continuous for step in steps] == [False, True, True, True]
+    assert (steps[3].d_left, steps[3].dt_us) == (3 - 0, 3000)
+
+
+def test_link_monitor_wraps_counts_and_micros():
+    monitor = LinkMonitor(Hello(0, boot_count=7))
+    monitor.on_telemetry(_telemetry(1, 0xFFFFFF00, left=2**31 - 2))
+    step = monitor.on_telemetry(_telemetry(2, 0x100, left=-2**31 + 3))
+    assert (step.d_left, step.dt_us) == (5, 0x200)
+
+
+def test_frames_in_flight_while_configuring_are_not_a_reset():
+    monitor = LinkMonitor(Hello(0, boot_count=7))
+    monitor.configuration_sent()
+    assert not monitor.on_telemetry(_telemetry(1, 10, flags=UNCONFIGURED)).reset
+    assert not monitor.on_telemetry(_telemetry(2, 20, flags=UNCONFIGURED)).reset
+    assert not monitor.on_telemetry(_telemetry(3, 30)).reset
+    assert monitor.resets == 0
+
+
+def test_a_reset_seen_in_telemetry_first_is_counted_once():
+    monitor = LinkMonitor(Hello(0, boot_count=7))
+    monitor.on_telemetry(_telemetry(10, 5_000_000, left=900))
+    step = monitor.on_telemetry(_telemetry(0, 1000, left=0, flags=UNCONFIGURED))
+    assert step.reset and not step.continuous and monitor.needs_configuration
+    assert not monitor.on_hello(Hello(0, boot_count=8, reset_cause=protocol.RESET_WATCHDOG))
+    assert monitor.resets == 1 and monitor.boot_count == 8
+    assert monitor.lost_telemetry == 0          # a new boot's sequence is not a loss
+
+
+def test_a_reset_seen_in_hello_first_is_counted_once():
+    monitor = LinkMonitor(Hello(0, boot_count=7))
+    monitor.on_telemetry(_telemetry(10, 5_000_000))
+    assert monitor.on_hello(Hello(0, boot_count=8))
+    monitor.configuration_sent()
+    assert not monitor.on_telemetry(_telemetry(0, 1000, flags=UNCONFIGURED)).reset
+    assert not monitor.on_hello(Hello(0, boot_count=8))
+    assert monitor.resets == 1

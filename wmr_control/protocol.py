@@ -292,9 +292,8 @@ def vectors(path) -> Iterable[Tuple[str, bytes, bytes]]:
             yield name, bytes.fromhex(payload), bytes.fromhex(frame)
 
 
-
 def wrapped_difference(new: int, old: int, bits: int = 32) -> int:
-    """``new - old`` for counters that wrap at 2**bits, as a signed number."""
+    """Give ``new - old`` for counters that wrap at 2**bits, as a signed number."""
     half = 1 << (bits - 1)
     return ((new - old + half) % (1 << bits)) - half
 
@@ -330,6 +329,7 @@ class LinkMonitor:
         self.reset_cause = hello.reset_cause
         self.resets = 0
         self.telemetry = 0
+        self.telemetry_this_boot = 0   # frames since the last reset (or the connection)
         self.lost_telemetry = 0
         self.needs_configuration = True
         self._configured = False
@@ -337,11 +337,12 @@ class LinkMonitor:
         self._previous: 'Telemetry | None' = None
 
     def configuration_sent(self) -> None:
-        """The host has just sent its settings."""
+        """Note that the host has just sent its settings."""
         self.needs_configuration = False
 
     def _reset(self) -> None:
         self.resets += 1
+        self.telemetry_this_boot = 0
         self._configured = False
         self._previous = None
         self.needs_configuration = True
@@ -366,6 +367,7 @@ class LinkMonitor:
         if reset:
             self._reset()
             self._counted_before_hello = True
+        self.telemetry_this_boot += 1
         previous, self._previous = self._previous, record
         if not unconfigured:
             self._configured = True

@@ -194,6 +194,7 @@ class SerialBridge(Node):
         self.monitor: Optional[protocol.LinkMonitor] = None
         self._seq = 0
         self.stats: Dict[str, Any] = {'telemetry': 0, 'lost_telemetry': 0, 'firmware_resets': 0,
+                                      'reset_seen_after_frames': None,
                                       'rejected_commands': 0, 'nacks': 0, 'rtt_ms': None,
                                       'firmware_frame_errors': 0, 'flags': 0}
         self._last_trouble: Dict[str, float] = {}
@@ -277,9 +278,10 @@ class SerialBridge(Node):
                     f'{protocol.NACK_REASONS.get(record.reason, record.reason)}')
 
     def _firmware_reset(self, hello: Optional[protocol.Hello]) -> None:
-        """A reset mid-session: say so, count it, send the settings again."""
-        self._trouble('firmware_resets', 0)
-        self.stats['firmware_resets'] = self.monitor.resets
+        """Handle a reset mid-session: say so, count it, send the settings again."""
+        self._trouble('firmware_resets', self.monitor.resets - self.stats['firmware_resets'])
+        # 0: seen in its HELLO, 1: in the first telemetry frame of the new boot.
+        self.stats['reset_seen_after_frames'] = self.monitor.telemetry_this_boot
         cause = ('unknown cause (asking for its HELLO)' if hello is None else
                  ', '.join(protocol.reset_causes(hello.reset_cause)) + ' reset, boot '
                  f'{hello.boot_count}')
@@ -337,7 +339,8 @@ class SerialBridge(Node):
             status.message = 'link up; in the last {:g} s: {}'.format(
                 hold, ', '.join(sorted(recent)))
         elif flags & protocol.FLAG_WATCHDOG:
-            status.level, status.message = DiagnosticStatus.OK, 'link up; motors off (no wheel_duty)'
+            status.level = DiagnosticStatus.OK
+            status.message = 'link up; motors off (no wheel_duty)'
         else:
             status.level, status.message = DiagnosticStatus.OK, 'link up'
         values = dict(self.stats, connected=self.link.connected,
