@@ -88,6 +88,9 @@ def _motor_specs() -> List[Spec]:
         ('motor.deadband', 'deadband_duty', 'duty at or below which the motor gets 0 V', 0.0,
          0.99),
         ('motor.max_duty', 'max_duty', 'largest duty the driver applies', 1e-3, 1.0),
+        ('motor.max_current', 'max_current_A', 'current limit per motor [A]: the dynamic '
+         'controller keeps |V duty - k_e w| / R under it, sim_plant models it; 0: none', 0.0,
+         None),
     ]
     return [Spec(name, float(getattr(defaults, field)), text, low, high, field=field)
             for name, field, text, low, high in rows]

@@ -45,6 +45,10 @@ class BatchModel:
         """Stack per-robot dataclasses (validated there) into arrays."""
         if len(robots) != len(motors):
             raise InvalidParameterError(f'{len(robots)} robots but {len(motors)} motors')
+        if any(m.max_current_A for m in motors):
+            raise InvalidParameterError(
+                'the batch simulator has no driver current limit: set max_current_A to 0, '
+                'or use the scalar simulator (wmr_sim.plant)')
 
         def column(values):
             return np.array(values, dtype=float)

@@ -81,6 +81,9 @@ class _Model:
         self.coulomb_speed = robot.coulomb_speed_rad_s
         self.gain = motor.torque_per_volt_N_m_per_V
         self.emf = motor.wheel_back_emf_V_s_per_rad
+        # The driver's current limit holds the motor torque within +-max_torque.
+        self.max_torque = motor.max_torque_N_m if self.by_duty else math.inf
+        self.limited = math.isfinite(self.max_torque)
 
     def drive(self, u_right: float, u_left: float) -> Tuple[float, float, float]:
         """Constant part of the wheel torques over a step, and the back-EMF slope.
@@ -99,8 +102,15 @@ class _Model:
         r = self.r
         right_speed = (v + self.half_track * w) / r
         left_speed = (v - self.half_track * w) / r
-        tau_right = tau0_right - (slope + self.viscous) * right_speed
-        tau_left = tau0_left - (slope + self.viscous) * left_speed
+        if self.limited:
+            limit = self.max_torque
+            tau_right = min(max(tau0_right - slope * right_speed, -limit), limit) \
+                - self.viscous * right_speed
+            tau_left = min(max(tau0_left - slope * left_speed, -limit), limit) \
+                - self.viscous * left_speed
+        else:
+            tau_right = tau0_right - (slope + self.viscous) * right_speed
+            tau_left = tau0_left - (slope + self.viscous) * left_speed
         if self.coulomb:
             tau_right -= self.coulomb * math.tanh(right_speed / self.coulomb_speed)
             tau_left -= self.coulomb * math.tanh(left_speed / self.coulomb_speed)

@@ -37,6 +37,7 @@ class MotorParams:
     battery_voltage_V: float = 12.0
     deadband_duty: float = 0.0                       # |duty| at or below this gives 0 V
     max_duty: float = 1.0                            # the driver saturates here
+    max_current_A: float = 0.0                       # the driver's limit per motor; 0: none
 
     def __post_init__(self):
         owner = 'MotorParams'
@@ -52,6 +53,15 @@ class MotorParams:
         check_range(owner, 'deadband_duty', self.deadband_duty, 0.0, self.max_duty,
                     high_open=True)
         check_non_negative(owner, 'deadband_duty', self.deadband_duty)
+        check_non_negative(owner, 'max_current_A', self.max_current_A)
+
+    @property
+    def max_torque_N_m(self) -> float:
+        """Wheel torque at the current limit, eta N k_t I_max (infinite without a limit)."""
+        if self.max_current_A == 0.0:
+            return math.inf
+        return (self.gearbox_efficiency * self.gear_ratio * self.torque_constant_N_m_per_A
+                * self.max_current_A)
 
     @property
     def torque_per_volt_N_m_per_V(self) -> float:
@@ -91,6 +101,7 @@ class DcMotor:
         self._vbatt = params.battery_voltage_V
         self._deadband = params.deadband_duty
         self._max_duty = params.max_duty
+        self._max_torque = params.max_torque_N_m
 
     def voltage_V(self, duty: float) -> float:
         """Armature voltage the driver applies for ``duty`` (saturated, dead band applied)."""
@@ -103,8 +114,9 @@ class DcMotor:
         return math.copysign(scaled * self._vbatt, duty)
 
     def torque_N_m(self, duty: float, wheel_speed_rad_s: float) -> float:
-        """Torque at the wheel for ``duty`` at ``wheel_speed_rad_s``."""
-        return self._gain * (self.voltage_V(duty) - self._emf * wheel_speed_rad_s)
+        """Torque at the wheel for ``duty`` at ``wheel_speed_rad_s`` (current-limited)."""
+        torque = self._gain * (self.voltage_V(duty) - self._emf * wheel_speed_rad_s)
+        return min(max(torque, -self._max_torque), self._max_torque)
 
     def duty_for_voltage(self, voltage_V: float) -> Tuple[float, bool]:
         """Duty that applies ``voltage_V``, and whether it had to be saturated."""
@@ -118,5 +130,12 @@ class DcMotor:
 
     def duty_for_torque(self, torque_N_m: float,
                         wheel_speed_rad_s: float) -> Tuple[float, bool]:
-        """Duty that gives ``torque_N_m`` at ``wheel_speed_rad_s``, and whether it saturated."""
-        return self.duty_for_voltage(torque_N_m / self._gain + self._emf * wheel_speed_rad_s)
+        """Duty that gives ``torque_N_m`` at ``wheel_speed_rad_s``, and whether it saturated.
+
+        The torque is first held to the current limit: |V duty - k_e w| / R <= I_max, and
+        cutting it counts as saturation.
+        """
+        limited = min(max(torque_N_m, -self._max_torque), self._max_torque)
+        duty, saturated = self.duty_for_voltage(limited / self._gain
+                                                + self._emf * wheel_speed_rad_s)
+        return duty, saturated or limited != torque_N_m
