@@ -1,10 +1,10 @@
-"""The serial link to the firmware (running in simavr under the harness, in real time).
+"""The serial link to the firmware (running in simavr under the harness).
 
-1. Command-to-telemetry round trip over the pty: Ping -> Pong, median and p99.
-2. The highest telemetry and command rate that holds with no loss at 115200 baud: the
-   firmware sends telemetry at R Hz while the host sends SetDuty at R Hz for 5 s; lost
-   telemetry shows as gaps in its sequence numbers, lost or broken commands as frame errors
-   and as the echoed last command sequence falling behind.
+1. Command-to-telemetry round trip over the pty: Ping -> Pong, median and p99 (wall time:
+   it includes simavr, which runs slower than real time on a small machine).
+2. Telemetry and commands at the same rate R at 115200 baud, for 5 s of wall time: the
+   telemetry received against what R Hz gives over the firmware's own clock (micros), lost
+   telemetry (gaps in its sequence numbers), frame errors, and the echoed last SET_DUTY.
 3. Flash and RAM of the firmware (avr-size).
 
     python -m bench.bench_serial
@@ -44,11 +44,13 @@ def rate_test(link, rate_hz, seconds=5.0):
     decoder = protocol.FrameDecoder()
     link.write(protocol.encode(protocol.SetTelemetryRate(0, rate_hz)))
     time.sleep(0.2)
-    link.reset_input_buffer()
-    # The flush may cut a frame in half: start after the next delimiter, not inside a frame.
-    deadline = time.perf_counter() + 1.0
-    while b'\x00' not in link.read(1) and time.perf_counter() < deadline:
-        pass
+    # Take whatever is queued (frames from before this rate) until the link is quiet for a
+    # moment; the decoder then starts at a delimiter, since every frame begins with one.
+    deadline = time.perf_counter() + 5.0
+    quiet_since = time.perf_counter()
+    while time.perf_counter() - quiet_since < 0.005 and time.perf_counter() < deadline:
+        if link.read(4096):
+            quiet_since = time.perf_counter()
     telemetry = []
     sent = 0
     start = time.perf_counter()
@@ -65,11 +67,11 @@ def rate_test(link, rate_hz, seconds=5.0):
     telemetry += [r for r in decoder.feed(link.read(65536))
                   if isinstance(r, protocol.Telemetry)]
     gaps = sum((b.seq - a.seq - 1) & 0xFF for a, b in zip(telemetry, telemetry[1:]))
-    expected = rate_hz * seconds
+    expected = rate_hz * (telemetry[-1].micros - telemetry[0].micros) * 1e-6 + 1
     return {'sent': sent, 'telemetry': len(telemetry), 'expected_telemetry': expected,
             'lost_telemetry': gaps, 'host_frame_errors': decoder.errors,
             'firmware_frame_errors': telemetry[-1].frame_errors - telemetry[0].frame_errors,
-            'last_echo_ok': telemetry[-1].last_command_seq == (sent - 1) & 0xFF}
+            'last_echo_ok': telemetry[-1].last_duty_seq == (sent - 1) & 0xFF}
 
 
 def main():
@@ -83,14 +85,16 @@ def main():
             p99 = times[int(len(times) * 0.99)]
             print(f'Ping -> Pong round trip over the pty, {len(times)} of 500: median '
                   f'{statistics.median(times):.2f} ms, p99 {p99:.2f} ms, max {times[-1]:.2f} ms')
-            print('| rate [Hz] both ways | commands sent | telemetry received (expected) | '
-                  'telemetry lost | frame errors host / firmware |')
-            print('|---|---|---|---|---|')
-            for rate in (100, 200, 300, 400, 500):
+            print('| rate [Hz] both ways | commands sent | telemetry received (expected by '
+                  'the firmware clock) | telemetry lost | frame errors host / firmware | '
+                  'last SET_DUTY echoed |')
+            print('|---|---|---|---|---|---|')
+            for rate in (100, 200, 250):
                 result = rate_test(link, rate)
                 print(f'| {rate} | {result["sent"]} | {result["telemetry"]} '
                       f'({result["expected_telemetry"]:.0f}) | {result["lost_telemetry"]} | '
-                      f'{result["host_frame_errors"]} / {result["firmware_frame_errors"]} |',
+                      f'{result["host_frame_errors"]} / {result["firmware_frame_errors"]} | '
+                      f'{"yes" if result["last_echo_ok"] else "no"} |',
                       flush=True)
             link.close()
         finally:
