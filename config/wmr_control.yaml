@@ -21,6 +21,8 @@
       battery_voltage: 12.0   # V
       deadband: 0.0           # duty
       max_duty: 1.0
+      max_current: 0.0        # A per motor; 0: no limit. On a robot: the driver's continuous
+                              # rating (MD10C 10, TB6612FNG 1.2, L298N 2; firmware/README.md)
 
 trajectory_publisher:
   ros__parameters:
@@ -70,3 +72,17 @@ sim_plant:
     measurement: truth        # truth or encoders
     max_substep: 0.001        # s
     publish_clock: true
+
+serial_bridge:
+  ros__parameters:
+    port: /dev/ttyACM0
+    baud: 115200
+    telemetry_rate: 100       # Hz, 1 to 250
+    watchdog_ms: 200          # ms, 20 to 1000: motors at zero this long after the last duty
+    stop_mode: brake          # brake or coast at zero duty (PWM+DIR boards only brake)
+    encoder:
+      counts_per_rev: 1600    # x2 decoding; 3200 with the firmware built ENCODER=X4
+    hello_timeout: 3.0        # s
+    link_timeout: 0.5         # s
+    reconnect_period: 1.0     # s
+    warn_hold: 10.0           # s

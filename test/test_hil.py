@@ -213,3 +213,15 @@ def test_kill_9_of_the_bridge_while_driving_stops_the_motors_within_200_ms(tmp_p
             bridge.kill()
         ros.close()
         harness.stop()
+
+
+@pytest.mark.parametrize('setting, named', [('watchdog_ms:=5000', 'watchdog_ms out of range'),
+                                            ('watchdog_ms:=19', 'Min: 20, Max: 1000'),
+                                            ('stop_mode:=float', 'stop_mode must be one of')])
+def test_a_bridge_setting_out_of_range_is_refused_in_one_line(setting, named, ros_domain):
+    result = subprocess.run([sys.executable, '-m', 'wmr_control.serial_bridge', '--ros-args',
+                             '-p', setting, '-p', 'port:=/nonexistent'], cwd=REPO,
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert named in result.stderr and 'Traceback' not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1

@@ -1,6 +1,7 @@
 """dynamic_controller: cmd_vel -> wheel torques and PWM duty.
 
 Modes: ``computed_torque`` (configuration c: the computed-torque law with the command's rate
+import sys
 from ``cmd_accel`` as feedforward) and ``inversion`` (configuration b: steady-state motor
 inversion, no dynamic loop). The measured (v, w) come from ``odom``, taken at the command's
 stamp when there is one.
@@ -17,6 +18,7 @@ stands until the timeout). Speed and acceleration limits clamp commands (and cou
 """
 
 import math
+import sys
 from typing import Any, Dict, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -308,4 +310,4 @@ def main(args=None) -> int:
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

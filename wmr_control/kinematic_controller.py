@@ -10,6 +10,7 @@ No odometry for ``odom_timeout`` seconds, or no reference covering it: a zero co
 warning once (not once per cycle); it resumes by itself.
 """
 
+import sys
 from typing import Any, Dict, Optional, Tuple
 
 from geometry_msgs.msg import AccelStamped, Twist, TwistStamped, Vector3Stamped
@@ -239,4 +240,4 @@ def main(args=None) -> int:
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -16,6 +16,7 @@ from typing import Callable, Iterable, List, Optional, Sequence
 import rclpy
 from rclpy.context import Context
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.exceptions import ParameterException
 from rclpy.executors import (ExternalShutdownException, ShutdownException,
                              SingleThreadedExecutor, TimeoutException)
 from rclpy.experimental import EventsExecutor
@@ -211,9 +212,13 @@ def run_node(node_class, args: Optional[Sequence[str]] = None) -> int:
     context = init_context(args)
     try:
         node = node_class(context=context)
-    except WmrError as error:
-        # A bad parameter at start: say which and why, and exit non-zero.
-        sys.stderr.write(f'{node_class.__name__}: error: {error}\n')
+    except (WmrError, ParameterException) as error:
+        # A bad parameter at start (ours, or one rclpy refused against its declared range or
+        # type): say which and why in one line, and exit non-zero.
+        message = str(error)
+        if 'Reason: ' in message:    # rclpy's: 'Invalid ... Reason: <name, range, value>: name'
+            message = message.split('Reason: ', 1)[1].rsplit(': ', 1)[0]
+        sys.stderr.write(f'{node_class.__name__}: error: {message}\n')
         rclpy.shutdown(context=context)
         return 2
     except Exception:

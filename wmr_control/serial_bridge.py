@@ -19,6 +19,7 @@ shutdown it sends zero duty. The firmware's own watchdog stops the motors no lat
 
 import collections
 import math
+import sys
 import threading
 import time
 from typing import Any, Dict, Optional
@@ -365,4 +366,4 @@ def main(args=None) -> int:
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

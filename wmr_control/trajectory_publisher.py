@@ -8,6 +8,7 @@ reference for t (or the two samples around it) and never waits for it.
 """
 
 import math
+import sys
 from typing import Any, Dict, Optional
 
 from geometry_msgs.msg import AccelStamped, PoseStamped
@@ -142,4 +143,4 @@ def main(args=None) -> int:
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

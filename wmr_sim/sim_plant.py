@@ -15,6 +15,7 @@ then (after a second timeout) step with zero duty and warn once.
 """
 
 import math
+import sys
 from typing import Any, Dict, Optional
 
 from geometry_msgs.msg import TwistStamped
@@ -247,4 +248,4 @@ def main(args=None) -> int:
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())
