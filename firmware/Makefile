@@ -4,7 +4,8 @@
 # Arduino IDE does, and the .c beside it), and links the core from an archive, as the IDE does,
 # so that only the core objects the sketch uses are linked (the sketch has its own INT0/INT1).
 # Also: `make -C firmware test` (host build of the codec + its tests), `make -C firmware fuzz`
-# (the C decoder's fuzz driver), `make -C firmware sim` (the simavr harness).
+# (the C decoder's fuzz driver), `make -C firmware sim` (the simavr harness and plant_replay,
+# the harness's C plant on its own).
 ARDUINO_DIR ?= /usr/share/arduino/hardware/arduino/avr
 CORE := $(ARDUINO_DIR)/cores/arduino
 VARIANT := $(ARDUINO_DIR)/variants/standard
@@ -66,10 +67,12 @@ fuzz: $(BUILD)/host/fuzz_decoder
 $(BUILD)/host/fuzz_decoder: test/fuzz_decoder.c $(SKETCH)/protocol.c $(SKETCH)/protocol.h | $(BUILD)/host
 	gcc $(HOST_CFLAGS) test/fuzz_decoder.c $(SKETCH)/protocol.c -o $@
 
-sim: $(BUILD)/host/wmr_harness
-$(BUILD)/host/wmr_harness: sim/harness.c | $(BUILD)/host
-	gcc -std=gnu11 -O2 -Wall -Wextra $< -o $@ $$(pkg-config --cflags --libs simavr) -lelf -lutil \
-	  -lm -lpthread
+sim: $(BUILD)/host/wmr_harness $(BUILD)/host/plant_replay
+$(BUILD)/host/wmr_harness: sim/harness.c sim/plant.c sim/plant.h | $(BUILD)/host
+	gcc -std=gnu11 -O2 -Wall -Wextra sim/harness.c sim/plant.c -o $@ \
+	  $$(pkg-config --cflags --libs simavr) -lelf -lutil -lm -lpthread
+$(BUILD)/host/plant_replay: sim/plant_replay.c sim/plant.c sim/plant.h | $(BUILD)/host
+	gcc -std=gnu11 -O2 -Wall -Wextra sim/plant_replay.c sim/plant.c -o $@ -lm
 
 clean:
 	rm -rf $(BUILD)

@@ -53,6 +53,17 @@ class Pwm(NamedTuple):
     hz: float
 
 
+class TruePose(NamedTuple):
+    """The simulated robot's true state, which only the harness knows."""
+
+    sim_us: float
+    x: float
+    y: float
+    theta: float
+    v: float
+    w: float
+
+
 class Received(NamedTuple):
     """One frame the host sent, at the time its delimiter reached the UART."""
 
@@ -64,10 +75,13 @@ class Received(NamedTuple):
 class Harness:
     """One simulated robot on a pty whose link path is ours alone."""
 
-    def __init__(self, link: Path, elf: Path = ELF, driver: str = 'pwm_dir'):
+    def __init__(self, link: Path, elf: Path = ELF, driver: str = 'pwm_dir',
+                 robot: Optional[Path] = None):
         self.link = Path(link)
         self.elf = Path(elf)
         self.driver = driver
+        self.robot = robot
+        self.poses: List[TruePose] = []
         self.process = None
         self.boots: List[float] = []
         self.boot_wall_ns: List[int] = []
@@ -79,9 +93,11 @@ class Harness:
 
     def start(self) -> 'Harness':
         """Start it and wait (bounded) for the link to appear."""
-        self.process = subprocess.Popen(
-            [str(HARNESS), str(self.elf), str(self.link), '--driver', self.driver],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        command = [str(HARNESS), str(self.elf), str(self.link), '--driver', self.driver]
+        if self.robot is not None:
+            command += ['--robot', str(self.robot)]
+        self.process = subprocess.Popen(command, stdout=subprocess.PIPE,
+                                        stderr=subprocess.PIPE, text=True)
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
         deadline = time.monotonic() + 10
@@ -103,6 +119,8 @@ class Harness:
                     self.pwm.append(Pwm(float(fields[0]), int(fields[1]), float(fields[2]),
                                         float(fields[3]), fields[4], fields[5],
                                         float(fields[6])))
+                elif kind == 'pose':
+                    self.poses.append(TruePose(*map(float, fields)))
                 elif kind == 'rx':
                     try:
                         record = protocol.decode(bytes.fromhex(fields[2]))
@@ -159,3 +177,15 @@ def first_stop_after(pwm: List[Pwm], sim_us: float) -> Optional[Pwm]:
         if change.sim_us > sim_us and change.left == 0.0 and change.right == 0.0:
             return change
     return None
+
+
+def write_robot(path: Path, robot, motor, start=(0.0, 0.0, 0.0), counts_per_rev: int = 3200):
+    """Write a robot for the harness (--robot): RobotParams and MotorParams by ROS name."""
+    from wmr_control.ros_params import MOTOR_SPECS, ROBOT_SPECS
+    lines = [f'{spec.name} {float(getattr(robot, spec.field))!r}' for spec in ROBOT_SPECS]
+    lines += [f'{spec.name} {float(getattr(motor, spec.field))!r}' for spec in MOTOR_SPECS]
+    lines += [f'robot.coulomb_speed {robot.coulomb_speed_rad_s!r}',
+              'start {!r} {!r} {!r}'.format(*map(float, start)),
+              f'encoder.counts_per_rev {counts_per_rev}']
+    Path(path).write_text('\n'.join(lines) + '\n')
+    return Path(path)

@@ -135,14 +135,17 @@ def test_a_firmware_reset_is_seen_at_once_settings_come_back_and_the_pose_does_n
         ros.spin_until(lambda: len(odometry) > count, 5.0)
         after = odometry.messages[count].pose.pose.position.x
         assert abs(after - before) < 0.02, 'the pose jumped at the reset'
-        # The settings were sent again: 50 Hz telemetry, not the firmware's default 100 Hz.
-        bridge.link.send(protocol.HelloRequest(200))
-        harness_boots, _, received = harness.snapshot()
-        after_reset = [frame.record for frame in received if frame.sim_us > harness_boots[-1]]
-        assert any(isinstance(r, protocol.SetTelemetryRate) and r.rate_hz == 50
-                   for r in after_reset)
-        assert any(isinstance(r, protocol.SetWatchdog) and r.timeout_ms == 300
-                   for r in after_reset)
+        # The settings reach the new boot again: 50 Hz telemetry (not the firmware's default
+        # 100 Hz) and the 300 ms watchdog.
+
+        def settings_after_reset():
+            boots, _, received = harness.snapshot()
+            after = [frame.record for frame in received if frame.sim_us > boots[-1]]
+            return (any(isinstance(r, protocol.SetTelemetryRate) and r.rate_hz == 50
+                        for r in after)
+                    and any(isinstance(r, protocol.SetWatchdog) and r.timeout_ms == 300
+                            for r in after))
+        assert ros.spin_until(settings_after_reset, 5.0)
         assert ros.spin_until(lambda: any(
             status.level == DiagnosticStatus.WARN and 'firmware_resets' in status.message
             for message in diagnostics.messages for status in message.status), 5.0)

@@ -63,3 +63,43 @@ def test_noise_is_seeded():
         return [plant.encoder_ticks() for _ in range(20)]
     assert ticks(3) == ticks(3)
     assert ticks(3) != ticks(4)
+
+
+def test_the_harness_plant_in_c_equals_this_plant(tmp_path, rng):
+    """firmware/sim/plant.c (the simavr harness's robot) against wmr_sim/plant.py: 1e-9.
+
+    A robot unlike the defaults, with a dead band, friction, a current limit and coasting,
+    on a random duty profile held over 50 us steps (the harness's step).
+    """
+    import subprocess
+    from firmware_helpers import build, FIRMWARE
+    from wmr_control.core.motor import MotorParams
+    from wmr_control.core.robot import RobotParams
+    from wmr_control.ros_params import MOTOR_SPECS, ROBOT_SPECS
+    build()
+    robot = RobotParams(mass_kg=14.3, inertia_kg_m2=3.1, wheel_radius_m=0.048,
+                        half_track_m=0.21, com_offset_m=0.08, viscous_friction_N_m_s=0.02,
+                        coulomb_friction_N_m=0.05)
+    motor = MotorParams(armature_resistance_ohm=2.4, torque_constant_N_m_per_A=0.0127,
+                        deadband_duty=0.06, battery_voltage_V=11.1, max_current_A=3.0)
+    lines = [f'{spec.name} {getattr(robot, spec.field)!r}' for spec in ROBOT_SPECS]
+    lines += [f'{spec.name} {getattr(motor, spec.field)!r}' for spec in MOTOR_SPECS]
+    lines += ['robot.coulomb_speed 0.05', 'start 0.3 -1.0 0.7', 'max_substep 0.001']
+    params_file = tmp_path / 'robot.txt'
+    params_file.write_text('\n'.join(lines) + '\n')
+    steps = 20000                                   # 1 s of 50 us steps
+    duty = np.repeat(rng.uniform(-1.0, 1.0, (steps // 200, 2)), 200, axis=0)
+    coast = np.repeat(rng.random((steps // 200, 2)) < 0.2, 200, axis=0)
+    profile = '\n'.join(f'{5e-5!r} {float(r)!r} {float(l)!r} {int(cr)} {int(cl)}'
+                        for (r, l), (cr, cl) in zip(duty, coast))
+    result = subprocess.run([str(FIRMWARE / 'build' / 'host' / 'plant_replay'),
+                             str(params_file)], input=profile, capture_output=True, text=True,
+                            timeout=120, check=True)
+    c_states = np.loadtxt(result.stdout.splitlines())
+    plant = Plant(PlantParams(robot=robot, motor=motor), start_pose_p=(0.3, -1.0, 0.7))
+    states = []
+    for (r, l), (cr, cl) in zip(duty, coast):
+        plant.step(5e-5, r, l, coast_right=bool(cr), coast_left=bool(cl))
+        states.append(plant.x)
+    assert np.abs(np.array(states)[:, 3]).max() > 0.05      # it really moved
+    assert_allclose(c_states, np.array(states), rtol=0, atol=1e-9)

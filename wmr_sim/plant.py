@@ -85,18 +85,22 @@ class _Model:
         self.max_torque = motor.max_torque_N_m if self.by_duty else math.inf
         self.limited = math.isfinite(self.max_torque)
 
-    def drive(self, u_right: float, u_left: float) -> Tuple[float, float, float]:
-        """Constant part of the wheel torques over a step, and the back-EMF slope.
+    def drive(self, u_right: float, u_left: float, coast_right: bool = False,
+              coast_left: bool = False) -> Tuple[float, float, float, float]:
+        """Constant part of the wheel torques over a step, and the back-EMF slopes.
 
-        Returns (tau0_right, tau0_left, slope): wheel torque = tau0 - slope * phi_dot.
+        Returns (tau0_right, tau0_left, slope_right, slope_left): wheel torque = tau0 -
+        slope * phi_dot. A coasting motor (its bridge open) carries no current: 0 and 0.
         """
         if self.by_duty:
             motor = self.motor
-            return (self.gain * motor.voltage_V(u_right), self.gain * motor.voltage_V(u_left),
-                    self.gain * self.emf)
-        return u_right, u_left, 0.0
+            slope = self.gain * self.emf
+            return (0.0 if coast_right else self.gain * motor.voltage_V(u_right),
+                    0.0 if coast_left else self.gain * motor.voltage_V(u_left),
+                    0.0 if coast_right else slope, 0.0 if coast_left else slope)
+        return u_right, u_left, 0.0, 0.0
 
-    def rates(self, x, tau0_right, tau0_left, slope):
+    def rates(self, x, tau0_right, tau0_left, slope_right, slope_left):
         """dx/dt for held drive torques; x = (x, y, theta, v, w, distance)."""
         theta, v, w = x[2], x[3], x[4]
         r = self.r
@@ -104,13 +108,13 @@ class _Model:
         left_speed = (v - self.half_track * w) / r
         if self.limited:
             limit = self.max_torque
-            tau_right = min(max(tau0_right - slope * right_speed, -limit), limit) \
+            tau_right = min(max(tau0_right - slope_right * right_speed, -limit), limit) \
                 - self.viscous * right_speed
-            tau_left = min(max(tau0_left - slope * left_speed, -limit), limit) \
+            tau_left = min(max(tau0_left - slope_left * left_speed, -limit), limit) \
                 - self.viscous * left_speed
         else:
-            tau_right = tau0_right - (slope + self.viscous) * right_speed
-            tau_left = tau0_left - (slope + self.viscous) * left_speed
+            tau_right = tau0_right - (slope_right + self.viscous) * right_speed
+            tau_left = tau0_left - (slope_left + self.viscous) * left_speed
         if self.coulomb:
             tau_right -= self.coulomb * math.tanh(right_speed / self.coulomb_speed)
             tau_left -= self.coulomb * math.tanh(left_speed / self.coulomb_speed)
@@ -156,15 +160,21 @@ class Plant:
                   0.0, 0.0, 0.0)
         self.last_drive_torques_N_m = (0.0, 0.0)
 
-    def step(self, dt_s: float, u_right: float, u_left: float) -> None:
-        """Advance ``dt_s`` seconds with the input held; a non-finite input raises."""
+    def step(self, dt_s: float, u_right: float, u_left: float, coast_right: bool = False,
+             coast_left: bool = False) -> None:
+        """Advance ``dt_s`` seconds with the input held; a non-finite input raises.
+
+        ``coast_right``/``coast_left``: that motor's driver leaves its bridge open (coasting
+        at zero duty): no current, so no motor torque; friction still acts.
+        """
         if not (math.isfinite(u_right) and math.isfinite(u_left)):
             raise InvalidCommandError(
                 f'plant input must be finite, got right={u_right!r}, left={u_left!r}')
         if not dt_s > 0.0:
             raise InvalidParameterError(f'Plant.step: dt_s must be > 0, got {dt_s!r}')
         model = self._model
-        tau0_right, tau0_left, slope = model.drive(u_right, u_left)
+        tau0_right, tau0_left, slope_right, slope_left = model.drive(u_right, u_left,
+                                                                     coast_right, coast_left)
         substeps = max(1, int(math.ceil(dt_s / self.max_substep_s - 1e-9)))
         h = dt_s / substeps
         rates = model.rates
@@ -174,16 +184,16 @@ class Plant:
         for _ in range(substeps):
             # Classical RK4, unrolled over the six states: this is the simulator's hot loop.
             x0, x1, x2, x3, x4, x5 = x
-            a = rates(x, tau0_right, tau0_left, slope)
+            a = rates(x, tau0_right, tau0_left, slope_right, slope_left)
             b = rates((x0 + half * a[0], x1 + half * a[1], x2 + half * a[2],
                        x3 + half * a[3], x4 + half * a[4], x5 + half * a[5]),
-                      tau0_right, tau0_left, slope)
+                      tau0_right, tau0_left, slope_right, slope_left)
             c = rates((x0 + half * b[0], x1 + half * b[1], x2 + half * b[2],
                        x3 + half * b[3], x4 + half * b[4], x5 + half * b[5]),
-                      tau0_right, tau0_left, slope)
+                      tau0_right, tau0_left, slope_right, slope_left)
             d = rates((x0 + h * c[0], x1 + h * c[1], x2 + h * c[2],
                        x3 + h * c[3], x4 + h * c[4], x5 + h * c[5]),
-                      tau0_right, tau0_left, slope)
+                      tau0_right, tau0_left, slope_right, slope_left)
             x = (x0 + sixth * (a[0] + 2.0 * (b[0] + c[0]) + d[0]),
                  x1 + sixth * (a[1] + 2.0 * (b[1] + c[1]) + d[1]),
                  x2 + sixth * (a[2] + 2.0 * (b[2] + c[2]) + d[2]),
@@ -196,8 +206,8 @@ class Plant:
         turn = model.half_track * (x[2] - self.x[2]) / dt_s
         self.x = x
         self.t_s += dt_s
-        self.last_drive_torques_N_m = (tau0_right - slope * (along + turn) / model.r,
-                                       tau0_left - slope * (along - turn) / model.r)
+        self.last_drive_torques_N_m = (tau0_right - slope_right * (along + turn) / model.r,
+                                       tau0_left - slope_left * (along - turn) / model.r)
 
     @property
     def pose_p(self) -> Pose:

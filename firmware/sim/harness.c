@@ -1,7 +1,7 @@
 /* wmr_harness: run the firmware in simavr with its UART on a pseudo-terminal and two
  * simulated DC motors with quadrature encoders, in real time.
  *
- *   wmr_harness FIRMWARE.elf LINK_PATH [--fast] [--driver pwm_dir|tb6612|l298n]
+ *   wmr_harness FIRMWARE.elf LINK_PATH [--fast] [--driver pwm_dir|tb6612|l298n] [--robot FILE]
  *
  * The link path (a symlink to the pty's slave side) is an argument, so tests can run side by
  * side. What the harness sees is printed on stdout, one event a line, times in simulated
@@ -10,16 +10,21 @@
  *   rx SIM_US WALL_NS HEX                  a frame the host sent, at its delimiter byte
  *   pwm SIM_US WALL_NS L R LMODE RMODE HZ  the motor outputs changed: signed duty per wheel,
  *                                          drive/brake/coast, PWM frequency
+ *   pose SIM_US X Y THETA V W              the robot's true state (of P), every 10 ms
  *   stats SIM_US key=value ...             on SIGUSR2 and at exit: cycles, loop busy cycles,
  *                                          per-vector interrupt counts and cycles, peak stack,
  *                                          each wheel's quadrature phase (x4 counts)
  * SIGUSR1 resets the AVR (an external reset, as DTR or the reset button does).
  *
- * Motors: the duty is read from Timer1's registers (simavr 1.6 does not drive the pins for
- * every PWM mode, and the registers are exact anyway) and the driver's direction pins; each
- * wheel follows a first-order model w' = (duty * w_no_load - w) / tau, braking at zero duty,
- * or coasting w' = -w / tau_coast. Quadrature phases of the wheel angle go to the encoder
- * pins, at most one phase change per wheel every 50 us. Received bytes are fed to the UART no
+ * The robot: the project's plant (sim/plant.c, held to wmr_sim/plant.py by a test): rigid
+ * body, DC motors, driver dead band and current limit, friction, with the parameters of
+ * --robot FILE ("name value" lines with the ROS names, robot.mass, motor.resistance, ...;
+ * "start X Y THETA"; "encoder.counts_per_rev N", quadrature states per wheel turn, 3200 by
+ * default) over the project's defaults. The duty is read from Timer1's registers (simavr
+ * 1.6 does not drive the pins for every PWM mode, and the registers are exact anyway) and
+ * the driver's direction pins, held over each 50 us step; a coasting channel carries no
+ * current. Quadrature phases of the wheel angles go to the encoder pins, at most one phase
+ * change per wheel per step. Received bytes are fed to the UART no
  * faster than the wire carries them (10 bits per byte at the firmware's baud rate).
  * SIGINT/SIGTERM remove the link and exit.
  */
@@ -43,6 +48,8 @@
 #include "sim_io.h"
 #include "sim_time.h"
 
+#include "plant.h"
+
 /* ATmega328P data-space addresses (datasheet, register summary). */
 #define REG_PORTB 0x25
 #define REG_PORTD 0x2B
@@ -61,11 +68,8 @@
 #define RAMEND 0x8FF
 #define STACK_PAINT 0xC5
 
-#define NO_LOAD_RAD_S 20.94   /* 200 rpm: the Pololu 37D 50:1 at 12 V */
-#define TAU_S 0.15            /* a loaded wheel's time constant, driven or braked */
-#define TAU_COAST_S 1.5       /* coasting: only friction slows it */
-#define PHASES_PER_REV 3200.0 /* quadrature states per wheel turn: 64 CPR x 50 */
 #define STEP_US 50
+#define POSE_EVERY_STEPS 200  /* 10 ms */
 #define NVECTORS 26
 
 enum driver_kind { DRIVER_PWM_DIR, DRIVER_TB6612, DRIVER_L298N };
@@ -73,7 +77,7 @@ enum mode { MODE_DRIVE, MODE_BRAKE, MODE_COAST };
 static const char *MODE_NAMES[] = {"drive", "brake", "coast"};
 
 typedef struct {
-  double speed, angle;   /* rad/s, rad */
+  double angle;          /* rad */
   long phase;            /* quadrature phase fed to the firmware so far (signed) */
   avr_irq_t *irq_a, *irq_b;
   uint8_t bit_a, bit_b;  /* A on port D, B on port C */
@@ -92,6 +96,9 @@ static int uart_ready = 1;
 static wheel_t left, right;
 static int fast = 0;
 static int driver = DRIVER_PWM_DIR;
+static plant_t plant;
+static double phases_per_rev = 3200.0;   /* quadrature states per wheel turn: 64 CPR x 50 */
+static long steps = 0;
 static output_t last_left = {0, -1}, last_right = {0, -1};
 static double last_hz = -1;
 static uint8_t rx_frame[256];
@@ -201,7 +208,7 @@ static void declare_encoder_levels(void) {
 /* Forward is the Gray sequence (A, B) = 00, 10, 11, 01. */
 static void feed_encoder(wheel_t *wheel) {
   static const int A[4] = {0, 1, 1, 0}, B[4] = {0, 0, 1, 1};
-  long target = (long)floor(wheel->angle / (2 * M_PI) * PHASES_PER_REV);
+  long target = (long)floor(wheel->angle / (2 * M_PI) * phases_per_rev);
   if (target == wheel->phase) return;
   long previous = wheel->phase & 3;
   wheel->phase += target > wheel->phase ? 1 : -1;
@@ -211,12 +218,6 @@ static void feed_encoder(wheel_t *wheel) {
   if (B[now] != B[previous]) avr_raise_irq(wheel->irq_b, B[now]);
 }
 
-static void step_wheel(wheel_t *wheel, output_t out, double dt) {
-  if (out.mode == MODE_COAST) wheel->speed -= dt * wheel->speed / TAU_COAST_S;
-  else wheel->speed += dt * (out.duty * NO_LOAD_RAD_S - wheel->speed) / TAU_S;
-  wheel->angle += dt * wheel->speed;
-  feed_encoder(wheel);
-}
 
 static avr_cycle_count_t motors(struct avr_t *a, avr_cycle_count_t when, void *param) {
   (void)a; (void)param;
@@ -235,8 +236,15 @@ static avr_cycle_count_t motors(struct avr_t *a, avr_cycle_count_t when, void *p
     last_right = out_right;
     last_hz = hz;
   }
-  step_wheel(&left, out_left, STEP_US * 1e-6);
-  step_wheel(&right, out_right, STEP_US * 1e-6);
+  plant_step(&plant, STEP_US * 1e-6, out_right.duty, out_left.duty,
+             out_right.mode == MODE_COAST, out_left.mode == MODE_COAST);
+  plant_wheel_angles(&plant, &right.angle, &left.angle);
+  feed_encoder(&left);
+  feed_encoder(&right);
+  if (++steps % POSE_EVERY_STEPS == 0) {
+    printf("pose %.1f %.9f %.9f %.9f %.9f %.9f\n", sim_us(), plant.x[0], plant.x[1],
+           plant.x[2], plant.x[3], plant.x[4]);
+  }
   return when + avr_usec_to_cycles(avr, STEP_US);
 }
 
@@ -303,6 +311,43 @@ static int open_link(void) {
   return 0;
 }
 
+/* The robot: the project's defaults, then what --robot FILE says. */
+static int load_robot(const char *path) {
+  plant_params_t params;
+  plant_default_params(&params);
+  double start[3] = {0, 0, 0};
+  if (path) {
+    FILE *file = fopen(path, "r");
+    if (!file) {
+      perror(path);
+      return -1;
+    }
+    char name[64];
+    double value;
+    while (fscanf(file, "%63s", name) == 1) {
+      int ok;
+      if (strcmp(name, "start") == 0) {
+        ok = fscanf(file, "%lf %lf %lf", &start[0], &start[1], &start[2]) == 3;
+      } else if (fscanf(file, "%lf", &value) != 1) {
+        ok = 0;
+      } else if (strcmp(name, "encoder.counts_per_rev") == 0) {
+        phases_per_rev = value;
+        ok = value > 0;
+      } else {
+        ok = plant_set_param(&params, name, value);
+      }
+      if (!ok) {
+        fprintf(stderr, "wmr_harness: %s: bad or unknown entry %s\n", path, name);
+        fclose(file);
+        return -1;
+      }
+    }
+    fclose(file);
+  }
+  plant_init(&plant, &params, start[0], start[1], start[2], 1e-3);
+  return 0;
+}
+
 /* One byte's time on the wire at the baud rate the firmware set (10 bits a byte). */
 static avr_cycle_count_t byte_cycles(void) {
   unsigned ubrr = avr->data[REG_UBRR0L] | ((avr->data[REG_UBRR0H] & 0x0F) << 8);
@@ -317,6 +362,7 @@ int main(int argc, char **argv) {
     return 2;
   }
   link_path = argv[2];
+  const char *robot_file = NULL;
   for (int i = 3; i < argc; ++i) {
     if (strcmp(argv[i], "--fast") == 0) fast = 1;
     else if (strcmp(argv[i], "--driver") == 0 && i + 1 < argc) {
@@ -328,11 +374,14 @@ int main(int argc, char **argv) {
         fprintf(stderr, "wmr_harness: unknown driver %s (pwm_dir, tb6612, l298n)\n", name);
         return 2;
       }
+    } else if (strcmp(argv[i], "--robot") == 0 && i + 1 < argc) {
+      robot_file = argv[++i];
     } else {
       fprintf(stderr, "wmr_harness: unknown argument %s\n", argv[i]);
       return 2;
     }
   }
+  if (load_robot(robot_file) != 0) return 2;
   setvbuf(stdout, NULL, _IOLBF, 0);
   elf_firmware_t firmware;
   memset(&firmware, 0, sizeof(firmware));
