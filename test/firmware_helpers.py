@@ -82,6 +82,7 @@ class Harness:
         self.driver = driver
         self.robot = robot
         self.poses: List[TruePose] = []
+        self.sent: List[protocol.Record] = []    # what the firmware sent, decoded
         self.process = None
         self.boots: List[float] = []
         self.boot_wall_ns: List[int] = []
@@ -119,6 +120,11 @@ class Harness:
                     self.pwm.append(Pwm(float(fields[0]), int(fields[1]), float(fields[2]),
                                         float(fields[3]), fields[4], fields[5],
                                         float(fields[6])))
+                elif kind == 'tx':
+                    try:
+                        self.sent.append(protocol.decode(bytes.fromhex(fields[1])))
+                    except protocol.ProtocolError:
+                        pass
                 elif kind == 'pose':
                     self.poses.append(TruePose(*map(float, fields)))
                 elif kind == 'rx':

@@ -41,7 +41,11 @@ class RosHarness:
         self.spin_until(lambda: False, seconds)
 
     def close(self) -> None:
-        """Destroy nodes and shut the context down."""
+        """Stop the nodes that have a stop hook (as run_node does), destroy them, shut down."""
+        for node in self.nodes:
+            stop = getattr(node, 'stop', None)
+            if callable(stop):
+                stop()
         self.executor.shutdown(timeout_sec=1.0)
         for node in self.nodes:
             node.destroy_node()

@@ -228,3 +228,42 @@ def test_a_bridge_setting_out_of_range_is_refused_in_one_line(setting, named, ro
     assert result.returncode == 2
     assert named in result.stderr and 'Traceback' not in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_stamps_follow_the_firmware_clock_and_wheel_telemetry_has_counts_and_duty(
+        tmp_path, ros_domain):
+    from sensor_msgs.msg import JointState
+    harness = Harness(tmp_path / 'link').start()
+    ros = RosHarness(ros_domain)
+    try:
+        bridge = _bridge(ros, harness.link)
+        driver = ros.node('driver')
+        duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+        odometry = Collector(driver, Odometry, 'odom', 1000)
+        raw = Collector(driver, JointState, 'wheel_telemetry', 1000)
+        assert ros.spin_until(lambda: bridge.link.connected, 20.0)
+        _drive(ros, duty, 4.0, (0.4, -0.3))
+        # The firmware's own times of those frames, matched by their raw counts.
+        micros = {(r.left_count, r.right_count): r.micros for r in list(harness.sent)
+                  if isinstance(r, protocol.Telemetry)}
+        pairs = [(m.header.stamp.sec * 1e9 + m.header.stamp.nanosec,
+                  micros.get((int(m.position[0]), int(m.position[1]))))
+                 for m in raw.messages]
+        pairs = [pair for pair in pairs if pair[1] is not None]
+        # After the first pings (a second): every step between stamps is the firmware's
+        # own step to 0.5 ms, whatever the host's receipt jitter.
+        settled = pairs[len(pairs) // 3:]
+        errors_ms = [abs((b[0] - a[0]) * 1e-6 - (b[1] - a[1]) * 1e-3)
+                     for a, b in zip(settled, settled[1:])]
+        assert len(errors_ms) > 150
+        assert max(errors_ms) <= 0.5, max(errors_ms)
+        assert bridge.stats['clock_reanchors'] <= 1
+        last = raw.last
+        assert last.name == ['left_wheel_joint', 'right_wheel_joint']
+        assert list(last.effort) == [pytest.approx(0.4), pytest.approx(-0.3)]  # applied
+        assert last.position[0] > 100 and last.position[1] < -100          # raw counts
+        assert float(last.position[0]).is_integer()
+        assert last.header.stamp in [message.header.stamp for message in odometry.messages]
+    finally:
+        ros.close()
+        harness.stop()

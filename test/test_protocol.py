@@ -4,6 +4,7 @@ import struct
 import zlib
 
 from cobs import cobs
+import numpy as np
 import pytest
 
 from bench.bench_fuzz import fuzz
@@ -167,3 +168,58 @@ def test_a_reset_seen_in_hello_first_is_counted_once():
     assert not monitor.on_telemetry(_telemetry(0, 1000, flags=UNCONFIGURED)).reset
     assert not monitor.on_hello(Hello(0, boot_count=8))
     assert monitor.resets == 1
+
+
+def _simulated_link(rng, seconds, drift=200e-6, offset_ns=5_000_000_000, start_us=0):
+    """A firmware whose clock runs (1 + drift) slow of the host's, pinged 4 times a second,
+    sending telemetry every 10 ms that arrives its wire time plus 0.2 to 40 ms late (the
+    spread of a USB serial link on a busy host)."""
+    clock = protocol.FirmwareClock()
+    truths, stamps = [], []
+    next_ping = 0.0
+    for k in range(int(seconds * 100)):
+        t = k * 0.01                                     # host seconds
+        if t >= next_ping:
+            next_ping += 0.25
+            up = 15 * 86.806e-6 + rng.uniform(0.0, 1e-3)          # PING's wire time + ...
+            down = 19 * 86.806e-6 + rng.uniform(0.0, 2e-3)        # PONG's wire time + ...
+            answered = t + up
+            micros = (start_us + int(answered / (1 + drift) * 1e6)) & 0xFFFFFFFF
+            clock.on_pong(offset_ns + int(t * 1e9), offset_ns + int((answered + down) * 1e9),
+                          micros)
+        read = t + 0.004
+        micros = (start_us + int(read / (1 + drift) * 1e6)) & 0xFFFFFFFF
+        arrival = offset_ns + int((read + 35 * 86.806e-6 + 2e-4 + rng.exponential(0.004))
+                                  * 1e9)
+        stamps.append(clock.stamp_ns(micros, arrival))
+        truths.append(offset_ns + read * 1e9)
+    return clock, np.array(stamps, dtype=float), np.array(truths)
+
+
+def test_firmware_clock_stamps_keep_the_firmware_period_and_the_true_time(rng):
+    clock, stamps, truths = _simulated_link(rng, 20.0)
+    steps_ms = np.diff(stamps) * 1e-6
+    assert np.all(np.abs(steps_ms[100:] - 10.0) <= 0.5)   # after the first second
+    assert np.abs(stamps[200:] - truths[200:]).max() < 1.5e6   # within 1.5 ms of the truth
+    assert clock.reanchors == 0
+
+
+def test_firmware_clock_survives_the_micros_wrap(rng):
+    clock, stamps, truths = _simulated_link(rng, 12.0, start_us=0xFFFFFFFF - 5_000_000)
+    steps_ms = np.diff(stamps) * 1e-6
+    assert np.all(np.abs(steps_ms[100:] - 10.0) <= 0.5)
+    assert np.abs(stamps[200:] - truths[200:]).max() < 1.5e6
+
+
+def test_a_stamp_never_comes_after_the_frame_arrived():
+    clock = protocol.FirmwareClock()
+    clock.on_pong(0, 4_000_000, 2_000)
+    clock.on_pong(250_000_000, 254_000_000, 252_000)
+    wire_ns = len(protocol.encode(Telemetry(0))) * 86_806
+    # The mapping says the frame was read at 400 ms, but it arrived at 300 ms: it was read
+    # at least its wire time before that, and the mapping moves back.
+    assert clock.stamp_ns(400_000, 300_000_000) == 300_000_000 - wire_ns
+    assert clock.clamped == 1 and clock.reanchors == 0
+    # A frame arriving far later than its stamp (a stall of the host) re-anchors.
+    assert clock.stamp_ns(410_000, 900_000_000) == 900_000_000 - wire_ns
+    assert clock.reanchors == 1

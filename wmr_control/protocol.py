@@ -190,11 +190,12 @@ class Telemetry(Record):
 
 @dataclass(frozen=True)
 class Pong(Record):
-    """Robot -> host: the answer to Ping."""
+    """Robot -> host: the answer to Ping, with the firmware's clock when it answered."""
 
     TYPE: ClassVar[int] = 0x85
-    FORMAT: ClassVar[str] = 'I'
+    FORMAT: ClassVar[str] = 'II'
     token: int = 0
+    micros: int = 0
 
 
 @dataclass(frozen=True)
@@ -377,3 +378,108 @@ class LinkMonitor:
         return TelemetryStep(True, wrapped_difference(record.left_count, previous.left_count),
                              wrapped_difference(record.right_count, previous.right_count),
                              wrapped_difference(record.micros, previous.micros) & 0xFFFFFFFF)
+
+
+class FirmwareClock:
+    """Map the firmware's micros() onto the host's clock, from ping round trips.
+
+    Pure: fed each answered ping (host send and receive times, the firmware's micros in the
+    PONG) and each telemetry frame's micros, it gives host-clock stamps [ns] for the moments
+    the firmware read its counts. The 32-bit micros is unwrapped. The model is host =
+    offset + (1 + drift) * firmware, fitted by least squares to the fastest round trips: the
+    firmware read its clock after the PING's last byte reached it and before the PONG's
+    first byte left, so between send + PING's wire time and receipt - PONG's wire time (the
+    frames' lengths are fixed; ``byte_ns`` is one byte's time on the wire), and the middle of
+    that window is the estimate. The drift is held within the tolerance of an Uno's ceramic
+    resonator (0.5 %, ``MAX_DRIFT``). A new fit reaches the stamps gradually, at most
+    ``max_slew_ns`` per stamp, so consecutive stamps keep the firmware's own intervals.
+
+    Two bounds hold every stamp: a telemetry frame was read at least its own wire time
+    before it arrived (a later stamp is moved back to that, counted in ``clamped``), and not
+    more than ``max_lag_ns`` before (an earlier one re-anchors the mapping on the arrival).
+    Before the first round trip the mapping starts that way, on the earliest-arriving
+    frames; after it, ``reanchors`` counts each re-anchoring (a stall, a bad fit).
+    """
+
+    MAX_DRIFT = 0.005
+
+    def __init__(self, byte_ns: int = 86_806, max_slew_ns: int = 100_000,
+                 max_lag_ns: int = 50_000_000, samples: int = 16):
+        self.max_slew_ns = max_slew_ns
+        self.max_lag_ns = max_lag_ns
+        self.samples = samples
+        self._ping_wire_ns = len(encode(Ping(0))) * byte_ns
+        self._pong_wire_ns = len(encode(Pong(0))) * byte_ns
+        self._telemetry_wire_ns = len(encode(Telemetry(0))) * byte_ns
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything (the firmware has restarted its clock)."""
+        self._last_raw: 'int | None' = None
+        self._unwrapped = 0
+        self._pings: List[Tuple[int, int, int]] = []   # (firmware us, host ns, rtt ns)
+        self._offset_ns = 0.0                           # host = offset + (1 + drift) * fw
+        self._drift = 0.0
+        self._bias_ns = 0.0                             # still to be slewed away
+        self.anchored = False
+        self.fitted = False                             # a round trip has set the mapping
+        self.reanchors = 0
+        self.clamped = 0
+
+    def _unwrap(self, micros: int) -> int:
+        if self._last_raw is not None:
+            self._unwrapped += wrapped_difference(micros, self._last_raw)
+        self._last_raw = micros
+        return self._unwrapped
+
+    def _base_ns(self, firmware_us: int) -> float:
+        return self._offset_ns + (1.0 + self._drift) * firmware_us * 1000.0
+
+    def on_pong(self, sent_ns: int, received_ns: int, micros: int) -> None:
+        """Take an answered ping: the host's send and receive times, the PONG's micros."""
+        firmware_us = self._unwrap(micros)
+        earliest = sent_ns + self._ping_wire_ns
+        latest = max(received_ns - self._pong_wire_ns, earliest)
+        self._pings.append((firmware_us, (earliest + latest) // 2, received_ns - sent_ns))
+        self._pings = self._pings[-self.samples:]
+        fastest = min(rtt for _, _, rtt in self._pings)
+        best = [(f, h) for f, h, rtt in self._pings if rtt <= fastest + 500_000]
+        if len(best) >= 2 and best[-1][0] - best[0][0] > 200_000:
+            f0 = best[0][0]
+            xs = [(f - f0) * 1000.0 for f, _ in best]
+            ys = [h - f * 1000.0 for f, h in best]     # offset + drift * fw, per sample
+            mean_x, mean_y = sum(xs) / len(xs), sum(ys) / len(ys)
+            slope = (sum((x - mean_x) * (y - mean_y) for x, y in zip(xs, ys))
+                     / sum((x - mean_x) ** 2 for x in xs))
+            drift = min(max(slope, -self.MAX_DRIFT), self.MAX_DRIFT)
+            offset = mean_y - drift * mean_x - drift * f0 * 1000.0
+        else:
+            drift = self._drift
+            offset = best[-1][1] - best[-1][0] * 1000.0 * (1.0 + drift)
+        if self.anchored:
+            # Keep the stamps continuous: what the new fit moves is slewed in gradually.
+            now_us = self._unwrapped
+            self._bias_ns += self._base_ns(now_us) - (offset + (1.0 + drift) * now_us * 1000.0)
+        self._offset_ns, self._drift = offset, drift
+        self.anchored = self.fitted = True
+
+    def stamp_ns(self, micros: int, received_ns: int) -> int:
+        """The host time [ns] of a telemetry frame's micros, given when the frame arrived."""
+        firmware_us = self._unwrap(micros)
+        latest = received_ns - self._telemetry_wire_ns
+        if self.anchored:
+            step = min(max(-self._bias_ns, -self.max_slew_ns), self.max_slew_ns)
+            self._bias_ns += step
+            stamp = self._base_ns(firmware_us) + self._bias_ns
+            if stamp > latest:
+                # Read before it was sent: the mapping runs late. Move it back that much.
+                self._offset_ns -= stamp - latest
+                self.clamped += 1
+                return int(latest)
+            if stamp >= received_ns - self.max_lag_ns:
+                return int(stamp)
+            self.reanchors += int(self.fitted)
+        self._offset_ns = latest - (1.0 + self._drift) * firmware_us * 1000.0
+        self._bias_ns = 0.0
+        self.anchored = True
+        return int(latest)

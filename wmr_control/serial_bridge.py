@@ -1,9 +1,12 @@
 """serial_bridge: the ROS side of the Arduino robot (firmware/, docs/PROTOCOL.md).
 
 Subscribes to ``wheel_duty`` (std_msgs/Float64MultiArray, [left, right]) and sends it to the
-firmware; publishes ``odom`` (nav_msgs/Odometry, from the encoder counts) and
-``joint_states`` at the telemetry rate, and ``/diagnostics`` (link state, firmware resets,
-refused commands, frame errors on both ends, lost telemetry, ping round-trip time).
+firmware; publishes, at the telemetry rate, ``odom`` (nav_msgs/Odometry, from the encoder
+counts), ``joint_states`` and ``wheel_telemetry`` (sensor_msgs/JointState: position = the
+raw encoder counts, effort = the duty the firmware applied, in [-1, 1]), all stamped with the
+time the firmware read its counts (its clock mapped onto the host's from ping round trips),
+and ``/diagnostics`` (link state, firmware resets, refused commands, frame errors on both
+ends, lost telemetry, ping round-trip time, clock re-anchors).
 
 A wheel_duty that is not two finite numbers in [-1, 1] is refused, counted and never sent.
 A good one is written to the port at once, on the thread that received it (the port has a
@@ -158,7 +161,11 @@ class SerialLink:
             f'({", ".join(protocol.reset_causes(hello.reset_cause))} reset)')
         last_heard = time.monotonic()
         while not self._stop.is_set() and self.connected:
-            data = port.read(512)
+            # Block for the first byte only, then take what is waiting: a read of a fixed
+            # size would wait out its timeout and stamp every arrival up to 10 ms late.
+            data = port.read(1)
+            if data and port.in_waiting:
+                data += port.read(port.in_waiting)
             if data:
                 records = self.decoder.feed(data)
                 if records:
@@ -193,10 +200,12 @@ class SerialBridge(Node):
         self.odometry = EncoderOdometry(self.robot, self.counts_per_rev,
                                         ros_params.pose_param(values, 'start'))
         self.monitor: Optional[protocol.LinkMonitor] = None
+        self.clock = protocol.FirmwareClock()
         self._seq = 0
         self.stats: Dict[str, Any] = {'telemetry': 0, 'lost_telemetry': 0, 'firmware_resets': 0,
                                       'reset_seen_after_frames': None,
                                       'rejected_commands': 0, 'nacks': 0, 'rtt_ms': None,
+                                      'clock_reanchors': 0, 'clock_clamped': 0,
                                       'firmware_frame_errors': 0, 'flags': 0}
         self._last_trouble: Dict[str, float] = {}
         self._ping_sent: Dict[int, int] = {}
@@ -209,11 +218,13 @@ class SerialBridge(Node):
 
         self.odom_publisher = lean_publisher(self, Odometry, 'odom', 10)
         self.joint_publisher = lean_publisher(self, JointState, 'joint_states', 10)
+        self.telemetry_publisher = lean_publisher(self, JointState, 'wheel_telemetry', 10)
         self.diagnostics_publisher = lean_publisher(self, DiagnosticArray, '/diagnostics', 10)
         lean_subscription(self, Float64MultiArray, 'wheel_duty', self.wheel_duty_callback, 10)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.inbox_timer = self.create_timer(0.002, self.inbox_callback, clock=steady)
         self.diagnostics_timer = self.create_timer(1.0, self.diagnostics_callback, clock=steady)
+        self.ping_timer = self.create_timer(0.25, self.ping_callback, clock=steady)
         self.link.start()
 
     @staticmethod
@@ -234,6 +245,7 @@ class SerialBridge(Node):
         """On the link thread, at each connection: a fresh monitor, and the settings."""
         self.monitor = protocol.LinkMonitor(hello)
         self.monitor.configuration_sent()
+        self.clock.reset()
         return self._configuration()
 
     def _next_seq(self) -> int:
@@ -263,7 +275,7 @@ class SerialBridge(Node):
         while self.link.inbox:
             received_ns, record = self.link.inbox.popleft()
             if isinstance(record, protocol.Telemetry):
-                self._telemetry(record)
+                self._telemetry(record, received_ns)
             elif isinstance(record, protocol.Hello):
                 if self.monitor is not None and self.monitor.on_hello(record):
                     self._firmware_reset(record)
@@ -271,6 +283,7 @@ class SerialBridge(Node):
                 sent = self._ping_sent.pop(record.token, None)
                 if sent is not None:
                     self.stats['rtt_ms'] = (received_ns - sent) * 1e-6
+                    self.clock.on_pong(sent, received_ns, record.micros)
             elif isinstance(record, protocol.Nack):
                 self._trouble('nacks')
                 self.get_logger().error(
@@ -288,17 +301,25 @@ class SerialBridge(Node):
                  f'{hello.boot_count}')
         self.get_logger().warning(f'the firmware has reset ({cause}): sending the settings '
                                   'again; the odometry continues from its last pose')
+        self.clock.reset()   # its micros() started again
+        self._ping_sent.clear()
         for record in self._configuration():
             self.link.send(record)
         if hello is None:
             self.link.send(protocol.HelloRequest(self._next_seq()))
         self.monitor.configuration_sent()
 
-    def _telemetry(self, record: protocol.Telemetry) -> None:
+    def _telemetry(self, record: protocol.Telemetry, received_ns: int) -> None:
         monitor = self.monitor
         step = monitor.on_telemetry(record)
         if step.reset:
             self._firmware_reset(None)
+        # When the firmware read the counts, on the host's monotonic clock, then on the
+        # node's clock (system or simulated time).
+        read_ns = self.clock.stamp_ns(record.micros, received_ns)
+        self.stats['clock_reanchors'] = self.clock.reanchors
+        self.stats['clock_clamped'] = self.clock.clamped
+        stamp = self.get_clock().now().nanoseconds - (time.monotonic_ns() - read_ns)
         stats = self.stats
         stats['telemetry'] = monitor.telemetry
         if monitor.lost_telemetry != stats['lost_telemetry']:
@@ -307,7 +328,6 @@ class SerialBridge(Node):
         stats['flags'] = record.flags
         if step.continuous and step.dt_us > 0:
             self.odometry.advance(step.d_right, step.d_left, step.dt_us * 1e-6)
-        stamp = self.get_clock().now().nanoseconds
         self.odom_publisher.publish(fill_odometry(
             Odometry(), stamp, self.values['odom_frame'], self.values['base_frame'],
             self.odometry.pose, self.odometry.v, self.odometry.w))
@@ -319,12 +339,24 @@ class SerialBridge(Node):
         right_speed, left_speed = body_to_wheels(self.robot, self.odometry.v, self.odometry.w)
         joints.velocity = [left_speed, right_speed]
         self.joint_publisher.publish(joints)
+        raw = JointState()
+        raw.header.stamp = joints.header.stamp
+        raw.name = list(WHEEL_JOINTS)
+        raw.position = [float(record.left_count), float(record.right_count)]
+        raw.effort = [record.left_duty / protocol.DUTY_SCALE,
+                      record.right_duty / protocol.DUTY_SCALE]
+        self.telemetry_publisher.publish(raw)
+
+    def ping_callback(self) -> None:
+        """A ping four times a second: its round trip maps the firmware's clock to ours."""
+        token = self._next_seq()
+        self._ping_sent = {key: sent for key, sent in self._ping_sent.items()
+                           if time.monotonic_ns() - sent < 2_000_000_000}
+        self._ping_sent[token] = time.monotonic_ns()
+        self.link.send(protocol.Ping(self._next_seq(), token))
 
     def diagnostics_callback(self) -> None:
-        """Link state and counters once a second; a ping to measure the round trip."""
-        token = self._next_seq()
-        self._ping_sent = {token: time.monotonic_ns()}
-        self.link.send(protocol.Ping(self._next_seq(), token))
+        """Link state and counters once a second."""
         status = DiagnosticStatus(name='serial_bridge: link', hardware_id=self.values['port'])
         flags = self.stats['flags']
         hold = float(self.values['warn_hold'])

@@ -8,6 +8,7 @@
  * microseconds and in CLOCK_MONOTONIC nanoseconds (comparable with other processes):
  *   boot SIM_US WALL_NS                    the AVR started (power-on or reset)
  *   rx SIM_US WALL_NS HEX                  a frame the host sent, at its delimiter byte
+ *   tx SIM_US HEX                          a frame the firmware sent, at its delimiter byte
  *   pwm SIM_US WALL_NS L R LMODE RMODE HZ  the motor outputs changed: signed duty per wheel,
  *                                          drive/brake/coast, PWM frequency
  *   pose SIM_US X Y THETA V W              the robot's true state (of P), every 10 ms
@@ -114,17 +115,29 @@ static void on_signal(int signum) {
   else stopping = 1;
 }
 
+static double sim_us(void) { return avr->cycle / (avr->frequency / 1e6); }
+
 static long long wall_ns(void) {
   struct timespec now;
   clock_gettime(CLOCK_MONOTONIC, &now);
   return (long long)now.tv_sec * 1000000000LL + now.tv_nsec;
 }
 
-static double sim_us(void) { return avr->cycle / (avr->frequency / 1e6); }
+
+static uint8_t tx_frame[256];
+static size_t tx_length = 0;
 
 static void uart_output(struct avr_irq_t *irq, uint32_t value, void *param) {
   (void)irq; (void)param;
   uint8_t byte = (uint8_t)value;
+  if (byte != 0) {
+    if (tx_length < sizeof(tx_frame)) tx_frame[tx_length++] = byte;
+  } else if (tx_length) {
+    printf("tx %.1f ", sim_us());
+    for (size_t i = 0; i < tx_length; ++i) printf("%02x", tx_frame[i]);
+    printf("\n");
+    tx_length = 0;
+  }
   if (write(master_fd, &byte, 1) < 0 && errno != EAGAIN) { /* nobody reading: drop it */ }
 }
 static void uart_xon(struct avr_irq_t *irq, uint32_t value, void *param) {
@@ -474,7 +487,8 @@ int main(int argc, char **argv) {
     if (!fast) {
       double ahead = (avr->cycle - start_cycle) / (double)avr->frequency -
                      (wall_ns() - start_ns) * 1e-9;
-      if (ahead > 0.001) usleep((useconds_t)(ahead * 1e6));
+      /* Never more than 0.2 ms ahead of the wall clock: bytes reach the host when they would. */
+      if (ahead > 0.0002) usleep((useconds_t)(ahead * 1e6));
     }
   }
   print_stats();

@@ -90,7 +90,7 @@ int wmr_body_length(uint8_t type) {
     case WMR_SET_STOP_MODE: return 1;
     case WMR_HELLO: return 15;
     case WMR_TELEMETRY: return 24;
-    case WMR_PONG: return 4;
+    case WMR_PONG: return 8;
     case WMR_NACK: return 3;
     default: return -1;
   }

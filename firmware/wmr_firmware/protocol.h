@@ -35,7 +35,7 @@ enum wmr_type {
   WMR_SET_STOP_MODE = 0x07,  /* uint8 0 = coast, 1 = brake */
   WMR_HELLO = 0x81,          /* see docs/PROTOCOL.md */
   WMR_TELEMETRY = 0x82,      /* see docs/PROTOCOL.md */
-  WMR_PONG = 0x85,           /* uint32 token */
+  WMR_PONG = 0x85,           /* uint32 token, uint32 micros (the firmware's clock) */
   WMR_NACK = 0x86            /* uint8 type, uint8 seq, uint8 reason */
 };
 

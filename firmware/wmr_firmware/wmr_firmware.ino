@@ -335,9 +335,15 @@ static void handle(const uint8_t *payload) {
 #endif
       else stop_mode = body[0];
       break;
-    case WMR_PING:
-      reply(WMR_PONG, body, 4);
+    case WMR_PING: {
+      /* The token, and the firmware's clock now: the host maps this clock to its own from
+       * the round trips. */
+      uint8_t pong[8];
+      memcpy(pong, body, 4);
+      put32(pong + 4, micros());
+      reply(WMR_PONG, pong, sizeof(pong));
       break;
+    }
     case WMR_HELLO_REQUEST:
       send_hello();
       break;
