@@ -171,9 +171,11 @@ def test_a_reset_seen_in_hello_first_is_counted_once():
 
 
 def _simulated_link(rng, seconds, drift=200e-6, offset_ns=5_000_000_000, start_us=0):
-    """A firmware whose clock runs (1 + drift) slow of the host's, pinged 4 times a second,
-    sending telemetry every 10 ms that arrives its wire time plus 0.2 to 40 ms late (the
-    spread of a USB serial link on a busy host)."""
+    """Simulate a firmware whose clock runs (1 + drift) slow of the host's.
+
+    It is pinged 4 times a second and sends telemetry every 10 ms that arrives its wire time
+    plus 0.2 to 40 ms late (the spread of a USB serial link on a busy host).
+    """
     clock = protocol.FirmwareClock()
     truths, stamps = [], []
     next_ping = 0.0

@@ -464,7 +464,7 @@ class FirmwareClock:
         self.anchored = self.fitted = True
 
     def stamp_ns(self, micros: int, received_ns: int) -> int:
-        """The host time [ns] of a telemetry frame's micros, given when the frame arrived."""
+        """Give the host time [ns] of a telemetry frame's micros, given when it arrived."""
         firmware_us = self._unwrap(micros)
         latest = received_ns - self._telemetry_wire_ns
         if self.anchored:

@@ -348,7 +348,7 @@ class SerialBridge(Node):
         self.telemetry_publisher.publish(raw)
 
     def ping_callback(self) -> None:
-        """A ping four times a second: its round trip maps the firmware's clock to ours."""
+        """Ping four times a second: the round trips map the firmware's clock to ours."""
         token = self._next_seq()
         self._ping_sent = {key: sent for key, sent in self._ping_sent.items()
                            if time.monotonic_ns() - sent < 2_000_000_000}
