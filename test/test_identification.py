@@ -1,4 +1,4 @@
-"""Identification of the dynamic parameters from sampled signals (issue 6, in progress)."""
+"""Identification of the dynamic parameters: from drive torques, and from duty and counts."""
 
 import dataclasses
 import math
@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from wmr_control.core.identification import fit_motor, fit_rigid_body
+from wmr_control.core.identification import (fit_from_counts, fit_motor, fit_rigid_body,
+                                             to_params_from_duty)
 from wmr_control.core.motor import DcMotor, MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.errors import IdentificationError
@@ -81,3 +82,110 @@ def test_bad_inputs_are_named():
         fit_rigid_body(0.01, [1.0] * 100, [1.0] * 99, [0.0] * 100, [0.0] * 100, 0.05, 0.5)
     with pytest.raises(IdentificationError, match='window must be odd'):
         fit_rigid_body(0.01, *([np.zeros(100)] * 4), 0.05, 0.5, window=4)
+
+
+# --- From duty and encoder counts (what a real robot measures) --------------------------
+
+def _hidden_run(rng, robot, motor, counts_per_rev=1600, noise_rad=0.0, n=6000, dt=0.01):
+    """Drive a hidden robot with random held duties (reversals, braking).
+
+    Give what its encoders count, at 1600 counts per turn unless told.
+    """
+    from wmr_sim.plant import Plant, PlantParams
+
+    def held_levels():
+        levels = []
+        while len(levels) < n:
+            levels += [rng.uniform(-0.7, 0.9)] * int(rng.uniform(30, 100))
+        return np.array(levels[:n])
+    duty_right, duty_left = held_levels(), held_levels()
+    plant = Plant(PlantParams(robot=robot, motor=motor))
+    scale = counts_per_rev / (2 * np.pi)
+    right, left = [0], [0]
+    for k in range(n):
+        plant.step(dt, duty_right[k], duty_left[k])
+        angle_right, angle_left = plant.wheel_angles_rad
+        right.append(np.floor((angle_right + rng.normal(0, noise_rad)) * scale))
+        left.append(np.floor((angle_left + rng.normal(0, noise_rad)) * scale))
+    return np.arange(n + 1) * dt, np.array(right), np.array(left), duty_right, duty_left
+
+
+def _fit_hidden(rng, robot, motor, **run):
+    from wmr_control.identify import simulator
+    t, right, left, duty_right, duty_left = _hidden_run(rng, robot, motor, **run)
+    guess = RobotParams(wheel_radius_m=robot.wheel_radius_m, half_track_m=robot.half_track_m)
+    cpr = run.get('counts_per_rev', 1600)
+    return fit_from_counts(t, right, left, duty_right, duty_left, cpr, robot.wheel_radius_m,
+                           robot.half_track_m, motor.battery_voltage_V, bootstrap=100,
+                           simulate=simulator(guess, MotorParams(), cpr))
+
+
+def _identifiable(robot, motor):
+    """Give what duty and counts can identify of a robot, mass given (docs/MODEL.md)."""
+    gain = motor.torque_per_volt_N_m_per_V
+    return {'torque_per_volt_N_m_per_V': gain, 'inertia_kg_m2': robot.inertia_kg_m2,
+            'com_offset_m': robot.com_offset_m, 'coulomb_friction_N_m': robot.coulomb_friction_N_m,
+            'damping_V_s_per_rad': motor.wheel_back_emf_V_s_per_rad
+            + robot.viscous_friction_N_m_s / gain}
+
+
+# The hidden robot of the issue: every parameter off the defaults; the motor's k_t is 15 %
+# above its k_e, and its driver has a 6 % dead band.
+HIDDEN_ROBOT = RobotParams(mass_kg=14.3, inertia_kg_m2=3.1, com_offset_m=0.08,
+                           viscous_friction_N_m_s=0.02, coulomb_friction_N_m=0.05)
+HIDDEN_MOTOR = MotorParams(torque_constant_N_m_per_A=0.01104 * 1.15, deadband_duty=0.06)
+
+
+@pytest.mark.parametrize('noise_rad, tolerance', [(0.0, 0.05), (0.005, 0.10)])
+def test_a_hidden_robot_is_identified_from_duty_and_counts(rng, noise_rad, tolerance):
+    fit = _fit_hidden(rng, HIDDEN_ROBOT, HIDDEN_MOTOR, noise_rad=noise_rad)
+    found = fit.physical(HIDDEN_ROBOT.mass_kg)
+    for name, truth in _identifiable(HIDDEN_ROBOT, HIDDEN_MOTOR).items():
+        assert found[name] == pytest.approx(truth, rel=tolerance), name
+    assert found['deadband_duty'] == pytest.approx(0.06, rel=tolerance)
+
+
+def test_the_95_percent_intervals_hold_over_20_hidden_robots():
+    inside = []
+    for seed in range(20):
+        rng = np.random.default_rng(1000 + seed)
+        robot = RobotParams(mass_kg=rng.uniform(6, 20), inertia_kg_m2=rng.uniform(1, 6),
+                            com_offset_m=rng.uniform(0.03, 0.12),
+                            viscous_friction_N_m_s=rng.uniform(0, 0.04),
+                            coulomb_friction_N_m=rng.uniform(0.02, 0.1))
+        motor = MotorParams(torque_constant_N_m_per_A=0.01104 * rng.uniform(0.8, 1.2),
+                            back_emf_constant_V_s_per_rad=0.01104 * rng.uniform(0.8, 1.2),
+                            deadband_duty=rng.uniform(0.0, 0.1))
+        fit = _fit_hidden(rng, robot, motor, n=4000)
+        gain = motor.torque_per_volt_N_m_per_V
+        truth = np.array([robot.mass_kg / gain, robot.inertia_about_p_kg_m2 / gain,
+                          robot.mass_kg * robot.com_offset_m / gain,
+                          motor.wheel_back_emf_V_s_per_rad + robot.viscous_friction_N_m_s / gain,
+                          robot.coulomb_friction_N_m / gain, motor.deadband_duty])
+        estimate = np.append(fit.theta, fit.deadband_duty)
+        inside += list(np.abs(estimate - truth) <= np.append(fit.theta_ci95, fit.deadband_ci95))
+    assert np.mean(inside) >= 0.90
+
+
+def test_a_straight_line_is_refused_as_too_little_excitation(rng):
+    from wmr_sim.plant import counts_for_duties, PlantParams
+    t = np.arange(3001) * 0.01
+    duty = np.full(3000, 0.5)
+    right, left = counts_for_duties(PlantParams(), t, duty, duty, 1600)
+    with pytest.raises(IdentificationError, match='too little excitation'):
+        fit_from_counts(t, right, left, duty, duty, 1600, 0.05, 0.5, 12.0, bootstrap=0)
+
+
+def test_a_scale_free_model_computes_the_same_duties_as_the_weighed_one(rng):
+    from wmr_control.core.computed_torque import ComputedTorqueController
+    fit = _fit_hidden(rng, HIDDEN_ROBOT, HIDDEN_MOTOR, n=3000)
+    guess = RobotParams()
+    weighed = to_params_from_duty(fit, guess, MotorParams(), mass_kg=HIDDEN_ROBOT.mass_kg)
+    scale_free = to_params_from_duty(fit, guess, MotorParams())
+    assert weighed[0].mass_kg != pytest.approx(scale_free[0].mass_kg, rel=0.05)
+    controllers = [ComputedTorqueController(robot, motor) for robot, motor, _ in
+                   (weighed, scale_free)]
+    for state in rng.uniform(-1, 1, (50, 6)):
+        duties = [c.command(*state) for c in controllers]
+        assert duties[0].duty_right == pytest.approx(duties[1].duty_right, abs=1e-9)
+        assert duties[0].duty_left == pytest.approx(duties[1].duty_left, abs=1e-9)

@@ -1,17 +1,22 @@
 """identify: fit the robot's dynamic parameters to a recorded run, write a params file.
 
     tracker --ros-args -p trajectory:=excitation -p record:=out/excite
-    identify out/excite --out robot.yaml [--figure fit.png]
+    identify out/excite --mass 12.4 --out robot.yaml [--figure fit.png]
     tracker --ros-args -p params_file:=robot.yaml
 
-Uses /joint_states (wheel speeds; effort = the mean drive torque over each step, which
-sim_plant reports) and /wheel_duty (the duty of each step). Fits the rigid body (m, I_c + m a^2,
-m a, viscous and Coulomb friction per wheel) and the motor (torque per volt G, wheel back-EMF K)
-by least squares with 95 % intervals (core/identification.py), refuses a run with too little
-excitation, and writes the result in the `/**: ros__parameters:` form the tracker loads.
-Wheel radius and half track are measured with a ruler: give them if they are not the defaults.
-Without torques (the real robot's joint_states have none) the scale is not identifiable;
-see docs/MODEL.md.
+From what a real robot measures: /wheel_telemetry (encoder counts and the duty applied,
+stamped by the firmware's clock; serial_bridge and sim_plant both publish it), so the same
+command works on a bag of the real robot and of the simulator. It fits theta = [m/G, J_p/G,
+m a/G, K + b/G, c/G] and the driver's dead band (core/identification.py), with 95 %
+intervals from a block bootstrap widened by the estimator's bias (found by re-identifying the
+identified model on the same duties), on the first 80 % of the run, and validates on the
+rest: the identified model, run open loop on the held-out duties, must predict the wheel
+speeds (it refuses, exit 2, when the error is over --max-validation-error, or when the
+excitation is too weak). ``--mass`` (the robot weighed) gives the scale; without it the
+params file is scale-free (the motor's default G is assumed), which tracks exactly as well.
+Wheel radius and half track are measured with a ruler: give them if they are not the
+defaults. ``--torque`` fits instead from the drive torques only sim_plant records
+(/joint_states effort), separating the motor constants and friction (docs/MODEL.md).
 """
 
 import argparse
@@ -25,7 +30,8 @@ import numpy as np
 import yaml
 
 from wmr_control.bag import mcap_file
-from wmr_control.core.identification import fit_motor, fit_rigid_body, to_params
+from wmr_control.core.identification import (DutyFit, fit_from_counts, fit_motor,
+                                             fit_rigid_body, to_params, to_params_from_duty)
 from wmr_control.core.motor import DcMotor, MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.errors import IdentificationError, WmrError
@@ -79,6 +85,107 @@ def identify(bag: Path, wheel_radius_m: float, half_track_m: float, motor_guess:
     robot, identified_motor = to_params(body, drive, RobotParams(
         wheel_radius_m=wheel_radius_m, half_track_m=half_track_m), motor_guess)
     return robot, identified_motor, body, drive
+
+
+def read_telemetry(bag: Path):
+    """Give (times [s] (N+1,), counts (N+1, 2) and duty (N, 2) right/left, counts_per_rev).
+
+    The duty over each interval is the one the telemetry at its end reports as applied. The
+    encoder resolution comes from the bag: joint_states gives the same wheel angles in rad.
+    """
+    stamps, counts, duties, ratios = [], [], [], []
+    last_angles = None
+    with open(mcap_file(bag), 'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for _, channel, _, msg in reader.iter_decoded_messages(
+                topics=['/joint_states', '/wheel_telemetry'], log_time_order=True):
+            if channel.topic == '/joint_states':
+                if len(msg.position) == 2:
+                    last_angles = (stamp_to_ns(msg.header.stamp), msg.position)
+                continue
+            if len(msg.position) != 2 or len(msg.effort) != 2:
+                raise IdentificationError(f'{bag}: a wheel_telemetry message without two '
+                                          'counts and two duties')
+            stamp = stamp_to_ns(msg.header.stamp)
+            if stamps and stamp <= stamps[-1]:
+                continue                                  # a repeated or late sample
+            stamps.append(stamp)
+            counts.append((msg.position[1], msg.position[0]))
+            duties.append((msg.effort[1], msg.effort[0]))
+            if last_angles is not None and last_angles[0] == stamp:
+                for count, angle in zip(msg.position, last_angles[1]):
+                    if abs(count) >= 1000 and angle != 0.0:
+                        ratios.append(2.0 * np.pi * count / angle)
+    if len(stamps) < 500:
+        raise IdentificationError(f'{bag}: {len(stamps)} wheel_telemetry messages (at least 500 '
+                                  'needed): record the excitation with serial_bridge or '
+                                  'sim_plant (`tracker -p trajectory:=excitation -p record:=DIR`)')
+    if not ratios:
+        raise IdentificationError(f'{bag}: cannot tell the encoder resolution (no joint_states '
+                                  'beside wheel_telemetry): give --counts-per-rev')
+    counts_per_rev = int(round(float(np.median(ratios))))
+    return (np.array(stamps) * 1e-9, np.array(counts), np.array(duties)[1:], counts_per_rev)
+
+
+def simulator(robot_guess: RobotParams, motor_guess: MotorParams, counts_per_rev: int):
+    """Give the callback fit_from_counts measures its bias with.
+
+    It runs the identified model on given duties, at the same encoder resolution.
+    """
+    from wmr_sim.plant import counts_for_duties, PlantParams
+
+    def simulate(theta, deadband, t_s, duty_right, duty_left):
+        fit = DutyFit(np.asarray(theta), np.zeros(5), float(deadband), 0.0, 0.0, 0.0, 0)
+        robot, motor, _ = to_params_from_duty(fit, robot_guess, motor_guess)
+        return counts_for_duties(PlantParams(robot=robot, motor=motor), t_s, duty_right,
+                                 duty_left, counts_per_rev)
+    return simulate
+
+
+def validate(robot: RobotParams, motor: MotorParams, t_s, counts, duties,
+             counts_per_rev: int) -> float:
+    """Run the model open loop on a held-out stretch; give its wheel-speed error.
+
+    The model starts from the measured speeds and follows the held-out duties; the error is
+    the RMS difference of the wheel speeds (over 5 intervals, as the fit uses them), relative
+    to the RMS measured speed.
+    """
+    from wmr_sim.plant import Plant, PlantParams
+    angle = counts * (2.0 * np.pi / counts_per_rev)
+    span = 2
+    measured = (angle[2 * span:] - angle[:-2 * span]) / (t_s[2 * span:] - t_s[:-2 * span])[:, None]
+    plant = Plant(PlantParams(robot=robot, motor=motor))
+    right0, left0 = measured[0]
+    v0 = robot.wheel_radius_m * (right0 + left0) / 2.0
+    w0 = robot.wheel_radius_m * (right0 - left0) / (2.0 * robot.half_track_m)
+    plant.x = (0.0, 0.0, 0.0, v0, w0, 0.0)
+    predicted = []
+    for k in range(span, t_s.size - 1 - span):
+        plant.step(float(t_s[k + 1] - t_s[k]), float(duties[k, 0]), float(duties[k, 1]))
+        predicted.append(plant.wheel_speeds_rad_s)
+    predicted = np.array(predicted)
+    reference = measured[1:predicted.shape[0] + 1]
+    return float(np.sqrt(np.mean((predicted - reference) ** 2))
+                 / max(np.sqrt(np.mean(reference ** 2)), 1e-9))
+
+
+def identify_from_counts(bag: Path, wheel_radius_m: float, half_track_m: float,
+                         motor_guess: MotorParams, mass_kg: Optional[float] = None,
+                         counts_per_rev: Optional[int] = None, holdout: float = 0.2,
+                         bootstrap: int = 200):
+    """Fit from duty and counts, validate on the held-out end; (robot, motor, fit, report)."""
+    t_s, counts, duties, found_cpr = read_telemetry(bag)
+    cpr = counts_per_rev or found_cpr
+    robot_guess = RobotParams(wheel_radius_m=wheel_radius_m, half_track_m=half_track_m)
+    split = int(round(t_s.size * (1.0 - holdout)))
+    fit = fit_from_counts(t_s[:split + 1], counts[:split + 1, 0], counts[:split + 1, 1],
+                          duties[:split, 0], duties[:split, 1], cpr, wheel_radius_m,
+                          half_track_m, motor_guess.battery_voltage_V, bootstrap=bootstrap,
+                          simulate=simulator(robot_guess, motor_guess, cpr))
+    robot, motor, assumed = to_params_from_duty(fit, robot_guess, motor_guess, mass_kg)
+    error = validate(robot, motor, t_s[split:], counts[split:], duties[split:], cpr)
+    return robot, motor, fit, {'counts_per_rev': cpr, 'validation_error': error,
+                               'assumed': assumed, 'held_out_s': float(t_s[-1] - t_s[split])}
 
 
 def params_yaml(robot: RobotParams, motor: MotorParams, comment: str) -> str:
@@ -140,27 +247,65 @@ def plot_fit(bag: Path, robot: RobotParams, path: Path) -> None:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of `identify`."""
     parser = argparse.ArgumentParser(prog='identify', description=__doc__.split('\n\n')[0])
-    parser.add_argument('bag', help='bag folder (or .mcap) of a run with the dynamic model')
+    parser.add_argument('bag', help='bag folder (or .mcap) of an excitation run')
     parser.add_argument('--out', default=None, help='write the params file here')
-    parser.add_argument('--figure', default=None, help='write a fit-quality PNG here')
+    parser.add_argument('--figure', default=None, help='write a fit-quality PNG here (--torque)')
+    parser.add_argument('--mass', type=float, default=None,
+                        help='the robot weighed [kg]: gives the scale (else scale-free)')
     parser.add_argument('--wheel-radius', type=float, default=RobotParams().wheel_radius_m)
     parser.add_argument('--half-track', type=float, default=RobotParams().half_track_m)
-    parser.add_argument('--window', type=int, default=11, help='smoothing window [samples]')
+    parser.add_argument('--battery-voltage', type=float,
+                        default=MotorParams().battery_voltage_V)
+    parser.add_argument('--counts-per-rev', type=int, default=None,
+                        help='encoder counts per wheel turn (default: from the bag)')
+    parser.add_argument('--max-validation-error', type=float, default=0.15,
+                        help='refuse when the held-out wheel-speed error is above this '
+                             '(relative RMS)')
+    parser.add_argument('--torque', action='store_true',
+                        help='fit from the drive torques (sim_plant bags only)')
+    parser.add_argument('--window', type=int, default=11,
+                        help='smoothing window [samples] (--torque)')
     args = parser.parse_args(argv)
+    if args.mass is not None and not args.mass > 0.0:
+        parser.exit(2, f'identify: error: --mass must be a positive number of kg, got '
+                       f'{args.mass}\n')
+    motor_guess = MotorParams(battery_voltage_V=args.battery_voltage)
     try:
-        robot, motor, body, drive = identify(Path(args.bag), args.wheel_radius, args.half_track,
-                                             MotorParams(), args.window)
+        if args.torque:
+            robot, motor, body, drive = identify(Path(args.bag), args.wheel_radius,
+                                                 args.half_track, motor_guess, args.window)
+            lines = [f'identified from {args.bag} (drive torques): {body.samples} equations, '
+                     f'condition {body.condition:.3g}, residual {body.rms_residual:.3g}']
+            for fit in (body, drive):
+                for name, value, ci in zip(fit.names, fit.values, fit.ci95):
+                    lines.append(f'{name:30s} {value:12.6g} +/- {ci:.3g} (95 %)')
+        else:
+            robot, motor, fit, report = identify_from_counts(
+                Path(args.bag), args.wheel_radius, args.half_track, motor_guess, args.mass,
+                args.counts_per_rev)
+            lines = [f'identified from {args.bag} (duty and counts, '
+                     f'{report["counts_per_rev"]} counts per turn): {fit.windows} windows, '
+                     f'condition {fit.condition:.3g}; assumed {report["assumed"]}']
+            names = ('m/G', 'J_p/G', 'm a/G', 'K + b/G', 'c/G', 'dead band')
+            values = np.append(fit.theta, fit.deadband_duty)
+            cis = np.append(fit.theta_ci95, fit.deadband_ci95)
+            for name, value, ci in zip(names, values, cis):
+                lines.append(f'{name:30s} {value:12.6g} +/- {ci:.3g} (95 %)')
+            lines.append(f'validation on the last {report["held_out_s"]:.1f} s, open loop: '
+                         f'wheel-speed error {100 * report["validation_error"]:.1f} %')
+            if report['validation_error'] > args.max_validation_error:
+                raise IdentificationError(
+                    f'the identified model fails its validation: wheel-speed error '
+                    f'{100 * report["validation_error"]:.1f} % on the held-out '
+                    f'{report["held_out_s"]:.1f} s (at most '
+                    f'{100 * args.max_validation_error:.0f} %); record a longer or richer '
+                    'excitation, or check the wheel radius, half track and battery voltage')
     except (WmrError, OSError) as error:
         parser.exit(2, f'identify: error: {error}\n')
-    lines = [f'identified from {args.bag}: {body.samples} equations, condition '
-             f'{body.condition:.3g}, residual {body.rms_residual:.3g}']
-    for fit in (body, drive):
-        for name, value, ci in zip(fit.names, fit.values, fit.ci95):
-            lines.append(f'{name:30s} {value:12.6g} +/- {ci:.3g} (95 %)')
     sys.stdout.write('\n'.join(lines) + '\n')
     if args.out:
         Path(args.out).write_text(params_yaml(robot, motor, '\n'.join(lines)), encoding='utf-8')
-    if args.figure:
+    if args.figure and args.torque:
         plot_fit(Path(args.bag), robot, Path(args.figure))
     return 0
 

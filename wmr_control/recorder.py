@@ -32,6 +32,7 @@ PIPELINE_TOPICS = {
     'reference_path': 'nav_msgs/msg/Path',
     'odom': 'nav_msgs/msg/Odometry',
     'joint_states': 'sensor_msgs/msg/JointState',
+    'wheel_telemetry': 'sensor_msgs/msg/JointState',
     'cmd_vel': 'geometry_msgs/msg/TwistStamped',
     'cmd_accel': 'geometry_msgs/msg/AccelStamped',
     'tracking_error': 'geometry_msgs/msg/Vector3Stamped',

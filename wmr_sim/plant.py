@@ -248,3 +248,22 @@ class Plant:
             right += self._rng.normal(0.0, noise)
             left += self._rng.normal(0.0, noise)
         return math.floor(right * scale), math.floor(left * scale)
+
+
+def counts_for_duties(params: PlantParams, t_s: Sequence[float], duty_right: Sequence[float],
+                      duty_left: Sequence[float], counts_per_rev: int,
+                      max_substep_s: float = 1e-3) -> Tuple[np.ndarray, np.ndarray]:
+    """Give the encoder counts (right, left), shape (N+1,) each, of a driven robot.
+
+    It starts at rest at t_s[0], and the duty is held over each interval of ``t_s`` (N+1
+    times, N duties).
+    """
+    plant = Plant(params, max_substep_s=max_substep_s)
+    scale = counts_per_rev / (2.0 * math.pi)
+    right, left = [0], [0]
+    for k, (u_right, u_left) in enumerate(zip(duty_right, duty_left)):
+        plant.step(float(t_s[k + 1] - t_s[k]), float(u_right), float(u_left))
+        angle_right, angle_left = plant.wheel_angles_rad
+        right.append(math.floor(angle_right * scale))
+        left.append(math.floor(angle_left * scale))
+    return np.array(right), np.array(left)

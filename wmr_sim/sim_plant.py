@@ -4,7 +4,9 @@ Subscribes to ``wheel_duty`` (std_msgs/Float64MultiArray, [left, right] in [-1, 
 dynamic model, or to ``cmd_vel`` (TwistStamped) with ``model: kinematic`` (configuration a,
 the ideal velocity plant). Publishes ``/clock``, ``odom`` (nav_msgs/Odometry, odom ->
 base_link, pose of P and body twist, REP 103/105) and ``joint_states`` (sensor_msgs/JointState
-of left_wheel_joint and right_wheel_joint: angle [rad], speed [rad/s], drive torque [N m]).
+of left_wheel_joint and right_wheel_joint: angle [rad], speed [rad/s], drive torque [N m]), and
+``wheel_telemetry`` as serial_bridge does (position = encoder counts, effort = the duty
+applied over the step that ended at the stamp).
 
 Time: the node owns the simulated clock and steps it by 1/rate, at ``real_time_factor`` times
 wall speed (0: as fast as the controllers answer). With ``lockstep`` (the default) it steps
@@ -83,6 +85,7 @@ class SimPlant(Node):
         self.clock_publisher = lean_publisher(self, ClockMessage, '/clock', 10)
         self.odom_publisher = lean_publisher(self, Odometry, 'odom', 10)
         self.joint_publisher = lean_publisher(self, JointState, 'joint_states', 10)
+        self.telemetry_publisher = lean_publisher(self, JointState, 'wheel_telemetry', 10)
         if self.kinematic:
             lean_subscription(self, TwistStamped, 'cmd_vel', self.cmd_vel_callback, 10)
         else:
@@ -125,9 +128,11 @@ class SimPlant(Node):
             self.plant = Plant(PlantParams(self.robot, self.motor), start, self.encoder,
                                float(values['max_substep']), seed=int(values['seed']))
         self.odometry: Optional[EncoderOdometry] = None
+        self._applied = (0.0, 0.0)
+        self._ticks = (0, 0) if self.kinematic else self.plant.encoder_ticks()
         if values['measurement'] == 'encoders' and not self.kinematic:
             self.odometry = EncoderOdometry(self.robot, self.encoder.counts_per_rev, start)
-            self.odometry.reset(start, self.plant.encoder_ticks())
+            self.odometry.reset(start, self._ticks)
         self.step_index = 0
         self.command = (0.0, 0.0)
         self._command_sim_ns: Optional[int] = None
@@ -206,8 +211,11 @@ class SimPlant(Node):
         self.plant.step(dt, *self.command)
         self.step_index += 1
         self._republished = False
+        self._applied = self.command
+        if not self.kinematic:
+            self._ticks = self.plant.encoder_ticks()   # one reading a step, noise included
         if self.odometry is not None:
-            self.odometry.update(self.plant.encoder_ticks(), dt)
+            self.odometry.update(self._ticks, dt)
         self._publish_state()
 
     def _publish_state(self) -> None:
@@ -234,6 +242,16 @@ class SimPlant(Node):
             joints.velocity = [left_speed, right_speed]
             joints.effort = [left_torque, right_torque]
             self.joint_publisher.publish(joints)
+            # What the serial bridge publishes from the firmware: encoder counts, and the
+            # duty applied over the step that ended here.
+            raw = JointState()
+            raw.header.stamp = stamp
+            raw.name = list(WHEEL_JOINTS)
+            right_ticks, left_ticks = self._ticks
+            raw.position = [float(left_ticks), float(right_ticks)]
+            raw.effort = [min(max(float(self._applied[1]), -1.0), 1.0),
+                          min(max(float(self._applied[0]), -1.0), 1.0)]
+            self.telemetry_publisher.publish(raw)
         self._answered = False
         self._waiting_since_ns = self._steady.now().nanoseconds
 
