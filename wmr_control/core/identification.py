@@ -265,7 +265,7 @@ def _centred_speed(t, angle, span):
 
 
 def _effective(duty, deadband, max_duty=1.0):
-    """The duty the motor sees after the driver's dead band (as DcMotor.voltage_V)."""
+    """Give the duty the motor sees after the driver's dead band (as DcMotor.voltage_V)."""
     duty = np.clip(duty, -max_duty, max_duty)
     magnitude = np.abs(duty)
     scaled = max_duty * (magnitude - deadband) / (max_duty - deadband)
