@@ -19,6 +19,7 @@ console_scripts = [
     'bag_recover = wmr_control.bag:recover_main',
     'serial_bridge = wmr_control.serial_bridge:main',
     'identify = wmr_control.identify:main',
+    'calibrate = wmr_control.calibrate:main',
 ]
 
 setup(

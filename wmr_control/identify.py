@@ -91,14 +91,21 @@ def read_telemetry(bag: Path):
     """Give (times [s] (N+1,), counts (N+1, 2) and duty (N, 2) right/left, counts_per_rev).
 
     The duty over each interval is the one the telemetry at its end reports as applied. The
+    times are the firmware's own clock where the bag has it (serial_bridge's firmware_time:
+    the time the robot's physics runs on), else the stamps (sim_plant: simulated time). The
     encoder resolution comes from the bag: joint_states gives the same wheel angles in rad.
     """
     stamps, counts, duties, ratios = [], [], [], []
+    firmware = {}
     last_angles = None
     with open(mcap_file(bag), 'rb') as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         for _, channel, _, msg in reader.iter_decoded_messages(
-                topics=['/joint_states', '/wheel_telemetry'], log_time_order=True):
+                topics=['/joint_states', '/wheel_telemetry', '/firmware_time'],
+                log_time_order=True):
+            if channel.topic == '/firmware_time':
+                firmware[stamp_to_ns(msg.header.stamp)] = stamp_to_ns(msg.time_ref)
+                continue
             if channel.topic == '/joint_states':
                 if len(msg.position) == 2:
                     last_angles = (stamp_to_ns(msg.header.stamp), msg.position)
@@ -124,7 +131,16 @@ def read_telemetry(bag: Path):
         raise IdentificationError(f'{bag}: cannot tell the encoder resolution (no joint_states '
                                   'beside wheel_telemetry): give --counts-per-rev')
     counts_per_rev = int(round(float(np.median(ratios))))
-    return (np.array(stamps) * 1e-9, np.array(counts), np.array(duties)[1:], counts_per_rev)
+    times = np.array(stamps, dtype=float)
+    if firmware and all(stamp in firmware for stamp in stamps):
+        times = np.array([firmware[stamp] for stamp in stamps], dtype=float)
+        restarts = np.flatnonzero(np.diff(times) <= 0)
+        if restarts.size:
+            raise IdentificationError(
+                f'{bag}: the firmware restarted during the recording (its clock went back '
+                f'{restarts.size} time(s), first after '
+                f'{(times[restarts[0]] - times[0]) * 1e-9:.1f} s): record the excitation again')
+    return times * 1e-9, np.array(counts), np.array(duties)[1:], counts_per_rev
 
 
 def simulator(robot_guess: RobotParams, motor_guess: MotorParams, counts_per_rev: int):

@@ -33,6 +33,7 @@ PIPELINE_TOPICS = {
     'odom': 'nav_msgs/msg/Odometry',
     'joint_states': 'sensor_msgs/msg/JointState',
     'wheel_telemetry': 'sensor_msgs/msg/JointState',
+    'firmware_time': 'sensor_msgs/msg/TimeReference',
     'cmd_vel': 'geometry_msgs/msg/TwistStamped',
     'cmd_accel': 'geometry_msgs/msg/AccelStamped',
     'tracking_error': 'geometry_msgs/msg/Vector3Stamped',

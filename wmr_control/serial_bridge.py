@@ -3,10 +3,11 @@
 Subscribes to ``wheel_duty`` (std_msgs/Float64MultiArray, [left, right]) and sends it to the
 firmware; publishes, at the telemetry rate, ``odom`` (nav_msgs/Odometry, from the encoder
 counts), ``joint_states`` and ``wheel_telemetry`` (sensor_msgs/JointState: position = the
-raw encoder counts, effort = the duty the firmware applied, in [-1, 1]), all stamped with the
-time the firmware read its counts (its clock mapped onto the host's from ping round trips),
-and ``/diagnostics`` (link state, firmware resets, refused commands, frame errors on both
-ends, lost telemetry, ping round-trip time, clock re-anchors).
+raw encoder counts, effort = the mean duty applied over the interval, in [-1, 1]), stamped
+with the time the firmware read its counts (its clock mapped onto the host's),
+``firmware_time`` (sensor_msgs/TimeReference: the same stamp, and time_ref = the firmware's
+own clock since its boot), and ``/diagnostics`` (link state, firmware resets, refused
+commands, frame errors on both ends, lost telemetry, ping round-trip time, clock mapping).
 
 A wheel_duty that is not two finite numbers in [-1, 1] is refused, counted and never sent.
 A good one is written to the port at once, on the thread that received it (the port has a
@@ -31,7 +32,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import JointState, TimeReference
 from std_msgs.msg import Float64MultiArray
 
 from wmr_control import protocol, ros_params
@@ -219,6 +220,7 @@ class SerialBridge(Node):
         self.odom_publisher = lean_publisher(self, Odometry, 'odom', 10)
         self.joint_publisher = lean_publisher(self, JointState, 'joint_states', 10)
         self.telemetry_publisher = lean_publisher(self, JointState, 'wheel_telemetry', 10)
+        self.firmware_time_publisher = lean_publisher(self, TimeReference, 'firmware_time', 10)
         self.diagnostics_publisher = lean_publisher(self, DiagnosticArray, '/diagnostics', 10)
         lean_subscription(self, Float64MultiArray, 'wheel_duty', self.wheel_duty_callback, 10)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -346,6 +348,13 @@ class SerialBridge(Node):
         raw.effort = [record.left_duty / protocol.DUTY_SCALE,
                       record.right_duty / protocol.DUTY_SCALE]
         self.telemetry_publisher.publish(raw)
+        # The firmware's own time of this frame (the time the robot's physics runs on), beside
+        # the host time it was mapped to: what identify fits on.
+        firmware_time = TimeReference()
+        firmware_time.header.stamp = joints.header.stamp
+        firmware_time.time_ref = ns_to_stamp(self.clock.firmware_us * 1000)
+        firmware_time.source = f'wmr_firmware boot {monitor.boot_count}'
+        self.firmware_time_publisher.publish(firmware_time)
 
     def ping_callback(self) -> None:
         """Ping four times a second: the round trips map the firmware's clock to ours."""

@@ -53,6 +53,10 @@ typedef struct {
 } channel_t;
 static volatile channel_t left_motor, right_motor;
 static volatile uint16_t watchdog_ticks_left = 0;  /* 0: tripped (motors off) */
+/* The applied duty summed over the ticks since the last telemetry frame: telemetry reports
+ * the interval's mean, which is what the motors got (a command arrives mid-interval). */
+static volatile int32_t left_duty_sum = 0, right_duty_sum = 0;
+static volatile uint16_t duty_ticks = 0;
 static volatile uint8_t flags = WMR_FLAG_WATCHDOG | WMR_FLAG_UNCONFIGURED;
 static volatile uint16_t reply_tokens = WMR_REPLY_BURST;
 static volatile uint8_t reply_refill_ms = WMR_REPLY_PERIOD_MS;
@@ -176,6 +180,9 @@ ISR(TIMER2_COMPA_vect) {
   }
   channel_tick(&left_motor, 0);
   channel_tick(&right_motor, 1);
+  left_duty_sum += left_motor.applied;
+  right_duty_sum += right_motor.applied;
+  duty_ticks++;
   if (--reply_refill_ms == 0) {
     reply_refill_ms = WMR_REPLY_PERIOD_MS;
     if (reply_tokens < WMR_REPLY_BURST) reply_tokens++;
@@ -240,12 +247,21 @@ static uint8_t send_telemetry(uint32_t now_us) {
   int32_t left, right;
   int16_t left_duty, right_duty;
   uint8_t status;
+  int32_t left_sum, right_sum;
+  uint16_t ticks;
   ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
     left = left_count;
     right = right_count;
     left_duty = left_motor.applied;
     right_duty = right_motor.applied;
+    left_sum = left_duty_sum;
+    right_sum = right_duty_sum;
+    ticks = duty_ticks;
     status = flags;
+  }
+  if (ticks) {          /* the mean over the interval; the present duty if no tick passed */
+    left_duty = (int16_t)(left_sum / ticks);
+    right_duty = (int16_t)(right_sum / ticks);
   }
   if (frame_error_seen || decoder.errors != reported_errors) status |= WMR_FLAG_FRAME_ERROR;
   if (reply_dropped) status |= WMR_FLAG_REPLY_DROPPED;
@@ -259,6 +275,11 @@ static uint8_t send_telemetry(uint32_t now_us) {
   body[21] = last_duty_seq;
   put16(body + 22, 0); /* battery_mv: not measured in this build */
   if (!send(WMR_TELEMETRY, telemetry_seq, body, sizeof(body))) return 0;
+  ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {   /* what was reported is taken out of the sums */
+    left_duty_sum -= left_sum;
+    right_duty_sum -= right_sum;
+    duty_ticks -= ticks;
+  }
   telemetry_seq++;
   frame_error_seen = reply_dropped = 0;
   reported_errors = decoder.errors;

@@ -303,10 +303,15 @@ def fit_from_counts(t_s, counts_right, counts_left, duty_right, duty_left, count
         raise IdentificationError('need N+1 times and counts and N duties')
     if np.any(np.diff(t) <= 0.0):
         raise IdentificationError('the sample times must increase')
-    dt = float(np.median(np.diff(t)))
+    intervals = np.diff(t)
+    dt = float(np.median(intervals))
     size = max(8, int(round(window_s / dt)))
     hop = max(1, size // 4)
-    starts = list(range(0, t.size - 1 - size, hop))
+    # A frame lost on the way leaves an interval of two, whose duty is one's: no window may
+    # hold one (the telemetry's duty is the mean over the interval since the frame before).
+    gap = np.concatenate([[0], np.cumsum(intervals > 1.5 * dt)])
+    starts = [start for start in range(0, t.size - 1 - size, hop)
+              if gap[start + size] == gap[start]]
     if len(starts) < 20:
         raise IdentificationError(f'{t.size} samples make {len(starts)} windows of '
                                   f'{window_s:g} s; record a longer run (20 windows at least)')
@@ -400,6 +405,7 @@ def fit_from_counts(t_s, counts_right, counts_left, duty_right, duty_left, count
                                 condition_limit=math.inf, speed_span=speed_span)
         bias = np.append(again.theta, again.deadband_duty) - estimate
         estimate = estimate - bias
+        estimate[5] = max(estimate[5], 0.0)            # a dead band is never negative
         half_width = half_width + np.abs(bias)
     return DutyFit(estimate[:5], half_width[:5], float(estimate[5]), float(half_width[5]), rms,
                    condition, len(starts), bias)
