@@ -324,3 +324,42 @@ def test_a_hidden_robot_is_identified_through_the_firmware_from_duty_and_counts(
     for name, value in truth.items():
         assert found[name] == pytest.approx(value, rel=0.05), name
     assert found['deadband_duty'] < 0.005                            # it has none
+
+
+def test_calibrate_through_the_firmware_then_c_beats_b_fivefold_within_2_mm(tmp_path,
+                                                                             ros_domain):
+    """calibrate end to end on the firmware in simavr, on a hidden robot; then the
+    figure-eight with configuration c and the identified model against configuration b."""
+    from firmware_helpers import write_robot
+    from wmr_control.core.motor import MotorParams
+    from wmr_control.core.robot import RobotParams
+    robot = RobotParams(mass_kg=14.3, inertia_kg_m2=3.1, com_offset_m=0.08,
+                        viscous_friction_N_m_s=0.02, coulomb_friction_N_m=0.05)
+    motor = MotorParams(torque_constant_N_m_per_A=0.01104 * 1.15)
+    harness = Harness(tmp_path / 'link',
+                      robot=write_robot(tmp_path / 'robot.txt', robot, motor)).start()
+    out = tmp_path / 'calibration'
+    try:
+        result = subprocess.run(
+            [sys.executable, '-m', 'wmr_control.calibrate', '--out', str(out), '--mass',
+             '14.3', '--backend', 'serial', '--port', str(harness.link),
+             '--excitation-duration', '40'], cwd=REPO, capture_output=True, text=True,
+            timeout=600)
+        assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
+        report_b = tmp_path / 'b.json'
+        result_b = subprocess.run(
+            [sys.executable, '-m', 'wmr_control.tracker', '--ros-args', '-p', 'backend:=serial',
+             '-p', f'port:={harness.link}', '-p', 'trajectory:=figure8', '-p', 'duration:=20.0',
+             '-p', 'config:=b', '-p', f'params_file:={out / "robot.yaml"}', '-p',
+             'settle_time:=5.0', '-p', f'json:={report_b}'], cwd=REPO, capture_output=True,
+            text=True, timeout=300)
+        assert result_b.returncode == 0, result_b.stderr[-3000:]
+    finally:
+        harness.stop()
+    assert 'wheel-speed error' in result.stdout and (out / 'robot.yaml').is_file()
+    before = json.loads((out / 'before.json').read_text())['metrics']
+    after = json.loads((out / 'after.json').read_text())['metrics']
+    b = json.loads(report_b.read_text())['metrics']
+    assert after['rms_position_error_m'] <= 0.002
+    assert b['rms_position_error_m'] >= 5 * after['rms_position_error_m']
+    assert before['rms_position_error_m'] > after['rms_position_error_m']
