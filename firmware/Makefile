@@ -13,11 +13,12 @@ SKETCH := wmr_firmware
 BUILD := build
 DRIVER ?= PWM_DIR
 ENCODER ?= X2
+BATTERY ?= 0
 MCU := atmega328p
 F_CPU := 16000000L
 
 CPPFLAGS := -mmcu=$(MCU) -DF_CPU=$(F_CPU) -DARDUINO=10819 -DARDUINO_AVR_UNO -DARDUINO_ARCH_AVR \
-  -DWMR_DRIVER=WMR_DRIVER_$(DRIVER) -DWMR_ENCODER=WMR_ENCODER_$(ENCODER) \
+  -DWMR_DRIVER=WMR_DRIVER_$(DRIVER) -DWMR_ENCODER=WMR_ENCODER_$(ENCODER) -DWMR_BATTERY=$(BATTERY) \
   -DDECIMAL_DIG=__DECIMAL_DIG__ -I$(CORE) -I$(VARIANT) -I$(SKETCH)
 CFLAGS := -Os -std=gnu11 -ffunction-sections -fdata-sections -flto -Wall
 CXXFLAGS := -Os -std=gnu++11 -ffunction-sections -fdata-sections -fno-exceptions \

@@ -326,10 +326,13 @@ def test_a_hidden_robot_is_identified_through_the_firmware_from_duty_and_counts(
     assert found['deadband_duty'] < 0.005                            # it has none
 
 
-def test_calibrate_through_the_firmware_then_c_beats_b_fivefold_within_2_mm(tmp_path,
-                                                                             ros_domain):
-    """calibrate end to end on the firmware in simavr, on a hidden robot; then the
-    figure-eight with configuration c and the identified model against configuration b."""
+def test_calibrate_through_the_firmware_then_c_beats_b_fivefold_within_2_mm(
+        tmp_path, ros_domain):
+    """Calibrate end to end on the firmware in simavr, on a hidden robot.
+
+    Then the figure-eight with configuration c and the identified model, against
+    configuration b.
+    """
     from firmware_helpers import write_robot
     from wmr_control.core.motor import MotorParams
     from wmr_control.core.robot import RobotParams
@@ -363,3 +366,32 @@ def test_calibrate_through_the_firmware_then_c_beats_b_fivefold_within_2_mm(tmp_
     assert after['rms_position_error_m'] <= 0.002
     assert b['rms_position_error_m'] >= 5 * after['rms_position_error_m']
     assert before['rms_position_error_m'] > after['rms_position_error_m']
+
+
+def test_the_firmware_reports_the_battery_and_the_bridge_publishes_it_as_it_sags(tmp_path,
+                                                                                 ros_domain):
+    from sensor_msgs.msg import BatteryState
+    from firmware_helpers import write_robot
+    from wmr_control.core.motor import MotorParams
+    from wmr_control.core.robot import RobotParams
+    built = build(tmp_path / 'battery', BATTERY='1')
+    robot_file = write_robot(tmp_path / 'robot.txt', RobotParams(),
+                             MotorParams(battery_resistance_ohm=0.3))
+    harness = Harness(tmp_path / 'link', elf=built['elf'], robot=robot_file).start()
+    ros = RosHarness(ros_domain)
+    try:
+        bridge = _bridge(ros, harness.link)
+        driver = ros.node('driver')
+        duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+        battery = Collector(driver, BatteryState, 'battery', 1000)
+        assert ros.spin_until(lambda: bridge.link.connected and len(battery) > 20, 20.0)
+        at_rest = battery.last.voltage
+        assert at_rest == pytest.approx(12.0, abs=0.05)     # a 14.6 mV ADC step, 3:1 divider
+        count = len(battery)
+        _drive(ros, duty, 0.3, (1.0, 1.0))                   # from rest at full duty: amps
+        loaded = min(message.voltage for message in battery.messages[count:])
+        # 0.3 ohm times both motors' current, several amps at the start.
+        assert loaded < at_rest - 1.0
+    finally:
+        ros.close()
+        harness.stop()

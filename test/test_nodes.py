@@ -271,3 +271,20 @@ def test_reference_arriving_before_its_accelerations_still_gets_them(ros):
     expected = controller.controller.command_rate(
         error, reference, 0.25, 0.1, 0.0)
     assert (rates.last.accel.linear.x, rates.last.accel.angular.z) == pytest.approx(expected)
+
+
+def test_a_measured_battery_voltage_is_used_in_the_duty_map(ros, dynamic_setup):
+    from sensor_msgs.msg import BatteryState
+    controller, node, publishers, duty, _ = dynamic_setup
+    battery = node.create_publisher(BatteryState, 'battery', 10)
+    _publish_measurement_and_command(node, *publishers)
+    assert ros.spin_until(lambda: len(duty) >= 1, 5.0)
+    nominal = duty.last.data[0]
+    assert ros.spin_until(lambda: battery.get_subscription_count() > 0, 5.0)
+    battery.publish(BatteryState(voltage=9.0, present=True))
+    assert ros.spin_until(lambda: controller.battery_V == 9.0, 5.0)
+    count = len(duty)
+    _publish_measurement_and_command(node, *publishers)
+    assert ros.spin_until(lambda: len(duty) > count, 5.0)
+    # The same torque asks 12/9 as much duty of a battery that has sagged to 9 V.
+    assert duty.last.data[0] == pytest.approx(nominal * 12.0 / 9.0, rel=1e-9)

@@ -68,7 +68,8 @@ def test_noise_is_seeded():
 def test_the_harness_plant_in_c_equals_this_plant(tmp_path, rng):
     """firmware/sim/plant.c (the simavr harness's robot) against wmr_sim/plant.py: 1e-9.
 
-    A robot unlike the defaults, with a dead band, friction, a current limit and coasting,
+    A robot unlike the defaults, with a dead band, friction, a current limit, a sagging
+    battery and coasting,
     on a random duty profile held over 50 us steps (the harness's step).
     """
     import subprocess
@@ -81,7 +82,8 @@ def test_the_harness_plant_in_c_equals_this_plant(tmp_path, rng):
                         half_track_m=0.21, com_offset_m=0.08, viscous_friction_N_m_s=0.02,
                         coulomb_friction_N_m=0.05)
     motor = MotorParams(armature_resistance_ohm=2.4, torque_constant_N_m_per_A=0.0127,
-                        deadband_duty=0.06, battery_voltage_V=11.1, max_current_A=3.0)
+                        deadband_duty=0.06, battery_voltage_V=11.1, max_current_A=3.0,
+                        battery_resistance_ohm=0.15)
     lines = [f'{spec.name} {getattr(robot, spec.field)!r}' for spec in ROBOT_SPECS]
     lines += [f'{spec.name} {getattr(motor, spec.field)!r}' for spec in MOTOR_SPECS]
     lines += ['robot.coulomb_speed 0.05', 'start 0.3 -1.0 0.7', 'max_substep 0.001']
@@ -103,3 +105,22 @@ def test_the_harness_plant_in_c_equals_this_plant(tmp_path, rng):
         states.append(plant.x)
     assert np.abs(np.array(states)[:, 3]).max() > 0.05      # it really moved
     assert_allclose(c_states, np.array(states), rtol=0, atol=1e-9)
+
+
+def test_a_sagging_battery_slows_the_robot_as_its_current_draws_it_down():
+    stiff = Plant(PlantParams(motor=MotorParams()))
+    sagging = Plant(PlantParams(motor=MotorParams(battery_resistance_ohm=0.5)))
+    stiff.step(0.01, 1.0, 1.0)
+    sagging.step(0.01, 1.0, 1.0)
+    # Each motor draws (V - K phi') / R at the step's end (close to the 5.5 A stall current
+    # this early), and the battery gives 0.5 ohm times the two currents less.
+    motor = MotorParams()
+    speed = sagging.wheel_speeds_rad_s[0]
+    current = (12.0 - motor.wheel_back_emf_V_s_per_rad * speed) / motor.armature_resistance_ohm
+    assert current > 5.0
+    assert sagging.battery_V == pytest.approx(12.0 - 0.5 * 2 * current, rel=1e-12)
+    for _ in range(50):
+        stiff.step(0.01, 1.0, 1.0)
+        sagging.step(0.01, 1.0, 1.0)
+    assert sagging.body_velocity[0] < stiff.body_velocity[0]
+    assert stiff.battery_V == 12.0

@@ -26,7 +26,7 @@ from geometry_msgs.msg import AccelStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import BatteryState, JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from wmr_control import ros_params
@@ -63,7 +63,10 @@ SPECS = [
                     'published at all) before going without [s]', 0.0, 1.0),
 ] + ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS
 
-STARTUP_SPECS = [ros_params.Spec('use_stamped', True, 'cmd_vel is TwistStamped (false: Twist)')]
+STARTUP_SPECS = [ros_params.Spec('use_stamped', True, 'cmd_vel is TwistStamped (false: Twist)'),
+                 ros_params.Spec('battery_compensation', True, 'map torque to duty with the '
+                                 'measured battery voltage (the battery topic) when there is '
+                                 'one, instead of motor.battery_voltage')]
 
 
 class Settings:
@@ -111,6 +114,7 @@ class DynamicController(Node):
         self._last_applied_stamp: Optional[int] = None
         self._stopped = True
         self.shutting_down = False
+        self.battery_V: Optional[float] = None     # measured, when the battery topic has one
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.add_on_set_parameters_callback(ros_params.validating_callback(
             self, SPECS, Settings, self._apply))
@@ -119,6 +123,8 @@ class DynamicController(Node):
         self.duty_publisher = lean_publisher(self, Float64MultiArray, 'wheel_duty', 10)
         self.diagnostics_publisher = lean_publisher(self, DiagnosticArray, '/diagnostics', 10)
         lean_subscription(self, Odometry, 'odom', self.odom_callback, 10)
+        if bool(self.get_parameter('battery_compensation').value):
+            lean_subscription(self, BatteryState, 'battery', self.battery_callback, 10)
         lean_subscription(self, AccelStamped, 'cmd_accel', self.cmd_accel_callback, 10)
         lean_subscription(self, TwistStamped if use_stamped else Twist, 'cmd_vel',
                           self.cmd_vel_callback, 10)
@@ -133,6 +139,22 @@ class DynamicController(Node):
     def _apply(self, settings: Settings) -> None:
         self.settings = settings
         self.limiter.limits = settings.limits
+        if self.battery_V is not None:
+            self._use_battery(self.battery_V)
+
+    def _use_battery(self, volts: float) -> None:
+        for controller in (self.settings.computed_torque, self.settings.inversion,
+                           self.settings.adaptive):
+            controller.set_battery_voltage(volts)
+
+    def battery_callback(self, msg: BatteryState) -> None:
+        """Use the measured battery voltage in the duty map (a sagging battery: more duty)."""
+        volts = float(msg.voltage)
+        if not (math.isfinite(volts) and volts > 0.5):
+            return                                  # not measured, or nonsense: keep the last
+        if self.battery_V is None or abs(volts - self.battery_V) >= 0.01:
+            self.battery_V = volts
+            self._use_battery(volts)
 
     # Inputs ------------------------------------------------------------------------------
 
@@ -288,6 +310,9 @@ class DynamicController(Node):
         status.message = 'stopped' if self._stopped else f'driving ({self.settings.mode})'
         status.values = [KeyValue(key=key, value=str(value))
                          for key, value in self.counters.items()]
+        status.values.append(KeyValue(key='battery_V', value='not measured (motor.'
+                                      'battery_voltage)' if self.battery_V is None
+                                      else f'{self.battery_V:.3f}'))
         if self.settings.mode == 'adaptive':
             status.values += [KeyValue(key=f'estimate.{name}', value=f'{value:.6g}')
                               for name, value in zip(ADAPTED, self.settings.adaptive.parameters())]

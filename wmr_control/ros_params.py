@@ -91,6 +91,9 @@ def _motor_specs() -> List[Spec]:
         ('motor.max_current', 'max_current_A', 'current limit per motor [A]: the dynamic '
          'controller keeps |V duty - k_e w| / R under it, sim_plant models it; 0: none', 0.0,
          None),
+        ('motor.battery_resistance', 'battery_resistance_ohm', "the battery's internal and "
+         "wiring resistance [ohm]: sim_plant's battery sags by it times the motors' current",
+         0.0, None),
     ]
     return [Spec(name, float(getattr(defaults, field)), text, low, high, field=field)
             for name, field, text, low, high in rows]

@@ -6,7 +6,8 @@ counts), ``joint_states`` and ``wheel_telemetry`` (sensor_msgs/JointState: posit
 raw encoder counts, effort = the mean duty applied over the interval, in [-1, 1]), stamped
 with the time the firmware read its counts (its clock mapped onto the host's),
 ``firmware_time`` (sensor_msgs/TimeReference: the same stamp, and time_ref = the firmware's
-own clock since its boot), and ``/diagnostics`` (link state, firmware resets, refused
+own clock since its boot), ``battery`` (sensor_msgs/BatteryState: voltage, when the firmware
+measures it), and ``/diagnostics`` (link state, firmware resets, refused
 commands, frame errors on both ends, lost telemetry, ping round-trip time, clock mapping).
 
 A wheel_duty that is not two finite numbers in [-1, 1] is refused, counted and never sent.
@@ -32,7 +33,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from sensor_msgs.msg import JointState, TimeReference
+from sensor_msgs.msg import BatteryState, JointState, TimeReference
 from std_msgs.msg import Float64MultiArray
 
 from wmr_control import protocol, ros_params
@@ -221,6 +222,7 @@ class SerialBridge(Node):
         self.joint_publisher = lean_publisher(self, JointState, 'joint_states', 10)
         self.telemetry_publisher = lean_publisher(self, JointState, 'wheel_telemetry', 10)
         self.firmware_time_publisher = lean_publisher(self, TimeReference, 'firmware_time', 10)
+        self.battery_publisher = lean_publisher(self, BatteryState, 'battery', 10)
         self.diagnostics_publisher = lean_publisher(self, DiagnosticArray, '/diagnostics', 10)
         lean_subscription(self, Float64MultiArray, 'wheel_duty', self.wheel_duty_callback, 10)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -355,6 +357,12 @@ class SerialBridge(Node):
         firmware_time.time_ref = ns_to_stamp(self.clock.firmware_us * 1000)
         firmware_time.source = f'wmr_firmware boot {monitor.boot_count}'
         self.firmware_time_publisher.publish(firmware_time)
+        if record.battery_mv:                       # 0: the firmware does not measure it
+            battery = BatteryState(voltage=record.battery_mv * 1e-3, present=True)
+            battery.header.stamp = joints.header.stamp
+            battery.current = battery.charge = battery.capacity = float('nan')
+            battery.design_capacity = battery.percentage = float('nan')
+            self.battery_publisher.publish(battery)
 
     def ping_callback(self) -> None:
         """Ping four times a second: the round trips map the firmware's clock to ours."""

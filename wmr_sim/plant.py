@@ -84,9 +84,13 @@ class _Model:
         # The driver's current limit holds the motor torque within +-max_torque.
         self.max_torque = motor.max_torque_N_m if self.by_duty else math.inf
         self.limited = math.isfinite(self.max_torque)
+        self.battery_V = motor.battery_voltage_V
+        self.battery_resistance = motor.battery_resistance_ohm if self.by_duty else 0.0
+        self.resistance = motor.armature_resistance_ohm
 
     def drive(self, u_right: float, u_left: float, coast_right: bool = False,
-              coast_left: bool = False) -> Tuple[float, float, float, float]:
+              coast_left: bool = False,
+              battery_V: Optional[float] = None) -> Tuple[float, float, float, float]:
         """Constant part of the wheel torques over a step, and the back-EMF slopes.
 
         Returns (tau0_right, tau0_left, slope_right, slope_left): wheel torque = tau0 -
@@ -95,8 +99,10 @@ class _Model:
         if self.by_duty:
             motor = self.motor
             slope = self.gain * self.emf
-            return (0.0 if coast_right else self.gain * motor.voltage_V(u_right),
-                    0.0 if coast_left else self.gain * motor.voltage_V(u_left),
+            # A sagging battery gives the same duty less voltage (battery_V held over a step).
+            sag = 1.0 if battery_V is None else battery_V / self.battery_V
+            return (0.0 if coast_right else self.gain * motor.voltage_V(u_right) * sag,
+                    0.0 if coast_left else self.gain * motor.voltage_V(u_left) * sag,
                     0.0 if coast_right else slope, 0.0 if coast_left else slope)
         return u_right, u_left, 0.0, 0.0
 
@@ -159,6 +165,7 @@ class Plant:
         self.x = (float(start_pose_p[0]), float(start_pose_p[1]), float(start_pose_p[2]),
                   0.0, 0.0, 0.0)
         self.last_drive_torques_N_m = (0.0, 0.0)
+        self.battery_V = params.motor.battery_voltage_V   # at the battery's terminals
 
     def step(self, dt_s: float, u_right: float, u_left: float, coast_right: bool = False,
              coast_left: bool = False) -> None:
@@ -173,8 +180,9 @@ class Plant:
         if not dt_s > 0.0:
             raise InvalidParameterError(f'Plant.step: dt_s must be > 0, got {dt_s!r}')
         model = self._model
-        tau0_right, tau0_left, slope_right, slope_left = model.drive(u_right, u_left,
-                                                                     coast_right, coast_left)
+        sagging = model.battery_resistance > 0.0
+        tau0_right, tau0_left, slope_right, slope_left = model.drive(
+            u_right, u_left, coast_right, coast_left, self.battery_V if sagging else None)
         substeps = max(1, int(math.ceil(dt_s / self.max_substep_s - 1e-9)))
         h = dt_s / substeps
         rates = model.rates
@@ -208,6 +216,17 @@ class Plant:
         self.t_s += dt_s
         self.last_drive_torques_N_m = (tau0_right - slope_right * (along + turn) / model.r,
                                        tau0_left - slope_left * (along - turn) / model.r)
+        if sagging:
+            # The terminal voltage for the next step, from the motors' currents at this
+            # step's end (I = (V u - K phi') / R per motor; none while coasting).
+            right_speed, left_speed = self.wheel_speeds_rad_s
+            total = 0.0
+            for u, speed, coast in ((u_right, right_speed, coast_right),
+                                    (u_left, left_speed, coast_left)):
+                if not coast:
+                    applied = model.motor.voltage_V(u) * self.battery_V / model.battery_V
+                    total += abs(applied - model.emf * speed) / model.resistance
+            self.battery_V = max(model.battery_V - model.battery_resistance * total, 0.0)
 
     @property
     def pose_p(self) -> Pose:

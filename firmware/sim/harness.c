@@ -12,6 +12,8 @@
  *   pwm SIM_US WALL_NS L R LMODE RMODE HZ  the motor outputs changed: signed duty per wheel,
  *                                          drive/brake/coast, PWM frequency
  *   pose SIM_US X Y THETA V W              the robot's true state (of P), every 10 ms
+ * The battery's terminal voltage (the plant's, sagging with the motors' current) goes to A2
+ * through a 3:1 divider, as config.h's default.
  *   stats SIM_US key=value ...             on SIGUSR2 and at exit: cycles, loop busy cycles,
  *                                          per-vector interrupt counts and cycles, peak stack,
  *                                          each wheel's quadrature phase (x4 counts)
@@ -41,6 +43,7 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "avr_adc.h"
 #include "avr_ioport.h"
 #include "avr_uart.h"
 #include "sim_avr.h"
@@ -100,6 +103,8 @@ static int driver = DRIVER_PWM_DIR;
 static plant_t plant;
 static double phases_per_rev = 3200.0;   /* quadrature states per wheel turn: 64 CPR x 50 */
 static long steps = 0;
+static avr_irq_t *battery_adc;            /* A2, through config.h's default 3:1 divider */
+#define BATTERY_DIVIDER 3.0
 static output_t last_left = {0, -1}, last_right = {0, -1};
 static double last_hz = -1;
 static uint8_t rx_frame[256];
@@ -252,6 +257,7 @@ static avr_cycle_count_t motors(struct avr_t *a, avr_cycle_count_t when, void *p
   plant_step(&plant, STEP_US * 1e-6, out_right.duty, out_left.duty,
              out_right.mode == MODE_COAST, out_left.mode == MODE_COAST);
   plant_wheel_angles(&plant, &right.angle, &left.angle);
+  avr_raise_irq(battery_adc, (uint32_t)(plant.battery_V * 1000.0 / BATTERY_DIVIDER));
   feed_encoder(&left);
   feed_encoder(&right);
   if (++steps % POSE_EVERY_STEPS == 0) {
@@ -431,6 +437,8 @@ int main(int argc, char **argv) {
                                      (void *)(long)vector);
   }
   avr_register_io_write(avr, REG_GPIOR0, gpior0_write, NULL);
+  avr->avcc = avr->aref = 5000;   /* mV: the ADC's reference, AVCC */
+  battery_adc = avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC2);
   avr_cycle_timer_register_usec(avr, STEP_US, motors, NULL);
 
   if (open_link() < 0) return 1;

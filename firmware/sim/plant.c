@@ -13,7 +13,8 @@ void plant_default_params(plant_params_t *p) {
       .coulomb_speed_rad_s = 0.05, .armature_resistance_ohm = 2.18,
       .torque_constant_N_m_per_A = 0.01104, .back_emf_constant_V_s_per_rad = 0.01104,
       .gear_ratio = 50.0, .gearbox_efficiency = 0.68, .battery_voltage_V = 12.0,
-      .deadband_duty = 0.0, .max_duty = 1.0, .max_current_A = 0.0};
+      .deadband_duty = 0.0, .max_duty = 1.0, .max_current_A = 0.0,
+      .battery_resistance_ohm = 0.0};
 }
 
 int plant_set_param(plant_params_t *p, const char *name, double value) {
@@ -35,6 +36,7 @@ int plant_set_param(plant_params_t *p, const char *name, double value) {
       {"motor.deadband", offsetof(plant_params_t, deadband_duty)},
       {"motor.max_duty", offsetof(plant_params_t, max_duty)},
       {"motor.max_current", offsetof(plant_params_t, max_current_A)},
+      {"motor.battery_resistance", offsetof(plant_params_t, battery_resistance_ohm)},
   };
   for (size_t i = 0; i < sizeof(FIELDS) / sizeof(FIELDS[0]); ++i) {
     if (strcmp(FIELDS[i].name, name) == 0) {
@@ -59,6 +61,7 @@ void plant_init(plant_t *plant, const plant_params_t *params, double x, double y
   memcpy(plant->x, state, sizeof(state));
   plant->start_theta = theta;
   plant->max_substep_s = max_substep_s;
+  plant->battery_V = p->battery_voltage_V;
 }
 
 /* DcMotor.voltage_V */
@@ -113,8 +116,10 @@ void plant_step(plant_t *plant, double dt_s, double u_right, double u_left, int 
                 int coast_left) {
   const plant_params_t *p = &plant->params;
   double slope = plant->gain * plant->emf;
-  drive_t drive = {plant->gain * voltage(p, u_right), plant->gain * voltage(p, u_left), slope,
-                   slope};
+  int sagging = p->battery_resistance_ohm > 0.0;
+  double sag = sagging ? plant->battery_V / p->battery_voltage_V : 1.0;
+  drive_t drive = {plant->gain * voltage(p, u_right) * sag, plant->gain * voltage(p, u_left) * sag,
+                   slope, slope};
   if (coast_right) drive.tau0_right = drive.slope_right = 0.0;
   if (coast_left) drive.tau0_left = drive.slope_left = 0.0;
   int substeps = (int)ceil(dt_s / plant->max_substep_s - 1e-9);
@@ -131,6 +136,20 @@ void plant_step(plant_t *plant, double dt_s, double u_right, double u_left, int 
     for (int i = 0; i < 6; ++i) tmp[i] = x[i] + h * c[i];
     rates(plant, tmp, &drive, d);
     for (int i = 0; i < 6; ++i) x[i] = x[i] + sixth * (a[i] + 2.0 * (b[i] + c[i]) + d[i]);
+  }
+  if (sagging) {
+    /* The terminal voltage for the next step, from the motors' currents at this step's end. */
+    double speeds[2] = {(x[3] + p->half_track_m * x[4]) / p->wheel_radius_m,
+                        (x[3] - p->half_track_m * x[4]) / p->wheel_radius_m};
+    double duties[2] = {u_right, u_left};
+    int coasting[2] = {coast_right, coast_left};
+    double total = 0.0;
+    for (int wheel = 0; wheel < 2; ++wheel) {
+      if (coasting[wheel]) continue;
+      double applied = voltage(p, duties[wheel]) * plant->battery_V / p->battery_voltage_V;
+      total += fabs(applied - plant->emf * speeds[wheel]) / p->armature_resistance_ohm;
+    }
+    plant->battery_V = fmax(p->battery_voltage_V - p->battery_resistance_ohm * total, 0.0);
   }
 }
 

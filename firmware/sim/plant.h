@@ -17,7 +17,7 @@ typedef struct {
   /* MotorParams */
   double armature_resistance_ohm, torque_constant_N_m_per_A, back_emf_constant_V_s_per_rad;
   double gear_ratio, gearbox_efficiency, battery_voltage_V, deadband_duty, max_duty;
-  double max_current_A;
+  double max_current_A, battery_resistance_ohm;
 } plant_params_t;
 
 typedef struct {
@@ -26,6 +26,7 @@ typedef struct {
   double x[6];
   double start_theta;
   double max_substep_s;
+  double battery_V;   /* at the battery's terminals: sags with the motors' current */
 } plant_t;
 
 /* The defaults of RobotParams and MotorParams. */

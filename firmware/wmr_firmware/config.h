@@ -47,6 +47,18 @@
 #define PIN_RIGHT_ENC_A 3
 #define PIN_RIGHT_ENC_B 15
 
+/* Battery voltage, optional (off by default; `make BATTERY=1`, or set WMR_BATTERY to 1): A2
+ * reads the battery through a divider, R1 from the battery to A2 and R2 from A2 to ground:
+ * V = ADC / 1024 * 5 V * (R1 + R2) / R2. The default 20 k / 10 k reads up to 15 V; the
+ * reading goes out in every telemetry frame (battery_mv, 0 when off), and the host's dynamic
+ * controller maps torque to duty with it, so the robot keeps its tracking as the battery
+ * sags. */
+#ifndef WMR_BATTERY
+#define WMR_BATTERY 0
+#endif
+#define WMR_BATTERY_CHANNEL 2
+#define WMR_BATTERY_DIVIDER_X1000 3000   /* (R1 + R2) / R2, times 1000 */
+
 #define WMR_BAUD 115200
 #define WMR_TELEMETRY_HZ_DEFAULT 100
 #define WMR_TELEMETRY_HZ_MAX 250       /* a telemetry frame is 35 bytes: 3 ms at 115200 baud */

@@ -70,6 +70,19 @@ static uint32_t boot_count = 0;
 static uint8_t frame_error_seen = 0, reply_dropped = 0;
 static uint32_t reported_errors = 0;
 static uint8_t telemetry_seq = 0, reply_seq = 0, last_duty_seq = 0;
+static uint16_t battery_mv = 0;          /* 0: not measured */
+
+#if WMR_BATTERY
+/* One conversion per telemetry frame, started after the frame and read before the next:
+ * never waited for (a conversion takes 104 us at clk/128). A light low-pass (3/4 old). */
+static void battery_update() {
+  if (ADCSRA & _BV(ADSC)) return;
+  /* Divided first: ADC x 5000 x 3000 would overflow 32 bits. */
+  uint32_t mv = (uint32_t)ADC * 5000UL / 1024UL * WMR_BATTERY_DIVIDER_X1000 / 1000UL;
+  battery_mv = battery_mv ? (uint16_t)((3UL * battery_mv + mv) / 4UL) : (uint16_t)mv;
+  ADCSRA |= _BV(ADSC);
+}
+#endif
 
 /* ---- Encoders: direct port reads (an edge costs a few dozen cycles, not 16 us). ----
  * Forward is the Gray sequence (A, B) = 00, 10, 11, 01: after an A edge A != B counts up,
@@ -273,7 +286,10 @@ static uint8_t send_telemetry(uint32_t now_us) {
   body[16] = status;
   put32(body + 17, decoder.errors);
   body[21] = last_duty_seq;
-  put16(body + 22, 0); /* battery_mv: not measured in this build */
+#if WMR_BATTERY
+  battery_update();
+#endif
+  put16(body + 22, battery_mv);
   if (!send(WMR_TELEMETRY, telemetry_seq, body, sizeof(body))) return 0;
   ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {   /* what was reported is taken out of the sums */
     left_duty_sum -= left_sum;
@@ -402,6 +418,12 @@ void setup() {
   TCCR2B = _BV(CS22);
   OCR2A = 249;
   TIMSK2 = _BV(OCIE2A);
+
+#if WMR_BATTERY
+  ADMUX = _BV(REFS0) | WMR_BATTERY_CHANNEL;             /* AVCC reference */
+  DIDR0 |= _BV(WMR_BATTERY_CHANNEL);
+  ADCSRA = _BV(ADEN) | _BV(ADSC) | _BV(ADPS2) | _BV(ADPS1) | _BV(ADPS0);
+#endif
 
   boot_count = eeprom_read_dword((uint32_t *)0);
   boot_count = boot_count == 0xFFFFFFFFUL ? 1 : boot_count + 1;   /* erased EEPROM: first */

@@ -93,6 +93,10 @@ class AdaptiveComputedTorque:
                       bounds.max_mass_offset_kg_m, bounds.max_viscous_N_m_s,
                       bounds.max_coulomb_N_m]
 
+    def set_battery_voltage(self, volts: float) -> None:
+        """Map torque to duty with this measured battery voltage from now on."""
+        self._motor.battery_voltage_V = volts
+
     def estimated_robot(self) -> RobotParams:
         """Give the current estimates as RobotParams (I_c and a recovered from J_p, m a)."""
         m, j_p, m_a, b, c = self.estimate

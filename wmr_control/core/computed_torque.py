@@ -79,6 +79,10 @@ class ComputedTorqueController:
         self.torque_limit_N_m = torque_limit_N_m
         self._motor = DcMotor(motor)
 
+    def set_battery_voltage(self, volts: float) -> None:
+        """Map torque to duty with this measured battery voltage from now on."""
+        self._motor.battery_voltage_V = volts
+
     def torques(self, v_c: float, w_c: float, v_c_dot: float, w_c_dot: float,
                 v: float, w: float):
         """Compute the model torques, right then left [N m], friction compensated, unlimited."""
@@ -120,6 +124,10 @@ class SteadyStateInversion:
     def __init__(self, robot: RobotParams, motor: MotorParams):
         self.robot = robot
         self._motor = DcMotor(motor)
+
+    def set_battery_voltage(self, volts: float) -> None:
+        """Map speed to duty with this measured battery voltage from now on."""
+        self._motor.battery_voltage_V = volts
 
     def command(self, v_c: float, w_c: float, v: float, w: float) -> WheelCommand:
         """Duty for the commanded speeds, and the torque it gives at the measured ones."""

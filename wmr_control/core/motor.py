@@ -23,6 +23,7 @@ import math
 from typing import Tuple
 
 from wmr_control.core.validation import check_non_negative, check_positive, check_range
+from wmr_control.errors import InvalidParameterError
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,8 @@ class MotorParams:
     deadband_duty: float = 0.0                       # |duty| at or below this gives 0 V
     max_duty: float = 1.0                            # the driver saturates here
     max_current_A: float = 0.0                       # the driver's limit per motor; 0: none
+    # Internal and wiring resistance: the battery sags by it times the motors' total current.
+    battery_resistance_ohm: float = 0.0
 
     def __post_init__(self):
         owner = 'MotorParams'
@@ -54,6 +57,7 @@ class MotorParams:
                     high_open=True)
         check_non_negative(owner, 'deadband_duty', self.deadband_duty)
         check_non_negative(owner, 'max_current_A', self.max_current_A)
+        check_non_negative(owner, 'battery_resistance_ohm', self.battery_resistance_ohm)
 
     @property
     def max_torque_N_m(self) -> float:
@@ -102,6 +106,19 @@ class DcMotor:
         self._deadband = params.deadband_duty
         self._max_duty = params.max_duty
         self._max_torque = params.max_torque_N_m
+
+    @property
+    def battery_voltage_V(self) -> float:
+        """The battery voltage the duty map uses [V]."""
+        return self._vbatt
+
+    @battery_voltage_V.setter
+    def battery_voltage_V(self, volts: float) -> None:
+        """Use a measured battery voltage (it sags under load and as it discharges)."""
+        if not (math.isfinite(volts) and volts > 0.0):
+            raise InvalidParameterError(f'battery voltage must be a positive number of volts, '
+                                        f'got {volts!r}')
+        self._vbatt = float(volts)
 
     def voltage_V(self, duty: float) -> float:
         """Armature voltage the driver applies for ``duty`` (saturated, dead band applied)."""
