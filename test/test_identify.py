@@ -74,7 +74,7 @@ def test_identify_from_duty_and_counts_recovers_what_they_can_tell(tmp_path, ros
     true_motor = MotorParams(torque_constant_N_m_per_A=0.0155,
                              back_emf_constant_V_s_per_rad=0.0155)
     motor = motor_params({**{f'motor.{k}': v for k, v in found['motor'].items()},
-                          'motor.max_current': 0.0})
+                          'motor.max_current': 0.0, 'motor.battery_resistance': 0.0})
     assert motor.torque_per_volt_N_m_per_V == pytest.approx(
         true_motor.torque_per_volt_N_m_per_V, rel=0.05)
     # K and viscous friction come only as K + b/G: all of it is put in K.

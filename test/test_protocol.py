@@ -213,32 +213,15 @@ def test_firmware_clock_survives_the_micros_wrap(rng):
     assert np.abs(stamps[200:] - truths[200:]).max() < 1.5e6
 
 
-def test_a_stamp_is_never_after_its_arrival_and_a_stall_re_anchors():
+def test_a_stamp_never_comes_after_the_frame_arrived():
     clock = protocol.FirmwareClock()
+    clock.on_pong(0, 4_000_000, 2_000)
+    clock.on_pong(250_000_000, 254_000_000, 252_000)
     wire_ns = len(protocol.encode(Telemetry(0))) * 86_806
-    first = clock.stamp_ns(1_000, 100_000_000)
-    assert first == 100_000_000 - wire_ns                # read at the earliest it can be
-    # The next frame came through faster (the first one waited): the mapping moves to it,
-    # by at most 0.1 ms a stamp, and never past the arrival.
-    second = clock.stamp_ns(11_000, 109_000_000)
-    assert second <= 109_000_000 - wire_ns
-    # A host that stalled for a second: the mapping is re-anchored at once.
-    clock.stamp_ns(21_000, 1_200_000_000)
+    # The mapping says the frame was read at 400 ms, but it arrived at 300 ms: it was read
+    # at least its wire time before that, and the mapping moves back.
+    assert clock.stamp_ns(400_000, 300_000_000) == 300_000_000 - wire_ns
+    assert clock.clamped == 1 and clock.reanchors == 0
+    # A frame arriving far later than its stamp (a stall of the host) re-anchors.
+    assert clock.stamp_ns(410_000, 900_000_000) == 900_000_000 - wire_ns
     assert clock.reanchors == 1
-
-
-def test_late_reads_of_the_host_do_not_move_the_stamps(rng):
-    """Half the frames are read 5 to 15 ms late (a busy host): the stamps keep the truth."""
-    clock = protocol.FirmwareClock()
-    wire = 35 * 86.806e-6
-    errors, steps = [], []
-    previous = None
-    for k in range(3000):
-        read = k * 0.01
-        late = rng.uniform(0.005, 0.015) if rng.random() < 0.5 else rng.uniform(0, 2e-4)
-        stamp = clock.stamp_ns(int(read * 1e6), int((read + wire + late) * 1e9))
-        if k > 200:
-            errors.append(abs(stamp - read * 1e9))
-            steps.append(abs((stamp - previous) - 1e7))
-        previous = stamp
-    assert max(errors) < 0.5e6 and max(steps) <= 0.15e6

@@ -67,7 +67,8 @@ def read_run(bag: Path) -> Run:
                 if topic == '/diagnostics':
                     for status in msg.status:
                         if status.name.startswith('dynamic_controller'):
-                            run.counters = {kv.key: int(kv.value) for kv in status.values}
+                            run.counters = {kv.key: int(kv.value) for kv in status.values
+                                            if kv.value.lstrip('-').isdigit()}
                     continue
                 stamp = stamp_to_ns(msg.header.stamp)
                 # The first message of a stamp is the one answering that control step; a

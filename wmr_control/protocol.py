@@ -384,33 +384,32 @@ class LinkMonitor:
 
 
 class FirmwareClock:
-    """Map the firmware's micros() onto the host's clock.
+    """Map the firmware's micros() onto the host's clock, from ping round trips.
 
-    Pure: fed each telemetry frame's micros with its arrival time, and each answered ping, it
-    gives host-clock stamps [ns] for the moments the firmware read its counts. The 32-bit
-    micros is unwrapped. The model is host = offset + (1 + drift) * firmware.
+    Pure: fed each answered ping (host send and receive times, the firmware's micros in the
+    PONG) and each telemetry frame's micros, it gives host-clock stamps [ns] for the moments
+    the firmware read its counts. The 32-bit micros is unwrapped. The model is host =
+    offset + (1 + drift) * firmware, fitted by least squares to the fastest round trips: the
+    firmware read its clock after the PING's last byte reached it and before the PONG's
+    first byte left, so between send + PING's wire time and receipt - PONG's wire time (the
+    frames' lengths are fixed; ``byte_ns`` is one byte's time on the wire), and the middle of
+    that window is the estimate. The drift is held within the tolerance of an Uno's ceramic
+    resonator (0.5 %, ``MAX_DRIFT``). A new fit reaches the stamps gradually, at most
+    ``max_slew_ns`` per stamp, so consecutive stamps keep the firmware's own intervals.
 
-    Every delay on the way (the frame's wire time, the USB link, a host thread that is late
-    to read) only ever makes a frame arrive later, never earlier. So the offset is the lower
-    envelope: the smallest (arrival - the frame's wire time - firmware time) over the last
-    ``envelope_s`` seconds, a frame read at the earliest a frame can arrive. The drift comes
-    from the ping round trips (PONG carries the firmware's micros): the slope, by least
-    squares, of the fastest round trips' midpoints, each corrected for the frames' wire times
-    (``byte_ns`` is one byte's time on the wire), held within the tolerance of an Uno's
-    ceramic resonator (0.5 %, ``MAX_DRIFT``). Changes of the offset reach the stamps at most
-    ``max_slew_ns`` per stamp, so consecutive stamps keep the firmware's own intervals; a
-    stamp is never later than its frame's arrival less the wire time (``clamped`` counts the
-    cuts) and a mapping more than ``max_lag_ns`` behind the arrivals is re-anchored at once
-    (``reanchors``: a stall, a restarted clock).
+    Two bounds hold every stamp: a telemetry frame was read at least its own wire time
+    before it arrived (a later stamp is moved back to that, counted in ``clamped``), and not
+    more than ``max_lag_ns`` before (an earlier one re-anchors the mapping on the arrival).
+    Before the first round trip the mapping starts that way, on the earliest-arriving
+    frames; after it, ``reanchors`` counts each re-anchoring (a stall, a bad fit).
     """
 
     MAX_DRIFT = 0.005
 
     def __init__(self, byte_ns: int = 86_806, max_slew_ns: int = 100_000,
-                 max_lag_ns: int = 50_000_000, envelope_s: float = 2.0, samples: int = 16):
+                 max_lag_ns: int = 50_000_000, samples: int = 16):
         self.max_slew_ns = max_slew_ns
         self.max_lag_ns = max_lag_ns
-        self.envelope_us = envelope_s * 1e6
         self.samples = samples
         self._ping_wire_ns = len(encode(Ping(0))) * byte_ns
         self._pong_wire_ns = len(encode(Pong(0))) * byte_ns
@@ -422,10 +421,11 @@ class FirmwareClock:
         self._last_raw: 'int | None' = None
         self._unwrapped = 0
         self._pings: List[Tuple[int, int, int]] = []   # (firmware us, host ns, rtt ns)
-        self._envelope: List[Tuple[int, int]] = []      # (firmware us, latest read time ns)
-        self._offset_ns = 0.0
+        self._offset_ns = 0.0                           # host = offset + (1 + drift) * fw
         self._drift = 0.0
+        self._bias_ns = 0.0                             # still to be slewed away
         self.anchored = False
+        self.fitted = False                             # a round trip has set the mapping
         self.reanchors = 0
         self.clamped = 0
 
@@ -440,6 +440,9 @@ class FirmwareClock:
         """The firmware's clock at the last frame or PONG, unwrapped [us since its boot]."""
         return self._unwrapped
 
+    def _base_ns(self, firmware_us: int) -> float:
+        return self._offset_ns + (1.0 + self._drift) * firmware_us * 1000.0
+
     def on_pong(self, sent_ns: int, received_ns: int, micros: int) -> None:
         """Take an answered ping: the host's send and receive times, the PONG's micros."""
         firmware_us = self._unwrap(micros)
@@ -449,38 +452,42 @@ class FirmwareClock:
         self._pings = self._pings[-self.samples:]
         fastest = min(rtt for _, _, rtt in self._pings)
         best = [(f, h) for f, h, rtt in self._pings if rtt <= fastest + 500_000]
-        if len(best) >= 3 and best[-1][0] - best[0][0] > 2_000_000:
-            xs = [f * 1000.0 for f, _ in best]
-            ys = [h - f * 1000.0 for f, h in best]
+        if len(best) >= 2 and best[-1][0] - best[0][0] > 200_000:
+            f0 = best[0][0]
+            xs = [(f - f0) * 1000.0 for f, _ in best]
+            ys = [h - f * 1000.0 for f, h in best]     # offset + drift * fw, per sample
             mean_x, mean_y = sum(xs) / len(xs), sum(ys) / len(ys)
             slope = (sum((x - mean_x) * (y - mean_y) for x, y in zip(xs, ys))
                      / sum((x - mean_x) ** 2 for x in xs))
             drift = min(max(slope, -self.MAX_DRIFT), self.MAX_DRIFT)
-            # Keep the stamps continuous where they are now: the offset takes up the change.
-            self._offset_ns += (self._drift - drift) * self._unwrapped * 1000.0
-            self._drift = drift
+            offset = mean_y - drift * mean_x - drift * f0 * 1000.0
+        else:
+            drift = self._drift
+            offset = best[-1][1] - best[-1][0] * 1000.0 * (1.0 + drift)
+        if self.anchored:
+            # Keep the stamps continuous: what the new fit moves is slewed in gradually.
+            now_us = self._unwrapped
+            self._bias_ns += self._base_ns(now_us) - (offset + (1.0 + drift) * now_us * 1000.0)
+        self._offset_ns, self._drift = offset, drift
+        self.anchored = self.fitted = True
 
     def stamp_ns(self, micros: int, received_ns: int) -> int:
         """Give the host time [ns] of a telemetry frame's micros, given when it arrived."""
         firmware_us = self._unwrap(micros)
-        scale = (1.0 + self._drift) * 1000.0
         latest = received_ns - self._telemetry_wire_ns
-        self._envelope.append((firmware_us, latest))
-        while self._envelope[0][0] < firmware_us - self.envelope_us:
-            self._envelope.pop(0)
-        target = min(read - fw * scale for fw, read in self._envelope)
-        if not self.anchored or latest - (self._offset_ns + firmware_us * scale) \
-                > self.max_lag_ns:
-            self.reanchors += int(self.anchored)
-            self._offset_ns, self.anchored = target, True
-        else:
-            step = min(max(target - self._offset_ns, -self.max_slew_ns), self.max_slew_ns)
-            self._offset_ns += step
-        stamp = self._offset_ns + firmware_us * scale
-        if stamp > latest:
-            # An earlier arrival than any before: the floor is lower, and the mapping moves
-            # down to it at once (one step down, not a cut and a climb back).
-            self.clamped += 1
-            self._offset_ns = latest - firmware_us * scale
-            return int(latest)
-        return int(stamp)
+        if self.anchored:
+            step = min(max(-self._bias_ns, -self.max_slew_ns), self.max_slew_ns)
+            self._bias_ns += step
+            stamp = self._base_ns(firmware_us) + self._bias_ns
+            if stamp > latest:
+                # Read before it was sent: the mapping runs late. Move it back that much.
+                self._offset_ns -= stamp - latest
+                self.clamped += 1
+                return int(latest)
+            if stamp >= received_ns - self.max_lag_ns:
+                return int(stamp)
+            self.reanchors += int(self.fitted)
+        self._offset_ns = latest - (1.0 + self._drift) * firmware_us * 1000.0
+        self._bias_ns = 0.0
+        self.anchored = True
+        return int(latest)

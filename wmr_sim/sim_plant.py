@@ -25,7 +25,7 @@ from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMessage
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import JointState, TimeReference
 from std_msgs.msg import Float64MultiArray
 
 from wmr_control import ros_params
@@ -86,6 +86,7 @@ class SimPlant(Node):
         self.odom_publisher = lean_publisher(self, Odometry, 'odom', 10)
         self.joint_publisher = lean_publisher(self, JointState, 'joint_states', 10)
         self.telemetry_publisher = lean_publisher(self, JointState, 'wheel_telemetry', 10)
+        self.firmware_time_publisher = lean_publisher(self, TimeReference, 'firmware_time', 10)
         if self.kinematic:
             lean_subscription(self, TwistStamped, 'cmd_vel', self.cmd_vel_callback, 10)
         else:
@@ -252,6 +253,9 @@ class SimPlant(Node):
             raw.effort = [min(max(float(self._applied[1]), -1.0), 1.0),
                           min(max(float(self._applied[0]), -1.0), 1.0)]
             self.telemetry_publisher.publish(raw)
+            # As serial_bridge: the robot's own clock beside the stamp (here one and the same).
+            self.firmware_time_publisher.publish(TimeReference(
+                header=raw.header, time_ref=stamp, source='sim_plant'))
         self._answered = False
         self._waiting_since_ns = self._steady.now().nanoseconds
 

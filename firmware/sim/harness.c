@@ -104,6 +104,7 @@ static plant_t plant;
 static double phases_per_rev = 3200.0;   /* quadrature states per wheel turn: 64 CPR x 50 */
 static long steps = 0;
 static avr_irq_t *battery_adc;            /* A2, through config.h's default 3:1 divider */
+static uint32_t last_battery_mv = UINT32_MAX;
 #define BATTERY_DIVIDER 3.0
 static output_t last_left = {0, -1}, last_right = {0, -1};
 static double last_hz = -1;
@@ -257,7 +258,11 @@ static avr_cycle_count_t motors(struct avr_t *a, avr_cycle_count_t when, void *p
   plant_step(&plant, STEP_US * 1e-6, out_right.duty, out_left.duty,
              out_right.mode == MODE_COAST, out_left.mode == MODE_COAST);
   plant_wheel_angles(&plant, &right.angle, &left.angle);
-  avr_raise_irq(battery_adc, (uint32_t)(plant.battery_V * 1000.0 / BATTERY_DIVIDER));
+  uint32_t battery_mv = (uint32_t)(plant.battery_V * 1000.0 / BATTERY_DIVIDER);
+  if (battery_mv != last_battery_mv) {   /* only on a change: the raise is not free */
+    avr_raise_irq(battery_adc, battery_mv);
+    last_battery_mv = battery_mv;
+  }
   feed_encoder(&left);
   feed_encoder(&right);
   if (++steps % POSE_EVERY_STEPS == 0) {
