@@ -185,13 +185,57 @@ def first_stop_after(pwm: List[Pwm], sim_us: float) -> Optional[Pwm]:
     return None
 
 
-def write_robot(path: Path, robot, motor, start=(0.0, 0.0, 0.0), counts_per_rev: int = 3200):
+def write_robot(path: Path, robot, motor, start=(0.0, 0.0, 0.0), counts_per_rev: int = 3200,
+                noise_rad: float = 0.0, seed: int = 0):
     """Write a robot for the harness (--robot): RobotParams and MotorParams by ROS name."""
     from wmr_control.ros_params import MOTOR_SPECS, ROBOT_SPECS
     lines = [f'{spec.name} {float(getattr(robot, spec.field))!r}' for spec in ROBOT_SPECS]
     lines += [f'{spec.name} {float(getattr(motor, spec.field))!r}' for spec in MOTOR_SPECS]
     lines += [f'robot.coulomb_speed {robot.coulomb_speed_rad_s!r}',
               'start {!r} {!r} {!r}'.format(*map(float, start)),
-              f'encoder.counts_per_rev {counts_per_rev}']
+              f'encoder.counts_per_rev {counts_per_rev}', f'encoder.noise {noise_rad!r}',
+              f'encoder.seed {seed}']
     Path(path).write_text('\n'.join(lines) + '\n')
     return Path(path)
+
+
+def drive_and_record(folder: Path, robot, motor, seconds: float = 30.0, seed: int = 3,
+                     noise_rad: float = 0.0):
+    """Drive a hidden robot (in simavr, on the project's plant) with random held duties.
+
+    Over a raw link, with levels in [-0.7, 0.9] held 0.3 to 1 s per wheel, for ``seconds`` of
+    the firmware's time. Gives (t [s] by the firmware's clock, right counts, left counts,
+    right duty, left duty): each frame's duty is the mean over the interval ending at it.
+    """
+    import numpy as np
+    import serial
+    harness = Harness(Path(folder) / 'link', robot=write_robot(
+        Path(folder) / 'robot.txt', robot, motor, noise_rad=noise_rad, seed=seed)).start()
+    rng = np.random.default_rng(seed)
+    telemetry = []
+    try:
+        port = serial.Serial(str(harness.link), 115200, timeout=0.01)
+        decoder = protocol.FrameDecoder()
+        port.write(protocol.encode(protocol.SetWatchdog(1, 1000)))
+        sequence, level, until = 1, (0, 0), 0.0
+        while not telemetry or telemetry[-1].micros - telemetry[0].micros < seconds * 1e6:
+            if time.monotonic() > until:
+                level = (int(rng.uniform(-0.7, 0.9) * 10000),
+                         int(rng.uniform(-0.7, 0.9) * 10000))
+                until = time.monotonic() + rng.uniform(0.3, 1.0)
+            sequence += 1
+            port.write(protocol.encode(protocol.SetDuty(sequence & 0xFF, *level)))
+            deadline = time.monotonic() + 0.02
+            while time.monotonic() < deadline:
+                telemetry += [r for r in decoder.feed(port.read(512))
+                              if isinstance(r, protocol.Telemetry)]
+        port.close()
+    finally:
+        harness.stop()
+    if not all((b.seq - a.seq) & 0xFF == 1 for a, b in zip(telemetry, telemetry[1:])):
+        raise AssertionError('telemetry was lost')
+    return (np.array([r.micros for r in telemetry], float) * 1e-6,
+            np.array([r.right_count for r in telemetry]),
+            np.array([r.left_count for r in telemetry]),
+            np.array([r.right_duty for r in telemetry[1:]]) / protocol.DUTY_SCALE,
+            np.array([r.left_duty for r in telemetry[1:]]) / protocol.DUTY_SCALE)

@@ -269,10 +269,14 @@ def test_stamps_follow_the_firmware_clock_and_wheel_telemetry_has_counts_and_dut
         harness.stop()
 
 
-def test_a_hidden_robot_is_identified_through_the_firmware_from_duty_and_counts(tmp_path):
-    """On the project's plant in simavr, at 1600 counts per turn, mass given: within 5 %."""
-    import numpy as np
-    from firmware_helpers import write_robot
+@pytest.mark.parametrize('noise_rad, tolerance', [(0.0, 0.05), (0.005, 0.10)])
+def test_a_hidden_robot_is_identified_through_the_firmware_from_duty_and_counts(
+        tmp_path, noise_rad, tolerance):
+    """On the project's plant in simavr, 1600 counts per turn, mass given: within 5 %.
+
+    With 0.005 rad of encoder noise: within 10 %.
+    """
+    from firmware_helpers import drive_and_record
     from wmr_control.core.identification import fit_from_counts
     from wmr_control.core.motor import MotorParams
     from wmr_control.core.robot import RobotParams
@@ -280,36 +284,8 @@ def test_a_hidden_robot_is_identified_through_the_firmware_from_duty_and_counts(
     robot = RobotParams(mass_kg=14.3, inertia_kg_m2=3.1, com_offset_m=0.08,
                         viscous_friction_N_m_s=0.02, coulomb_friction_N_m=0.05)
     motor = MotorParams(torque_constant_N_m_per_A=0.01104 * 1.15)
-    harness = Harness(tmp_path / 'link',
-                      robot=write_robot(tmp_path / 'robot.txt', robot, motor)).start()
-    rng = np.random.default_rng(3)
-    telemetry = []
-    try:
-        port = serial.Serial(str(harness.link), 115200, timeout=0.01)
-        decoder = protocol.FrameDecoder()
-        port.write(protocol.encode(protocol.SetWatchdog(1, 1000)))
-        seq, level, until = 1, (0, 0), 0.0
-        # 30 s of the firmware's time: random duty levels held 0.3 to 1 s, both signs.
-        while not telemetry or telemetry[-1].micros - telemetry[0].micros < 30_000_000:
-            if time.monotonic() > until:
-                level = (int(rng.uniform(-0.7, 0.9) * 10000), int(rng.uniform(-0.7, 0.9) * 10000))
-                until = time.monotonic() + rng.uniform(0.3, 1.0)
-            seq += 1
-            port.write(protocol.encode(protocol.SetDuty(seq & 0xFF, *level)))
-            deadline = time.monotonic() + 0.02
-            while time.monotonic() < deadline:
-                telemetry += [r for r in decoder.feed(port.read(512))
-                              if isinstance(r, protocol.Telemetry)]
-        port.close()
-    finally:
-        harness.stop()
-    assert all((b.seq - a.seq) & 0xFF == 1 for a, b in zip(telemetry, telemetry[1:]))
-    t = np.array([r.micros for r in telemetry], float) * 1e-6       # the firmware's clock
-    right = np.array([r.right_count for r in telemetry])
-    left = np.array([r.left_count for r in telemetry])
-    # Each frame's duty is the mean over the interval that ends at it.
-    duty_right = np.array([r.right_duty for r in telemetry[1:]]) / protocol.DUTY_SCALE
-    duty_left = np.array([r.left_duty for r in telemetry[1:]]) / protocol.DUTY_SCALE
+    t, right, left, duty_right, duty_left = drive_and_record(tmp_path, robot, motor,
+                                                             noise_rad=noise_rad)
     guess = RobotParams()
     fit = fit_from_counts(t, right, left, duty_right, duty_left, 1600, guess.wheel_radius_m,
                           guess.half_track_m, motor.battery_voltage_V, bootstrap=50,
@@ -322,7 +298,7 @@ def test_a_hidden_robot_is_identified_through_the_firmware_from_duty_and_counts(
              'damping_V_s_per_rad': motor.wheel_back_emf_V_s_per_rad
              + robot.viscous_friction_N_m_s / gain}
     for name, value in truth.items():
-        assert found[name] == pytest.approx(value, rel=0.05), name
+        assert found[name] == pytest.approx(value, rel=tolerance), name
     assert found['deadband_duty'] < 0.005                            # it has none
 
 

@@ -148,14 +148,9 @@ def test_a_hidden_robot_is_identified_from_duty_and_counts(rng, noise_rad, toler
 def test_the_95_percent_intervals_hold_over_20_hidden_robots():
     inside = []
     for seed in range(20):
+        from bench.bench_identification import hidden_robot   # the bench's robots, too
         rng = np.random.default_rng(1000 + seed)
-        robot = RobotParams(mass_kg=rng.uniform(6, 20), inertia_kg_m2=rng.uniform(1, 6),
-                            com_offset_m=rng.uniform(0.03, 0.12),
-                            viscous_friction_N_m_s=rng.uniform(0, 0.04),
-                            coulomb_friction_N_m=rng.uniform(0.02, 0.1))
-        motor = MotorParams(torque_constant_N_m_per_A=0.01104 * rng.uniform(0.8, 1.2),
-                            back_emf_constant_V_s_per_rad=0.01104 * rng.uniform(0.8, 1.2),
-                            deadband_duty=rng.uniform(0.0, 0.1))
+        robot, motor = hidden_robot(rng)
         fit = _fit_hidden(rng, robot, motor, n=4000)
         gain = motor.torque_per_volt_N_m_per_V
         truth = np.array([robot.mass_kg / gain, robot.inertia_about_p_kg_m2 / gain,

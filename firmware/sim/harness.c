@@ -23,7 +23,8 @@
  * body, DC motors, driver dead band and current limit, friction, with the parameters of
  * --robot FILE ("name value" lines with the ROS names, robot.mass, motor.resistance, ...;
  * "start X Y THETA"; "encoder.counts_per_rev N", quadrature states per wheel turn, 3200 by
- * default) over the project's defaults. The duty is read from Timer1's registers (simavr
+ * default; "encoder.noise STD" [rad] and "encoder.seed N", a Gaussian error on the wheel
+ * angles before they are quantised) over the project's defaults. The duty is read from Timer1's registers (simavr
  * 1.6 does not drive the pins for every PWM mode, and the registers are exact anyway) and
  * the driver's direction pins, held over each 50 us step; a coasting channel carries no
  * current. Quadrature phases of the wheel angles go to the encoder pins, at most one phase
@@ -102,6 +103,20 @@ static int fast = 0;
 static int driver = DRIVER_PWM_DIR;
 static plant_t plant;
 static double phases_per_rev = 3200.0;   /* quadrature states per wheel turn: 64 CPR x 50 */
+static double encoder_noise_rad = 0.0;   /* std of a Gaussian error on each wheel angle */
+static uint64_t noise_state = 20261213;  /* the noise's seed ("encoder.seed" in --robot) */
+
+/* A standard normal number (splitmix64, Box-Muller): the same sequence for the same seed. */
+static double gaussian(void) {
+  double u[2];
+  for (int i = 0; i < 2; ++i) {
+    uint64_t z = (noise_state += 0x9E3779B97F4A7C15ULL);
+    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
+    z = (z ^ (z >> 27)) * 0x94D049BB133111EBULL;
+    u[i] = ((z ^ (z >> 31)) >> 11) * (1.0 / 9007199254740992.0);
+  }
+  return sqrt(-2.0 * log(u[0] + 1e-300)) * cos(2.0 * M_PI * u[1]);
+}
 static long steps = 0;
 static avr_irq_t *battery_adc;            /* A2, through config.h's default 3:1 divider */
 static uint32_t last_battery_mv = UINT32_MAX;
@@ -227,7 +242,9 @@ static void declare_encoder_levels(void) {
 /* Forward is the Gray sequence (A, B) = 00, 10, 11, 01. */
 static void feed_encoder(wheel_t *wheel) {
   static const int A[4] = {0, 1, 1, 0}, B[4] = {0, 0, 1, 1};
-  long target = (long)floor(wheel->angle / (2 * M_PI) * phases_per_rev);
+  double angle = wheel->angle;
+  if (encoder_noise_rad > 0.0) angle += encoder_noise_rad * gaussian();
+  long target = (long)floor(angle / (2 * M_PI) * phases_per_rev);
   if (target == wheel->phase) return;
   long previous = wheel->phase & 3;
   wheel->phase += target > wheel->phase ? 1 : -1;
@@ -357,6 +374,12 @@ static int load_robot(const char *path) {
       } else if (strcmp(name, "encoder.counts_per_rev") == 0) {
         phases_per_rev = value;
         ok = value > 0;
+      } else if (strcmp(name, "encoder.noise") == 0) {
+        encoder_noise_rad = value;
+        ok = value >= 0;
+      } else if (strcmp(name, "encoder.seed") == 0) {
+        noise_state = (uint64_t)value;
+        ok = value >= 0;
       } else {
         ok = plant_set_param(&params, name, value);
       }
