@@ -24,6 +24,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-serial</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- Also needed, from pip (requirements.txt), with no rosdep key verified here: cobs (the
+       serial protocol's framing), mcap and mcap-ros2-support (bags). -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
