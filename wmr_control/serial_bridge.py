@@ -89,7 +89,6 @@ class SerialLink:
         self.connected = False
         self.connections = 0
         self.last_error = ''
-        self.hello: Optional[protocol.Hello] = None
         self._port = None
         self._write_lock = threading.Lock()
         self._stop = threading.Event()
@@ -150,7 +149,6 @@ class SerialLink:
             raise OSError(f'firmware speaks protocol {hello.protocol_version}, this bridge '
                           f'{protocol.PROTOCOL_VERSION}: flash the matching firmware')
         with self._write_lock:
-            self.hello = hello
             for record in self.on_connect(hello):
                 port.write(protocol.encode(record))
             self._port = port

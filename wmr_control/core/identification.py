@@ -225,6 +225,13 @@ class DutyFit:
                 'deadband_duty': self.deadband_duty}
 
 
+def _g_per_interval(ts: np.ndarray) -> np.ndarray:
+    """Give the integral of g = sin^2(pi s) over each interval of a window's times ``ts``."""
+    span = ts[-1] - ts[0]
+    s = (ts - ts[0]) / span
+    return np.diff(span * (s / 2.0 - np.sin(2.0 * math.pi * s) / (4.0 * math.pi)))
+
+
 def _window_rows(t, phi_r, phi_l, smooth_speed_r, smooth_speed_l, r, half_track,
                  coulomb_speed, start, size):
     """Give one window's two equations, times g = sin^2(pi s), integrated by parts.
@@ -237,8 +244,7 @@ def _window_rows(t, phi_r, phi_l, smooth_speed_r, smooth_speed_l, r, half_track,
     s = (ts - ts[0]) / span
     g1 = (math.pi / span) * np.sin(2.0 * math.pi * s)             # g'
     g2 = (2.0 * math.pi ** 2 / span ** 2) * np.cos(2.0 * math.pi * s)  # g''
-    primitive = span * (s / 2.0 - np.sin(2.0 * math.pi * s) / (4.0 * math.pi))
-    g_interval = np.diff(primitive)                                 # integral of g per interval
+    g_interval = _g_per_interval(ts)
     speed_r, speed_l = smooth_speed_r[start:start + size], smooth_speed_l[start:start + size]
     v = r * (speed_r + speed_l) / 2.0
     w = r * (speed_r - speed_l) / (2.0 * half_track)
@@ -331,11 +337,7 @@ def fit_from_counts(t_s, counts_right, counts_left, duty_right, duty_left, count
     # (the integral of g over each interval) gives it for any dead band at once.
     weights = np.zeros((len(starts), u_r.size))
     for row, start in enumerate(starts):
-        ts = t[start:start + size + 1]
-        span = ts[-1] - ts[0]
-        s = (ts - ts[0]) / span
-        weights[row, start:start + size] = np.diff(
-            span * (s / 2.0 - np.sin(2.0 * math.pi * s) / (4.0 * math.pi)))
+        weights[row, start:start + size] = _g_per_interval(t[start:start + size + 1])
     duty_scale = battery_voltage_V / wheel_radius_m
     cache: Dict[float, np.ndarray] = {}
 
