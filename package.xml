@@ -24,8 +24,12 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-serial</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- Also needed, from pip (requirements.txt), with no rosdep key verified here: cobs (the
-       serial protocol's framing), mcap and mcap-ros2-support (bags). -->
+  <!-- Imported by the tracker, recorder, analyze, identify and serial_bridge, and installed
+       from pip by requirements.txt (pinned there). No rosdep key for them was found in
+       rosdistro's rosdep/python.yaml, so they are not exec_depends (an unknown key would make
+       `rosdep install` fail); install them with pip:
+         mcap (the bag container, `import mcap`), mcap-ros2-support (CDR encoding of the
+         messages, `import mcap_ros2`), cobs (the serial protocol's framing, `import cobs`). -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

@@ -86,6 +86,7 @@ class Harness:
         self.process = None
         self.boots: List[float] = []
         self.boot_wall_ns: List[int] = []
+        self.clock_starts: List[float] = []    # sim_us where the firmware's micros() is 0
         self.pwm: List[Pwm] = []
         self.received: List[Received] = []
         self.stats: List[Dict[str, str]] = []
@@ -116,6 +117,8 @@ class Harness:
                 if kind == 'boot':
                     self.boots.append(float(fields[0]))
                     self.boot_wall_ns.append(int(fields[1]))
+                elif kind == 'clock':
+                    self.clock_starts.append(float(fields[0]))
                 elif kind == 'pwm':
                     self.pwm.append(Pwm(float(fields[0]), int(fields[1]), float(fields[2]),
                                         float(fields[3]), fields[4], fields[5],

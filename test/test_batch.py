@@ -17,10 +17,12 @@ from wmr_sim.closed_loop import LoopConfig, simulate
 def _population(rng, count):
     robots, motors = [], []
     for _ in range(count):
-        scale = rng.uniform(0.5, 1.5, 4)
+        scale = rng.uniform(0.5, 1.5, 5)
+        # The CoM offset too: tracking C, the model's C is not the plant's.
         robots.append(RobotParams(mass_kg=10 * scale[0], inertia_kg_m2=5 * scale[1],
                                   viscous_friction_N_m_s=0.02 * scale[2],
-                                  coulomb_friction_N_m=0.1 * scale[3]))
+                                  coulomb_friction_N_m=0.1 * scale[3],
+                                  com_offset_m=0.05 * scale[4]))
         motors.append(dataclasses.replace(MotorParams(), gear_ratio=float(rng.uniform(19, 60)),
                                           deadband_duty=float(rng.uniform(0, 0.05))))
     return robots, motors
@@ -53,6 +55,8 @@ def test_batch_metrics_are_the_study_metrics(rng):
     single = simulate(FigureEight(), LoopConfig(duration_s=25.0, robot=robots[1],
                                                 motor=motors[1], settle_time_s=10.0)).metrics()
     for key, value in single.items():
+        if isinstance(value, list) or key in ('resolution_m', 'steady_below_resolution'):
+            continue       # intervals are per run; the batch has no encoders
         assert metrics[key][1] == pytest.approx(value, rel=1e-7, abs=1e-12), key
 
 

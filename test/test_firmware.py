@@ -168,6 +168,51 @@ def test_pwm_is_20_khz_and_a_reversal_passes_through_zero_with_a_dead_time(robot
     assert after[-1].left == pytest.approx(-0.8)
 
 
+def _mean_at_pins(pwm, side, start_us, end_us):
+    """Give the time-mean of one side's duty at the pins over [start_us, end_us]."""
+    changes = [(change.sim_us, getattr(change, side)) for change in pwm]
+    total, level = 0.0, 0.0
+    for (t0, d0), (t1, _) in zip(changes, changes[1:] + [(float('inf'), 0.0)]):
+        overlap = min(t1, end_us) - max(t0, start_us)
+        if overlap > 0:
+            total += d0 * overlap
+        level = d0 if t0 <= start_us else level
+    return total / (end_us - start_us)
+
+
+def test_telemetry_duty_is_the_mean_at_the_pins_over_its_interval(robot):
+    # Identification divides what the motors did by what the duty was: a duty reported a
+    # millisecond early reads as extra inertia. Steps, slews and reversals (dead time) on
+    # both sides, then each frame's duty against the pins' duty over the frame's interval.
+    harness, link = robot
+    link.send(protocol.SetWatchdog(1, 1000))
+    for sequence, (left, right) in enumerate([(8000, -3000), (-5000, 9000), (2500, 0),
+                                              (-9000, -7000), (4000, 6000)], start=2):
+        link.send(protocol.SetDuty(sequence, left, right))
+        link.read(0.12)
+    _, pwm, _ = harness.snapshot()
+    with harness._lock:
+        sent = [record for record in harness.sent if isinstance(record, protocol.Telemetry)]
+    offset = harness.clock_starts[-1]            # the firmware's micros() in simulated time
+    excess = []
+    for before, frame in zip(sent, sent[1:]):
+        start, end = before.micros + offset, frame.micros + offset
+        if start < pwm[0].sim_us:
+            continue
+        for side, reported in (('left', frame.left_duty), ('right', frame.right_duty)):
+            error = reported / protocol.DUTY_SCALE - _mean_at_pins(pwm, side, start, end)
+            # Allowed: the frame's rounding (1/10000), and a shift of the interval's swing by
+            # 80 us: the harness sees a change at its next 50 us step, the tick's pins change
+            # up to 20 us after its compare match, micros() steps by 4 us (and its prescaler).
+            levels = [getattr(change, side) for change in pwm
+                      if start - 1000 <= change.sim_us <= end + 1000]
+            swing = max(levels, default=0.0) - min(levels, default=0.0)
+            excess.append(abs(error) - (80.0 / (end - start) * swing + 1e-4))
+    assert len(excess) > 80
+    # A duty credited to the millisecond before its own (1000 us) exceeds this by up to 0.07.
+    assert max(excess) <= 0.0, max(excess)
+
+
 def test_brake_or_coast_at_zero_on_a_tb6612(tmp_path):
     result = build(tmp_path / 'tb6612', DRIVER='TB6612')
     harness, link = _start(tmp_path, elf=result['elf'], driver='tb6612')

@@ -11,6 +11,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
+import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 import serial
@@ -300,6 +301,14 @@ def test_a_hidden_robot_is_identified_through_the_firmware_from_duty_and_counts(
     for name, value in truth.items():
         assert found[name] == pytest.approx(value, rel=tolerance), name
     assert found['deadband_duty'] < 0.005                            # it has none
+    if noise_rad == 0.0:
+        # The intervals hold the truth through the firmware too (a duty reported a tick
+        # early put m/G 0.2 to 0.9 % high, outside its interval, on every robot).
+        theta = np.array([robot.mass_kg / gain, robot.inertia_about_p_kg_m2 / gain,
+                          robot.mass_kg * robot.com_offset_m / gain,
+                          truth['damping_V_s_per_rad'], robot.coulomb_friction_N_m / gain])
+        holds = np.abs(fit.theta - theta) <= fit.theta_ci95
+        assert holds.sum() >= 4 and holds[0], (fit.theta / theta - 1, fit.theta_ci95 / theta)
 
 
 def test_calibrate_through_the_firmware_then_c_beats_b_fivefold_within_2_mm(

@@ -5,6 +5,7 @@ Each test has its own context and ROS domain; every wait is bounded.
 
 import math
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import AccelStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
 import pytest
@@ -84,6 +85,15 @@ def test_non_finite_commands_are_refused_and_counted(ros, dynamic_setup):
     assert ros.spin_until(lambda: controller.counters['rejected_non_finite'] == 2)
     ros.spin_for(0.1)
     assert len(duty) == 0 and controller.counters['commands'] == 0
+    # /diagnostics says so: ERROR while refusals count up, naming them; OK again after.
+    diagnostics = Collector(driver, DiagnosticArray, '/diagnostics')
+    controller.diagnostics_callback()
+    assert ros.spin_until(lambda: len(diagnostics) >= 1)
+    status = diagnostics.last.status[0]
+    assert status.level == DiagnosticStatus.ERROR and '2 non-finite commands refused' in \
+        status.message
+    level, problems = controller.health(controller.counters)
+    assert level == DiagnosticStatus.OK and problems == []
 
 
 def test_speed_limits_clamp_and_count(ros, dynamic_setup):
@@ -130,6 +140,20 @@ def test_good_parameter_change_takes_effect(ros, dynamic_setup):
     assert controller.settings.computed_torque.gains.k_p_v_1_s == 4.0
 
 
+@pytest.mark.parametrize('node_class, name, value', [
+    (KinematicController, 'use_stamped', False), (KinematicController, 'frame_id', 'x'),
+    (DynamicController, 'use_stamped', False),
+    (DynamicController, 'battery_compensation', False)])
+def test_a_start_only_parameter_refuses_a_live_change(ros, node_class, name, value):
+    # Accepted and ignored would be a lie: `ros2 param set` must say it did nothing.
+    node = ros.add(node_class(context=ros.context))
+    before = node.get_parameter(name).value
+    result = node.set_parameters([Parameter(name, value=value)])[0]
+    assert not result.successful and 'read-only' in result.reason
+    assert node.get_parameter(name).value == before
+    assert node.describe_parameter(name).read_only
+
+
 def test_bad_parameters_at_start_are_errors(ros):
     with pytest.raises(InvalidParameterError, match='mode must be one of'):
         DynamicController(context=ros.context,
@@ -137,6 +161,25 @@ def test_bad_parameters_at_start_are_errors(ros):
     with pytest.raises(InvalidParameterValueException, match='k_x'):
         KinematicController(context=ros.context,
                             parameter_overrides=[Parameter('k_x', value=-3.0)])
+
+
+def test_odometry_on_another_clock_than_the_reference_is_told_at_once(ros, capfd):
+    # The reference on wall time (no use_sim_time), the odometry on a simulator's clock.
+    ros.add(TrajectoryPublisher(context=ros.context, parameter_overrides=[
+        Parameter('trajectory', value='circle')]))
+    controller = ros.add(KinematicController(context=ros.context))
+    driver = ros.node('test_sim_clock_odometry')
+    odom_pub = driver.create_publisher(Odometry, 'odom', 10)
+    commands = Collector(driver, TwistStamped, 'cmd_vel')
+    assert ros.spin_until(lambda: odom_pub.get_subscription_count() > 0
+                          and len(controller.references) > 0)
+    for k in range(3):
+        odom_pub.publish(fill_odometry(Odometry(), 10_000_000 * k, 'odom', 'base_link',
+                                       (0.0, -0.25, 0.0), 0.0, 0.0))
+        ros.spin_for(0.05)
+    assert ros.spin_until(lambda: controller.clock_mismatch and len(commands) >= 1)
+    assert all(command.twist.linear.x == 0.0 for command in commands.messages)
+    assert 'use_sim_time' in capfd.readouterr().err
 
 
 def test_stale_odometry_stops_the_kinematic_controller_once(ros):
@@ -212,6 +255,26 @@ def test_sim_plant_refuses_use_sim_time(ros):
     with pytest.raises(InvalidParameterError, match='owns the simulated clock'):
         SimPlant(context=ros.context, parameter_overrides=[Parameter('use_sim_time',
                                                                      value=True)])
+
+
+def test_a_frame_prefix_reaches_every_frame_id_for_several_robots(ros):
+    prefix = [Parameter('frame_prefix', value='robot1/')]
+    ros.add(TrajectoryPublisher(context=ros.context, parameter_overrides=prefix + [
+        Parameter('trajectory', value='circle')]))
+    references = Collector(ros.node('test_frames'), Odometry, 'reference')
+    assert ros.spin_until(lambda: len(references) > 0)
+    assert references.last.header.frame_id == 'robot1/odom'
+    plant = ros.add(SimPlant(context=ros.context, parameter_overrides=prefix))
+    assert (plant.odom_frame, plant.base_frame) == ('robot1/odom', 'robot1/base_link')
+    controller = ros.add(KinematicController(context=ros.context, parameter_overrides=prefix))
+    assert controller._frame_id == 'robot1/base_link'
+
+
+def test_sim_plant_says_at_start_what_it_simulates(ros, capfd):
+    ros.add(SimPlant(context=ros.context, parameter_overrides=[
+        Parameter('start.y', value=1.5), Parameter('robot.mass', value=14.3)]))
+    err = capfd.readouterr().err
+    assert 'dynamic plant, 100 Hz' in err and '1.5' in err and 'mass_kg=14.3' in err
 
 
 def test_a_re_sent_odometry_is_answered_once(ros):

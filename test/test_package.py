@@ -3,6 +3,7 @@
 import ast
 import os
 from pathlib import Path
+import re
 import shutil
 import subprocess
 import sys
@@ -61,6 +62,37 @@ def test_colcon_install_tree_is_what_ros2_run_expects(install_tree):
     assert (install_tree / 'share' / 'wmr_control' / 'package.xml').is_file()
     for config in list((REPO / 'config').glob('*.yaml')) + list((REPO / 'config').glob('*.json')):
         assert (install_tree / 'share' / 'wmr_control' / 'config' / config.name).is_file()
+    launch_files = list((REPO / 'launch').glob('*.launch.xml'))
+    assert launch_files          # ros2 launch wmr_control <file> finds them in share/
+    for launch in launch_files:
+        assert (install_tree / 'share' / 'wmr_control' / 'launch' / launch.name).is_file()
+
+
+# Third-party imports and the package.xml key that brings each, or None where it comes from pip
+# (then package.xml must name it in a comment as `import NAME`).
+IMPORT_KEYS = {'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'serial': 'python3-serial',
+               'matplotlib': 'python3-matplotlib', 'mcap': None, 'mcap_ros2': None,
+               'cobs': None}
+
+
+def test_package_xml_names_every_import_of_the_installed_code():
+    package = (REPO / 'package.xml').read_text()
+    depends = set(re.findall(r'<exec_depend>([\w-]+)</exec_depend>', package))
+    standard = set(sys.stdlib_module_names) | {'wmr_control', 'wmr_sim'}
+    imported = set()
+    for folder in ('wmr_control', 'wmr_sim'):
+        for path in (REPO / folder).rglob('*.py'):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.Import):
+                    imported |= {alias.name.split('.')[0] for alias in node.names}
+                elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                    imported.add(node.module.split('.')[0])
+    for name in sorted(imported - standard):
+        if name in IMPORT_KEYS:
+            key = IMPORT_KEYS[name]
+            assert (key in depends) if key else f'`import {name}`' in package, name
+        else:      # a ROS package: its own name is its key
+            assert name in depends, f'package.xml has no exec_depend for {name}'
 
 
 def test_installed_study_runs(install_tree, tmp_path):

@@ -53,6 +53,8 @@ def test_tracker_agrees_with_study_run(ros_domain, tmp_path, config):
     context = f'tracker {from_ros}\nstudy {from_study}\nstderr {err[-3000:]}'
     assert from_ros['config']['samples'] == 2001, context
     for key, expected in from_study['metrics'].items():
+        if key == 'saturation_intervals_s':
+            continue       # the study's own: no topic says which step saturated
         if expected is None:
             assert from_ros['metrics'][key] is None, context
         else:
@@ -129,6 +131,36 @@ def test_a_signal_during_a_run_commands_zero_and_exits_0(ros_domain, signum, tmp
 def test_tracker_refuses_bad_parameters_with_a_reason(ros_domain, params, message):
     code, _, err = _finish(_start('wmr_control.tracker', *params))
     assert code == 2 and message in err
+
+
+@pytest.mark.parametrize('section, key, hint', [
+    ('kinematic_controller', 'k_xx', "did you mean 'k_x'"),
+    ('/**', 'robot.mas', "did you mean 'robot.mass'"),
+    ('sim_plant', 'encoder.nosie', "did you mean 'encoder.noise'"),
+])
+def test_a_typo_in_the_tracker_params_file_is_an_error_naming_the_closest(
+        ros_domain, tmp_path, section, key, hint):
+    params = tmp_path / 'typo.yaml'
+    params.write_text(f'{section}:\n  ros__parameters:\n    {key}: 1.0\n')
+    code, _, err = _finish(_start('wmr_control.tracker', f'params_file:={params}'))
+    assert code == 2 and f"'{key}'" in err and hint in err, err[-2000:]
+
+
+def test_a_typo_reaching_a_single_node_is_warned_with_the_closest_name(ros_domain):
+    import rclpy
+    from rclpy.parameter import Parameter
+    from wmr_control import ros_params
+    from wmr_control.kinematic_controller import KinematicController
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = KinematicController(context=context, parameter_overrides=[
+            Parameter('k_xx', value=1.0), Parameter('unrelated.thing', value=2)])
+        assert ros_params.unknown_overrides(node) == [('k_xx', 'k_x'),
+                                                      ('unrelated.thing', None)]
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
 
 
 def test_tracker_loads_a_params_file(ros_domain, tmp_path):

@@ -7,7 +7,7 @@ from numpy.testing import assert_allclose
 import pytest
 
 from wmr_control.core.motor import MotorParams
-from wmr_control.core.odometry import EncoderOdometry
+from wmr_control.core.odometry import encoder_covariances, EncoderOdometry
 from wmr_control.core.robot import RobotParams
 from wmr_sim.plant import derivative, EncoderParams, Plant, PlantParams
 
@@ -54,6 +54,26 @@ def test_encoders_quantise_and_odometry_follows_the_robot():
     assert all(isinstance(count, int) for count in ticks)
     assert_allclose(odometry.pose[:2], plant.pose_p[:2], atol=0.01)
     assert odometry.pose[2] == pytest.approx(plant.pose_p[2], abs=0.01)
+
+
+@pytest.mark.parametrize('counts, noise', [(3200, 0.0), (400, 0.0), (3200, 0.004)])
+def test_odometry_covariance_is_what_the_encoders_give(counts, noise):
+    """The twist covariance the odometry publishes matches its scatter on a steady run."""
+    robot = RobotParams()
+    plant = Plant(PlantParams(robot), encoder=EncoderParams(counts, noise), seed=4)
+    odometry = EncoderOdometry(robot, counts)
+    odometry.reset(plant.pose_p, plant.encoder_ticks())
+    dt, speeds = 0.01, []
+    for k in range(3000):
+        plant.step(dt, 0.3, 0.25)
+        odometry.update(plant.encoder_ticks(), dt)
+        if k > 1000:   # at its steady speed
+            v, w = plant.body_velocity
+            speeds.append((odometry.v - v, odometry.w - w))
+    scatter = np.var(np.array(speeds), axis=0)
+    _, twist = encoder_covariances(robot, counts, noise, dt)
+    assert scatter[0] == pytest.approx(twist[0], rel=0.25)
+    assert scatter[1] == pytest.approx(twist[5], rel=0.25)
 
 
 def test_noise_is_seeded():

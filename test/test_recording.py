@@ -118,7 +118,10 @@ def test_analyze_agrees_with_what_the_tracker_printed(recorded, tmp_path, capsys
     from_bag = json.loads((tmp_path / 'analysis' / 'metrics.json').read_text())
     metrics = next(iter(from_bag.values()))['metrics']
     for key, value in report['metrics'].items():
-        assert metrics[key] == pytest.approx(value, rel=1e-12, abs=1e-15), key
+        if value is None or isinstance(value, bool):
+            assert metrics[key] == value, key
+        else:
+            assert metrics[key] == pytest.approx(value, rel=1e-12, abs=1e-15), key
     for name in ('path.png', 'errors.png', 'velocities.png', 'torques.png', 'report.md'):
         assert (tmp_path / 'analysis' / name).is_file()
     assert 'rms_position_error_m' in capsys.readouterr().out

@@ -46,14 +46,41 @@ def test_compare_writes_metrics_report_and_figures(tmp_path):
         capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     summary = json.loads((out / 'metrics.json').read_text())
-    assert set(summary['runs']) == {'a', 'b', 'c'}
+    assert set(summary['runs']) == {'a', 'b', 'c', 'd'}
     assert len(summary['conditions']) >= 5
     report = (out / 'report.md').read_text()
-    assert '| RMS position error [m] |' in report and 'weak motor' in report
+    assert '| RMS position error, steady [m] |' in report and 'weak motor' in report
+    assert '| peak wheel torque, delivered [N m] |' in report
     for name in ('path.png', 'errors.png', 'velocities.png', 'torques.png'):
         assert (out / name).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
         assert f'![{name}]({name})' in report
     assert '100%' in result.stderr
+
+
+def test_seed_and_encoder_noise_change_the_run_and_a_negative_start_pose_is_taken(tmp_path):
+    def rms(*extra):
+        out = tmp_path / 'run.json'
+        assert study.main(['run', '--trajectory', 'figure8', '--duration', '15', '--quiet',
+                           '--settle-time', '5', '--json', str(out), *extra]) == 0
+        return json.loads(out.read_text())['metrics']['rms_position_error_m']
+    noisy = ['--measurement', 'encoders', '--encoder-noise', '0.005']
+    assert rms(*noisy, '--seed', '1') != rms(*noisy, '--seed', '2')
+    assert rms(*noisy, '--seed', '1') == rms(*noisy, '--seed', '1')
+    assert rms(*noisy, '--seed', '1') != rms('--measurement', 'encoders', '--seed', '1')
+    assert rms('--start-pose', '-3,-3,-1.5') != rms()
+
+
+def test_the_settle_time_is_derived_unless_given_and_reported():
+    from wmr_control.core.trajectories import make_trajectory
+    from wmr_sim.closed_loop import LoopConfig, simulate
+    loop = LoopConfig(config='c', duration_s=60.0)
+    metrics = simulate(make_trajectory('square'), loop).metrics()
+    assert metrics['settle_time_derived'] and 10.0 < metrics['settle_time_s'] < 50.0
+    assert metrics['transient_max_position_error_m'] == pytest.approx(1.0, rel=0.01)
+    assert metrics['rms_position_error_m'] < metrics['whole_rms_position_error_m']
+    # The motors deliver far less than the take-off asks: delivered torque is reported.
+    assert metrics['peak_torque_Nm'] < 0.5 * metrics['commanded_peak_torque_Nm']
+    assert metrics['saturation_intervals_s'][0][0] < 2.0
 
 
 @pytest.mark.parametrize('argv, message', [
@@ -61,9 +88,38 @@ def test_compare_writes_metrics_report_and_figures(tmp_path):
     (['run', '--trajectory', 'square', '--rate', '0'], 'LoopConfig.rate_hz must be in'),
     (['run', '--trajectory', 'square', '--start-pose', '1,2'], 'three finite numbers'),
     (['run', '--trajectory', 'csv:/nonexistent.csv'], 'cannot read waypoint file'),
+    (['run', '--trajectory', 'square', '--duration', '5', '--settle-time', '20'],
+     'not before the end of the run'),
+    (['run', '--trajectory', 'square', '--encoder-noise', '0.01'], '--measurement encoders'),
+    # Under a file (this one): refused before the run, not after it.
+    (['run', '--trajectory', 'square', '--json', f'{__file__}/x.json'], 'cannot write'),
+    (['compare', '--trajectory', 'square', '--out', f'{__file__}/out'], 'cannot write'),
 ])
 def test_bad_arguments_exit_2_with_a_reason(argv, message, capsys):
     with pytest.raises(SystemExit) as exit_info:
         study.main(argv + ['--quiet'])
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_the_committed_study_tables_are_what_study_report_gives(tmp_path):
+    """docs/STUDY.md's generated blocks equal a fresh run: no figure in them can go stale."""
+    from pathlib import Path
+    doc = Path(__file__).resolve().parents[1] / 'docs' / 'STUDY.md'
+    committed = doc.read_text(encoding='utf-8')
+    copy = tmp_path / 'STUDY.md'
+    copy.write_text(committed, encoding='utf-8')
+    assert study.main(['report', '--doc', str(copy), '--quiet']) == 0
+    fresh = copy.read_text(encoding='utf-8')
+    assert fresh == committed, 'docs/STUDY.md is stale: run `.venv/bin/study report`'
+    for name in ('square', 'figure8', 'hidden'):
+        assert f'<!-- study report: {name} -->\n|' in committed
+
+
+def test_study_report_refuses_a_document_without_its_markers(tmp_path, capsys):
+    doc = tmp_path / 'doc.md'
+    doc.write_text('# nothing to fill\n')
+    with pytest.raises(SystemExit) as exit_info:
+        study.main(['report', '--doc', str(doc), '--quiet'])
+    assert exit_info.value.code == 2
+    assert 'add the markers' in capsys.readouterr().err

@@ -140,3 +140,16 @@ def test_excitation_keeps_inside_the_floor_area_and_the_motor_limits():
     log = simulate(excitation, LoopConfig(config='c', settle_time_s=5.0))
     late = log.column('t') > 1.0
     assert not log.column('saturated')[late].any()  # within the torque the motors have
+
+
+@pytest.mark.parametrize('spec', ['square', 'figure8', 'circle', 'csv'])
+def test_a_duration_is_honoured_by_every_trajectory(tmp_path, spec):
+    if spec == 'csv':
+        path = tmp_path / 'points.csv'
+        path.write_text('t,x,y\n0,0,0\n10,1,0\n20,1,1\n40,0,1\n')
+        spec = f'csv:{path}'
+    short = make_trajectory(spec, duration_s=7.5)
+    assert short.duration_s == 7.5
+    whole = make_trajectory(spec)
+    assert short.sample(3.0) == whole.sample(3.0)
+    assert short.default_start_pose == whole.default_start_pose

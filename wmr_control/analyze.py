@@ -29,7 +29,8 @@ from wmr_control.report import metrics_table, Signals, write_figures, write_repo
 from wmr_control.ros_convert import quaternion_to_yaw, stamp_to_ns
 from wmr_control.study import print_metrics
 
-TOPICS = ['/tracking_error', '/reference', '/odom', '/cmd_vel', '/wheel_torque', '/diagnostics']
+TOPICS = ['/tracking_error', '/reference', '/odom', '/cmd_vel', '/wheel_torque', '/joint_states',
+          '/diagnostics']
 
 
 class Run:
@@ -42,6 +43,7 @@ class Run:
         self.odometry: Dict[int, tuple] = {}
         self.commands: Dict[int, tuple] = {}
         self.torques: Dict[int, tuple] = {}
+        self.joint_efforts: Dict[int, tuple] = {}   # sim_plant's: delivered torques
         self.counters: Optional[Dict[str, int]] = None
         self.run: Dict[str, object] = {}
 
@@ -83,6 +85,8 @@ def read_run(bag: Path) -> Run:
                     run.commands.setdefault(stamp, (msg.twist.linear.x, msg.twist.angular.z))
                 elif topic == '/wheel_torque' and len(msg.effort) == 2:
                     run.torques.setdefault(stamp, (msg.effort[1], msg.effort[0]))
+                elif topic == '/joint_states' and len(msg.effort) == 2:
+                    run.joint_efforts.setdefault(stamp, (msg.effort[1], msg.effort[0]))
     except (McapError, ValueError, KeyError, EOFError) as error:
         raise RecordingError(f'{path}: cannot be read ({error}); if the recording was killed, '
                              f'recover it first: bag_recover {bag} {bag}_recovered') from None
@@ -114,8 +118,17 @@ def metrics(run: Run, settle_time_s: Optional[float] = None) -> Dict[str, Option
         torques = np.array([run.torques.get(stamp, (math.nan, math.nan)) for stamp in stamps])
     settle = settle_time_s if settle_time_s is not None else float(
         run.run.get('settle_time_s', 20.0))
-    result = tracking_metrics(t, np.hypot(errors[:, 0], errors[:, 1]), errors[:, 2], torques,
-                              None, min(settle, t[-1]))
+    delivered = None
+    if run.joint_efforts and run.run.get('backend', 'sim') == 'sim':
+        # sim_plant's effort at a stamp is the mean torque over the step that ended there:
+        # what the previous stamp's command delivered (serial_bridge's effort is a duty).
+        after = stamps[1:] + [2 * stamps[-1] - stamps[-2]]
+        delivered = np.array([run.joint_efforts.get(later, (math.nan, math.nan))
+                              for later in after])
+    resolution = run.run.get('resolution_m')
+    result = tracking_metrics(t, np.hypot(errors[:, 0], errors[:, 1]), errors[:, 2], delivered,
+                              None, min(settle, t[-1]), commanded_torques_N_m=torques,
+                              resolution_m=None if resolution is None else float(resolution))
     counters = run.counters
     result['saturation_fraction'] = (counters['saturated'] / counters['commands']
                                      if counters and counters.get('commands') else 0.0)

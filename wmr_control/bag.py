@@ -89,9 +89,13 @@ def ros2msg_definition(type_name: str, search_paths: Optional[Iterable[Path]] = 
     return '\n'.join(parts) + '\n'
 
 
+INFINITE_SEC, INFINITE_NSEC = divmod(2 ** 63 - 1, 10 ** 9)
+
+
 def qos_dict(reliability: str, durability: str, depth: int, history: str = 'keep_last') -> Dict:
     """One offered QoS profile in rosbag2's version-9 form."""
-    infinite = {'sec': 2147483647, 'nsec': 4294967295}
+    # rclcpp's infinite duration (INT64_MAX ns) as rosbag2 writes it: 9223372036 s 854775807 ns.
+    infinite = {'sec': INFINITE_SEC, 'nsec': INFINITE_NSEC}
     return {'history': history, 'depth': depth, 'reliability': reliability,
             'durability': durability, 'deadline': dict(infinite), 'lifespan': dict(infinite),
             'liveliness': 'automatic', 'liveliness_lease_duration': dict(infinite),

@@ -19,7 +19,7 @@ stands until the timeout). Speed and acceleration limits clamp commands (and cou
 
 import math
 import sys
-from typing import Any, Dict, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelStamped, Twist, TwistStamped
@@ -58,15 +58,20 @@ SPECS = [
                     0.0, 1e4),
     ros_params.Spec('max_torque', 0.0, 'limit on each wheel torque [N m]; 0: none', 0.0,
                     1000.0),
+    ros_params.Spec('odom_speeds', 'instant', 'what the odometry twist is: the speed at its '
+                    'stamp (instant: the truth of a simulator) or the mean over the last period '
+                    '(period_mean: encoder counts, as serial_bridge gives); adaptive learns '
+                    'from it accordingly', choices=('instant', 'period_mean')),
     ros_params.Spec('feedforward_wait', 0.1,
                     'how long a command waits for its cmd_accel (while cmd_accel is being '
                     'published at all) before going without [s]', 0.0, 1.0),
 ] + ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS
 
-STARTUP_SPECS = [ros_params.Spec('use_stamped', True, 'cmd_vel is TwistStamped (false: Twist)'),
+STARTUP_SPECS = [ros_params.Spec('use_stamped', True, 'cmd_vel is TwistStamped (false: Twist)',
+                                 read_only=True),
                  ros_params.Spec('battery_compensation', True, 'map torque to duty with the '
                                  'measured battery voltage (the battery topic) when there is '
-                                 'one, instead of motor.battery_voltage')]
+                                 'one, instead of motor.battery_voltage', read_only=True)]
 
 
 class Settings:
@@ -85,7 +90,8 @@ class Settings:
         # Built fresh: a parameter change restarts the adaptation from the new model.
         self.adaptive = AdaptiveComputedTorque(
             robot, motor, DynamicGains(float(values['k_p_v']), float(values['k_p_w'])),
-            torque_limit_N_m=torque_limit)
+            torque_limit_N_m=torque_limit,
+            speeds_are_period_means=values['odom_speeds'] == 'period_mean')
         self.limits = CommandLimits(float(values['max_v']), float(values['max_w']),
                                     float(values['max_accel_v']), float(values['max_accel_w']))
         self.cmd_timeout_ns = int(float(values['cmd_timeout']) * 1e9)
@@ -104,6 +110,7 @@ class DynamicController(Node):
         use_stamped = bool(self.get_parameter('use_stamped').value)
         self.counters = {'commands': 0, 'saturated': 0, 'rejected_non_finite': 0, 'limited': 0,
                          'timeouts': 0, 'missing_feedforward': 0}
+        self._reported_counters = dict(self.counters)   # at the last /diagnostics
         self._odom: Dict[int, Tuple[float, float]] = {}
         self._newest_odom_ns = -1
         self._latest_odom: Optional[Tuple[int, float, float]] = None  # (received_ns, v, w)
@@ -303,11 +310,17 @@ class DynamicController(Node):
             self._stop(f'no cmd_vel for {age * 1e-9:.2f} s')
 
     def diagnostics_callback(self) -> None:
-        """Publish the counters."""
+        """Publish the counters, at the level what they did since the last report says."""
         status = DiagnosticStatus(name='dynamic_controller: wheel commands',
                                   hardware_id='wmr_control')
-        status.level = DiagnosticStatus.WARN if self._stopped else DiagnosticStatus.OK
-        status.message = 'stopped' if self._stopped else f'driving ({self.settings.mode})'
+        level, problems = self.health(self._reported_counters)
+        self._reported_counters = dict(self.counters)
+        if self._stopped:
+            level = max(level, DiagnosticStatus.WARN)
+        status.level = level
+        status.message = ('stopped' if self._stopped else f'driving ({self.settings.mode})')
+        if problems:
+            status.message += ': ' + ', '.join(problems)
         status.values = [KeyValue(key=key, value=str(value))
                          for key, value in self.counters.items()]
         status.values.append(KeyValue(key='battery_V', value='not measured (motor.'
@@ -320,6 +333,27 @@ class DynamicController(Node):
         array.header.stamp = self.get_clock().now().to_msg()
         array.status = [status]
         self.diagnostics_publisher.publish(array)
+
+    def health(self, before: Dict[str, int]) -> Tuple[bytes, List[str]]:
+        """Give the diagnostic level and what is wrong, from the counters' growth since before.
+
+        ERROR: commands refused (non-finite) or timeouts (the motors were stopped by them);
+        WARN: more than half of the commands saturated, or commands without feedforward.
+        """
+        grown = {key: value - before.get(key, 0) for key, value in self.counters.items()}
+        level, problems = DiagnosticStatus.OK, []
+        for key, what in (('rejected_non_finite', 'non-finite commands refused'),
+                          ('timeouts', 'command or odometry timeouts')):
+            if grown[key] > 0:
+                level = DiagnosticStatus.ERROR
+                problems.append(f'{grown[key]} {what}')
+        if grown['commands'] and grown['saturated'] > grown['commands'] / 2:
+            level = max(level, DiagnosticStatus.WARN)
+            problems.append(f"{grown['saturated']} of {grown['commands']} commands saturated")
+        if grown['missing_feedforward'] > 0 and self.settings.mode != 'inversion':
+            level = max(level, DiagnosticStatus.WARN)
+            problems.append(f"{grown['missing_feedforward']} commands without cmd_accel")
+        return level, problems
 
     def stop(self) -> None:
         """On shutdown: zero torque and duty, and the final counters."""

@@ -37,9 +37,17 @@ SPECS = [
     ros_params.Spec('robot.com_offset', 0.05, 'distance from P forward to C [m]', -10.0, 10.0),
     ros_params.Spec('odom_timeout', 0.5, 'odometry older than this stops the output [s]', 1e-3,
                     60.0),
-    ros_params.Spec('use_stamped', True, 'publish TwistStamped on cmd_vel (false: Twist)'),
-    ros_params.Spec('frame_id', 'base_link', 'frame of cmd_vel and tracking_error'),
+    ros_params.Spec('use_stamped', True, 'publish TwistStamped on cmd_vel (false: Twist)',
+                    read_only=True),
+    ros_params.Spec('frame_id', 'base_link', 'frame of cmd_vel and tracking_error',
+                    read_only=True),
+    ros_params.FRAME_PREFIX,
 ]
+
+
+#: Odometry and reference stamps further apart than this are on different clocks: a run's
+#: sim time starts near 0, wall time is decades past the epoch.
+CLOCK_MISMATCH_NS = 3600 * 10 ** 9
 
 
 class Settings:
@@ -66,11 +74,12 @@ class KinematicController(Node):
         self.settings = Settings(current)
         self.controller = KanayamaController(self.settings.gains)
         self._use_stamped = bool(current['use_stamped'])
-        self._frame_id = current['frame_id']
+        self._frame_id = current['frame_prefix'] + current['frame_id']
         self.references = ReferenceBuffer()
         self._accels: Dict[int, AccelStamped] = {}
         self._incomplete = set()
         self._warned_accel = False
+        self.clock_mismatch = False   # told once, cleared when the clocks agree again
         self._pending: Optional[Odometry] = None
         self._last_odom_ns: Optional[int] = None
         self._last_answered_ns: Optional[int] = None
@@ -78,7 +87,7 @@ class KinematicController(Node):
         self.shutting_down = False
         self.commands_sent = 0
         self.add_on_set_parameters_callback(ros_params.validating_callback(
-            self, [spec for spec in SPECS if spec.name not in ('use_stamped', 'frame_id')],
+            self, [spec for spec in SPECS if not spec.read_only],
             Settings, self._apply))
 
         self.accel_publisher = lean_publisher(self, AccelStamped, 'cmd_accel', 10)
@@ -170,6 +179,21 @@ class KinematicController(Node):
 
     def _control(self, msg: Odometry, force: bool = False) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
+        newest = self.references.newest_ns()
+        if newest is not None and abs(stamp - newest) > CLOCK_MISMATCH_NS:
+            # Sim time against wall time: no reference will ever cover this odometry.
+            if not self.clock_mismatch:
+                self.get_logger().error(
+                    f'odometry is stamped {stamp * 1e-9:.3f} s and the reference '
+                    f'{newest * 1e-9:.3f} s: they are on different clocks (sim time and wall '
+                    'time). Set use_sim_time the same on every node of the pipeline (true '
+                    'with sim_plant, false with serial_bridge); commanding zero until then')
+                self.clock_mismatch = True
+            self._stop('odometry and reference on different clocks')
+            return
+        if self.clock_mismatch:
+            self.get_logger().info('odometry and reference now on the same clock')
+            self.clock_mismatch = False
         reference, wait = self._reference_for(stamp, force)
         if reference is None:
             if wait:

@@ -20,15 +20,24 @@ CONFIG_TITLES = {
 }
 
 METRIC_LABELS = (
-    ('rms_position_error_m', 'RMS position error [m]', '{:.3g}'),
-    ('max_position_error_m', 'max position error [m]', '{:.3g}'),
-    ('convergence_time_s', 'convergence time [s]', '{:.2f}'),
-    ('rms_heading_error_rad', 'RMS heading error [rad]', '{:.3g}'),
+    ('settle_time_s', 'settle time [s]', '{:.2f}'),
+    ('rms_position_error_m', 'RMS position error, steady [m]', '{:.3g}'),
+    ('max_position_error_m', 'max position error, steady [m]', '{:.3g}'),
+    ('rms_heading_error_rad', 'RMS heading error, steady [rad]', '{:.3g}'),
+    ('transient_rms_position_error_m', 'RMS position error, transient [m]', '{:.3g}'),
+    ('whole_rms_position_error_m', 'RMS position error, whole run [m]', '{:.3g}'),
+    ('convergence_time_s', 'convergence time (0.1 m) [s]', '{:.2f}'),
     ('iae_position_m_s', 'IAE position [m s]', '{:.3f}'),
-    ('control_effort_N2m2s', 'control effort [N^2 m^2 s]', '{:.3f}'),
-    ('peak_torque_Nm', 'peak wheel torque [N m]', '{:.3f}'),
+    ('control_effort_N2m2s', 'control effort, delivered [N^2 m^2 s]', '{:.3f}'),
+    ('commanded_control_effort_N2m2s', 'control effort, commanded [N^2 m^2 s]', '{:.3f}'),
+    ('peak_torque_Nm', 'peak wheel torque, delivered [N m]', '{:.3f}'),
+    ('commanded_peak_torque_Nm', 'peak wheel torque, commanded [N m]', '{:.3f}'),
     ('saturation_fraction', 'saturated steps [fraction]', '{:.4f}'),
 )
+
+
+def _below_resolution(metrics: Mapping) -> str:
+    return ' (below one encoder count)' if metrics.get('steady_below_resolution') else ''
 
 
 class Signals:
@@ -51,14 +60,17 @@ def metrics_table(metrics_by_run: Mapping[str, Mapping[str, Optional[float]]]) -
     lines = ['| metric | ' + ' | '.join(names) + ' |',
              '|---|' + '---|' * len(names)]
     for key, label, pattern in METRIC_LABELS:
-        cells = [_format(metrics_by_run[name].get(key), pattern) for name in names]
+        cells = [_format(metrics_by_run[name].get(key), pattern)
+                 + (_below_resolution(metrics_by_run[name]) if key == 'rms_position_error_m'
+                    else '') for name in names]
         lines.append(f'| {label} | ' + ' | '.join(cells) + ' |')
     return '\n'.join(lines)
 
 
 def _columns(runs: Mapping[str, Signals], rows: int, title: str):
+    # One y-scale per row across the configurations, so that they compare at a glance.
     figure, axes = plt.subplots(rows, len(runs), figsize=(4.6 * len(runs), 2.6 * rows + 0.6),
-                                squeeze=False, sharex='row')
+                                squeeze=False, sharex='row', sharey='row')
     figure.suptitle(title)
     return figure, axes
 
@@ -83,8 +95,8 @@ def plot_paths(runs: Mapping[str, Signals], path: Path, title: str) -> None:
 
 
 def plot_errors(runs: Mapping[str, Signals], path: Path, title: str) -> None:
-    """e_x, e_y, e_theta against time (Figs. 6, 9, 13, 14)."""
-    figure, axes = _columns(runs, 3, title)
+    """e_x, e_y, e_theta against time (Figs. 6, 9, 13, 14), and |e| on a log scale."""
+    figure, axes = _columns(runs, 4, title)
     for column, (name, run) in enumerate(runs.items()):
         for row, (key, label) in enumerate((('e_x', 'e_x [m]'), ('e_y', 'e_y [m]'),
                                             ('e_theta', 'e_theta [rad]'))):
@@ -92,8 +104,16 @@ def plot_errors(runs: Mapping[str, Signals], path: Path, title: str) -> None:
             axis.plot(run['t'], run[key], linewidth=1.0)
             axis.set_ylabel(label)
             axis.grid(True, alpha=0.3)
+        # The steady state is orders of magnitude below the start: only a log scale shows it.
+        axis = axes[3][column]
+        norm = np.hypot(run['e_x'], run['e_y'])
+        axis.semilogy(run['t'], np.maximum(norm, 1e-9), linewidth=1.0)
+        axis.axhline(0.1, color='tab:red', linewidth=0.8, linestyle='--', label='0.1 m band')
+        axis.set_ylabel('|e| [m]')
+        axis.grid(True, which='both', alpha=0.3)
         axes[0][column].set_title(CONFIG_TITLES.get(name, name), fontsize=9)
         axes[-1][column].set_xlabel('t [s]')
+    axes[3][0].legend(fontsize=7)
     _save(figure, path)
 
 
@@ -116,7 +136,7 @@ def plot_velocities(runs: Mapping[str, Signals], path: Path, title: str) -> None
 
 
 def plot_torques(runs: Mapping[str, Signals], path: Path, title: str) -> None:
-    """Wheel torques of the runs that have them."""
+    """Wheel torques the motors delivered, solid; the commanded ones, thin and dashed."""
     with_torque = {name: run for name, run in runs.items()
                    if np.isfinite(run['tau_right']).any()}
     if not with_torque:
@@ -124,12 +144,38 @@ def plot_torques(runs: Mapping[str, Signals], path: Path, title: str) -> None:
     figure, axes = _columns(with_torque, 1, title)
     for column, (name, run) in enumerate(with_torque.items()):
         axis = axes[0][column]
-        axis.plot(run['t'], run['tau_right'], linewidth=1.0, label='right')
-        axis.plot(run['t'], run['tau_left'], linewidth=1.0, label='left')
+        for side, color in (('right', 'tab:blue'), ('left', 'tab:orange')):
+            delivered = f'tau_{side}_delivered'
+            if delivered in run.columns:
+                axis.plot(run['t'], run[f'tau_{side}'], color=color, linewidth=0.6,
+                          linestyle='--', label=f'{side}, commanded')
+                axis.plot(run['t'], run[delivered], color=color, linewidth=1.0,
+                          label=f'{side}, delivered')
+            else:
+                axis.plot(run['t'], run[f'tau_{side}'], color=color, linewidth=1.0,
+                          label=side)
         axis.set_title(CONFIG_TITLES.get(name, name), fontsize=9)
         axis.set_xlabel('t [s]')
         axis.set_ylabel('wheel torque [N m]')
         axis.grid(True, alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    _save(figure, path)
+
+
+def plot_estimates(t_s: np.ndarray, estimates: np.ndarray, names: Sequence[str], path: Path,
+                   title: str, needed: Optional[Sequence[float]] = None) -> None:
+    """Plot configuration (d)'s estimates over time (shape (N, 5)), and what is needed."""
+    figure, axes = plt.subplots(len(names), 1, figsize=(7.0, 1.6 * len(names) + 0.8),
+                                sharex=True, squeeze=False)
+    figure.suptitle(title)
+    for row, name in enumerate(names):
+        axis = axes[row][0]
+        axis.plot(t_s[:estimates.shape[0]], estimates[:, row], linewidth=1.0, label='estimate')
+        if needed is not None:
+            axis.axhline(needed[row], color='k', linestyle='--', linewidth=0.8, label='needed')
+        axis.set_ylabel(name, fontsize=7)
+        axis.grid(True, alpha=0.3)
+    axes[-1][0].set_xlabel('t [s]')
     axes[0][0].legend(fontsize=7)
     _save(figure, path)
 

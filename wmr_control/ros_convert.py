@@ -46,8 +46,16 @@ def odometry_velocity(msg: Odometry) -> Tuple[float, float]:
 
 
 def fill_odometry(msg: Odometry, stamp_ns: int, frame_id: str, child_frame_id: str, pose: Pose,
-                  v: float, w: float) -> Odometry:
-    """Fill an Odometry message in place (pose in frame_id, twist in child_frame_id)."""
+                  v: float, w: float, covariances=None) -> Odometry:
+    """Fill an Odometry message in place (pose in frame_id, twist in child_frame_id).
+
+    ``covariances``: (pose, twist) diagonals of six, as core.odometry.encoder_covariances
+    gives them; None leaves both matrices zero (a simulator's truth).
+    """
+    if covariances is not None:
+        for matrix, diagonal in zip((msg.pose.covariance, msg.twist.covariance), covariances):
+            for index, value in enumerate(diagonal):
+                matrix[7 * index] = float(value)
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.header.frame_id = frame_id
     msg.child_frame_id = child_frame_id

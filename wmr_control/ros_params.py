@@ -5,6 +5,7 @@ Robot and motor parameters have the same names in every node (``robot.mass``, ``
 """
 
 from dataclasses import fields
+import difflib
 from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Tuple
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -24,8 +25,10 @@ class Spec:
 
     def __init__(self, name: str, default: Any, description: str,
                  low: Optional[float] = None, high: Optional[float] = None,
-                 choices: Sequence[str] = (), field: Optional[str] = None):
+                 choices: Sequence[str] = (), field: Optional[str] = None,
+                 read_only: bool = False):
         self.name = name
+        self.read_only = read_only     # read at start only: `ros2 param set` is refused
         self.default = default
         self.description = description
         self.low = low
@@ -38,7 +41,9 @@ class Spec:
         text = self.description
         if self.choices:
             text += f' (one of: {", ".join(self.choices)})'
-        descriptor = ParameterDescriptor(description=text)
+        if self.read_only:
+            text += ' (read at start only)'
+        descriptor = ParameterDescriptor(description=text, read_only=self.read_only)
         # Ranges for numbers only (bool is an int in Python, but not a ROS integer).
         numeric = not isinstance(self.default, bool)
         if numeric and (self.low is not None or self.high is not None):
@@ -51,6 +56,13 @@ class Spec:
                 descriptor.floating_point_range = [FloatingPointRange(
                     from_value=float(low), to_value=float(high), step=0.0)]
         return descriptor
+
+
+#: For several robots in one graph: every frame id a node writes gets this prefix
+#: ('robot1/' makes robot1/odom and robot1/base_link), as a namespace moves the topics.
+FRAME_PREFIX = Spec('frame_prefix', '', 'prefix of every frame id this node writes, e.g. '
+                    'robot1/ for several robots (a namespace moves topics, not frames)',
+                    read_only=True)
 
 
 def _robot_specs() -> List[Spec]:
@@ -107,6 +119,31 @@ def declare(node: Node, specs: Iterable[Spec]) -> None:
     """Declare every parameter of ``specs`` on ``node`` with its descriptor."""
     for spec in specs:
         node.declare_parameter(spec.name, spec.default, spec.descriptor())
+
+
+def unknown_overrides(node: Node) -> List[Tuple[str, Optional[str]]]:
+    """Give the overrides ``node`` never declared, each with its closest declared name.
+
+    Overrides come from params files and -p; rclpy ignores undeclared ones silently, so a
+    typo would change nothing. The closest name is None when nothing is close.
+    """
+    overrides = getattr(node, '_parameter_overrides', None) or {}
+    known = sorted(node.get_parameters_by_prefix(''))
+    unknown = []
+    for name in sorted(overrides):
+        if node.has_parameter(name):
+            continue
+        close = difflib.get_close_matches(name, known, n=1, cutoff=0.75)
+        unknown.append((name, close[0] if close else None))
+    return unknown
+
+
+def warn_about_typos(node: Node) -> None:
+    """Log a warning for each undeclared override that looks like a declared name."""
+    for name, closest in unknown_overrides(node):
+        if closest is not None:
+            node.get_logger().warning(f"parameter '{name}' is not one of {node.get_name()}'s "
+                                      f"and is ignored: did you mean '{closest}'?")
 
 
 def values(node: Node, specs: Iterable[Spec],

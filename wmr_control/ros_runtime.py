@@ -23,6 +23,7 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from wmr_control import ros_params
 from wmr_control.errors import InvalidParameterError, WmrError
 
 
@@ -224,5 +225,6 @@ def run_node(node_class, args: Optional[Sequence[str]] = None) -> int:
     except Exception:
         rclpy.shutdown(context=context)
         raise
+    ros_params.warn_about_typos(node)
     spin_nodes(context, [node])
     return 0

@@ -37,7 +37,7 @@ from sensor_msgs.msg import BatteryState, JointState, TimeReference
 from std_msgs.msg import Float64MultiArray
 
 from wmr_control import protocol, ros_params
-from wmr_control.core.odometry import EncoderOdometry
+from wmr_control.core.odometry import encoder_covariances, EncoderOdometry
 from wmr_control.core.robot import body_to_wheels, RobotParams
 from wmr_control.errors import InvalidCommandError
 from wmr_control.ros_convert import fill_odometry, ns_to_stamp, WHEEL_JOINTS
@@ -66,6 +66,7 @@ SPECS = [
                     60.0),
     ros_params.Spec('odom_frame', 'odom', 'frame of the odometry pose'),
     ros_params.Spec('base_frame', 'base_link', 'frame of the robot'),
+    ros_params.FRAME_PREFIX,
     ros_params.Spec('warn_hold', 10.0, '/diagnostics stays at WARN this long after a reset, a '
                     'refused command, a NACK or lost telemetry [s]', 0.0, 3600.0),
 ]
@@ -330,9 +331,14 @@ class SerialBridge(Node):
         stats['flags'] = record.flags
         if step.continuous and step.dt_us > 0:
             self.odometry.advance(step.d_right, step.d_left, step.dt_us * 1e-6)
+        covariances = None
+        if step.continuous and step.dt_us > 0:
+            covariances = encoder_covariances(self.odometry.robot, self.counts_per_rev, 0.0,
+                                              step.dt_us * 1e-6)
         self.odom_publisher.publish(fill_odometry(
-            Odometry(), stamp, self.values['odom_frame'], self.values['base_frame'],
-            self.odometry.pose, self.odometry.v, self.odometry.w))
+            Odometry(), stamp, self.values['frame_prefix'] + self.values['odom_frame'],
+            self.values['frame_prefix'] + self.values['base_frame'],
+            self.odometry.pose, self.odometry.v, self.odometry.w, covariances))
         joints = JointState()
         joints.header.stamp = ns_to_stamp(stamp)
         joints.name = list(WHEEL_JOINTS)

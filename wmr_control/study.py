@@ -4,13 +4,15 @@
     study compare --trajectory figure8 --out out/figure8
 
 Configurations: (a) Kanayama on an ideal velocity plant, (b) Kanayama alone on the dynamic
-robot through steady-state motor inversion, (c) Kanayama + computed torque.
+robot through steady-state motor inversion, (c) Kanayama + computed torque, (d) Kanayama +
+adaptive computed torque.
 """
 
 import argparse
 import dataclasses
 import json
 import math
+import os
 from pathlib import Path
 import sys
 from typing import Dict, List, Optional, Sequence
@@ -18,11 +20,12 @@ from typing import Dict, List, Optional, Sequence
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams, TRACKED_POINTS
 from wmr_control.core.trajectories import make_trajectory, Trajectory, TRAJECTORY_NAMES
-from wmr_control.errors import WmrError
+from wmr_control.errors import InvalidParameterError, WmrError
 from wmr_control.progress import Progress
-from wmr_control.report import (condition_table, metrics_table, signals_from_columns,
-                                write_figures, write_report)
+from wmr_control.report import (condition_table, metrics_table, plot_estimates,
+                                signals_from_columns, write_figures, write_report)
 from wmr_sim.closed_loop import CONFIGS, LOG_COLUMNS, LoopConfig, MEASUREMENTS, simulate
+from wmr_sim.plant import EncoderParams
 
 
 def _start_pose(text: Optional[str]):
@@ -48,22 +51,45 @@ def _add_common(parser: argparse.ArgumentParser, trajectory_default: Optional[st
     parser.add_argument('--duration', type=float, default=None,
                         help='seconds to run (default: the whole trajectory)')
     parser.add_argument('--rate', type=float, default=100.0, help='control rate [Hz]')
-    parser.add_argument('--seed', type=int, default=0, help='seed of the sensor noise')
+    parser.add_argument('--seed', type=int, default=0,
+                        help='seed of the encoder noise (with --encoder-noise)')
+    parser.add_argument('--encoder-noise', type=float, default=0.0,
+                        help='std of a Gaussian error on the wheel angles before the encoders '
+                        'quantise them [rad]; needs --measurement encoders')
     parser.add_argument('--time-scale', type=float, default=1.0,
                         help='figure8 only: stretch time by this factor')
     parser.add_argument('--start-pose', type=_start_pose, default=None,
                         help="x,y,theta of the tracked point at t=0 (default: the paper's)")
-    parser.add_argument('--settle-time', type=float, default=20.0,
-                        help='RMS and max errors are taken after this time [s]')
+    parser.add_argument('--settle-time', type=float, default=None,
+                        help='steady-state errors are taken after this time [s] (default: '
+                        'derived from convergence: from when the error stays within twice '
+                        'its level over the last quarter of the run)')
     parser.add_argument('--measurement', choices=MEASUREMENTS, default='truth',
                         help='what the controllers see: the true state or encoder odometry')
     parser.add_argument('--quiet', action='store_true', help='no progress bar')
 
 
 def _loop_config(args, config: str, **changes) -> LoopConfig:
+    if args.encoder_noise and args.measurement != 'encoders':
+        raise InvalidParameterError(
+            f'--encoder-noise {args.encoder_noise:g} acts on the encoders, which the '
+            'controllers read only with --measurement encoders')
     return LoopConfig(config=config, tracked_point=args.tracked_point, rate_hz=args.rate,
                       duration_s=args.duration, seed=args.seed, start_pose=args.start_pose,
-                      settle_time_s=args.settle_time, measurement=args.measurement, **changes)
+                      settle_time_s=args.settle_time, measurement=args.measurement,
+                      encoder=EncoderParams(angle_noise_std_rad=args.encoder_noise), **changes)
+
+
+def _writable(path: Path, what: str) -> None:
+    """Refuse an output path before the run, not after it."""
+    folder = path if what == '--out' else path.parent
+    existing = folder
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir() or not os.access(existing, os.W_OK) or (
+            what != '--out' and path.is_dir()):
+        raise InvalidParameterError(f'{what} {path}: cannot write there; choose a file in a '
+                                    'folder you can write to')
 
 
 def _trajectory(args) -> Trajectory:
@@ -89,12 +115,22 @@ def print_metrics(metrics: Dict, stream=None) -> None:
     """Metrics as aligned `name value` lines (to stdout by default)."""
     stream = sys.stdout if stream is None else stream
     for key, value in metrics.items():
-        shown = 'n/a' if value is None else f'{value:.6g}'
-        stream.write(f'{key:<24} {shown}\n')
+        if value is None:
+            shown = 'n/a'
+        elif isinstance(value, bool):
+            shown = 'yes' if value else 'no'
+        elif isinstance(value, list):
+            shown = ', '.join(f'{a:.2f}-{b:.2f} s' for a, b in value[:5]) or 'none'
+            shown += f' (+{len(value) - 5} more)' if len(value) > 5 else ''
+        else:
+            shown = f'{value:.6g}'
+        stream.write(f'{key:<31} {shown}\n')
 
 
 def command_run(args) -> int:
     """`study run`: one configuration, metrics printed and optionally written as JSON."""
+    if args.json:
+        _writable(Path(args.json), '--json')
     trajectory = _trajectory(args)
     record = run_record(args, trajectory, _loop_config(args, args.config),
                         f'{args.trajectory} ({args.config}, {args.tracked_point})')
@@ -127,13 +163,14 @@ def conditions() -> List[Dict]:
 
 
 def command_compare(args) -> int:
-    """`study compare`: (a), (b), (c) side by side, then (b) vs (c) under other conditions."""
+    """`study compare`: (a) to (d) side by side, then (b) vs (c) under other conditions."""
     out_dir = Path(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    _writable(out_dir, '--out')
     trajectory = _trajectory(args)
-    records = {config: run_record(args, trajectory, _loop_config(args, config),
-                                  f'{args.trajectory}: config {config}')
-               for config in ('a', 'b', 'c')}
+    loops = {config: _loop_config(args, config) for config in CONFIGS}  # all checked first
+    out_dir.mkdir(parents=True, exist_ok=True)
+    records = {config: run_record(args, trajectory, loop, f'{args.trajectory}: config {config}')
+               for config, loop in loops.items()}
     condition_rows = []
     for condition in conditions():
         changes = dict(condition['changes'])
@@ -152,10 +189,20 @@ def command_compare(args) -> int:
                                           encoding='utf-8')
     runs = {config: signals_from_columns(LOG_COLUMNS, record['_log'].samples)
             for config, record in records.items()}
-    figures = write_figures(runs, out_dir, args.trajectory)
+    label = f'{args.trajectory}, tracked point {args.tracked_point}'
+    figures = write_figures(runs, out_dir, label)
+    adaptive_log = records['d']['_log']
+    if adaptive_log.estimates is not None:
+        from wmr_control.core.adaptive import PARAMETERS
+        plot_estimates(adaptive_log.column('t'), adaptive_log.estimates, PARAMETERS,
+                       out_dir / 'estimates.png', f'{label}: (d) estimates')
+        figures.append('estimates.png')
+    settle = ('steady-state errors after a settle time derived from convergence (per run, in '
+              'metrics.json)' if args.settle_time is None
+              else f'steady-state errors after t = {args.settle_time:g} s')
     intro = [f'Trajectory `{args.trajectory}`, tracked point {args.tracked_point}, control at '
-             f'{args.rate:g} Hz, errors after t = {args.settle_time:g} s, measurement: '
-             f'{args.measurement}. Produced by `study compare` with the arguments '
+             f'{args.rate:g} Hz, {settle}, measurement: {args.measurement}. Torques are those '
+             'the motors delivered. Produced by `study compare` with the arguments '
              f'`{" ".join(sys.argv[1:])}`.']
     section = ('## (b) against (c) under other conditions\n\n'
                'The same trajectory with the robot, motor, friction or rate changed; '
@@ -163,6 +210,102 @@ def command_compare(args) -> int:
     write_report(out_dir, f'Study: {args.trajectory}', intro, metrics, figures, [section])
     sys.stdout.write(metrics_table(metrics) + '\n\n' + condition_table(condition_rows) + '\n')
     sys.stdout.write(f'wrote {out_dir}/metrics.json, report.md and {", ".join(figures)}\n')
+    return 0
+
+
+#: The hidden robot of the study's (d) section: every parameter off the model the controllers
+#: start from, and a motor whose k_t is 15 % above the model's.
+HIDDEN_ROBOT = RobotParams(mass_kg=14.3, inertia_kg_m2=3.1, com_offset_m=0.08,
+                           viscous_friction_N_m_s=0.02, coulomb_friction_N_m=0.05)
+HIDDEN_MOTOR = MotorParams(torque_constant_N_m_per_A=0.01104 * 1.15)
+REPORT_BEGIN = '<!-- study report: {} -->'
+REPORT_END = '<!-- /study report -->'
+
+
+def report_blocks(quiet: bool = True) -> Dict[str, str]:
+    """Run the study that docs/STUDY.md quotes; give its markdown blocks by name.
+
+    Deterministic (no noise, no seed): the committed document must equal what this gives
+    (test_study_cli.py), so no figure in it can go stale.
+    """
+    from wmr_control.core.adaptive import PARAMETERS
+    blocks = {}
+    args = argparse.Namespace(tracked_point='P', rate=100.0, duration=None, seed=0,
+                              start_pose=None, settle_time=None, measurement='truth',
+                              time_scale=1.0, quiet=quiet, encoder_noise=0.0, trajectory=None)
+    for name in ('square', 'figure8'):
+        args.trajectory = name
+        trajectory = _trajectory(args)
+        runs = {config: run_record(args, trajectory, _loop_config(args, config),
+                                   f'{name}: {config}')['metrics'] for config in CONFIGS}
+        lines = [metrics_table(runs), '']
+        for config in ('b', 'c', 'd'):
+            spans = runs[config]['saturation_intervals_s'] or []
+            shown = ', '.join(f'{a:.2f} to {b:.2f} s' for a, b in spans[:4]) or 'never'
+            more = f' and {len(spans) - 4} more' if len(spans) > 4 else ''
+            lines.append(f'- ({config}) saturated: {shown}{more}.')
+        blocks[name] = '\n'.join(lines)
+        rows = []
+        for condition in conditions():
+            row = {'condition': condition['condition']}
+            for config in ('b', 'c'):
+                loop = dataclasses.replace(_loop_config(args, config), **condition['changes'])
+                row[config] = run_record(args, trajectory, loop, condition['condition'][:20])[
+                    'metrics']
+            rows.append(row)
+        blocks[f'{name}-conditions'] = condition_table(rows)
+    needed = [HIDDEN_ROBOT.mass_kg, HIDDEN_ROBOT.inertia_about_p_kg_m2,
+              HIDDEN_ROBOT.mass_kg * HIDDEN_ROBOT.com_offset_m,
+              HIDDEN_ROBOT.viscous_friction_N_m_s, HIDDEN_ROBOT.coulomb_friction_N_m]
+    gain = HIDDEN_MOTOR.torque_constant_N_m_per_A / MotorParams().torque_constant_N_m_per_A
+    needed = [value / gain for value in needed]
+    lines = ['| trajectory | rate [Hz] | (c) steady RMS [m] | (d) steady RMS [m] | (c) / (d) | '
+             + ' | '.join(f'(d) {name} end, vs needed' for name in PARAMETERS) + ' |',
+             '|---|---|---|---|---|' + '---|' * len(PARAMETERS)]
+    for name in ('square', 'figure8'):
+        args.trajectory = name
+        trajectory = _trajectory(args)
+        for rate in (100.0, 20.0, 10.0):
+            args.rate = rate
+            mismatch = dict(robot=HIDDEN_ROBOT, motor=HIDDEN_MOTOR,
+                            controller_robot=RobotParams(), controller_motor=MotorParams())
+            c = simulate(trajectory, dataclasses.replace(_loop_config(args, 'c'), **mismatch))
+            d = simulate(trajectory, dataclasses.replace(_loop_config(args, 'd'), **mismatch))
+            c_rms = c.metrics()['rms_position_error_m']
+            d_rms = d.metrics()['rms_position_error_m']
+            ends = [f'{value:.4g} ({100 * (value / want - 1):+.0f} %)'
+                    for value, want in zip(d.estimates[-1], needed)]
+            lines.append(f'| {name} | {rate:g} | {c_rms:.3g} | {d_rms:.3g} | '
+                         f'{c_rms / d_rms:.0f} | ' + ' | '.join(ends) + ' |')
+    lines += ['', f"Needed (the hidden robot's, over {gain:.3g}: the duty map's k_t is "
+              f'{100 * (1 - 1 / gain):.0f} % low): '
+              + ', '.join(f'{name} {value:.4g}' for name, value in zip(PARAMETERS, needed))
+              + '.']
+    blocks['hidden'] = '\n'.join(lines)
+    return blocks
+
+
+def replace_blocks(text: str, blocks: Dict[str, str]) -> str:
+    """Put each block between its markers in ``text``; a missing marker is an error."""
+    for name, body in blocks.items():
+        begin = REPORT_BEGIN.format(name)
+        start = text.find(begin)
+        end = text.find(REPORT_END, start)
+        if start < 0 or end < 0:
+            raise InvalidParameterError(f'no "{begin}" ... "{REPORT_END}" in the document: '
+                                        'add the markers where the block goes')
+        text = text[:start + len(begin)] + '\n' + body + '\n' + text[end:]
+    return text
+
+
+def command_report(args) -> int:
+    """`study report`: rerun what docs/STUDY.md quotes and rewrite its generated blocks."""
+    path = Path(args.doc)
+    _writable(path, '--doc')
+    text = path.read_text(encoding='utf-8')
+    updated = replace_blocks(text, report_blocks(args.quiet))
+    path.write_text(updated, encoding='utf-8')
+    sys.stdout.write(f'{"rewrote" if updated != text else "unchanged:"} {path}\n')
     return 0
 
 
@@ -175,10 +318,15 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument('--config', choices=CONFIGS, default='c')
     run.add_argument('--json', default=None, help='write {config, metrics} to this file')
     run.set_defaults(handler=command_run)
-    compare = commands.add_parser('compare', help='(a), (b), (c) side by side, with figures')
+    compare = commands.add_parser('compare', help='(a) to (d) side by side, with figures')
     _add_common(compare, 'square')
     compare.add_argument('--out', required=True, help='folder for metrics.json, report.md, PNGs')
     compare.set_defaults(handler=command_compare)
+    report = commands.add_parser('report', help='rerun what docs/STUDY.md quotes and rewrite '
+                                 'its generated tables')
+    report.add_argument('--doc', default='docs/STUDY.md', help='the document to update')
+    report.add_argument('--quiet', action='store_true', help='no progress bar')
+    report.set_defaults(handler=command_report)
     from wmr_control.robustness import command_robustness, FACTORS
     robustness = commands.add_parser('robustness', help='how tracking holds up when the model '
                                      'is wrong or the sensing poor')
@@ -197,10 +345,30 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _joined_negative_values(argv: Sequence[str]) -> List[str]:
+    """Give argv with `--start-pose -3,-3,-1.5` as `--start-pose=-3,-3,-1.5`.
+
+    argparse reads a value that starts with '-' and is not a plain number as an option.
+    """
+    out: List[str] = []
+    tokens = list(argv)
+    index = 0
+    while index < len(tokens):
+        token = tokens[index]
+        if token == '--start-pose' and index + 1 < len(tokens) \
+                and tokens[index + 1].startswith('-') and not tokens[index + 1].startswith('--'):
+            out.append(f'{token}={tokens[index + 1]}')
+            index += 2
+            continue
+        out.append(token)
+        index += 1
+    return out
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of the `study` executable."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_joined_negative_values(sys.argv[1:] if argv is None else argv))
     try:
         return args.handler(args)
     except WmrError as error:

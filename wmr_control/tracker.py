@@ -13,6 +13,7 @@ Parameters of the pipeline's nodes come from ``params_file`` (or ``--ros-args --
 in the usual ``node_name: ros__parameters:`` form; the tracker's own parameters win.
 """
 
+import difflib
 import json
 import math
 from pathlib import Path
@@ -46,7 +47,8 @@ from wmr_sim.sim_plant import SimPlant
 BACKENDS = ('sim', 'serial')
 
 SPECS = [
-    ros_params.Spec('trajectory', 'figure8', 'square, figure8, circle or csv:FILE'),
+    ros_params.Spec('trajectory', 'figure8', 'square, figure8, circle, excitation (for '
+                    'identify) or csv:FILE'),
     ros_params.Spec('config', 'c', 'a: ideal velocity plant; b: kinematic only (motor '
                     'inversion); c: kinematic + computed torque; d: c learning its model',
                     choices=('a', 'b', 'c', 'd')),
@@ -135,6 +137,10 @@ class Tracker(Node):
         lean_subscription(self, Vector3Stamped, 'tracking_error', self.tracking_error_callback,
                           1000)
         lean_subscription(self, JointState, 'wheel_torque', self.wheel_torque_callback, 1000)
+        # The torques the motors delivered: sim_plant's joint_states effort (a robot has no
+        # torque sensor: with backend serial there are none, and none are reported).
+        self.delivered: Dict[int, tuple] = {}
+        lean_subscription(self, JointState, 'joint_states', self.joint_states_callback, 1000)
         self.pipeline: List[Node] = []
         self.dynamic: Optional[DynamicController] = None
         self.recorder: Optional[Recorder] = None
@@ -191,10 +197,39 @@ class Tracker(Node):
             mode = {'b': 'inversion', 'c': 'computed_torque', 'd': 'adaptive'}[config]
             self.dynamic = DynamicController(
                 context=context, parameter_overrides=self._overrides(
-                    'dynamic_controller', dict(sim_time, mode=mode)))
+                    'dynamic_controller', dict(
+                        sim_time, mode=mode,
+                        odom_speeds='period_mean' if self.serial else 'instant')))
             self.pipeline.append(self.dynamic)
         self.pipeline += self._backend(config)
+        self._check_sections(self.pipeline)
         return self.pipeline
+
+    def _check_sections(self, nodes: List[Node]) -> None:
+        """Refuse params-file keys that no node of the pipeline declares (typos).
+
+        A key in a node's own section must be that node's; a key under /** must be some
+        node's (each node takes the ones it has). rclpy would ignore either silently.
+        """
+        by_name = {node.get_name(): node for node in nodes}
+        everyone = sorted({name for node in nodes for name in node.get_parameters_by_prefix('')})
+        problems = []
+        for section, keys in self.file_params.items():
+            if section == '**':
+                known, where = everyone, 'any node of the pipeline'
+            elif section in by_name:
+                known, where = sorted(by_name[section].get_parameters_by_prefix('')), section
+            else:
+                continue   # a node this run does not start (another backend, say)
+            for key in sorted(keys):
+                if key not in known:
+                    close = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
+                    hint = f"; did you mean '{close[0]}'?" if close else ''
+                    problems.append(f"'{key}' under {section or '/**'} is not a parameter of "
+                                    f'{where}{hint}')
+        if problems:
+            raise InvalidParameterError(f"params_file {self.values['params_file']}: "
+                                        + '; '.join(problems))
 
     def _backend(self, config: str) -> List[Node]:
         start = self.start_pose_p(self._com_offset())
@@ -262,6 +297,15 @@ class Tracker(Node):
             self.torques[stamp_to_ns(msg.header.stamp) - self.t0_ns] = (msg.effort[1],
                                                                         msg.effort[0])
 
+    def joint_states_callback(self, msg: JointState) -> None:
+        """Keep sim_plant's delivered torques (right, left) by the stamp their step began."""
+        if self.serial or len(msg.effort) != 2 or self.done:
+            return
+        # Its effort at stamp k is the mean over the step that ended at k: the torque the
+        # command of stamp k - 1 delivered (the study logs it beside that command).
+        self.delivered[stamp_to_ns(msg.header.stamp) - self.t0_ns - self.dt_ns] = (
+            msg.effort[1], msg.effort[0])
+
     def finished(self) -> bool:
         """Tell whether the last step's error (and torque) is in; what comes after is ignored."""
         if self.serial and not self.done and self.get_clock().now().nanoseconds > \
@@ -276,8 +320,10 @@ class Tracker(Node):
                 last = self.end_ns
             reached = self.end_ns in self.errors or (self.serial and
                                                      self._latest_ns >= self.end_ns)
+            delivering = self.sim is not None and not self.sim.kinematic
             self.done = reached and last is not None and (
-                self.dynamic is None or last in self.torques)
+                self.dynamic is None or last in self.torques) and (
+                not delivering or last in self.delivered)
         return self.done
 
     def metrics(self) -> Optional[Dict[str, Optional[float]]]:
@@ -287,18 +333,33 @@ class Tracker(Node):
             return None
         t = np.array(stamps) * 1e-9
         errors = np.array([self.errors[stamp] for stamp in stamps])
-        torques = saturated = None
+        commanded = delivered = saturated = None
         if self.dynamic is not None:
-            torques = np.array([self.torques.get(stamp, (math.nan, math.nan))
-                                for stamp in stamps])
+            commanded = np.array([self.torques.get(stamp, (math.nan, math.nan))
+                                  for stamp in stamps])
+        if self.sim is not None and not self.sim.kinematic:
+            delivered = np.array([self.delivered.get(stamp, (math.nan, math.nan))
+                                  for stamp in stamps])
         settle = min(float(self.values['settle_time']), t[-1])
         metrics = tracking_metrics(t, np.hypot(errors[:, 0], errors[:, 1]), errors[:, 2],
-                                   torques, saturated, settle)
+                                   delivered, saturated, settle,
+                                   commanded_torques_N_m=commanded,
+                                   resolution_m=self.resolution_m())
         counters = self.dynamic.counters if self.dynamic is not None else None
         metrics['saturation_fraction'] = (
             counters['saturated'] / counters['commands'] if counters and counters['commands']
             else 0.0)
         return metrics
+
+    def resolution_m(self) -> Optional[float]:
+        """Give one encoder count of wheel travel [m] (None on the ideal plant)."""
+        if self.bridge is not None:
+            robot, counts = self.bridge.odometry.robot, self.bridge.counts_per_rev
+        elif self.sim is not None and not self.sim.kinematic:
+            robot, counts = self.sim.robot, self.sim.encoder.counts_per_rev
+        else:
+            return None
+        return 2.0 * math.pi * robot.wheel_radius_m / counts
 
     def stop(self) -> None:
         """At the end of the run: say in the bag what the run was."""
@@ -306,11 +367,13 @@ class Tracker(Node):
             config = self.record()['config']
             config['complete'] = self.done
             config['com_offset_m'] = self._com_offset()
+            config['resolution_m'] = self.resolution_m()
             self.recorder.add_run_metadata({key: json.dumps(value)
                                             for key, value in config.items()})
 
     def _com_offset(self) -> float:
-        return float(self.file_params.get('sim_plant', {}).get(
+        # The kinematic controller's model places the tracked point C: so does the start.
+        return float(self.file_params.get('kinematic_controller', {}).get(
             'robot.com_offset', self.file_params.get('**', {}).get('robot.com_offset', 0.05)))
 
     def record(self) -> Dict[str, Any]:
@@ -339,7 +402,9 @@ def main(args=None) -> int:
         nodes = [tracker] + tracker.build_pipeline()
     except WmrError as error:
         sys.stderr.write(f'tracker: error: {error}\n')
-        if getattr(tracker, 'recorder', None) is not None:
+        if tracker is not None:   # whatever was built before the error
+            nodes = [tracker] + [node for node in tracker.pipeline if node is not tracker]
+        if getattr(tracker, 'recorder', None) is not None and tracker.recorder not in nodes:
             nodes.append(tracker.recorder)
         for node in nodes:
             node.destroy_node()

@@ -22,7 +22,8 @@ from wmr_control.ros_convert import ns_to_stamp, reference_messages, yaw_to_quat
 from wmr_control.ros_runtime import lean_publisher, run_node
 
 SPECS = [
-    ros_params.Spec('trajectory', 'figure8', 'reference: square, figure8, circle or csv:FILE'),
+    ros_params.Spec('trajectory', 'figure8', 'reference: square, figure8, circle, excitation '
+                    '(for identify) or csv:FILE'),
     ros_params.Spec('time_scale', 1.0, 'figure8: stretch time by this factor', 1e-3, 1e3),
     ros_params.Spec('duration', 0.0, "length of the reference [s]; 0: the trajectory's own",
                     0.0, 1e6),
@@ -32,7 +33,8 @@ SPECS = [
     ros_params.Spec('start_time', -1.0,
                     "clock time of the trajectory's t = 0 [s]; negative: when the node starts",
                     -1.0, 1e10),
-    ros_params.Spec('frame_id', 'odom', 'frame of the reference poses'),
+    ros_params.Spec('frame_id', 'odom', 'frame of the reference poses', read_only=True),
+    ros_params.FRAME_PREFIX,
     ros_params.Spec('path_spacing', 0.5, 'time between poses of reference_path [s]', 1e-3,
                     1e3),
 ]
@@ -62,7 +64,7 @@ class TrajectoryPublisher(Node):
         self.trajectory = build_trajectory(current)
         self._period_ns = int(round(1e9 / float(current['rate'])))
         self._lookahead_ns = int(round(float(current['lookahead']) * 1e9))
-        self._frame_id = current['frame_id']
+        self._frame_id = current['frame_prefix'] + current['frame_id']
         start = float(current['start_time'])
         self._start_ns = (self.get_clock().now().nanoseconds if start < 0
                           else int(round(start * 1e9)))

@@ -115,11 +115,13 @@ class BatchResult:
     e_x: np.ndarray
     e_y: np.ndarray
     e_theta: np.ndarray
-    tau_right: np.ndarray
+    tau_right: np.ndarray           # commanded at t
     tau_left: np.ndarray
     saturated: np.ndarray
+    tau_right_delivered: np.ndarray  # the motors' mean over the period after t
+    tau_left_delivered: np.ndarray
 
-    def metrics(self, settle_time_s: float) -> Dict[str, np.ndarray]:
+    def metrics(self, settle_time_s: Optional[float] = None) -> Dict[str, np.ndarray]:
         """Compute the study's metrics for every robot, arrays of shape (N,)."""
         from wmr_control.core.metrics import tracking_metrics
         results = []
@@ -127,10 +129,13 @@ class BatchResult:
         for index in range(self.e_x.shape[1]):
             results.append(tracking_metrics(
                 self.t, position[:, index], self.e_theta[:, index],
-                np.column_stack([self.tau_right[:, index], self.tau_left[:, index]]),
-                self.saturated[:, index], settle_time_s))
+                np.column_stack([self.tau_right_delivered[:, index],
+                                 self.tau_left_delivered[:, index]]),
+                self.saturated[:, index], settle_time_s,
+                commanded_torques_N_m=np.column_stack([self.tau_right[:, index],
+                                                       self.tau_left[:, index]])))
         return {key: np.array([np.nan if r[key] is None else r[key] for r in results])
-                for key in results[0]}
+                for key in results[0] if not isinstance(results[0][key], list)}
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:
@@ -149,8 +154,10 @@ def simulate_batch(trajectory: Trajectory, plant: BatchModel, config: str = 'c',
         raise InvalidParameterError(f'simulate_batch runs configurations b and c, got {config!r}')
     model = plant if controller is None else controller
     point_offset_m(RobotParams(), tracked_point)  # validates the name
-    offset = plant.com_offset if tracked_point == 'C' else np.zeros(plant.size)
+    # The tracked point is where the controllers' model puts it (the scalar simulator's and
+    # the ROS nodes' convention); its error is the one steered and reported.
     model_offset = model.com_offset if tracked_point == 'C' else np.zeros(model.size)
+    offset = model_offset
     duration = trajectory.duration_s if duration_s is None else duration_s
     dt = 1.0 / rate_hz
     steps = int(round(duration * rate_hz)) + 1
@@ -163,7 +170,8 @@ def simulate_batch(trajectory: Trajectory, plant: BatchModel, config: str = 'c',
     state = np.zeros((6, n))  # x, y, theta, v, w, s: the rows of plant.py's state
     state[0], state[1], state[2] = x, y, float(start[2])
     constants = _PlantConstants(plant)
-    names = ('e_x', 'e_y', 'e_theta', 'tau_right', 'tau_left')
+    names = ('e_x', 'e_y', 'e_theta', 'tau_right', 'tau_left', 'tau_right_delivered',
+             'tau_left_delivered')
     out = {name: np.empty((steps, n)) for name in names}
     saturated_log = np.empty((steps, n), dtype=bool)
     k_x, k_y, k_th = kanayama.k_x_1_s, kanayama.k_y_1_m2, kanayama.k_theta_1_m
@@ -215,8 +223,14 @@ def simulate_batch(trajectory: Trajectory, plant: BatchModel, config: str = 'c',
         # Plant: duty held over the period, RK4 sub-steps (plant.py's equations).
         tau0_r = plant.torque_per_volt * plant.voltage(duty_r)
         tau0_l = plant.torque_per_volt * plant.voltage(duty_l)
+        before = state
         for _ in range(substeps):
             state = _rk4(constants, state, tau0_r, tau0_l, h)
+        # The mean drive torque over the period (plant.py's: back-EMF is linear in speed).
+        along = (state[5] - before[5]) * constants.inv_r / dt
+        turn = constants.track_over_r * (state[2] - before[2]) / dt
+        out['tau_right_delivered'][k] = tau0_r - constants.slope * (along + turn)
+        out['tau_left_delivered'][k] = tau0_l - constants.slope * (along - turn)
     return BatchResult(np.arange(steps) * dt, saturated=saturated_log, **out)
 
 

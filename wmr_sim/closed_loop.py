@@ -13,13 +13,14 @@ Configurations (the study's):
 """
 
 import collections
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 import math
 from typing import Callable, Dict, Optional
 
 import numpy as np
 
-from wmr_control.core.adaptive import AdaptiveComputedTorque
+from wmr_control.core.adaptive import (AdaptationGains, AdaptiveComputedTorque,
+                                       encoder_dead_zone_N)
 from wmr_control.core.computed_torque import (ComputedTorqueController, DynamicGains,
                                               SteadyStateInversion)
 from wmr_control.core.kanayama import KanayamaController, KanayamaGains, tracking_error
@@ -39,7 +40,9 @@ MEASUREMENTS = ('truth', 'encoders')
 LOG_COLUMNS = ('t', 'x_ref', 'y_ref', 'theta_ref', 'v_ref', 'w_ref',
                'x', 'y', 'theta', 'v', 'w', 'v_cmd', 'w_cmd',
                'e_x', 'e_y', 'e_theta', 'tau_right', 'tau_left', 'duty_right', 'duty_left',
-               'saturated')
+               'saturated', 'tau_right_delivered', 'tau_left_delivered')
+#: tau_right/left are what the controller commanded at t; *_delivered the mean torque the
+#: motors gave over the period that followed (the plant's; NaN on the ideal plant).
 
 
 @dataclass(frozen=True)
@@ -63,7 +66,7 @@ class LoopConfig:
     encoder: EncoderParams = field(default_factory=EncoderParams)
     seed: int = 0
     max_substep_s: float = 1e-3
-    settle_time_s: float = 20.0
+    settle_time_s: Optional[float] = None     # None: derived from convergence (metrics)
     # The model the controllers use, when it differs from the plant's (model mismatch).
     controller_robot: Optional[RobotParams] = None
     controller_motor: Optional[MotorParams] = None
@@ -80,7 +83,13 @@ class LoopConfig:
         check_positive('LoopConfig', 'rate_hz', self.rate_hz)
         if self.duration_s is not None:
             check_positive('LoopConfig', 'duration_s', self.duration_s)
-        check_positive('LoopConfig', 'settle_time_s', self.settle_time_s)
+        if self.settle_time_s is not None:
+            check_positive('LoopConfig', 'settle_time_s', self.settle_time_s)
+            duration = self.duration_s
+            if duration is not None and self.settle_time_s >= duration:
+                raise InvalidParameterError(
+                    f'settle time {self.settle_time_s:g} s is not before the end of the run '
+                    f'({duration:g} s): give a shorter settle time, or none to derive it')
         if not isinstance(self.command_delay_steps, int) or self.command_delay_steps < 0:
             raise InvalidParameterError('LoopConfig.command_delay_steps must be an integer >= 0, '
                                         f'got {self.command_delay_steps!r}')
@@ -96,6 +105,9 @@ class RunLog:
 
     samples: np.ndarray
     config: LoopConfig
+    #: Configuration d: its estimates after each period, shape (N, 5) in
+    #: core.adaptive.PARAMETERS order; None for the others.
+    estimates: Optional[np.ndarray] = None
 
     def column(self, name: str) -> np.ndarray:
         """One signal by its LOG_COLUMNS name, shape (N,)."""
@@ -105,10 +117,17 @@ class RunLog:
         """Compute the study's metrics of this run."""
         column = self.column
         position_error = np.hypot(column('e_x'), column('e_y'))
-        torques = None if self.config.config == 'a' else np.column_stack(
+        ideal = self.config.config == 'a'
+        delivered = None if ideal else np.column_stack(
+            [column('tau_right_delivered'), column('tau_left_delivered')])
+        commanded = None if ideal else np.column_stack(
             [column('tau_right'), column('tau_left')])
-        return tracking_metrics(column('t'), position_error, column('e_theta'), torques,
-                                column('saturated'), self.config.settle_time_s)
+        encoder = self.config.encoder
+        resolution = None if ideal else (2.0 * math.pi * self.config.robot.wheel_radius_m
+                                         / encoder.counts_per_rev)   # the ideal has none
+        return tracking_metrics(column('t'), position_error, column('e_theta'), delivered,
+                                column('saturated'), self.config.settle_time_s,
+                                commanded_torques_N_m=commanded, resolution_m=resolution)
 
 
 class IdealVelocityPlant:
@@ -149,7 +168,11 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
     dt = 1.0 / loop.rate_hz
     steps = int(round(duration * loop.rate_hz)) + 1
     robot = loop.robot
-    offset = point_offset_m(robot, loop.tracked_point)
+    model_robot = loop.controller_robot or robot
+    model_motor = loop.controller_motor or loop.motor
+    # One convention (batch simulator and ROS nodes alike): the tracked point is where the
+    # controllers' model puts it; its error is the one they steer and the one reported.
+    offset = point_offset_m(model_robot, loop.tracked_point)
     start = trajectory.default_start_pose if loop.start_pose is None else loop.start_pose
     start_p = offset_pose(start, -offset)
     kanayama = KanayamaController(loop.kanayama)
@@ -161,13 +184,19 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
     else:
         plant = Plant(PlantParams(robot, loop.motor), start_p, loop.encoder,
                       loop.max_substep_s, seed=loop.seed)
-    model_robot = loop.controller_robot or robot
-    model_motor = loop.controller_motor or loop.motor
     computed_torque = ComputedTorqueController(model_robot, model_motor, loop.dynamic,
                                                loop.torque_limit_N_m)
     inversion = SteadyStateInversion(model_robot, model_motor)
-    adaptive = AdaptiveComputedTorque(model_robot, model_motor, loop.dynamic,
-                                      torque_limit_N_m=loop.torque_limit_N_m)
+    adaptation = AdaptationGains()
+    if loop.measurement == 'encoders':
+        # What the encoders cannot resolve must not move the estimates.
+        adaptation = replace(adaptation, dead_zone_N=encoder_dead_zone_N(
+            model_robot, loop.encoder.counts_per_rev, dt, adaptation.window_s,
+            loop.encoder.angle_noise_std_rad))
+    adaptive = AdaptiveComputedTorque(model_robot, model_motor, loop.dynamic, adaptation,
+                                      torque_limit_N_m=loop.torque_limit_N_m,
+                                      speeds_are_period_means=loop.measurement == 'encoders')
+    estimates = []
     odometry = None
     if loop.measurement == 'encoders' and not ideal:
         odometry = EncoderOdometry(robot, loop.encoder.counts_per_rev, start_p)
@@ -200,6 +229,7 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
         if ideal:
             plant.step(dt, v_c, w_c)
             command = (nan, nan, nan, nan, False)
+            delivered = (nan, nan)
         else:
             if loop.config in ('c', 'd'):
                 v_c_dot, w_c_dot = kanayama.command_rate(error, reference, v, w, offset)
@@ -209,16 +239,19 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
                     # No update on the first command: there is no previous one (as in ROS).
                     command = adaptive.command(v_c, w_c, v_c_dot, w_c_dot, v, w,
                                                dt if k else 0.0)
+                    estimates.append(adaptive.parameters())
             else:
                 command = inversion.command(v_c, w_c, v, w)
             delayed.append((command[2], command[3]))
             plant.step(dt, *delayed.popleft())
+            delivered = plant.last_drive_torques_N_m
         rows.append((t, reference.x_m, reference.y_m, reference.theta_rad, reference.v_m_s,
                      reference.w_rad_s, true_pose[0], true_pose[1], true_pose[2], true_v,
                      true_w, v_c, w_c, true_error[0], true_error[1], true_error[2])
-                    + tuple(command))
+                    + tuple(command) + tuple(delivered))
         if progress is not None and k % report_every == 0:
             progress(k / steps)
     if progress is not None:
         progress(1.0)
-    return RunLog(np.array(rows, dtype=float), loop)
+    return RunLog(np.array(rows, dtype=float), loop,
+                  np.array(estimates, dtype=float) if estimates else None)

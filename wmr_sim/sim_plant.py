@@ -29,7 +29,7 @@ from sensor_msgs.msg import JointState, TimeReference
 from std_msgs.msg import Float64MultiArray
 
 from wmr_control import ros_params
-from wmr_control.core.odometry import EncoderOdometry
+from wmr_control.core.odometry import encoder_covariances, EncoderOdometry
 from wmr_control.errors import InvalidParameterError
 from wmr_control.ros_convert import fill_odometry, ns_to_stamp, WHEEL_JOINTS
 from wmr_control.ros_runtime import lean_publisher, lean_subscription, run_node
@@ -64,6 +64,7 @@ SPECS = [
                     'discovery)'),
     ros_params.Spec('odom_frame', 'odom', 'frame of the odometry pose'),
     ros_params.Spec('base_frame', 'base_link', 'frame of the robot'),
+    ros_params.FRAME_PREFIX,
 ] + ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS
 
 
@@ -98,6 +99,13 @@ class SimPlant(Node):
         self.step_timer = self.create_timer(period, self.step_timer_callback,
                                             clock=self._steady)
         self.started = False
+        # What a user checks first when a run looks wrong: which robot, how fast, which pose.
+        self.get_logger().info(
+            f"{values['model']} plant, {1e9 / self.dt_ns:g} Hz, "
+            f"{'real time x%g' % rtf if rtf > 0 else 'as fast as possible'}, odom from "
+            f"{values['measurement']}, start (x, y, theta) = ({values['start.x']:g}, "
+            f"{values['start.y']:g}, {values['start.theta']:g}); robot: "
+            f'{ros_params.dataclass_summary(self.robot)}')
         if values['autostart']:
             self.start()
 
@@ -119,7 +127,8 @@ class SimPlant(Node):
         self.lockstep_timeout_ns = int(float(values['lockstep_timeout']) * 1e9)
         self.cmd_timeout_ns = int(float(values['cmd_timeout']) * 1e9)
         self.publish_clock = bool(values['publish_clock'])
-        self.odom_frame, self.base_frame = values['odom_frame'], values['base_frame']
+        self.odom_frame = values['frame_prefix'] + values['odom_frame']
+        self.base_frame = values['frame_prefix'] + values['base_frame']
         start = ros_params.pose_param(values, 'start')
         self.encoder = EncoderParams(int(values['encoder.counts_per_rev']),
                                      float(values['encoder.noise']))
@@ -131,9 +140,13 @@ class SimPlant(Node):
         self.odometry: Optional[EncoderOdometry] = None
         self._applied = (0.0, 0.0)
         self._ticks = (0, 0) if self.kinematic else self.plant.encoder_ticks()
+        self.covariances = None          # the truth: exact
         if values['measurement'] == 'encoders' and not self.kinematic:
             self.odometry = EncoderOdometry(self.robot, self.encoder.counts_per_rev, start)
             self.odometry.reset(start, self._ticks)
+            self.covariances = encoder_covariances(self.robot, self.encoder.counts_per_rev,
+                                                   self.encoder.angle_noise_std_rad,
+                                                   self.dt_ns * 1e-9)
         self.step_index = 0
         self.command = (0.0, 0.0)
         self._command_sim_ns: Optional[int] = None
@@ -231,7 +244,8 @@ class SimPlant(Node):
         else:
             pose, (v, w) = self.plant.pose_p, self.plant.body_velocity
         self.odom_publisher.publish(fill_odometry(Odometry(), stamp_ns, self.odom_frame,
-                                                  self.base_frame, pose, v, w))
+                                                  self.base_frame, pose, v, w,
+                                                  self.covariances))
         if not self.kinematic:
             joints = JointState()
             joints.header.stamp = stamp

@@ -7,6 +7,8 @@
  * side. What the harness sees is printed on stdout, one event a line, times in simulated
  * microseconds and in CLOCK_MONOTONIC nanoseconds (comparable with other processes):
  *   boot SIM_US WALL_NS                    the AVR started (power-on or reset)
+ *   clock SIM_US                           Timer0 started: the firmware's micros() is the
+ *                                          simulated time since then (to its 4 us step)
  *   rx SIM_US WALL_NS HEX                  a frame the host sent, at its delimiter byte
  *   tx SIM_US HEX                          a frame the firmware sent, at its delimiter byte
  *   pwm SIM_US WALL_NS L R LMODE RMODE HZ  the motor outputs changed: signed duty per wheel,
@@ -62,6 +64,7 @@
 #define REG_MCUSR 0x54
 #define REG_TCCR1A 0x80
 #define REG_TCCR1B 0x81
+#define REG_TCCR0B 0x45
 #define REG_ICR1L 0x86
 #define REG_OCR1AL 0x88
 #define REG_OCR1BL 0x8A
@@ -178,6 +181,18 @@ static void vector_running(struct avr_irq_t *irq, uint32_t value, void *param) {
     vector_cycles[vector] += avr->cycle - vector_started[vector];
     vector_started[vector] = 0;
   }
+}
+
+/* Timer0's clock select going from off to on starts the firmware's micros() (simavr shares
+ * the register between the timer and this watcher: a write reaches both). */
+static uint8_t timer0_running = 0;   /* cleared at each boot: a reset stops Timer0 */
+static void tccr0b_write(struct avr_t *a, avr_io_addr_t addr, uint8_t v, void *param) {
+  (void)param; (void)addr;
+  if ((v & 7) && !timer0_running) {
+    printf("clock %.1f\n", a->cycle * 1e6 / a->frequency);
+    fflush(stdout);
+  }
+  timer0_running = (v & 7) != 0;
 }
 
 static void gpior0_write(struct avr_t *a, avr_io_addr_t addr, uint8_t v, void *param) {
@@ -324,6 +339,7 @@ static void reset_profile(void) {
 }
 
 static void boot(uint8_t cause) {
+  timer0_running = 0;
   avr->data[REG_MCUSR] |= cause;
   printf("boot %.1f %lld\n", sim_us(), wall_ns());
   fflush(stdout);
@@ -465,6 +481,7 @@ int main(int argc, char **argv) {
                                      (void *)(long)vector);
   }
   avr_register_io_write(avr, REG_GPIOR0, gpior0_write, NULL);
+  avr_register_io_write(avr, REG_TCCR0B, tccr0b_write, NULL);
   avr->avcc = avr->aref = 5000;   /* mV: the ADC's reference, AVCC */
   battery_adc = avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC2);
   avr_cycle_timer_register_usec(avr, STEP_US, motors, NULL);

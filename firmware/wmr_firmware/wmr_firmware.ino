@@ -46,17 +46,28 @@ static volatile int32_t left_count = 0, right_count = 0;
 static volatile uint8_t last_pinc = 0;
 
 /* Motor channels: the loop sets the target, the tick moves the output toward it. */
+/* In signed PWM counts of WMR_PWM_TOP + 1: the loop converts the host's 1/10000 once, so the
+ * tick does no division and the pins change a few microseconds after it starts. */
 typedef struct {
-  int16_t target;   /* wanted duty, 1/10000 */
-  int16_t applied;  /* duty at the outputs now, 1/10000 */
+  int16_t target;   /* wanted duty */
+  int16_t applied;  /* duty at the pins now */
   uint8_t dead_ms;  /* ticks the stop state is still held before a reversal */
 } channel_t;
+#define WMR_PWM_STEPS (WMR_PWM_TOP + 1)
+#define WMR_SLEW_COUNTS_PER_MS ((int16_t)((long)WMR_SLEW_PER_MS * WMR_PWM_STEPS / 10000L))
 static volatile channel_t left_motor, right_motor;
 static volatile uint16_t watchdog_ticks_left = 0;  /* 0: tripped (motors off) */
-/* The applied duty summed over the ticks since the last telemetry frame: telemetry reports
- * the interval's mean, which is what the motors got (a command arrives mid-interval). */
-static volatile int32_t left_duty_sum = 0, right_duty_sum = 0;
-static volatile uint16_t duty_ticks = 0;
+/* Telemetry reports the mean duty at the pins over the interval the frame closes, which is
+ * what the motors got (a command lands mid-interval, the slew spreads it). The tick sums the
+ * PWM counts of the millisecond that just ended, before it changes the outputs; the part of
+ * the present millisecond is read from Timer2's counter when a frame is made (a frame that
+ * closed mid-millisecond has reported that part already: carried). A sum taken after the
+ * change would credit each millisecond's duty to the one before it: a 1 ms lead that an
+ * identification reads as extra inertia (m/G 0.2 to 0.9 % high, measured). */
+static volatile int32_t left_pwm_sum = 0, right_pwm_sum = 0;  /* PWM counts x ticks */
+static volatile uint32_t duty_ticks = 0;
+static int32_t left_carried = 0, right_carried = 0;           /* PWM counts x timer counts */
+static uint16_t carried_timer_counts = 0;
 static volatile uint8_t flags = WMR_FLAG_WATCHDOG | WMR_FLAG_UNCONFIGURED;
 static volatile uint16_t reply_tokens = WMR_REPLY_BURST;
 static volatile uint8_t reply_refill_ms = WMR_REPLY_PERIOD_MS;
@@ -135,8 +146,7 @@ static void set_direction(uint8_t right, uint8_t in1, uint8_t in2) {
 }
 
 static void write_output(uint8_t right, int16_t duty) {
-  uint16_t magnitude = (uint16_t)(duty < 0 ? -duty : duty);
-  uint16_t counts = (uint16_t)(((uint32_t)magnitude * (WMR_PWM_TOP + 1) + 5000u) / 10000u);
+  uint16_t counts = (uint16_t)(duty < 0 ? -duty : duty);
   if (counts == 0) {
 #if WMR_DRIVER == WMR_DRIVER_TB6612
     set_pwm(right, 0);
@@ -167,8 +177,9 @@ static void channel_tick(volatile channel_t *channel, uint8_t right) {
   int16_t applied = channel->applied, target = channel->target;
   int16_t goal = ((applied > 0 && target < 0) || (applied < 0 && target > 0)) ? 0 : target;
   int16_t next;
-  if (goal > applied) next = (goal - applied > WMR_SLEW_PER_MS) ? applied + WMR_SLEW_PER_MS : goal;
-  else next = (applied - goal > WMR_SLEW_PER_MS) ? applied - WMR_SLEW_PER_MS : goal;
+  const int16_t slew = WMR_SLEW_COUNTS_PER_MS;
+  if (goal > applied) next = (goal - applied > slew) ? applied + slew : goal;
+  else next = (applied - goal > slew) ? applied - slew : goal;
   if (next == applied) return;
   if (next == 0 && goal != target) channel->dead_ms = WMR_DEAD_TIME_MS;
   channel->applied = next;
@@ -186,6 +197,9 @@ static void channel_stop(volatile channel_t *channel, uint8_t right) {
 
 /* Timer2 compare match, 1 kHz: the software watchdog, the motor outputs, the reply bucket. */
 ISR(TIMER2_COMPA_vect) {
+  left_pwm_sum += left_motor.applied;  /* the millisecond that ended, before any change */
+  right_pwm_sum += right_motor.applied;
+  duty_ticks++;
   if (watchdog_ticks_left && --watchdog_ticks_left == 0) {
     flags |= WMR_FLAG_WATCHDOG;
     channel_stop(&left_motor, 0);
@@ -193,9 +207,6 @@ ISR(TIMER2_COMPA_vect) {
   }
   channel_tick(&left_motor, 0);
   channel_tick(&right_motor, 1);
-  left_duty_sum += left_motor.applied;
-  right_duty_sum += right_motor.applied;
-  duty_ticks++;
   if (--reply_refill_ms == 0) {
     reply_refill_ms = WMR_REPLY_PERIOD_MS;
     if (reply_tokens < WMR_REPLY_BURST) reply_tokens++;
@@ -255,27 +266,41 @@ static void nack(const uint8_t *payload, uint8_t reason) {
 }
 
 /* Returns 0 if the UART had no room: the loop tries again on its next pass. */
-static uint8_t send_telemetry(uint32_t now_us) {
+static uint8_t send_telemetry() {
   uint8_t body[24];
-  int32_t left, right;
-  int16_t left_duty, right_duty;
+  uint32_t now_us;
+  int32_t left, right, left_sum, right_sum;
+  int16_t left_pwm, right_pwm;
+  uint32_t ticks;
+  uint16_t timer_counts;
   uint8_t status;
-  int32_t left_sum, right_sum;
-  uint16_t ticks;
-  ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+  ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {   /* one instant: the clock, the counts, the sums */
+    now_us = micros();
     left = left_count;
     right = right_count;
-    left_duty = left_motor.applied;
-    right_duty = right_motor.applied;
-    left_sum = left_duty_sum;
-    right_sum = right_duty_sum;
+    left_pwm = left_motor.applied;
+    right_pwm = right_motor.applied;
+    left_sum = left_pwm_sum;
+    right_sum = right_pwm_sum;
     ticks = duty_ticks;
+    /* Timer counts since the last tick the sums hold: past OCR2A if a tick is pending (the
+     * counter wrapped, the interrupt waits for this block; read again after the flag). */
+    timer_counts = TCNT2;
+    if (TIFR2 & _BV(OCF2A)) timer_counts = (uint16_t)TCNT2 + OCR2A + 1;
     status = flags;
   }
-  if (ticks) {          /* the mean over the interval; the present duty if no tick passed */
-    left_duty = (int16_t)(left_sum / ticks);
-    right_duty = (int16_t)(right_sum / ticks);
+  const uint16_t per_tick = OCR2A + 1;
+  float elapsed = (float)ticks * per_tick + timer_counts - carried_timer_counts;
+  int32_t left_part = (int32_t)left_pwm * timer_counts;
+  int32_t right_part = (int32_t)right_pwm * timer_counts;
+  const float scale = 10000.0f / WMR_PWM_STEPS;       /* PWM counts to 1/10000 */
+  float left_mean = left_pwm, right_mean = right_pwm;  /* the present duty if no time passed */
+  if (elapsed > 0) {
+    left_mean = ((float)left_sum * per_tick + left_part - left_carried) / elapsed;
+    right_mean = ((float)right_sum * per_tick + right_part - right_carried) / elapsed;
   }
+  int16_t left_duty = (int16_t)lroundf(scale * left_mean);
+  int16_t right_duty = (int16_t)lroundf(scale * right_mean);
   if (frame_error_seen || decoder.errors != reported_errors) status |= WMR_FLAG_FRAME_ERROR;
   if (reply_dropped) status |= WMR_FLAG_REPLY_DROPPED;
   put32(body, now_us);
@@ -292,10 +317,13 @@ static uint8_t send_telemetry(uint32_t now_us) {
   put16(body + 22, battery_mv);
   if (!send(WMR_TELEMETRY, telemetry_seq, body, sizeof(body))) return 0;
   ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {   /* what was reported is taken out of the sums */
-    left_duty_sum -= left_sum;
-    right_duty_sum -= right_sum;
+    left_pwm_sum -= left_sum;
+    right_pwm_sum -= right_sum;
     duty_ticks -= ticks;
   }
+  left_carried = left_part;
+  right_carried = right_part;
+  carried_timer_counts = timer_counts;
   telemetry_seq++;
   frame_error_seen = reply_dropped = 0;
   reported_errors = decoder.errors;
@@ -303,11 +331,17 @@ static uint8_t send_telemetry(uint32_t now_us) {
 }
 
 /* ---- Frames in. ---- */
+/* 1/10000 to PWM counts, rounded half away from zero, within full scale. */
+static int16_t to_pwm_counts(int16_t duty) {
+  int32_t magnitude = duty < 0 ? -(int32_t)duty : duty;
+  if (magnitude > 10000) magnitude = 10000;
+  int16_t counts = (int16_t)((magnitude * WMR_PWM_STEPS + 5000L) / 10000L);
+  return duty < 0 ? -counts : counts;
+}
+
 static void set_duty(int16_t left, int16_t right) {
-  if (left > 10000) left = 10000;
-  if (left < -10000) left = -10000;
-  if (right > 10000) right = 10000;
-  if (right < -10000) right = -10000;
+  left = to_pwm_counts(left);
+  right = to_pwm_counts(right);
   ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
     if (flags & WMR_FLAG_ESTOP) {
       left_motor.target = right_motor.target = 0;
@@ -448,7 +482,7 @@ void loop() {
   uint32_t now_us = micros();
   if (telemetry_hz && (int32_t)(now_us - next_telemetry_us) >= 0) {
     GPIOR0 = 1;
-    if (send_telemetry(now_us)) {
+    if (send_telemetry()) {
       next_telemetry_us += 1000000UL / telemetry_hz;
       if ((int32_t)(now_us - next_telemetry_us) > 0) next_telemetry_us = now_us; /* behind */
     }

@@ -1,11 +1,13 @@
 """Tracking metrics of a run, from sampled signals (numpy only).
 
 All integrals are rectangle sums over the control period: the signals are the values held
-over each period, which is what the controller saw and applied.
+over each period, which is what the controller saw and applied. Torque metrics are of the
+torques the motors delivered (what a torque sensor at the wheel would read), with the
+commanded ones beside them: a motor at its duty or current limit delivers less than asked.
 """
 
 import math
-from typing import Dict, Optional
+from typing import Any, Dict, List, Optional
 
 import numpy as np
 
@@ -29,16 +31,62 @@ def _finite_or_none(value: float) -> Optional[float]:
     return float(value) if math.isfinite(value) else None
 
 
+def derived_settle_time_s(t_s: np.ndarray, position_error_m: np.ndarray,
+                          threshold_m: float = CONVERGENCE_THRESHOLD_M) -> float:
+    """Give the time from which the error stays within twice its steady level.
+
+    The steady level is the largest error over the last quarter of the run, where the
+    transient has died out if it ever does; the settle time is never before the
+    convergence time. A run that never converges settles, by this rule, at its last quarter.
+    """
+    t_s = np.asarray(t_s, dtype=float)
+    error = np.asarray(position_error_m, dtype=float)
+    last_quarter = t_s >= t_s[0] + 0.75 * (t_s[-1] - t_s[0])
+    level = float(np.max(error[last_quarter]))
+    converged = convergence_time_s(t_s, error, threshold_m)
+    if level >= threshold_m or converged is None:
+        return float(t_s[np.flatnonzero(last_quarter)[0]])
+    above = np.flatnonzero(error > 2.0 * level)
+    settle = float(t_s[above[-1] + 1]) if above.size else float(t_s[0])
+    return max(settle, converged)
+
+
+def intervals_s(t_s: np.ndarray, flags: np.ndarray) -> List[List[float]]:
+    """Give the [start, end) times of each run of True in ``flags`` (shape (N,))."""
+    flags = np.asarray(flags, dtype=bool)
+    if not flags.any():
+        return []
+    edges = np.flatnonzero(np.diff(np.concatenate(([False], flags, [False])).astype(int)))
+    t_s = np.asarray(t_s, dtype=float)
+    period = float(t_s[-1] - t_s[-2]) if t_s.size > 1 else 0.0
+    ends = np.append(t_s, t_s[-1] + period)
+    return [[float(t_s[a]), float(ends[b])] for a, b in zip(edges[::2], edges[1::2])]
+
+
+def _torque_metrics(torques_N_m: Optional[np.ndarray], dt: np.ndarray):
+    if torques_N_m is None:
+        return None, None
+    torques = np.asarray(torques_N_m, dtype=float)
+    return (_finite_or_none(np.sum(np.sum(torques ** 2, 1) * dt)),
+            _finite_or_none(np.max(np.abs(torques))))
+
+
 def tracking_metrics(t_s: np.ndarray, position_error_m: np.ndarray,
                      heading_error_rad: np.ndarray, torques_N_m: Optional[np.ndarray],
-                     saturated: Optional[np.ndarray], settle_time_s: float,
-                     threshold_m: float = CONVERGENCE_THRESHOLD_M) -> Dict[str, Optional[float]]:
-    """Compute the study's metrics.
+                     saturated: Optional[np.ndarray], settle_time_s: Optional[float] = None,
+                     threshold_m: float = CONVERGENCE_THRESHOLD_M,
+                     commanded_torques_N_m: Optional[np.ndarray] = None,
+                     resolution_m: Optional[float] = None) -> Dict[str, Any]:
+    """Compute the study's metrics: the whole run, the transient and the steady state.
 
     Shapes: ``t_s``, ``position_error_m``, ``heading_error_rad``, ``saturated``: (N,);
-    ``torques_N_m``: (N, 2) right/left, or None where the plant has no torques (the ideal
-    velocity plant): torque metrics are then None. RMS and max errors are taken over
-    t >= ``settle_time_s``; IAE and effort over the whole run.
+    ``torques_N_m``: (N, 2) right/left, the torques the motors delivered, or None where the
+    plant has no torques (the ideal velocity plant): torque metrics are then None;
+    ``commanded_torques_N_m``, the same as the controller asked, reported beside them.
+    The steady state is t >= ``settle_time_s`` (None: ``derived_settle_time_s``), the
+    transient before it; the unprefixed RMS and max errors are the steady state's, IAE and
+    effort the whole run's. ``resolution_m``: the position one encoder count of wheel travel
+    resolves; a steady RMS below it is flagged (``steady_below_resolution``).
     """
     t_s = np.asarray(t_s, dtype=float)
     if t_s.size < 2:
@@ -46,24 +94,47 @@ def tracking_metrics(t_s: np.ndarray, position_error_m: np.ndarray,
     dt = np.diff(t_s, append=t_s[-1] + (t_s[-1] - t_s[-2]))
     position_error_m = np.asarray(position_error_m, dtype=float)
     heading_error_rad = np.asarray(heading_error_rad, dtype=float)
+    derived = settle_time_s is None
+    if derived:
+        settle_time_s = derived_settle_time_s(t_s, position_error_m, threshold_m)
     settled = t_s >= settle_time_s
     if not settled.any():
         raise ValueError(f'settle time {settle_time_s:g} s is past the end of the run '
                          f'({t_s[-1]:.3f} s); choose a shorter settle time')
+    transient = ~settled
+
+    def rms(values):
+        return float(np.sqrt(np.mean(values ** 2))) if values.size else None
+
+    def peak(values):
+        return float(np.max(values)) if values.size else None
+
+    steady_rms = rms(position_error_m[settled])
     metrics = {
-        'rms_position_error_m': float(np.sqrt(np.mean(position_error_m[settled] ** 2))),
-        'max_position_error_m': float(np.max(position_error_m[settled])),
+        'rms_position_error_m': steady_rms,
+        'max_position_error_m': peak(position_error_m[settled]),
+        'rms_heading_error_rad': rms(heading_error_rad[settled]),
+        'settle_time_s': float(settle_time_s),
+        'settle_time_derived': derived,
+        'transient_rms_position_error_m': rms(position_error_m[transient]),
+        'transient_max_position_error_m': peak(position_error_m[transient]),
+        'whole_rms_position_error_m': rms(position_error_m),
+        'whole_max_position_error_m': peak(position_error_m),
         'convergence_time_s': convergence_time_s(t_s, position_error_m, threshold_m),
-        'rms_heading_error_rad': float(np.sqrt(np.mean(heading_error_rad[settled] ** 2))),
         'iae_position_m_s': float(np.sum(np.abs(position_error_m) * dt)),
-        'control_effort_N2m2s': None,
-        'peak_torque_Nm': None,
-        'saturation_fraction': None,
+        'resolution_m': resolution_m,
+        'steady_below_resolution': (None if resolution_m is None
+                                    else bool(steady_rms < resolution_m)),
     }
-    if torques_N_m is not None:
-        torques = np.asarray(torques_N_m, dtype=float)
-        metrics['control_effort_N2m2s'] = _finite_or_none(np.sum(np.sum(torques ** 2, 1) * dt))
-        metrics['peak_torque_Nm'] = _finite_or_none(np.max(np.abs(torques)))
+    effort, peak_torque = _torque_metrics(torques_N_m, dt)
+    metrics['control_effort_N2m2s'], metrics['peak_torque_Nm'] = effort, peak_torque
+    effort, peak_torque = _torque_metrics(commanded_torques_N_m, dt)
+    metrics['commanded_control_effort_N2m2s'] = effort
+    metrics['commanded_peak_torque_Nm'] = peak_torque
+    metrics['saturation_fraction'] = None
+    metrics['saturation_intervals_s'] = None
     if saturated is not None:
-        metrics['saturation_fraction'] = float(np.mean(np.asarray(saturated, dtype=bool)))
+        flags = np.asarray(saturated, dtype=float) > 0.5
+        metrics['saturation_fraction'] = float(np.mean(flags))
+        metrics['saturation_intervals_s'] = intervals_s(t_s, flags)
     return metrics

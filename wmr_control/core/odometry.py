@@ -62,3 +62,29 @@ class EncoderOdometry:
     def pose(self) -> Pose:
         """(x, y, theta) of P."""
         return (self.x, self.y, self.theta)
+
+
+def encoder_covariances(robot: RobotParams, counts_per_rev: int, noise_rad: float,
+                        period_s: float) -> Tuple[Tuple[float, ...], Tuple[float, ...]]:
+    """Give the (pose, twist) covariance diagonals [x, y, z, roll, pitch, yaw] of odometry.
+
+    Each wheel angle is read to one count, a uniform error of variance q^2 / 12 (q = 2 pi /
+    counts_per_rev), plus the angle noise sigma^2. A speed over one period differs two such
+    readings: per wheel var = 2 (q^2 / 12 + sigma^2) / period^2; v = R (right + left) / 2 and
+    w = R (right - left) / (2 L) take R^2 / 2 and R^2 / (2 L^2) of it. The pose's own reading
+    error is the same without the period: x and y along the path R^2 / 2, yaw R^2 / (2 L^2)
+    times the per-wheel angle variance. That is what the encoders resolve at one instant;
+    the drift of dead reckoning (slip, a wrong wheel radius) is not modelled and grows with
+    distance. The planar robot's z, roll and pitch are known: 0.
+    """
+    if counts_per_rev <= 0 or not period_s > 0.0 or noise_rad < 0.0:
+        raise InvalidParameterError(
+            f'encoder_covariances needs counts_per_rev > 0, period_s > 0 and noise_rad >= 0; '
+            f'got {counts_per_rev!r}, {period_s!r}, {noise_rad!r}')
+    quantum = 2.0 * math.pi / counts_per_rev
+    angle_var = quantum * quantum / 12.0 + noise_rad * noise_rad
+    r2, l2 = robot.wheel_radius_m ** 2, robot.half_track_m ** 2
+    pose = (r2 * angle_var / 2.0, r2 * angle_var / 2.0, 0.0, 0.0, 0.0, r2 * angle_var / (2 * l2))
+    speed_var = 2.0 * angle_var / (period_s * period_s)
+    twist = (r2 * speed_var / 2.0, 0.0, 0.0, 0.0, 0.0, r2 * speed_var / (2 * l2))
+    return pose, twist

@@ -481,11 +481,34 @@ class Excitation(Trajectory):
 TRAJECTORY_NAMES = ('square', 'figure8', 'circle', 'excitation', 'csv:FILE')
 
 
+class Cut(Trajectory):
+    """Another trajectory run for ``duration_s`` instead of its own length.
+
+    Shorter: it ends there. Longer: the reference rests at the end, as every trajectory
+    here does past its end.
+    """
+
+    def __init__(self, trajectory: Trajectory, duration_s: float):
+        check_positive('Cut', 'duration_s', duration_s)
+        self.trajectory = trajectory
+        self._duration_s = float(duration_s)
+        self.default_start_pose = trajectory.default_start_pose
+
+    @property
+    def duration_s(self) -> float:
+        """Length of the run [s]."""
+        return self._duration_s
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        """Give the wrapped trajectory's reference at ``t_s``."""
+        return self.trajectory.sample(t_s)
+
+
 def make_trajectory(spec: str, time_scale: float = 1.0,
                     duration_s: Optional[float] = None) -> Trajectory:
     """Build a trajectory from its name: square, figure8, circle or csv:FILE."""
     if spec == 'square':
-        return Square()
+        return Square() if duration_s is None else Cut(Square(), duration_s)
     if spec == 'figure8':
         return FigureEight(time_scale=time_scale, duration_s=duration_s)
     if spec == 'circle':
@@ -493,6 +516,7 @@ def make_trajectory(spec: str, time_scale: float = 1.0,
     if spec == 'excitation':
         return Excitation() if duration_s is None else Excitation(duration_s=duration_s)
     if spec.startswith('csv:') and len(spec) > 4:
-        return CsvWaypoints.from_csv(spec[4:])
+        waypoints = CsvWaypoints.from_csv(spec[4:])
+        return waypoints if duration_s is None else Cut(waypoints, duration_s)
     raise TrajectoryError(f'unknown trajectory {spec!r}; choose one of '
                           f'{", ".join(TRAJECTORY_NAMES)}')
