@@ -6,9 +6,15 @@ is timed on 20 robots and its rate per robot-step taken as it is (it does not de
 Both at the default RK4 sub-step (1 ms, 10 per control period) and at one RK4 step per period
 (10 ms), with the largest difference in tracking error between the two.
 
-    python -m bench.bench_batch
+    python -m bench.bench_batch [--profile]
+
+--profile: where the 1 ms run spends its time (cProfile), at N = 1000 and 10,000: what a
+faster batch simulator would have to remove.
 """
 
+import argparse
+import cProfile
+import pstats
 import time
 
 import numpy as np
@@ -20,7 +26,30 @@ from wmr_sim.batch import BatchModel, simulate_batch
 from wmr_sim.closed_loop import LoopConfig, simulate
 
 
+def profile() -> None:
+    """Time the 1 ms run at two sizes and show the share of the plant's rate function."""
+    for n in (1000, 10000):
+        model = BatchModel.from_params([RobotParams()] * n, [MotorParams()] * n)
+        profiler = cProfile.Profile()
+        start = time.perf_counter()
+        profiler.enable()
+        batch = simulate_batch(FigureEight(), model, 'c', duration_s=5.0, max_substep_s=1e-3)
+        profiler.disable()
+        elapsed = time.perf_counter() - start
+        stats = pstats.Stats(profiler).stats
+        rates = next(value for key, value in stats.items() if key[2] == '_rates')
+        calls, total = rates[1], rates[2]
+        print(f'N = {n}: {n * batch.t.size / elapsed:,.0f} robot-steps/s at 1 ms; _rates '
+              f'{calls} calls, {total / calls * 1e6:.0f} us each, {100 * total / elapsed:.0f} % '
+              'of the run')
+
+
 def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--profile', action='store_true')
+    if parser.parse_args().profile:
+        profile()
+        return
     n, duration = 1000, 20.0
     trajectory = FigureEight()
     model = BatchModel.from_params([RobotParams()] * n, [MotorParams()] * n)

@@ -6,7 +6,7 @@ Each test has its own context and ROS domain; every wait is bounded.
 import math
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import AccelStamped, TwistStamped
+from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry, Path
 import pytest
 from rclpy.exceptions import InvalidParameterValueException
@@ -15,12 +15,13 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMessage
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from ros_helpers import Collector, RosHarness
 from wmr_control.dynamic_controller import DynamicController
 from wmr_control.errors import InvalidParameterError
 from wmr_control.kinematic_controller import KinematicController
-from wmr_control.ros_convert import fill_odometry, ns_to_stamp
+from wmr_control.ros_convert import fill_odometry, ns_to_stamp, trajectory_message
 from wmr_control.trajectory_publisher import TrajectoryPublisher
 from wmr_sim.sim_plant import SimPlant
 
@@ -138,6 +139,9 @@ def test_good_parameter_change_takes_effect(ros, dynamic_setup):
     controller = dynamic_setup[0]
     assert controller.set_parameters([Parameter('k_p_v', value=4.0)])[0].successful
     assert controller.settings.computed_torque.gains.k_p_v_1_s == 4.0
+    # mode is live too: applied from the next command (and d starts learning afresh).
+    assert controller.set_parameters([Parameter('mode', value='adaptive')])[0].successful
+    assert controller.settings.mode == 'adaptive'
 
 
 @pytest.mark.parametrize('node_class, name, value', [
@@ -296,44 +300,91 @@ def test_a_re_sent_odometry_is_answered_once(ros):
     assert len(commands) == 1
 
 
-def test_reference_arriving_before_its_accelerations_still_gets_them(ros):
-    """Wait for a reference's accelerations when its pose comes first.
-
-    reference and reference_accel may arrive in either order; the command must not be
-    computed with zero feedforward because the pose came first.
-    """
-    controller = ros.add(KinematicController(context=ros.context))
-    driver = ros.node('test_reference')
+def _trajectory_publisher_node(ros):
+    driver = ros.node('test_planner')
     latched = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                          reliability=ReliabilityPolicy.RELIABLE)
-    reference_pub = driver.create_publisher(Odometry, 'reference', latched)
-    accel_pub = driver.create_publisher(AccelStamped, 'reference_accel', latched)
-    odom_pub = driver.create_publisher(Odometry, 'odom', 10)
-    rates = Collector(driver, AccelStamped, 'cmd_accel')
-    assert ros.spin_until(lambda: reference_pub.get_subscription_count() and
-                          accel_pub.get_subscription_count() and
-                          odom_pub.get_subscription_count() and
-                          controller.accel_publisher.get_subscription_count())
-    stamp = 5 * 10**9
-    reference_pub.publish(fill_odometry(Odometry(), stamp, 'odom', 'reference',
-                                        (1.0, 0.0, 0.0), 0.3, 0.2))
-    assert ros.spin_until(lambda: controller.references.exact(stamp) is not None)
-    odom_pub.publish(fill_odometry(Odometry(), stamp, 'odom', 'base_link', (0.9, 0.05, 0.1),
-                                   0.25, 0.1))
-    ros.spin_for(0.1)
-    assert len(rates) == 0  # it waits for the accelerations
-    accel = AccelStamped()
-    accel.header.stamp = ns_to_stamp(stamp)
-    accel.accel.linear.x, accel.accel.angular.z = 0.5, -0.4
-    accel_pub.publish(accel)
-    assert ros.spin_until(lambda: len(rates) == 1)
+    return driver, driver.create_publisher(MultiDOFJointTrajectory, 'trajectory', latched)
+
+
+def test_a_trajectory_message_gives_the_command_its_pose_and_accelerations(ros):
+    """One standard message carries what the command needs; a new one replaces the rest."""
     from wmr_control.core.kanayama import tracking_error
     from wmr_control.core.trajectories import ReferenceSample
-    reference = ReferenceSample(5.0, 1.0, 0.0, 0.0, 0.3, 0.2, 0.5, -0.4)
-    error = tracking_error((0.9, 0.05, 0.1), reference.pose)
+    controller = ros.add(KinematicController(context=ros.context))
+    driver, trajectory_pub = _trajectory_publisher_node(ros)
+    odom_pub = driver.create_publisher(Odometry, 'odom', 10)
+    rates = Collector(driver, AccelStamped, 'cmd_accel')
+    assert ros.spin_until(lambda: trajectory_pub.get_subscription_count() and
+                          odom_pub.get_subscription_count() and
+                          controller.accel_publisher.get_subscription_count())
+    first = [ReferenceSample(t, t, 0.0, 0.0, 0.3, 0.2, 0.5, -0.4) for t in (0.0, 1.0, 2.0)]
+    trajectory_pub.publish(trajectory_message(first, 4 * 10**9, 'odom'))   # t0 = 4 s
+    # From t = 1 s on, another plan: the old points from there are dropped.
+    later = [ReferenceSample(t, 10.0 + t, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0) for t in (1.0, 3.0)]
+    trajectory_pub.publish(trajectory_message(later, 4 * 10**9, 'odom'))
+    assert ros.spin_until(lambda: controller.references.exact(7 * 10**9) is not None)
+    assert controller.references.exact(5 * 10**9).x_m == 11.0
+    assert controller.references.exact(6 * 10**9) is None
+    odom_pub.publish(fill_odometry(Odometry(), 4 * 10**9, 'odom', 'base_link',
+                                   (-0.1, 0.05, 0.1), 0.25, 0.1))
+    assert ros.spin_until(lambda: len(rates) == 1)
+    reference = first[0]._replace(t_s=0.0)
     expected = controller.controller.command_rate(
-        error, reference, 0.25, 0.1, 0.0)
+        tracking_error((-0.1, 0.05, 0.1), reference.pose), reference, 0.25, 0.1, 0.0)
     assert (rates.last.accel.linear.x, rates.last.accel.angular.z) == pytest.approx(expected)
+
+
+def test_a_trajectory_that_cannot_be_tracked_is_refused_with_a_reason(ros, capfd):
+    from wmr_control.core.trajectories import ReferenceSample
+    controller = ros.add(KinematicController(context=ros.context))
+    driver, trajectory_pub = _trajectory_publisher_node(ros)
+    assert ros.spin_until(lambda: trajectory_pub.get_subscription_count() > 0)
+    backwards = trajectory_message([ReferenceSample(t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+                                    for t in (1.0, 0.5)], 0, 'odom')
+    trajectory_pub.publish(backwards)
+    assert ros.spin_until(lambda: controller.rejected_trajectories == 1)
+    assert len(controller.references) == 0
+    assert 'time_from_start must increase' in capfd.readouterr().err
+
+
+def test_a_planner_node_drives_the_pipeline_along_its_own_trajectory(ros):
+    """Not a built-in: an ellipse the test plans, sent whole as one message at sim time 0."""
+    from wmr_control.core.trajectories import ReferenceSample
+    sim = [Parameter('use_sim_time', value=True)]
+    kinematic = ros.add(KinematicController(context=ros.context, parameter_overrides=sim))
+    ros.add(DynamicController(context=ros.context, parameter_overrides=sim))
+    a, b, omega = 1.2, 0.6, 0.25       # x = a sin(omega t), y = b (1 - cos(omega t))
+
+    def sample(t):
+        x, y = a * math.sin(omega * t), b * (1 - math.cos(omega * t))
+        dx, dy = a * omega * math.cos(omega * t), b * omega * math.sin(omega * t)
+        ddx, ddy = -a * omega ** 2 * math.sin(omega * t), b * omega ** 2 * math.cos(omega * t)
+        dddx = -a * omega ** 3 * math.cos(omega * t)
+        dddy = -b * omega ** 3 * math.sin(omega * t)
+        speed2 = dx * dx + dy * dy
+        speed = math.sqrt(speed2)
+        w = (dx * ddy - dy * ddx) / speed2
+        v_dot = (dx * ddx + dy * ddy) / speed
+        w_dot = (dx * dddy - dy * dddx) / speed2 - 2 * w * v_dot / speed
+        return ReferenceSample(t, x, y, math.atan2(dy, dx), speed, w, v_dot, w_dot)
+    plan = [sample(k * 0.02) for k in range(int(30.0 / 0.02) + 1)]
+    driver, trajectory_pub = _trajectory_publisher_node(ros)
+    errors = Collector(driver, Vector3Stamped, 'tracking_error', 5000)
+    plant = ros.add(SimPlant(context=ros.context, parameter_overrides=[
+        Parameter('real_time_factor', value=0.0), Parameter('autostart', value=False)]))
+    assert ros.spin_until(lambda: trajectory_pub.get_subscription_count() > 0
+                          and plant.odom_publisher.get_subscription_count() > 0
+                          and kinematic.error_publisher.get_subscription_count() > 0)
+    trajectory_pub.publish(trajectory_message(plan, 0, 'odom'))
+    ros.spin_for(0.2)
+    plant.start()
+    assert ros.spin_until(lambda: errors.messages and errors.last.header.stamp.sec >= 25,
+                          timeout_s=120.0)
+    settled = [math.hypot(e.vector.x, e.vector.y) for e in errors.messages
+               if e.header.stamp.sec >= 5]
+    rms = math.sqrt(sum(value * value for value in settled) / len(settled))
+    assert rms < 0.001, rms
 
 
 def test_a_measured_battery_voltage_is_used_in_the_duty_map(ros, dynamic_setup):

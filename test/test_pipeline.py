@@ -1,13 +1,11 @@
 """End to end: the tracker and the nodes as processes, talking over DDS."""
 
 import json
-import math
 import os
 import signal
 import subprocess
 import sys
 
-from geometry_msgs.msg import Vector3Stamped
 import pytest
 from std_msgs.msg import Float64MultiArray
 
@@ -62,31 +60,48 @@ def test_tracker_agrees_with_study_run(ros_domain, tmp_path, config):
                 f'{key}: {context}'
 
 
-def test_nodes_in_separate_processes_close_the_loop(ros_domain):
-    ros = RosHarness(ros_domain)
-    errors = Collector(ros.node('observer'), Vector3Stamped, 'tracking_error', 1000)
-    sim_time = 'use_sim_time:=true'
-    processes = [
-        _start('wmr_control.trajectory_publisher', sim_time, 'trajectory:=figure8',
-               'start_time:=0.0'),
-        _start('wmr_control.kinematic_controller', sim_time),
-        _start('wmr_control.dynamic_controller', sim_time),
-        _start('wmr_sim.sim_plant', 'real_time_factor:=0.0', 'start.x:=0.0', 'start.y:=1.0'),
-    ]
-    try:
-        def reached(seconds):
-            return errors.messages and errors.last.header.stamp.sec >= seconds
-        assert ros.spin_until(lambda: reached(8), timeout_s=90.0), \
-            [p.poll() for p in processes]
-        last = errors.last.vector
-        assert math.hypot(last.x, last.y) < 0.005
-    finally:
-        for process in processes:
-            process.send_signal(signal.SIGINT)
-        results = [_finish(process) for process in processes]
-        ros.close()
-    for code, _, err in results:
-        assert code == 0, err[-2000:]
+def test_tracker_agrees_with_the_study_when_the_model_is_not_the_robot(
+        ros_domain, tmp_path, rng):
+    """One convention for the tracked point C: the controllers' model places it, everywhere.
+
+    A plant whose mass, inertia and CoM offset differ from the model's (drawn), tracked
+    point C: the tracker and the scalar simulator give the same metrics to 1e-9.
+    """
+    import dataclasses
+    from wmr_control.core.robot import RobotParams
+    from wmr_control.core.trajectories import make_trajectory
+    from wmr_sim.closed_loop import LoopConfig, simulate
+    plant = RobotParams(mass_kg=float(rng.uniform(8, 16)),
+                        inertia_kg_m2=float(rng.uniform(3, 7)),
+                        com_offset_m=float(rng.uniform(0.02, 0.1)))
+    model = dataclasses.replace(plant, mass_kg=10.0, inertia_kg_m2=5.0,
+                                com_offset_m=float(rng.uniform(0.02, 0.1)))
+
+    def section(robot):
+        return ('  ros__parameters:\n    robot:\n'
+                f'      mass: {robot.mass_kg!r}\n      inertia: {robot.inertia_kg_m2!r}\n'
+                f'      com_offset: {robot.com_offset_m!r}\n')
+    params = tmp_path / 'mismatch.yaml'
+    params.write_text('sim_plant:\n' + section(plant) + 'dynamic_controller:\n'
+                      + section(model) + 'kinematic_controller:\n  ros__parameters:\n'
+                      f'    robot:\n      com_offset: {model.com_offset_m!r}\n')
+    out = tmp_path / 'tracker.json'
+    code, _, err = _finish(_start('wmr_control.tracker', 'trajectory:=figure8', 'config:=c',
+                                  'tracked_point:=C', 'duration:=20.0', 'settle_time:=5.0',
+                                  'real_time_factor:=0.0', f'params_file:={params}',
+                                  f'json:={out}'), 120.0)
+    assert code == 0, err[-3000:]
+    from_ros = json.loads(out.read_text())['metrics']
+    expected = simulate(make_trajectory('figure8', duration_s=20.0), LoopConfig(
+        config='c', tracked_point='C', duration_s=20.0, settle_time_s=5.0, robot=plant,
+        controller_robot=model)).metrics()
+    for key in ('rms_position_error_m', 'max_position_error_m', 'iae_position_m_s',
+                'control_effort_N2m2s', 'commanded_peak_torque_Nm'):
+        assert from_ros[key] == pytest.approx(expected[key], rel=1e-9), key
+
+
+# The nodes as separate processes, exactly as launch/sim.launch.xml (and docs/INTERFACES.md)
+# starts them: test_launch.py.
 
 
 @pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM])
@@ -127,10 +142,25 @@ def test_a_signal_during_a_run_commands_zero_and_exits_0(ros_domain, signum, tmp
     (['params_file:=/nonexistent.yaml'], 'params_file /nonexistent.yaml'),
     (['backend:=serial', 'config:=a'], 'config a is the ideal velocity plant'),
     (['start_pose:=[1.0, 2.0]'], 'start_pose must be [x, y, theta]'),
+    (['rate:=-5'], "parameter 'rate' to '-5' of type 'INTEGER', expecting type 'DOUBLE'"),
+    (['rate:=-5.0'], 'Parameter rate out of range Min: 1.0'),
+    (['robot.mass:=.nan'], 'Parameter robot.mass out of range'),
 ])
 def test_tracker_refuses_bad_parameters_with_a_reason(ros_domain, params, message):
     code, _, err = _finish(_start('wmr_control.tracker', *params))
-    assert code == 2 and message in err
+    assert code == 2 and message in err, err[-2000:]
+    assert 'Traceback' not in err
+
+
+@pytest.mark.parametrize('module', ['wmr_control.tracker', 'wmr_control.kinematic_controller',
+                                    'wmr_control.recorder'])
+def test_an_unreadable_params_file_is_one_line_and_exit_2(ros_domain, module):
+    process = subprocess.Popen([sys.executable, '-m', module, '--ros-args', '--params-file',
+                                '/nonexistent.yaml'], cwd=REPO, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    code, _, err = _finish(process)
+    assert code == 2 and "Couldn't parse params file" in err and '/nonexistent.yaml' in err
+    assert 'Traceback' not in err
 
 
 @pytest.mark.parametrize('section, key, hint', [
@@ -163,6 +193,26 @@ def test_a_typo_reaching_a_single_node_is_warned_with_the_closest_name(ros_domai
         rclpy.shutdown(context=context)
 
 
+def test_tracker_writes_a_summary_figure_of_the_run(ros_domain, tmp_path):
+    from matplotlib.image import imread
+    figure = tmp_path / 'figures' / 'run.png'
+    code, _, err = _finish(_start('wmr_control.tracker', 'duration:=5.0', 'config:=c',
+                                  'real_time_factor:=0.0', 'settle_time:=1.0',
+                                  f'plot:={figure}'), 60.0)
+    assert code == 0, err[-2000:]
+    pixels = imread(figure)
+    assert pixels.shape[1] > 2 * pixels.shape[0]          # three panels side by side
+    # Something is drawn in each third (path, error, duties), not a blank canvas.
+    third = pixels.shape[1] // 3
+    for k in range(3):
+        assert pixels[:, k * third:(k + 1) * third, :3].std() > 0.05
+
+
+def test_tracker_refuses_an_unwritable_plot_path_before_the_run(ros_domain):
+    code, _, err = _finish(_start('wmr_control.tracker', f'plot:={__file__}/run.png'))
+    assert code == 2 and 'plot' in err and 'cannot write there' in err
+
+
 def test_tracker_loads_a_params_file(ros_domain, tmp_path):
     params = tmp_path / 'heavy.yaml'
     params.write_text('/**:\n  ros__parameters:\n    robot:\n      mass: 40.0\n'
@@ -177,7 +227,8 @@ def test_tracker_loads_a_params_file(ros_domain, tmp_path):
                    'settle_time:=1.0', f'json:={default_json}'), 60.0)
     heavy = json.loads(out_json.read_text())['metrics']
     default = json.loads(default_json.read_text())['metrics']
-    assert heavy['peak_torque_Nm'] != pytest.approx(default['peak_torque_Nm'], rel=0.01)
+    # The heavier model commands more torque (what the motors deliver saturates alike).
+    assert heavy['commanded_peak_torque_Nm'] > 1.1 * default['commanded_peak_torque_Nm']
 
 
 def test_a_robot_that_never_answers_ends_the_run_with_a_reason(ros_domain):

@@ -60,7 +60,11 @@ def test_bag_is_a_complete_indexed_compressed_mcap_with_ros2msg_schemas(recorded
         assert channel.message_encoding == 'cdr' and schema.encoding == 'ros2msg'
         assert schema.data.decode() == ros2msg_definition(schema.name)
         assert channel.metadata['topic_type_hash'].startswith('RIHS01_')
-        assert yaml.safe_load(channel.metadata['offered_qos_profiles'])
+        profiles = yaml.safe_load(channel.metadata['offered_qos_profiles'])
+        # Infinite durations as rosbag2 writes them (rclcpp's INT64_MAX ns), not INT32_MAX.
+        for profile in profiles:
+            for key in ('deadline', 'lifespan', 'liveliness_lease_duration'):
+                assert profile[key] == {'sec': 9223372036, 'nsec': 854775807}, key
     odometry = summary.schemas[topics['/odom'].schema_id].data.decode()
     assert '\n' + '=' * 80 + '\nMSG: geometry_msgs/msg/Point\n' in odometry
 

@@ -2,29 +2,58 @@
 
 import json
 
+import numpy as np
+import pytest
+
 from wmr_control import study
+from wmr_control.robustness import bootstrap_interval, FACTORS, sweep_values
 
 
 def test_robustness_sweeps_write_tables_and_figures(tmp_path):
     out = tmp_path / 'robustness'
     assert study.main(['robustness', '--out', str(out), '--samples', '2', '--duration', '20',
-                       '--factors', 'mass', 'rate', 'delay', '--monte-carlo', '16',
-                       '--monte-carlo-scalar', '2']) == 0
+                       '--settle-time', '10', '--trajectory', 'figure8', 'square',
+                       '--factors', 'mass', 'rate', 'delay', 'k_t', 'jitter',
+                       '--monte-carlo', '4']) == 0
     summary = json.loads((out / 'robustness.json').read_text())
-    sweeps = summary['sweeps']
-    assert set(sweeps) == {'mass', 'rate', 'delay'}
-    assert sweeps['delay']['values'] == [0.0, 1.0]
+    assert set(summary['sweeps']) == {'figure8', 'square'}
+    sweeps = summary['sweeps']['figure8']
+    assert set(sweeps) == {'mass', 'rate', 'delay', 'k_t', 'jitter'}
+    assert sweeps['delay']['values'] == [0.0, 1.0, 2.0, 3.0]
     report = (out / 'report.md').read_text()
-    for name in sweeps:
-        assert (out / f'robustness_{name}.png').read_bytes()[:4] == b'\x89PNG'
-        assert f'## {name}' in report
+    for trajectory in ('figure8', 'square'):
+        for name in sweeps:
+            assert (out / f'robustness_{trajectory}_{name}.png').read_bytes()[:4] == b'\x89PNG'
+    assert 'torque constant k_t / nominal (k_e nominal)' in report
     mass = sweeps['mass']['results']
     # A 50 % heavier robot: the identified model tracks at least as well as the nominal one.
     assert mass['c_identified']['rms_position_error_m'][-1] <= mass['c'][
         'rms_position_error_m'][-1]
     rate = sweeps['rate']['results']['c']['rms_position_error_m']
     assert rate[0] > rate[-1]  # 10 Hz control tracks worse than 200 Hz
-    monte_carlo = summary['monte_carlo']['rms_position_error_m']
-    assert [len(monte_carlo[c]) for c in ('b', 'c', 'c_identified', 'd')] == [16, 16, 2, 2]
-    assert (out / 'robustness_monte_carlo.png').is_file() and '## Monte Carlo' in report
-    assert sorted(monte_carlo['c'])[8] < sorted(monte_carlo['b'])[8]  # medians
+    delay = sweeps['delay']['results']['c']['rms_position_error_m']
+    assert delay[0] < delay[-1]
+    monte_carlo = summary['monte_carlo']
+    # Every controller on the same draws, with intervals around each statistic.
+    assert [len(monte_carlo['rms_position_error_m'][c])
+            for c in ('b', 'c', 'c_identified', 'd')] == [4, 4, 4, 4]
+    for controller, stats in monte_carlo['summary'].items():
+        value, low, high = stats['median']
+        assert low <= value <= high
+    assert (out / 'robustness_monte_carlo.png').is_file() and 'Monte Carlo' in report
+
+
+def test_k_t_and_k_e_move_apart_and_every_factor_changes_the_plant():
+    assert FACTORS['k_t'][2](1.1)['motor'].back_emf_constant_V_s_per_rad == pytest.approx(
+        0.01104)
+    assert FACTORS['k_e'][2](1.1)['motor'].torque_constant_N_m_per_A == pytest.approx(0.01104)
+    for name in FACTORS:
+        low, high = FACTORS[name][1]
+        assert FACTORS[name][2](low) != FACTORS[name][2](high), name
+    assert sweep_values('delay', 5) == [0.0, 1.0, 2.0, 3.0]
+
+
+def test_the_bootstrap_interval_holds_the_median_of_a_known_population(rng):
+    values = rng.normal(1.0, 0.1, 200)
+    median, low, high = bootstrap_interval(values, np.median)
+    assert low < 1.0 < high and low < median < high and high - low < 0.1

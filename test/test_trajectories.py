@@ -153,3 +153,13 @@ def test_a_duration_is_honoured_by_every_trajectory(tmp_path, spec):
     whole = make_trajectory(spec)
     assert short.sample(3.0) == whole.sample(3.0)
     assert short.default_start_pose == whole.default_start_pose
+
+
+def test_a_csv_path_that_starts_on_a_bend_keeps_its_curvature_at_the_ends():
+    # A circle's arc, 10 waypoints per second: w_r = 0.2 rad/s from the very first point
+    # (a natural spline would force w_r(0) = 0).
+    rows = [(t, math.sin(0.2 * t), 1.0 - math.cos(0.2 * t)) for t in np.arange(0.0, 10.01, 0.1)]
+    arc = CsvWaypoints(rows)
+    for t in (0.0, 5.0, 10.0):
+        assert arc.sample(t).w_rad_s == pytest.approx(0.2, rel=1e-3), t
+        assert arc.sample(t).v_m_s == pytest.approx(0.2, rel=1e-3), t

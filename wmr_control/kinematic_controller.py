@@ -1,8 +1,12 @@
-"""kinematic_controller: odometry + reference -> commanded (v, w) by Kanayama's law.
+"""kinematic_controller: odometry + trajectory -> commanded (v, w) by Kanayama's law.
 
-Each odometry message is answered by one command with the same stamp, computed against the
-reference at that stamp (see ReferenceBuffer): ``cmd_accel`` (geometry_msgs/AccelStamped,
-the command's time derivative, the computed-torque feedforward), then ``cmd_vel``
+The reference comes as trajectory_msgs/MultiDOFJointTrajectory on ``trajectory`` (header
+stamp = the trajectory's t = 0; each point: the tracked point's pose, (v, w) and their rates
+at time_from_start), from trajectory_publisher or any planner; a new message replaces what
+was held from its first point on. Each odometry message is answered by one command with the
+same stamp, computed against the trajectory sampled at that stamp (see ReferenceBuffer):
+``cmd_accel`` (geometry_msgs/AccelStamped, the command's time derivative, the computed-torque
+feedforward), then ``cmd_vel``
 (geometry_msgs/TwistStamped, or Twist with ``use_stamped: false``), then ``tracking_error``
 (geometry_msgs/Vector3Stamped: x = e_x [m], y = e_y [m], z = e_theta [rad], robot frame).
 
@@ -17,15 +21,16 @@ from geometry_msgs.msg import AccelStamped, Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_control import ros_params
 from wmr_control.core.kanayama import KanayamaController, KanayamaGains, tracking_error
 from wmr_control.core.reference_buffer import ReferenceBuffer
 from wmr_control.core.robot import offset_pose, TRACKED_POINTS
 from wmr_control.core.trajectories import ReferenceSample
-from wmr_control.errors import InvalidParameterError
+from wmr_control.errors import InvalidCommandError, InvalidParameterError
 from wmr_control.ros_convert import (ns_to_stamp, odometry_pose, odometry_velocity,
-                                     reference_from_messages, stamp_to_ns)
+                                     stamp_to_ns, trajectory_samples)
 from wmr_control.ros_runtime import lean_publisher, lean_subscription, run_node
 
 SPECS = [
@@ -76,9 +81,7 @@ class KinematicController(Node):
         self._use_stamped = bool(current['use_stamped'])
         self._frame_id = current['frame_prefix'] + current['frame_id']
         self.references = ReferenceBuffer()
-        self._accels: Dict[int, AccelStamped] = {}
-        self._incomplete = set()
-        self._warned_accel = False
+        self.rejected_trajectories = 0
         self.clock_mismatch = False   # told once, cleared when the clocks agree again
         self._pending: Optional[Odometry] = None
         self._last_odom_ns: Optional[int] = None
@@ -94,12 +97,11 @@ class KinematicController(Node):
         self.cmd_publisher = lean_publisher(self, TwistStamped if self._use_stamped else Twist,
                                             'cmd_vel', 10)
         self.error_publisher = lean_publisher(self, Vector3Stamped, 'tracking_error', 10)
-        # Transient local, like the publisher: samples sent before we joined still arrive.
-        reference_qos = QoSProfile(depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                                   reliability=ReliabilityPolicy.RELIABLE)
-        lean_subscription(self, AccelStamped, 'reference_accel', self.reference_accel_callback,
-                          reference_qos)
-        lean_subscription(self, Odometry, 'reference', self.reference_callback, reference_qos)
+        # Transient local, like the publisher: stretches sent before we joined still arrive.
+        trajectory_qos = QoSProfile(depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                                    reliability=ReliabilityPolicy.RELIABLE)
+        lean_subscription(self, MultiDOFJointTrajectory, 'trajectory', self.trajectory_callback,
+                          trajectory_qos)
         lean_subscription(self, Odometry, 'odom', self.odom_callback, 10)
         self.watchdog = self.create_timer(0.05, self.watchdog_callback)
 
@@ -107,33 +109,18 @@ class KinematicController(Node):
         self.settings = settings
         self.controller = KanayamaController(settings.gains)
 
-    # A reference sample is complete with its pose (reference) and its accelerations
-    # (reference_accel); the two topics may arrive in either order.
-
-    def reference_accel_callback(self, msg: AccelStamped) -> None:
-        """Complete the sample of this stamp, or keep the accelerations until its pose."""
-        stamp = stamp_to_ns(msg.header.stamp)
-        sample = self.references.exact(stamp) if stamp in self._incomplete else None
-        if sample is None:
-            self._accels[stamp] = msg
-            if len(self._accels) > 1000:  # accelerations whose pose never came: forget them
-                self._accels.clear()
+    def trajectory_callback(self, msg: MultiDOFJointTrajectory) -> None:
+        """Take a stretch of trajectory (it replaces the rest from its first point on)."""
+        try:
+            points = trajectory_samples(msg)
+        except InvalidCommandError as error:
+            self.rejected_trajectories += 1
+            self.get_logger().error(f'trajectory refused: {error}')
             return
-        self._incomplete.discard(stamp)
-        self.references.add(stamp, sample._replace(v_dot_m_s2=msg.accel.linear.x,
-                                                   w_dot_rad_s2=msg.accel.angular.z))
-        self._resume(stamp)
-
-    def reference_callback(self, msg: Odometry) -> None:
-        """Store the sample; answer odometry that was waiting for it."""
-        stamp = stamp_to_ns(msg.header.stamp)
-        accel = self._accels.pop(stamp, None)
-        if accel is None:
-            self._incomplete.add(stamp)
-            if len(self._incomplete) > 1000:
-                self._incomplete = {s for s in self._incomplete if s > stamp - 2_000_000_000}
-        self.references.add(stamp, reference_from_messages(msg, accel or AccelStamped()))
-        self._resume(stamp)
+        if not points:
+            return
+        self.references.replace_from(points)
+        self._resume(points[-1][0])
 
     def _resume(self, stamp: int) -> None:
         if self._pending is not None and stamp >= stamp_to_ns(self._pending.header.stamp):
@@ -161,21 +148,14 @@ class KinematicController(Node):
 
     def _reference_for(self, stamp: int, force: bool) -> Tuple[Optional[ReferenceSample], bool]:
         sample = self.references.at(stamp)
-        if not force and (sample is None or self._incomplete_at(stamp)):
-            return None, True  # wait for the sample (or its accelerations)
+        if sample is None and not force:
+            return None, True  # wait for the trajectory to cover it
         if sample is not None:
-            if self._incomplete_at(stamp) and not self._warned_accel:
-                self.get_logger().warning("reference_accel missing: taking the reference's "
-                                          'accelerations as zero (warned once)')
-                self._warned_accel = True
             return sample, False
         latest = self.references.latest_stamp_before(stamp)
         if latest is not None and stamp - latest <= self.settings.odom_timeout_ns:
             return self.references.latest_before(stamp), False
         return None, False
-
-    def _incomplete_at(self, stamp: int) -> bool:
-        return any(used in self._incomplete for used in self.references.stamps_used(stamp))
 
     def _control(self, msg: Odometry, force: bool = False) -> None:
         stamp = stamp_to_ns(msg.header.stamp)

@@ -16,6 +16,7 @@ import sys
 from typing import Callable, Dict, List, Optional
 
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -23,7 +24,7 @@ from wmr_control import ros_params
 from wmr_control.bag import BagWriter, qos_dict, TopicRecord
 from wmr_control.errors import RecordingError, WmrError
 from wmr_control.ros_runtime import (BackgroundSpinner, init_context, lean_subscription,
-                                     spin_nodes, StopRequest)
+                                     spin_nodes, start_error_message, StopRequest)
 
 #: What the pipeline publishes: topic -> type. Transient-local ones are marked.
 PIPELINE_TOPICS = {
@@ -190,11 +191,15 @@ def recording_spinner(context, recorder: Recorder) -> BackgroundSpinner:
 
 def main(args=None) -> int:
     """Entry point of `recorder`."""
-    context = init_context(args)
     try:
-        recorder = Recorder(context=context)
+        context = init_context(args)
     except WmrError as error:
         sys.stderr.write(f'recorder: error: {error}\n')
+        return 2
+    try:
+        recorder = Recorder(context=context)
+    except (WmrError, ParameterException) as error:
+        sys.stderr.write(f'recorder: error: {start_error_message(error)}\n')
         context.try_shutdown()
         return 2
     stop = StopRequest()

@@ -180,6 +180,50 @@ def plot_estimates(t_s: np.ndarray, estimates: np.ndarray, names: Sequence[str],
     _save(figure, path)
 
 
+def plot_summary(path: Path, title: str, t_s: np.ndarray, position_error_m: np.ndarray,
+                 robot_xy: np.ndarray, reference_xy: np.ndarray, duty_t_s: np.ndarray,
+                 duties: np.ndarray) -> None:
+    """Write one run's summary: path against reference, |e| on a log scale, wheel duties.
+
+    Shapes: ``t_s``, ``position_error_m`` (N,); ``robot_xy``, ``reference_xy`` (M, 2) of the
+    tracked point; ``duty_t_s`` (K,), ``duties`` (K, 2) left, right (K may be 0).
+    """
+    figure, axes = plt.subplots(1, 3, figsize=(15.0, 4.6))
+    figure.suptitle(title)
+    path_axis, error_axis, duty_axis = axes
+    if len(reference_xy):
+        path_axis.plot(reference_xy[:, 0], reference_xy[:, 1], 'k--', linewidth=1.0,
+                       label='reference')
+    if len(robot_xy):
+        path_axis.plot(robot_xy[:, 0], robot_xy[:, 1], color='tab:blue', linewidth=1.2,
+                       label='robot')
+        path_axis.plot(robot_xy[:1, 0], robot_xy[:1, 1], 'o', color='tab:green',
+                       label='robot start')
+    path_axis.set_aspect('equal', adjustable='datalim')
+    path_axis.set_xlabel('x [m]')
+    path_axis.set_ylabel('y [m]')
+    path_axis.set_title('path', fontsize=9)
+    path_axis.legend(fontsize=7)
+    error_axis.semilogy(t_s, np.maximum(position_error_m, 1e-9), linewidth=1.0)
+    error_axis.axhline(0.1, color='tab:red', linewidth=0.8, linestyle='--', label='0.1 m band')
+    error_axis.set_xlabel('t [s]')
+    error_axis.set_ylabel('|e| [m]')
+    error_axis.set_title('position error (log scale)', fontsize=9)
+    error_axis.legend(fontsize=7)
+    if len(duty_t_s):
+        duty_axis.plot(duty_t_s, duties[:, 0], linewidth=1.0, label='left')
+        duty_axis.plot(duty_t_s, duties[:, 1], linewidth=1.0, label='right')
+        duty_axis.legend(fontsize=7)
+    duty_axis.set_ylim(-1.05, 1.05)
+    duty_axis.set_xlabel('t [s]')
+    duty_axis.set_ylabel('PWM duty')
+    duty_axis.set_title('wheel duties' if len(duty_t_s) else 'wheel duties (none: config a)',
+                        fontsize=9)
+    for axis in axes:
+        axis.grid(True, which='both', alpha=0.3)
+    _save(figure, path)
+
+
 def _save(figure, path: Path) -> None:
     figure.tight_layout()
     figure.savefig(path, dpi=110)
@@ -232,8 +276,9 @@ def condition_table(rows: Sequence[Dict]) -> str:
     for row in rows:
         b, c = row['b'], row['c']
         lines.append(
-            f"| {row['condition']} | {_format(b['rms_position_error_m'], '{:.3g}')} | "
-            f"{_format(c['rms_position_error_m'], '{:.3g}')} | "
+            f"| {row['condition']} | {_format(b['rms_position_error_m'], '{:.3g}')}"
+            f'{_below_resolution(b)} | '
+            f"{_format(c['rms_position_error_m'], '{:.3g}')}{_below_resolution(c)} | "
             f"{_format(b['max_position_error_m'], '{:.3g}')} | "
             f"{_format(c['max_position_error_m'], '{:.3g}')} | "
             f"{_format(b['convergence_time_s'], '{:.2f}')} | "

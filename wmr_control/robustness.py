@@ -1,93 +1,129 @@
 """`study robustness`: how tracking holds up when the model is wrong or the sensing is poor.
 
-One factor at a time, over a range of values, on the same trajectory, for four controllers:
+One factor at a time, over a range of values, on each trajectory, for four controllers:
   b            kinematic only (steady-state motor inversion) with the nominal model;
   c            computed torque with the nominal model;
-  c_identified computed torque with the model identified from an excitation run of that
-               very robot (core/identification.py, open loop, 60 s);
+  c_identified computed torque with the model identified from that very robot the way a
+               real robot can: 30 s of random held duties, the encoder counts (1600 per
+               turn), its mass weighed (core.identification.fit_from_counts);
   d            adaptive computed torque starting from the nominal model.
 The nominal robot is the paper's with wheel friction (0.02 N m s, 0.1 N m per wheel); the
 factors change the simulated robot (or its sensing, or the loop), never the nominal model.
+Then a Monte Carlo draws every plant factor at once and runs every controller on the same
+draws, with bootstrap 95 % intervals of the median and the 90th percentile.
 """
 
 import dataclasses
 import json
-import math
 from pathlib import Path
 import sys
-from typing import Callable, Dict, List, Tuple
+from typing import Callable, Dict, List, Sequence, Tuple
 
 import numpy as np
 
-from wmr_control.core.identification import fit_motor, fit_rigid_body, to_params
-from wmr_control.core.motor import DcMotor, MotorParams
+from wmr_control.core.identification import fit_from_counts, to_params_from_duty
+from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.trajectories import make_trajectory
 from wmr_control.progress import Progress
 from wmr_control.report import plt
 from wmr_sim.closed_loop import LoopConfig, simulate
-from wmr_sim.plant import EncoderParams, Plant, PlantParams
+from wmr_sim.plant import counts_for_duties, EncoderParams, PlantParams
 
 NOMINAL_ROBOT = RobotParams(viscous_friction_N_m_s=0.02, coulomb_friction_N_m=0.1)
 NOMINAL_MOTOR = MotorParams()
 CONTROLLERS = ('b', 'c', 'c_identified', 'd')
 
 
-def _scaled_motor(factor: float) -> MotorParams:
-    return dataclasses.replace(NOMINAL_MOTOR,
-                               torque_constant_N_m_per_A=NOMINAL_MOTOR.torque_constant_N_m_per_A
-                               * factor,
-                               back_emf_constant_V_s_per_rad=(
-                                   NOMINAL_MOTOR.back_emf_constant_V_s_per_rad * factor))
+def _robot(**scales: float) -> RobotParams:
+    """Give the nominal robot with fields scaled (friction scales both of its terms)."""
+    changes = {}
+    for name, factor in scales.items():
+        if name == 'friction':
+            changes['viscous_friction_N_m_s'] = NOMINAL_ROBOT.viscous_friction_N_m_s * factor
+            changes['coulomb_friction_N_m'] = NOMINAL_ROBOT.coulomb_friction_N_m * factor
+        else:
+            changes[name] = getattr(NOMINAL_ROBOT, name) * factor
+    return dataclasses.replace(NOMINAL_ROBOT, **changes)
+
+
+def _motor(**values: float) -> MotorParams:
+    """Give the nominal motor with fields scaled (deadband_duty is set, not scaled)."""
+    changes = {name: (value if name == 'deadband_duty' else getattr(NOMINAL_MOTOR, name) * value)
+               for name, value in values.items()}
+    return dataclasses.replace(NOMINAL_MOTOR, **changes)
 
 
 #: name -> (label, (low, high), how a value changes the run: value -> LoopConfig changes).
 FACTORS: Dict[str, Tuple[str, Tuple[float, float], Callable[[float], Dict]]] = {
-    'mass': ('robot mass / nominal', (0.5, 1.5), lambda f: {
-        'robot': dataclasses.replace(NOMINAL_ROBOT, mass_kg=NOMINAL_ROBOT.mass_kg * f)}),
-    'inertia': ('robot inertia / nominal', (0.5, 1.5), lambda f: {
-        'robot': dataclasses.replace(NOMINAL_ROBOT,
-                                     inertia_kg_m2=NOMINAL_ROBOT.inertia_kg_m2 * f)}),
-    'friction': ('wheel friction / nominal', (0.5, 1.5), lambda f: {
-        'robot': dataclasses.replace(
-            NOMINAL_ROBOT, viscous_friction_N_m_s=NOMINAL_ROBOT.viscous_friction_N_m_s * f,
-            coulomb_friction_N_m=NOMINAL_ROBOT.coulomb_friction_N_m * f)}),
-    'motor_constant': ('motor constant / nominal', (0.5, 1.5), lambda f: {
-        'motor': _scaled_motor(f)}),
-    'battery': ('battery voltage / nominal (sag)', (0.7, 1.0), lambda f: {
-        'motor': dataclasses.replace(NOMINAL_MOTOR,
-                                     battery_voltage_V=NOMINAL_MOTOR.battery_voltage_V * f)}),
+    'mass': ('robot mass / nominal', (0.5, 1.5), lambda f: {'robot': _robot(mass_kg=f)}),
+    'inertia': ('robot inertia / nominal', (0.5, 1.5),
+                lambda f: {'robot': _robot(inertia_kg_m2=f)}),
+    'friction': ('wheel friction / nominal', (0.5, 1.5),
+                 lambda f: {'robot': _robot(friction=f)}),
+    'k_t': ('torque constant k_t / nominal (k_e nominal)', (0.8, 1.2),
+            lambda f: {'motor': _motor(torque_constant_N_m_per_A=f)}),
+    'k_e': ('back-EMF constant k_e / nominal (k_t nominal)', (0.8, 1.2),
+            lambda f: {'motor': _motor(back_emf_constant_V_s_per_rad=f)}),
+    'resistance': ('armature resistance / nominal (temperature)', (0.8, 1.4),
+                   lambda f: {'motor': _motor(armature_resistance_ohm=f)}),
+    'battery': ('battery voltage / nominal (sag)', (0.7, 1.0),
+                lambda f: {'motor': _motor(battery_voltage_V=f)}),
+    'deadband': ('driver dead band [duty]', (0.0, 0.1),
+                 lambda f: {'motor': _motor(deadband_duty=f)}),
+    'wheel_radius': ('wheel radius / nominal', (0.95, 1.05),
+                     lambda f: {'robot': _robot(wheel_radius_m=f)}),
+    'half_track': ('half track / nominal', (0.95, 1.05),
+                   lambda f: {'robot': _robot(half_track_m=f)}),
     'noise': ('encoder angle noise std [rad]', (0.0, 0.01), lambda f: {
         'measurement': 'encoders', 'encoder': EncoderParams(angle_noise_std_rad=f)}),
     'encoder': ('encoder counts per wheel turn', (200.0, 3200.0), lambda f: {
         'measurement': 'encoders', 'encoder': EncoderParams(counts_per_rev=int(round(f)))}),
     'rate': ('control rate [Hz]', (10.0, 200.0), lambda f: {'rate_hz': f}),
-    'delay': ('command delay [control periods]', (0.0, 1.0), lambda f: {
+    'delay': ('command delay [control periods]', (0.0, 3.0), lambda f: {
         'command_delay_steps': int(round(f))}),
+    'jitter': ('timing jitter [fraction of the period]', (0.0, 0.5), lambda f: {
+        'period_jitter': f, 'measurement': 'encoders'}),
 }
+#: Factors whose sweep takes whole numbers.
+INTEGER_FACTORS = ('delay',)
 
 
-def identified_model(robot: RobotParams, motor: MotorParams) -> Tuple[RobotParams, MotorParams]:
-    """Identify this robot as `identify` would: an open-loop excitation run, then the fit."""
-    plant = Plant(PlantParams(robot, motor))
-    dt, rows = 0.01, []
-    for k in range(6000):
-        t = k * dt
-        duty = (0.5 * math.sin(0.5 * t + 0.005 * t * t) + 0.3 * math.sin(2.1 * t),
-                0.5 * math.sin(0.7 * t) + 0.3 * math.sin(1.3 * t + 1.0))
-        rows.append((*plant.wheel_speeds_rad_s, *plant.last_drive_torques_N_m,
-                     *plant.wheel_angles_rad, *duty))
-        plant.step(dt, *duty)
-    data = np.array(rows)
-    body = fit_rigid_body(dt, data[:, 0], data[:, 1], data[:, 2], data[:, 3],
-                          robot.wheel_radius_m, robot.half_track_m)
-    driver = DcMotor(NOMINAL_MOTOR)  # the duty -> voltage map the user believes in
-    effective = (np.array([driver.voltage_V(u) for u in data[:-1, 6]])
-                 / NOMINAL_MOTOR.battery_voltage_V)
-    drive = fit_motor(effective, np.diff(data[:, 4]) / dt, data[1:, 2],
-                      NOMINAL_MOTOR.battery_voltage_V)
-    found_robot, found_motor = to_params(body, drive, NOMINAL_ROBOT, NOMINAL_MOTOR)
+def identified_model(robot: RobotParams, motor: MotorParams,
+                     seed: int = 0) -> Tuple[RobotParams, MotorParams]:
+    """Identify this robot as a real one can be: held random duties, encoder counts, mass.
+
+    30 s at 100 Hz of duties held 0.3 to 1 s, 1600 counts per turn; the fit knows the wheel
+    geometry and battery voltage the user believes in (nominal) and the weighed mass.
+    """
+    rng = np.random.default_rng(seed)
+    steps, dt = 3000, 0.01
+
+    def held():
+        levels: List[float] = []
+        while len(levels) < steps:
+            levels += [float(rng.uniform(-0.7, 0.9))] * int(rng.uniform(30, 100))
+        return np.array(levels[:steps])
+    duty_right, duty_left = held(), held()
+    t = np.arange(steps + 1) * dt
+    right, left = counts_for_duties(PlantParams(robot, motor), t, duty_right, duty_left, 1600,
+                                    max_substep_s=5e-3)
+    fit = fit_from_counts(t, right, left, duty_right, duty_left, 1600,
+                          NOMINAL_ROBOT.wheel_radius_m, NOMINAL_ROBOT.half_track_m,
+                          NOMINAL_MOTOR.battery_voltage_V, bootstrap=0)
+    found_robot, found_motor, _ = to_params_from_duty(fit, NOMINAL_ROBOT, NOMINAL_MOTOR,
+                                                      robot.mass_kg)
     return found_robot, found_motor
+
+
+def _run(trajectory, controller: str, plant_robot: RobotParams, plant_motor: MotorParams,
+         duration_s: float, settle_time_s: float, changes: Dict, identified=None) -> Dict:
+    model = identified if controller == 'c_identified' else (NOMINAL_ROBOT, NOMINAL_MOTOR)
+    loop = LoopConfig(config=controller[0], duration_s=duration_s, settle_time_s=settle_time_s,
+                      robot=plant_robot, motor=plant_motor, controller_robot=model[0],
+                      controller_motor=model[1], max_substep_s=5e-3,
+                      **{k: v for k, v in changes.items() if k not in ('robot', 'motor')})
+    return simulate(trajectory, loop).metrics()
 
 
 def run_factor(name: str, values: List[float], trajectory_name: str, duration_s: float,
@@ -101,71 +137,64 @@ def run_factor(name: str, values: List[float], trajectory_name: str, duration_s:
         changes = changes_for(value)
         plant_robot = changes.get('robot', NOMINAL_ROBOT)
         plant_motor = changes.get('motor', NOMINAL_MOTOR)
+        identified = identified_model(plant_robot, plant_motor)
         for controller in CONTROLLERS:
-            model_robot, model_motor = NOMINAL_ROBOT, NOMINAL_MOTOR
-            if controller == 'c_identified':
-                model_robot, model_motor = identified_model(plant_robot, plant_motor)
-            loop = LoopConfig(config=controller[0], duration_s=duration_s,
-                              settle_time_s=settle_time_s, robot=plant_robot, motor=plant_motor,
-                              controller_robot=model_robot, controller_motor=model_motor,
-                              max_substep_s=5e-3,
-                              **{k: v for k, v in changes.items() if k not in ('robot', 'motor')})
-            metrics = simulate(trajectory, loop).metrics()
+            metrics = _run(trajectory, controller, plant_robot, plant_motor, duration_s,
+                           settle_time_s, changes, identified)
             for key in results[controller]:
                 results[controller][key].append(metrics[key])
         progress((index + 1) / len(values))
     return {'label': label, 'values': list(values), 'results': results}
 
 
-MONTE_CARLO_FACTORS = ('mass', 'inertia', 'friction', 'motor_constant', 'battery')
+MONTE_CARLO_FACTORS = ('mass', 'inertia', 'friction', 'k_t', 'k_e', 'resistance', 'battery',
+                       'deadband')
 
 
 def _plant_for(draw: Dict[str, float]) -> Tuple[RobotParams, MotorParams]:
-    robot = dataclasses.replace(
-        NOMINAL_ROBOT, mass_kg=NOMINAL_ROBOT.mass_kg * draw['mass'],
-        inertia_kg_m2=NOMINAL_ROBOT.inertia_kg_m2 * draw['inertia'],
-        viscous_friction_N_m_s=NOMINAL_ROBOT.viscous_friction_N_m_s * draw['friction'],
-        coulomb_friction_N_m=NOMINAL_ROBOT.coulomb_friction_N_m * draw['friction'])
-    motor = dataclasses.replace(_scaled_motor(draw['motor_constant']),
-                                battery_voltage_V=NOMINAL_MOTOR.battery_voltage_V
-                                * draw['battery'])
+    robot = _robot(mass_kg=draw['mass'], inertia_kg_m2=draw['inertia'],
+                   friction=draw['friction'])
+    motor = _motor(torque_constant_N_m_per_A=draw['k_t'],
+                   back_emf_constant_V_s_per_rad=draw['k_e'],
+                   armature_resistance_ohm=draw['resistance'],
+                   battery_voltage_V=draw['battery'], deadband_duty=draw['deadband'])
     return robot, motor
 
 
-def monte_carlo(draws: int, scalar_draws: int, trajectory_name: str, duration_s: float,
-                settle_time_s: float, seed: int, progress: Callable[[float], None]) -> Dict:
-    """All five plant factors drawn at once, uniformly in their ranges (seeded).
+def bootstrap_interval(values: Sequence[float], statistic: Callable, seed: int = 0,
+                       resamples: int = 2000) -> Tuple[float, float, float]:
+    """Give (statistic, 2.5 % and 97.5 % bootstrap quantiles) of ``values``."""
+    values = np.asarray(values, dtype=float)
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(0, values.size, (resamples, values.size))
+    resampled = np.array([statistic(values[row]) for row in picks])
+    low, high = np.percentile(resampled, [2.5, 97.5])
+    return float(statistic(values)), float(low), float(high)
 
-    (b) and (c) run every draw at once on the batch simulator; (c identified) and (d), which
-    it does not have, run the first ``scalar_draws`` draws on the single-robot simulator.
+
+def monte_carlo(draws: int, trajectory_name: str, duration_s: float, settle_time_s: float,
+                seed: int, progress: Callable[[float], None]) -> Dict:
+    """Draw every plant factor at once, uniformly in its range (seeded), and run them.
+
+    Every controller runs the same draws, on the single-robot simulator.
     """
-    from wmr_sim.batch import BatchModel, simulate_batch
     rng = np.random.default_rng(seed)
     samples = [{name: float(rng.uniform(*FACTORS[name][1])) for name in MONTE_CARLO_FACTORS}
                for _ in range(draws)]
-    plants = [_plant_for(draw) for draw in samples]
     trajectory = make_trajectory(trajectory_name, duration_s=duration_s)
-    plant_model = BatchModel.from_params([p[0] for p in plants], [p[1] for p in plants])
-    nominal = BatchModel.from_params([NOMINAL_ROBOT] * draws, [NOMINAL_MOTOR] * draws)
-    rms: Dict[str, List[float]] = {}
-    for step, config in enumerate(('b', 'c')):
-        result = simulate_batch(trajectory, plant_model, config, controller=nominal,
-                                duration_s=duration_s, max_substep_s=5e-3)
-        rms[config] = [float(v) for v in result.metrics(settle_time_s)['rms_position_error_m']]
-        progress((step + 1) / 3)
-    for controller in ('c_identified', 'd'):
-        rms[controller] = []
-    for index, (robot, motor) in enumerate(plants[:scalar_draws]):
-        identified = identified_model(robot, motor)
-        for controller, model in (('c_identified', identified),
-                                  ('d', (NOMINAL_ROBOT, NOMINAL_MOTOR))):
-            loop = LoopConfig(config=controller[0], duration_s=duration_s,
-                              settle_time_s=settle_time_s, robot=robot, motor=motor,
-                              controller_robot=model[0], controller_motor=model[1],
-                              max_substep_s=5e-3)
-            rms[controller].append(simulate(trajectory, loop).metrics()['rms_position_error_m'])
-        progress(2 / 3 + (index + 1) / (3 * max(scalar_draws, 1)))
-    return {'draws': samples, 'rms_position_error_m': rms, 'seed': seed}
+    rms: Dict[str, List[float]] = {controller: [] for controller in CONTROLLERS}
+    for index, draw in enumerate(samples):
+        robot, motor = _plant_for(draw)
+        identified = identified_model(robot, motor, seed=index)
+        for controller in CONTROLLERS:
+            rms[controller].append(_run(trajectory, controller, robot, motor, duration_s,
+                                        settle_time_s, {}, identified)['rms_position_error_m'])
+        progress((index + 1) / max(draws, 1))
+    summary = {controller: {'median': bootstrap_interval(values, np.median, seed),
+                            'p90': bootstrap_interval(values, lambda v: np.percentile(v, 90),
+                                                      seed)}
+               for controller, values in rms.items()}
+    return {'draws': samples, 'rms_position_error_m': rms, 'summary': summary, 'seed': seed}
 
 
 def plot_monte_carlo(result: Dict, path: Path) -> None:
@@ -201,55 +230,89 @@ def plot_factor(name: str, sweep: Dict, path: Path) -> None:
     plt.close(figure)
 
 
+def sweep_values(name: str, samples: int) -> List[float]:
+    """Give the ``samples`` values a factor is swept over (whole numbers where it must be)."""
+    low, high = FACTORS[name][1]
+    if name in INTEGER_FACTORS:
+        return [float(v) for v in range(int(low), int(high) + 1)]
+    return [float(v) for v in np.linspace(low, high, samples)]
+
+
+def run_study(trajectories: Sequence[str], names: Sequence[str], samples: int,
+              duration_s: float, settle_time_s: float, draws: int, seed: int,
+              quiet: bool = False) -> Dict:
+    """Run the sweeps on each trajectory and the Monte Carlo on the first; give all results."""
+    def progress(label):
+        return (lambda fraction: None) if quiet else Progress(label)
+    sweeps = {trajectory: {name: run_factor(name, sweep_values(name, samples), trajectory,
+                                            duration_s, settle_time_s,
+                                            progress(f'robustness: {trajectory} {name}'))
+                           for name in names}
+              for trajectory in trajectories}
+    result = {'sweeps': sweeps, 'duration_s': duration_s, 'settle_time_s': settle_time_s,
+              'samples': samples, 'trajectories': list(trajectories)}
+    if draws:
+        result['monte_carlo'] = monte_carlo(draws, trajectories[0], duration_s, settle_time_s,
+                                            seed, progress('robustness: Monte Carlo'))
+    return result
+
+
+def tables(result: Dict) -> List[str]:
+    """Give the markdown tables of a run_study result.
+
+    Per factor, each controller's RMS error at each value on each trajectory; then the Monte
+    Carlo's medians and 90th percentiles with their 95 % intervals.
+    """
+    lines = []
+    trajectories = result['trajectories']
+    names = list(result['sweeps'][trajectories[0]])
+    header = ' | '.join(f'{c} ({t})' for t in trajectories for c in CONTROLLERS)
+    lines += ['| factor | value | ' + header + ' |',
+              '|---|---|' + '---|' * (len(CONTROLLERS) * len(trajectories))]
+    for name in names:
+        first = result['sweeps'][trajectories[0]][name]
+        for index, value in enumerate(first['values']):
+            cells = [f"{result['sweeps'][t][name]['results'][c]['rms_position_error_m'][i]:.3g}"
+                     for t in trajectories for c in CONTROLLERS for i in (index,)]
+            lines.append(f"| {first['label'] if index == 0 else ''} | {value:g} | "
+                         + ' | '.join(cells) + ' |')
+    if 'monte_carlo' in result:
+        summary = result['monte_carlo']['summary']
+        runs = len(result['monte_carlo']['draws'])
+        lines += ['', f'Monte Carlo ({trajectories[0]}, {runs} draws of every plant factor at '
+                  f"once, seed {result['monte_carlo']['seed']}; every controller on the same "
+                  'draws), RMS position error [m] with bootstrap 95 % intervals:', '',
+                  '| controller | median [95 % interval] | 90th percentile [95 % interval] |',
+                  '|---|---|---|']
+        for controller in CONTROLLERS:
+            median, p90 = summary[controller]['median'], summary[controller]['p90']
+            lines.append(f'| {controller} | {median[0]:.3g} [{median[1]:.3g}, {median[2]:.3g}] '
+                         f'| {p90[0]:.3g} [{p90[1]:.3g}, {p90[2]:.3g}] |')
+    return lines
+
+
 def command_robustness(args) -> int:
-    """`study robustness`: sweeps, table, plots, robustness.json and report.md."""
+    """`study robustness`: sweeps, tables, plots, robustness.json and report.md."""
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     names = args.factors or list(FACTORS)
-    sweeps = {}
-    for name in names:
-        low, high = FACTORS[name][1]
-        values = [float(v) for v in np.linspace(low, high, args.samples)]
-        if name == 'delay':
-            values = [0.0, 1.0]
-        sweeps[name] = run_factor(name, values, args.trajectory, args.duration, args.settle_time,
-                                  Progress(f'robustness: {name}'))
-        plot_factor(name, sweeps[name], out / f'robustness_{name}.png')
-    summary = {'sweeps': sweeps}
+    result = run_study(args.trajectory, names, args.samples, args.duration, args.settle_time,
+                       args.monte_carlo, args.seed)
+    for trajectory, sweeps in result['sweeps'].items():
+        for name, sweep in sweeps.items():
+            plot_factor(f'{trajectory}: {name}', sweep,
+                        out / f'robustness_{trajectory}_{name}.png')
     if args.monte_carlo:
-        summary['monte_carlo'] = monte_carlo(args.monte_carlo, args.monte_carlo_scalar,
-                                             args.trajectory, args.duration, args.settle_time,
-                                             args.seed, Progress('robustness: Monte Carlo'))
-        plot_monte_carlo(summary['monte_carlo'], out / 'robustness_monte_carlo.png')
-    (out / 'robustness.json').write_text(json.dumps(summary, indent=2) + '\n',
-                                         encoding='utf-8')
+        plot_monte_carlo(result['monte_carlo'], out / 'robustness_monte_carlo.png')
+    (out / 'robustness.json').write_text(json.dumps(result, indent=2) + '\n', encoding='utf-8')
+    settle = ('a settle time derived from convergence' if args.settle_time is None
+              else f'{args.settle_time:g} s')
     lines = ['# Robustness study', '',
-             f'Trajectory `{args.trajectory}`, {args.duration:g} s, RMS position error after '
-             f'{args.settle_time:g} s, one factor at a time; nominal model: the robot of the '
-             'paper '
-             'with wheel friction 0.02 N m s and 0.1 N m, Pololu 37D 50:1. Produced by '
-             f'`study {" ".join(sys.argv[1:])}`.', '']
-    for name, sweep in sweeps.items():
-        lines += [f'## {name}: {sweep["label"]}', '',
-                  '| value | ' + ' | '.join(CONTROLLERS) + ' |',
-                  '|---|' + '---|' * len(CONTROLLERS)]
-        for index, value in enumerate(sweep['values']):
-            cells = [f'{sweep["results"][c]["rms_position_error_m"][index]:.3g}'
-                     for c in CONTROLLERS]
-            lines.append(f'| {value:g} | ' + ' | '.join(cells) + ' |')
-        lines += ['', f'![{name}](robustness_{name}.png)', '']
-    if args.monte_carlo:
-        result = summary['monte_carlo']['rms_position_error_m']
-        lines += ['## Monte Carlo: every plant factor drawn at once', '',
-                  f'Mass, inertia, friction and motor constant uniform in [0.5, 1.5] x nominal, '
-                  f'battery in [0.7, 1.0] x nominal, seed {args.seed}.', '',
-                  '| controller | runs | median | 90th percentile | max |',
-                  '|---|---|---|---|---|']
-        for controller in CONTROLLERS:
-            values = np.array(result[controller])
-            lines.append(f'| {controller} | {values.size} | {np.median(values):.3g} | '
-                         f'{np.percentile(values, 90):.3g} | {values.max():.3g} |')
-        lines += ['', '![Monte Carlo](robustness_monte_carlo.png)', '']
+             f"Trajectories {', '.join(args.trajectory)}, {args.duration:g} s, RMS position "
+             f'error after {settle}, one factor at a time; nominal model: the '
+             'robot of the paper with wheel friction 0.02 N m s and 0.1 N m, Pololu 37D 50:1. '
+             f'Produced by `study {" ".join(sys.argv[1:])}`.', ''] + tables(result) + ['']
+    lines += [f'![{path.stem}]({path.name})' for path in sorted(out.glob('robustness_*.png'))]
     (out / 'report.md').write_text('\n'.join(lines) + '\n', encoding='utf-8')
-    sys.stdout.write(f'wrote {out}/robustness.json, report.md and {len(sweeps)} figures\n')
+    sys.stdout.write(f'wrote {out}/robustness.json, report.md and the figures\n')
     return 0

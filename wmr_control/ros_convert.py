@@ -1,17 +1,21 @@
 """Conversions between ROS messages and the core's plain values (no node logic here)."""
 
 import math
-from typing import Tuple
+from typing import List, Sequence, Tuple
 
-from builtin_interfaces.msg import Time
-from geometry_msgs.msg import AccelStamped, Quaternion
+from builtin_interfaces.msg import Duration, Time
+from geometry_msgs.msg import AccelStamped, Quaternion, Transform, Twist
 from nav_msgs.msg import Odometry
+from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from wmr_control.core.robot import Pose
 from wmr_control.core.trajectories import ReferenceSample
+from wmr_control.errors import InvalidCommandError
 
 #: Joint names of the wheels, in the order of every wheel array this package publishes.
 WHEEL_JOINTS = ('left_wheel_joint', 'right_wheel_joint')
+#: The one joint of a trajectory message: the robot's tracked point, moving in the plane.
+TRAJECTORY_JOINT = 'base_link'
 
 
 def yaw_to_quaternion(yaw_rad: float) -> Quaternion:
@@ -86,3 +90,68 @@ def reference_from_messages(odometry: Odometry, accel: AccelStamped) -> Referenc
     v, w = odometry_velocity(odometry)
     return ReferenceSample(stamp_to_ns(odometry.header.stamp) * 1e-9, x, y, theta, v, w,
                            accel.accel.linear.x, accel.accel.angular.z)
+
+
+def trajectory_message(samples: Sequence[ReferenceSample], start_ns: int,
+                       frame_id: str) -> MultiDOFJointTrajectory:
+    """Encode reference samples as one MultiDOFJointTrajectory (the planner's form).
+
+    header.stamp is the trajectory's t = 0 (``start_ns``); each point's time_from_start is
+    its sample's t. The one joint, ``base_link``, carries the tracked point's pose in
+    ``frame_id`` (transforms[0]: x, y and yaw), its body velocities (velocities[0]: linear.x
+    = v, angular.z = w) and their rates (accelerations[0]).
+    """
+    msg = MultiDOFJointTrajectory()
+    msg.header.stamp = ns_to_stamp(start_ns)
+    msg.header.frame_id = frame_id
+    msg.joint_names = [TRAJECTORY_JOINT]
+    for sample in samples:
+        point = MultiDOFJointTrajectoryPoint()
+        transform = Transform()
+        transform.translation.x = float(sample.x_m)
+        transform.translation.y = float(sample.y_m)
+        transform.rotation = yaw_to_quaternion(sample.theta_rad)
+        velocity, acceleration = Twist(), Twist()
+        velocity.linear.x, velocity.angular.z = float(sample.v_m_s), float(sample.w_rad_s)
+        acceleration.linear.x = float(sample.v_dot_m_s2)
+        acceleration.angular.z = float(sample.w_dot_rad_s2)
+        point.transforms, point.velocities = [transform], [velocity]
+        point.accelerations = [acceleration]
+        nanoseconds = int(round(sample.t_s * 1e9))
+        point.time_from_start = Duration(sec=nanoseconds // 1_000_000_000,
+                                         nanosec=nanoseconds % 1_000_000_000)
+        msg.points.append(point)
+    return msg
+
+
+def trajectory_samples(msg: MultiDOFJointTrajectory) -> List[Tuple[int, ReferenceSample]]:
+    """Decode a MultiDOFJointTrajectory into (clock stamp [ns], sample), in time order.
+
+    Velocities and accelerations may be left out (zero then); a point's stamp is
+    header.stamp + time_from_start. Raises InvalidCommandError on anything that cannot be
+    tracked: no joint, points out of time order, non-finite values.
+    """
+    if not msg.joint_names and msg.points:
+        raise InvalidCommandError('trajectory has points but no joint: name one joint '
+                                  f'({TRAJECTORY_JOINT}) whose transforms are the poses')
+    start_ns = stamp_to_ns(msg.header.stamp)
+    result, previous = [], None
+    for index, point in enumerate(msg.points):
+        if not point.transforms:
+            raise InvalidCommandError(f'trajectory point {index} has no transform')
+        offset_ns = point.time_from_start.sec * 1_000_000_000 + point.time_from_start.nanosec
+        if previous is not None and offset_ns <= previous:
+            raise InvalidCommandError(
+                f'trajectory point {index} is at {offset_ns * 1e-9:.3f} s, not after the one '
+                f'before ({previous * 1e-9:.3f} s): time_from_start must increase')
+        previous = offset_ns
+        transform = point.transforms[0]
+        velocity = point.velocities[0] if point.velocities else Twist()
+        acceleration = point.accelerations[0] if point.accelerations else Twist()
+        values = (offset_ns * 1e-9, transform.translation.x, transform.translation.y,
+                  quaternion_to_yaw(transform.rotation), velocity.linear.x,
+                  velocity.angular.z, acceleration.linear.x, acceleration.angular.z)
+        if not all(math.isfinite(value) for value in values):
+            raise InvalidCommandError(f'trajectory point {index} has a non-finite value')
+        result.append((start_ns + offset_ns, ReferenceSample(*values)))
+    return result

@@ -14,6 +14,7 @@ import time
 from typing import Callable, Iterable, List, Optional, Sequence
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.context import Context
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
@@ -72,11 +73,29 @@ def make_executor(context: Context):
 
 def init_context(args: Optional[Sequence[str]] = None,
                  domain_id: Optional[int] = None) -> Context:
-    """Give a fresh context with rclpy's signal handlers off (spin_nodes installs its own)."""
+    """Give a fresh context with rclpy's signal handlers off (spin_nodes installs its own).
+
+    Raises InvalidParameterError when rcl refuses the arguments (an unreadable params file).
+    """
     context = Context()
-    rclpy.init(args=args, context=context, domain_id=domain_id,
-               signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, context=context, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+    except RCLError as error:
+        # rcl's text: 'failed to initialize rcl: <why>, at <file>:<line>' and more lines.
+        why = str(error).split('failed to initialize rcl: ', 1)[-1].splitlines()[0]
+        raise InvalidParameterError(why.split(', at /', 1)[0]) from None
     return context
+
+
+def start_error_message(error: Exception) -> str:
+    """Give one line for a refused start: ours, or rclpy's range or type refusal."""
+    message = str(error)
+    if 'Reason: ' in message:    # rclpy's: 'Invalid ... Reason: <name, range, value>: name'
+        message = message.split('Reason: ', 1)[1].rsplit(': ', 1)[0]
+    elif isinstance(error, ParameterException):  # 'Trying to set ... expecting ...: name'
+        message = message.rsplit(': ', 1)[0]
+    return message
 
 
 class StopRequest:
@@ -210,16 +229,17 @@ class BackgroundSpinner:
 
 def run_node(node_class, args: Optional[Sequence[str]] = None) -> int:
     """Entry point body for a single-node executable: build, spin, stop cleanly."""
-    context = init_context(args)
+    try:
+        context = init_context(args)
+    except WmrError as error:
+        sys.stderr.write(f'{node_class.__name__}: error: {error}\n')
+        return 2
     try:
         node = node_class(context=context)
     except (WmrError, ParameterException) as error:
         # A bad parameter at start (ours, or one rclpy refused against its declared range or
         # type): say which and why in one line, and exit non-zero.
-        message = str(error)
-        if 'Reason: ' in message:    # rclpy's: 'Invalid ... Reason: <name, range, value>: name'
-            message = message.split('Reason: ', 1)[1].rsplit(': ', 1)[0]
-        sys.stderr.write(f'{node_class.__name__}: error: {message}\n')
+        sys.stderr.write(f'{node_class.__name__}: error: {start_error_message(error)}\n')
         rclpy.shutdown(context=context)
         return 2
     except Exception:

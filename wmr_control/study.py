@@ -80,8 +80,9 @@ def _loop_config(args, config: str, **changes) -> LoopConfig:
                       encoder=EncoderParams(angle_noise_std_rad=args.encoder_noise), **changes)
 
 
-def _writable(path: Path, what: str) -> None:
-    """Refuse an output path before the run, not after it."""
+def check_writable(path, what: str) -> None:
+    """Refuse an output path (a file, or the folder of --out) before the run, not after it."""
+    path = Path(path)
     folder = path if what == '--out' else path.parent
     existing = folder
     while not existing.exists():
@@ -130,7 +131,7 @@ def print_metrics(metrics: Dict, stream=None) -> None:
 def command_run(args) -> int:
     """`study run`: one configuration, metrics printed and optionally written as JSON."""
     if args.json:
-        _writable(Path(args.json), '--json')
+        check_writable(Path(args.json), '--json')
     trajectory = _trajectory(args)
     record = run_record(args, trajectory, _loop_config(args, args.config),
                         f'{args.trajectory} ({args.config}, {args.tracked_point})')
@@ -165,7 +166,7 @@ def conditions() -> List[Dict]:
 def command_compare(args) -> int:
     """`study compare`: (a) to (d) side by side, then (b) vs (c) under other conditions."""
     out_dir = Path(args.out)
-    _writable(out_dir, '--out')
+    check_writable(out_dir, '--out')
     trajectory = _trajectory(args)
     loops = {config: _loop_config(args, config) for config in CONFIGS}  # all checked first
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -218,6 +219,10 @@ def command_compare(args) -> int:
 HIDDEN_ROBOT = RobotParams(mass_kg=14.3, inertia_kg_m2=3.1, com_offset_m=0.08,
                            viscous_friction_N_m_s=0.02, coulomb_friction_N_m=0.05)
 HIDDEN_MOTOR = MotorParams(torque_constant_N_m_per_A=0.01104 * 1.15)
+#: The robustness study as docs/STUDY.md shows it: a reduced size, so that the test that
+#: regenerates the document stays in minutes (`study robustness` runs the full one).
+ROBUSTNESS_REPORT = {'trajectories': ('figure8', 'square'), 'samples': 3, 'duration_s': 40.0,
+                     'draws': 20}
 REPORT_BEGIN = '<!-- study report: {} -->'
 REPORT_END = '<!-- /study report -->'
 
@@ -282,6 +287,11 @@ def report_blocks(quiet: bool = True) -> Dict[str, str]:
               + ', '.join(f'{name} {value:.4g}' for name, value in zip(PARAMETERS, needed))
               + '.']
     blocks['hidden'] = '\n'.join(lines)
+    from wmr_control.robustness import FACTORS, run_study, tables
+    robustness = run_study(ROBUSTNESS_REPORT['trajectories'], list(FACTORS),
+                           ROBUSTNESS_REPORT['samples'], ROBUSTNESS_REPORT['duration_s'], None,
+                           ROBUSTNESS_REPORT['draws'], 0, quiet=quiet)
+    blocks['robustness'] = '\n'.join(tables(robustness))
     return blocks
 
 
@@ -301,7 +311,7 @@ def replace_blocks(text: str, blocks: Dict[str, str]) -> str:
 def command_report(args) -> int:
     """`study report`: rerun what docs/STUDY.md quotes and rewrite its generated blocks."""
     path = Path(args.doc)
-    _writable(path, '--doc')
+    check_writable(path, '--doc')
     text = path.read_text(encoding='utf-8')
     updated = replace_blocks(text, report_blocks(args.quiet))
     path.write_text(updated, encoding='utf-8')
@@ -331,15 +341,17 @@ def build_parser() -> argparse.ArgumentParser:
     robustness = commands.add_parser('robustness', help='how tracking holds up when the model '
                                      'is wrong or the sensing poor')
     robustness.add_argument('--out', required=True, help='folder for the report')
-    robustness.add_argument('--trajectory', default='figure8')
+    robustness.add_argument('--trajectory', nargs='+', default=['figure8', 'square'],
+                            choices=('figure8', 'square', 'circle'),
+                            help='sweep on each (the Monte Carlo on the first)')
     robustness.add_argument('--duration', type=float, default=60.0)
-    robustness.add_argument('--settle-time', type=float, default=10.0)
+    robustness.add_argument('--settle-time', type=float, default=None,
+                            help='steady state after this time [s] (default: derived)')
     robustness.add_argument('--samples', type=int, default=5, help='values per factor')
     robustness.add_argument('--factors', nargs='*', choices=list(FACTORS), default=None)
-    robustness.add_argument('--monte-carlo', type=int, default=1000,
-                            help='draws of all plant factors at once (0: none)')
-    robustness.add_argument('--monte-carlo-scalar', type=int, default=50,
-                            help='how many of them also run c_identified and d')
+    robustness.add_argument('--monte-carlo', type=int, default=100,
+                            help='draws of all plant factors at once, every controller on '
+                            'each (0: none)')
     robustness.add_argument('--seed', type=int, default=0)
     robustness.set_defaults(handler=command_robustness)
     return parser

@@ -21,11 +21,15 @@ import sys
 from typing import Any, Dict, List, Optional
 
 from geometry_msgs.msg import Vector3Stamped
+from nav_msgs.msg import Odometry
 import numpy as np
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 import yaml
 
 from wmr_control import ros_params
@@ -36,10 +40,12 @@ from wmr_control.errors import InvalidParameterError, WmrError
 from wmr_control.kinematic_controller import KinematicController
 from wmr_control.progress import Progress
 from wmr_control.recorder import Recorder, recording_spinner
-from wmr_control.ros_convert import stamp_to_ns
-from wmr_control.ros_runtime import init_context, lean_subscription, spin_nodes, StopRequest
+from wmr_control.report import plot_summary
+from wmr_control.ros_convert import odometry_pose, stamp_to_ns
+from wmr_control.ros_runtime import (init_context, lean_subscription, spin_nodes,
+                                     start_error_message, StopRequest)
 from wmr_control.serial_bridge import SerialBridge
-from wmr_control.study import print_metrics
+from wmr_control.study import check_writable, print_metrics
 from wmr_control.trajectory_publisher import build_trajectory, TrajectoryPublisher
 from wmr_sim.closed_loop import MEASUREMENTS
 from wmr_sim.sim_plant import SimPlant
@@ -62,6 +68,9 @@ SPECS = [
     ros_params.Spec('start_delay', 3.0, 'backend serial: seconds from start to the '
                     "trajectory's t = 0 (time to connect)", 0.0, 600.0),
     ros_params.Spec('json', '', 'write {config, metrics} to this file; empty: do not'),
+    ros_params.Spec('plot', '', 'write a summary figure (PNG) of the run to this file: path '
+                    'against reference, the error over time on a log scale, wheel duties; '
+                    'empty: do not'),
     ros_params.Spec('record', '', 'record every pipeline topic into this new bag folder '
                     '(rosbag2 layout, MCAP); empty: do not'),
     ros_params.Spec('params_file', '', 'YAML parameters for the pipeline nodes'),
@@ -141,6 +150,18 @@ class Tracker(Node):
         # torque sensor: with backend serial there are none, and none are reported).
         self.delivered: Dict[int, tuple] = {}
         lean_subscription(self, JointState, 'joint_states', self.joint_states_callback, 1000)
+        # For the summary figure (-p plot:=FILE): what the robot and the reference did.
+        self.poses: Dict[int, tuple] = {}
+        self.reference_poses: Dict[int, tuple] = {}
+        self.duties: List[tuple] = []
+        if self.values['plot']:
+            check_writable(self.values['plot'], 'plot')
+            lean_subscription(self, Odometry, 'odom', self.odom_callback, 1000)
+            lean_subscription(self, Odometry, 'reference', self.reference_callback, QoSProfile(
+                depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                reliability=ReliabilityPolicy.RELIABLE))
+            lean_subscription(self, Float64MultiArray, 'wheel_duty', self.wheel_duty_callback,
+                              1000)
         self.pipeline: List[Node] = []
         self.dynamic: Optional[DynamicController] = None
         self.recorder: Optional[Recorder] = None
@@ -256,7 +277,7 @@ class Tracker(Node):
 
     def _connected(self) -> bool:
         backend = self.bridge if self.serial else self.sim
-        checks = [backend.odom_publisher, self.pipeline[0].reference_publisher,
+        checks = [backend.odom_publisher, self.pipeline[0].trajectory_publisher,
                   self.pipeline[1].cmd_publisher, self.pipeline[1].error_publisher]
         if self.dynamic is not None:
             checks += [self.dynamic.duty_publisher, self.dynamic.torque_publisher]
@@ -296,6 +317,38 @@ class Tracker(Node):
         if len(msg.effort) == 2 and not self.done:
             self.torques[stamp_to_ns(msg.header.stamp) - self.t0_ns] = (msg.effort[1],
                                                                         msg.effort[0])
+
+    def odom_callback(self, msg: Odometry) -> None:
+        """Keep the robot's pose of P by stamp (for the summary figure)."""
+        if not self.done:
+            self.poses[stamp_to_ns(msg.header.stamp) - self.t0_ns] = odometry_pose(msg)
+
+    def reference_callback(self, msg: Odometry) -> None:
+        """Keep the reference pose by stamp (for the summary figure)."""
+        self.reference_poses[stamp_to_ns(msg.header.stamp) - self.t0_ns] = odometry_pose(msg)
+
+    def wheel_duty_callback(self, msg: Float64MultiArray) -> None:
+        """Keep (latest control step, left, right) duties (for the summary figure)."""
+        if len(msg.data) == 2 and not self.done and self._latest_ns >= 0:
+            self.duties.append((self._latest_ns, msg.data[0], msg.data[1]))
+
+    def plot(self, path: str) -> None:
+        """Write the summary figure of what was heard: path, |e| (log scale), duties."""
+        stamps = sorted(self.errors)
+        errors = np.array([self.errors[stamp] for stamp in stamps]).reshape(-1, 3)
+        offset = self._com_offset() if self.values['tracked_point'] == 'C' else 0.0
+        robot = np.array([offset_pose(self.poses[stamp], offset)[:2]
+                          for stamp in sorted(self.poses) if 0 <= stamp <= self.end_ns])
+        reference = np.array([self.reference_poses[stamp][:2]
+                              for stamp in sorted(self.reference_poses)
+                              if 0 <= stamp <= self.end_ns])
+        duties = np.array(self.duties, dtype=float).reshape(-1, 3)
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        plot_summary(Path(path), f"tracker: {self.values['trajectory']}, config "
+                     f"{self.values['config']}, tracked point {self.values['tracked_point']}",
+                     np.array(stamps) * 1e-9, np.hypot(errors[:, 0], errors[:, 1]),
+                     robot.reshape(-1, 2), reference.reshape(-1, 2), duties[:, 0] * 1e-9,
+                     duties[:, 1:])
 
     def joint_states_callback(self, msg: JointState) -> None:
         """Keep sim_plant's delivered torques (right, left) by the stamp their step began."""
@@ -394,14 +447,18 @@ class Tracker(Node):
 
 def main(args=None) -> int:
     """Entry point of `tracker`."""
-    context = init_context(args)
+    try:
+        context = init_context(args)
+    except WmrError as error:
+        sys.stderr.write(f'tracker: error: {error}\n')
+        return 2
     nodes: List[Node] = []
     tracker = None
     try:
         tracker = Tracker(context=context)
         nodes = [tracker] + tracker.build_pipeline()
-    except WmrError as error:
-        sys.stderr.write(f'tracker: error: {error}\n')
+    except (WmrError, ParameterException) as error:
+        sys.stderr.write(f'tracker: error: {start_error_message(error)}\n')
         if tracker is not None:   # whatever was built before the error
             nodes = [tracker] + [node for node in tracker.pipeline if node is not tracker]
         if getattr(tracker, 'recorder', None) is not None and tracker.recorder not in nodes:
@@ -428,6 +485,8 @@ def main(args=None) -> int:
     if tracker.values['json']:
         Path(tracker.values['json']).write_text(json.dumps(record, indent=2) + '\n',
                                                 encoding='utf-8')
+    if tracker.values['plot']:
+        tracker.plot(tracker.values['plot'])
     if tracker.recorder is not None and tracker.recorder.failed:
         sys.stderr.write(f'tracker: error: {tracker.recorder.failed}\n')
         return 1

@@ -1,9 +1,11 @@
 """trajectory_publisher: the reference, sampled at a fixed rate, and the whole path once.
 
-Publishes ``reference`` (nav_msgs/Odometry: pose, v_r, w_r), ``reference_accel``
-(geometry_msgs/AccelStamped: v_r_dot, w_r_dot) with the same stamp, and ``reference_path``
-(nav_msgs/Path, transient local) for viewers. Each sample is published ``lookahead`` seconds
-before its stamp, so a controller that receives odometry stamped t already holds the
+Publishes ``trajectory`` (trajectory_msgs/MultiDOFJointTrajectory, what kinematic_controller
+reads: each tick the samples that fell due, header stamp = the trajectory's t = 0), the same
+samples as ``reference`` (nav_msgs/Odometry: pose, v_r, w_r) and ``reference_accel``
+(geometry_msgs/AccelStamped: v_r_dot, w_r_dot) for bags, analyze and viewers, and
+``reference_path`` (nav_msgs/Path, transient local). Each sample is published ``lookahead``
+seconds before its stamp, so a controller that receives odometry stamped t already holds the
 reference for t (or the two samples around it) and never waits for it.
 """
 
@@ -15,10 +17,12 @@ from geometry_msgs.msg import AccelStamped, PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_control import ros_params
 from wmr_control.core.trajectories import make_trajectory, Trajectory
-from wmr_control.ros_convert import ns_to_stamp, reference_messages, yaw_to_quaternion
+from wmr_control.ros_convert import (ns_to_stamp, reference_messages, trajectory_message,
+                                     yaw_to_quaternion)
 from wmr_control.ros_runtime import lean_publisher, run_node
 
 SPECS = [
@@ -75,6 +79,11 @@ class TrajectoryPublisher(Node):
         # Transient local, deep enough for the look-ahead: a controller that subscribes late
         # (or after the first batch went out) still gets every sample it will need.
         ahead = reference_qos(float(current['lookahead']), float(current['rate']))
+        # What the controller reads: the samples as a MultiDOFJointTrajectory, one stretch per
+        # tick (the samples that fell due), each replacing the rest from its first point.
+        self.trajectory_publisher = lean_publisher(self, MultiDOFJointTrajectory, 'trajectory',
+                                                   ahead)
+        # The same samples as Odometry + AccelStamped, for bags, analyze and viewers.
         self.reference_publisher = lean_publisher(self, Odometry, 'reference', ahead)
         self.accel_publisher = lean_publisher(self, AccelStamped, 'reference_accel', ahead)
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -106,6 +115,7 @@ class TrajectoryPublisher(Node):
         horizon = self.get_clock().now().nanoseconds + self._lookahead_ns
         last_index = self._last_index()
         published = 0
+        stretch = []
         while True:
             # After the end the reference holds its last pose at rest, one sample per tick.
             stamp = self._start_ns + self._next_index * self._period_ns
@@ -117,10 +127,15 @@ class TrajectoryPublisher(Node):
                 sample = sample._replace(v_m_s=0.0, w_rad_s=0.0, v_dot_m_s2=0.0,
                                          w_dot_rad_s2=0.0)
             odometry, accel = reference_messages(sample, stamp, self._frame_id)
+            # The point's time from t = 0 is its stamp's, also at rest after the end.
+            stretch.append(sample._replace(t_s=(stamp - self._start_ns) * 1e-9))
             self.accel_publisher.publish(accel)
             self.reference_publisher.publish(odometry)
             self._next_index += 1
             published += 1
+        if stretch:
+            self.trajectory_publisher.publish(trajectory_message(stretch, self._start_ns,
+                                                                 self._frame_id))
         return published
 
     def publish_path(self, spacing_s: float) -> None:

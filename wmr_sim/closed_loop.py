@@ -72,6 +72,10 @@ class LoopConfig:
     controller_motor: Optional[MotorParams] = None
     # Control periods between computing a wheel command and applying it (a slow link).
     command_delay_steps: int = 0
+    # Timing jitter: each period lasts dt (1 + period_jitter u), u uniform in [-1, 1] (seeded
+    # by seed); the reference is sampled at the true time, but the controllers (odometry
+    # speeds, adaptation) take every period as dt, as a fixed-rate loop on a busy host does.
+    period_jitter: float = 0.0
 
     def __post_init__(self):
         if self.config not in CONFIGS:
@@ -90,6 +94,9 @@ class LoopConfig:
                 raise InvalidParameterError(
                     f'settle time {self.settle_time_s:g} s is not before the end of the run '
                     f'({duration:g} s): give a shorter settle time, or none to derive it')
+        if not 0.0 <= self.period_jitter < 1.0:
+            raise InvalidParameterError('LoopConfig.period_jitter must be in [0, 1) (a fraction '
+                                        f'of the period), got {self.period_jitter!r}')
         if not isinstance(self.command_delay_steps, int) or self.command_delay_steps < 0:
             raise InvalidParameterError('LoopConfig.command_delay_steps must be an integer >= 0, '
                                         f'got {self.command_delay_steps!r}')
@@ -205,8 +212,12 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
     delayed = collections.deque([(0.0, 0.0)] * loop.command_delay_steps)
     report_every = max(1, steps // 20)
     nan = math.nan
+    jitter = np.random.default_rng((loop.seed, 7)).uniform(-1.0, 1.0, steps) \
+        * loop.period_jitter * dt
+    # The true time of each step: k dt exactly without jitter (the ROS loop's stamps).
+    late = np.concatenate(([0.0], np.cumsum(jitter[:-1])))
     for k in range(steps):
-        t = k * dt
+        t = k * dt + float(late[k])
         if odometry is not None:
             if k:
                 odometry.update(plant.encoder_ticks(), dt)
@@ -226,8 +237,9 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
         true_pose = pose if odometry is None else offset_pose(plant.pose_p, offset)
         true_error = error if odometry is None else tracking_error(true_pose, reference.pose)
         true_v, true_w = (v, w) if odometry is None else plant.body_velocity
+        period = dt + jitter[k]
         if ideal:
-            plant.step(dt, v_c, w_c)
+            plant.step(period, v_c, w_c)
             command = (nan, nan, nan, nan, False)
             delivered = (nan, nan)
         else:
@@ -243,7 +255,7 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
             else:
                 command = inversion.command(v_c, w_c, v, w)
             delayed.append((command[2], command[3]))
-            plant.step(dt, *delayed.popleft())
+            plant.step(period, *delayed.popleft())
             delivered = plant.last_drive_torques_N_m
         rows.append((t, reference.x_m, reference.y_m, reference.theta_rad, reference.v_m_s,
                      reference.w_rad_s, true_pose[0], true_pose[1], true_pose[2], true_v,

@@ -6,7 +6,7 @@ interpolated linearly (heading along the shorter arc).
 """
 
 import bisect
-from typing import List, Optional
+from typing import List, Optional, Sequence, Tuple
 
 from wmr_control.core.robot import wrap_angle
 from wmr_control.core.trajectories import ReferenceSample
@@ -31,6 +31,19 @@ class ReferenceBuffer:
             return
         self._stamps.insert(index, stamp_ns)
         self._samples.insert(index, sample)
+
+    def replace_from(self, points: Sequence[Tuple[int, ReferenceSample]]) -> None:
+        """Take a new stretch of trajectory: it replaces what was held from its first point on.
+
+        ``points`` are (stamp, sample) in time order; samples before the first are kept.
+        """
+        if not points:
+            return
+        cut = bisect.bisect_left(self._stamps, points[0][0])
+        del self._stamps[cut:]
+        del self._samples[cut:]
+        self._stamps.extend(stamp for stamp, _ in points)
+        self._samples.extend(sample for _, sample in points)
 
     def exact(self, stamp_ns: int) -> Optional[ReferenceSample]:
         """Give the sample stamped exactly ``stamp_ns``, or None."""

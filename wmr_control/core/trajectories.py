@@ -233,8 +233,13 @@ class Circle(Trajectory):
                                self._speed, self._rate, 0.0, 0.0)
 
 
-class _NaturalCubicSpline:
-    """Natural cubic spline y(t) through knots, with derivatives up to the third."""
+class _CubicSpline:
+    """Cubic spline y(t) through knots, clamped: end slopes from the data.
+
+    Each end's slope is that of the parabola through its three nearest knots (two knots: the
+    straight line), so a path that starts or ends on a bend keeps its curvature there; a
+    natural spline would force zero curvature at both ends (w_r(0) = 0 on a bend).
+    """
 
     def __init__(self, knots_t: Sequence[float], values: Sequence[float]):
         self._t = list(knots_t)
@@ -242,29 +247,41 @@ class _NaturalCubicSpline:
         self._m = self._second_derivatives(self._t, self._y)
 
     @staticmethod
-    def _second_derivatives(t: List[float], y: List[float]) -> List[float]:
+    def _end_slope(t: Sequence[float], y: Sequence[float]) -> float:
+        """Slope at t[0] of the parabola through the first three knots."""
+        (t0, t1, t2), (y0, y1, y2) = t[:3], y[:3]
+        return (y0 * (2.0 * t0 - t1 - t2) / ((t0 - t1) * (t0 - t2))
+                + y1 * (t0 - t2) / ((t1 - t0) * (t1 - t2))
+                + y2 * (t0 - t1) / ((t2 - t0) * (t2 - t1)))
+
+    @classmethod
+    def _second_derivatives(cls, t: List[float], y: List[float]) -> List[float]:
         """Solve the tridiagonal system for the knot curvatures (Thomas algorithm)."""
         n = len(t)
-        second = [0.0] * n
         if n < 3:
-            return second
+            return [0.0] * n
         h = [t[i + 1] - t[i] for i in range(n - 1)]
-        lower, diag, upper, rhs = [], [], [], []
+        start = cls._end_slope(t, y)
+        end = -cls._end_slope([-value for value in t[::-1]], y[::-1])   # mirrored
+        lower, diag, upper = [0.0], [2.0 * h[0]], [h[0]]
+        rhs = [6.0 * ((y[1] - y[0]) / h[0] - start)]
         for i in range(1, n - 1):
             lower.append(h[i - 1])
             diag.append(2.0 * (h[i - 1] + h[i]))
             upper.append(h[i])
             rhs.append(6.0 * ((y[i + 1] - y[i]) / h[i] - (y[i] - y[i - 1]) / h[i - 1]))
-        size = len(diag)
-        for i in range(1, size):
+        lower.append(h[-1])
+        diag.append(2.0 * h[-1])
+        upper.append(0.0)
+        rhs.append(6.0 * (end - (y[-1] - y[-2]) / h[-1]))
+        for i in range(1, n):
             factor = lower[i] / diag[i - 1]
             diag[i] -= factor * upper[i - 1]
             rhs[i] -= factor * rhs[i - 1]
-        solution = [0.0] * size
-        solution[-1] = rhs[-1] / diag[-1]
-        for i in range(size - 2, -1, -1):
-            solution[i] = (rhs[i] - upper[i] * solution[i + 1]) / diag[i]
-        second[1:-1] = solution
+        second = [0.0] * n
+        second[-1] = rhs[-1] / diag[-1]
+        for i in range(n - 2, -1, -1):
+            second[i] = (rhs[i] - upper[i] * second[i + 1]) / diag[i]
         return second
 
     def interval(self, t_s: float) -> int:
@@ -293,7 +310,7 @@ class _NaturalCubicSpline:
 
 
 class CsvWaypoints(Trajectory):
-    """Timed waypoints (t, x, y) joined by a natural cubic spline in each coordinate.
+    """Timed waypoints (t, x, y) joined by a clamped cubic spline in each coordinate.
 
     The file has the header ``t,x,y`` and at least two rows; ``#`` starts a comment. Times
     must increase strictly; the first time is the trajectory's start (shifted to 0). Where the
@@ -313,8 +330,8 @@ class CsvWaypoints(Trajectory):
                     f'not after the previous t = {waypoints[index - 1][0]!r}; '
                     'times must increase strictly')
         self._times = times
-        self._x = _NaturalCubicSpline(times, [row[1] for row in waypoints])
-        self._y = _NaturalCubicSpline(times, [row[2] for row in waypoints])
+        self._x = _CubicSpline(times, [row[1] for row in waypoints])
+        self._y = _CubicSpline(times, [row[2] for row in waypoints])
         self._chord_headings = self._chords([row[1] for row in waypoints],
                                             [row[2] for row in waypoints])
         self.default_start_pose = self.sample(0.0).pose
