@@ -17,12 +17,14 @@ import yaml
 
 from ros_helpers import Collector, RosHarness
 from wmr_control import analyze
-from wmr_control.bag import BagWriter, read_summary, recover, ros2msg_definition
+from wmr_control.bag import (BagWriter, read_summary, recover, ros2msg_definition,
+                             STRING_TYPE_HASH, TF_TEXT, TF_TYPE, TF_TYPE_HASH)
 from wmr_control.errors import RecordingError
-from wmr_control.recorder import message_class, PIPELINE_TOPICS, type_hash_text
+from wmr_control.recorder import DERIVED_TOPICS, message_class, PIPELINE_TOPICS, type_hash_text
 
 REPO = Path(__file__).resolve().parents[1]
 PIPELINE_TYPES = {'/' + name.lstrip('/'): kind for name, kind in PIPELINE_TOPICS.items()}
+PIPELINE_TYPES.update(DERIVED_TOPICS)       # /tf and /robot_description, the recorder's own
 
 
 def _run(module, *params, timeout=120, **kwargs):
@@ -54,11 +56,12 @@ def test_bag_is_a_complete_indexed_compressed_mcap_with_ros2msg_schemas(recorded
         assert reader.get_header().profile == 'ros2'
     assert summary.chunk_indexes and {c.compression for c in summary.chunk_indexes} == {'zstd'}
     topics = {channel.topic: channel for channel in summary.channels.values()}
-    assert set(topics) == {'/' + name.lstrip('/') for name in PIPELINE_TOPICS}
+    assert set(topics) == set(PIPELINE_TYPES)
     for channel in topics.values():
         schema = summary.schemas[channel.schema_id]
         assert channel.message_encoding == 'cdr' and schema.encoding == 'ros2msg'
-        assert schema.data.decode() == ros2msg_definition(schema.name)
+        text = TF_TEXT if schema.name == TF_TYPE else None     # tf2_msgs is not installed
+        assert schema.data.decode() == ros2msg_definition(schema.name, text=text)
         assert channel.metadata['topic_type_hash'].startswith('RIHS01_')
         profiles = yaml.safe_load(channel.metadata['offered_qos_profiles'])
         # Infinite durations as rosbag2 writes them (rclcpp's INT64_MAX ns), not INT32_MAX.
@@ -79,6 +82,8 @@ def test_type_hashes_are_the_ones_rclpy_reports(recorded, ros_domain):
         for entry in info['topics_with_message_count']:
             topic = entry['topic_metadata']
             assert entry['message_count'] > 0, topic['name']
+            if topic['type'] == TF_TYPE:
+                continue      # not installable here: checked against rosbags' computation
             publisher = node.create_publisher(message_class(topic['type']),
                                               '/probe' + topic['name'], 1)
             reported = node.get_publishers_info_by_topic('/probe' + topic['name'])[0]
@@ -86,6 +91,56 @@ def test_type_hashes_are_the_ones_rclpy_reports(recorded, ros_domain):
             node.destroy_publisher(publisher)
     finally:
         harness.close()
+
+
+def test_the_carried_type_hashes_are_what_rosbags_computes_for_jazzy(recorded):
+    from rosbags.typesys import get_typestore, Stores
+    store = get_typestore(Stores.ROS2_JAZZY)
+    assert store.hash_rihs01(TF_TYPE) == TF_TYPE_HASH
+    assert store.hash_rihs01('std_msgs/msg/String') == STRING_TYPE_HASH
+    # rosbags' computation is rclpy's for every type both have (the bag's hashes are rclpy's).
+    bag, _ = recorded
+    info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    for entry in info['topics_with_message_count']:
+        topic = entry['topic_metadata']
+        assert store.hash_rihs01(topic['type']) == topic['type_description_hash'], topic['type']
+
+
+def test_the_recorded_tf_is_the_odometry_pose_at_the_same_stamps(recorded):
+    """/tf (tf2_msgs/TFMessage, odom -> base_link) decodes, with mcap_ros2 and rosbags alike."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import get_typestore, Stores
+    from wmr_control.ros_convert import quaternion_to_yaw
+    bag, _ = recorded
+    odometry, transforms = {}, {}
+    with open(next(bag.glob('*.mcap')), 'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for _, channel, _, msg in reader.iter_decoded_messages(topics=['/odom', '/tf']):
+            if channel.topic == '/odom':
+                pose = msg.pose.pose
+                odometry[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = (
+                    msg.header.frame_id, msg.child_frame_id, pose.position.x, pose.position.y,
+                    quaternion_to_yaw(pose.orientation))
+            else:
+                (transform,) = msg.transforms
+                moved = transform.transform
+                transforms[(transform.header.stamp.sec, transform.header.stamp.nanosec)] = (
+                    transform.header.frame_id, transform.child_frame_id, moved.translation.x,
+                    moved.translation.y, quaternion_to_yaw(moved.rotation))
+    assert len(transforms) > 900 and transforms == odometry
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        connections = [c for c in reader.connections if c.topic == '/tf']
+        assert connections[0].msgtype == TF_TYPE
+        first = next(reader.messages(connections=connections))
+        decoded = reader.deserialize(first[2], TF_TYPE)
+        assert decoded.transforms[0].child_frame_id == 'base_link'
+        description = [c for c in reader.connections if c.topic == '/robot_description']
+        urdf = reader.deserialize(next(reader.messages(connections=description))[2],
+                                  'std_msgs/msg/String').data
+    # The robot drawn to the model: 5 cm wheels at +-0.5 m, C 5 cm ahead of P.
+    for part in ('<cylinder radius="0.05"', '<origin xyz="0 0.5 0.05"/>',
+                 '<origin xyz="0 -0.5 0.05"/>', 'base_link_point_C', '<origin xyz="0.05 0 0.1"/>'):
+        assert part in urdf, part
 
 
 def test_mcap_ros2_decoder_reads_every_message_with_both_times(recorded):
@@ -113,6 +168,11 @@ def test_rosbags_anyreader_reads_it_with_types_checked(recorded):
         odometry = [c for c in reader.connections if c.topic == '/odom']
         first = next(reader.messages(connections=odometry))
         assert reader.deserialize(first[2], first[0].msgtype).child_frame_id == 'base_link'
+        for connection in reader.connections:     # every topic decodes, hashes checked
+            assert connection.digest.startswith('RIHS01_') if hasattr(connection, 'digest') \
+                else True
+            raw = next(reader.messages(connections=[connection]))[2]
+            reader.deserialize(raw, connection.msgtype)
     assert len(values) >= 1001 and abs(values[0] + 0.2) < 1e-6  # the robot starts 0.2 m off
 
 

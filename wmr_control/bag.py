@@ -71,10 +71,15 @@ def _field_types(text: str, package: str) -> List[str]:
     return types
 
 
-def ros2msg_definition(type_name: str, search_paths: Optional[Iterable[Path]] = None) -> str:
-    """Give the complete ros2msg definition of ``type_name`` (e.g. nav_msgs/msg/Odometry)."""
+def ros2msg_definition(type_name: str, search_paths: Optional[Iterable[Path]] = None,
+                       text: Optional[str] = None) -> str:
+    """Give the complete ros2msg definition of ``type_name`` (e.g. nav_msgs/msg/Odometry).
+
+    ``text``: the type's own .msg text, for a type whose package is not installed (its
+    dependencies must be).
+    """
     paths = list(interface_search_paths() if search_paths is None else search_paths)
-    top = _msg_file(type_name, paths).read_text(encoding='utf-8')
+    top = _msg_file(type_name, paths).read_text(encoding='utf-8') if text is None else text
     parts = [top.rstrip('\n')]
     seen = {type_name}
     queue = _field_types(top, type_name.split('/')[0])
@@ -87,6 +92,34 @@ def ros2msg_definition(type_name: str, search_paths: Optional[Iterable[Path]] = 
         parts.append(f'{SEPARATOR}\nMSG: {dependency}\n{text.rstrip(chr(10))}')
         queue.extend(_field_types(text, dependency.split('/')[0]))
     return '\n'.join(parts) + '\n'
+
+
+#: tf2_msgs/msg/TFMessage cannot be installed from the registries: its .msg text (tf2_msgs's
+#: TFMessage.msg) and its ROS 2 Jazzy type hash (RIHS01, REP 2011) are carried here; the
+#: recording test checks the hash against rosbags' computation of it.
+TF_TYPE = 'tf2_msgs/msg/TFMessage'
+TF_TEXT = 'geometry_msgs/TransformStamped[] transforms\n'
+TF_TYPE_HASH = 'RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087'
+#: std_msgs/msg/String's (the robot description has no publisher to ask): checked alike.
+STRING_TYPE_HASH = 'RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18'
+
+
+def tf_encoder():
+    """Give a function: a TFMessage as a dict (field names as in the .msg) -> CDR bytes."""
+    from mcap_ros2._dynamic import serialize_dynamic
+    return serialize_dynamic(TF_TYPE, ros2msg_definition(TF_TYPE, text=TF_TEXT))[TF_TYPE]
+
+
+def transform_message(stamp_ns: int, parent: str, child: str, x: float, y: float,
+                      quaternion) -> Dict:
+    """Give a one-transform TFMessage as a dict (what tf_encoder takes)."""
+    return {'transforms': [{
+        'header': {'stamp': {'sec': stamp_ns // 1_000_000_000,
+                             'nanosec': stamp_ns % 1_000_000_000}, 'frame_id': parent},
+        'child_frame_id': child,
+        'transform': {'translation': {'x': float(x), 'y': float(y), 'z': 0.0},
+                      'rotation': {'x': float(quaternion.x), 'y': float(quaternion.y),
+                                   'z': float(quaternion.z), 'w': float(quaternion.w)}}}]}
 
 
 INFINITE_SEC, INFINITE_NSEC = divmod(2 ** 63 - 1, 10 ** 9)
@@ -151,10 +184,16 @@ class BagWriter:
                                  'recording stops here') from None
 
     def add_topic(self, name: str, type_name: str, type_hash: str,
-                  offered_qos: List[Dict]) -> TopicRecord:
-        """Register a topic (its schema once per type) before its first message."""
+                  offered_qos: List[Dict], text: Optional[str] = None,
+                  definition: Optional[str] = None) -> TopicRecord:
+        """Register a topic (its schema once per type) before its first message.
+
+        ``text``: the type's .msg text when its package is not installed (TFMessage);
+        ``definition``: the complete ros2msg schema, as it is (a recovered bag's).
+        """
         if type_name not in self._schemas:
-            definition = ros2msg_definition(type_name)
+            if definition is None:
+                definition = ros2msg_definition(type_name, text=text)
             self._schemas[type_name] = self._guard(lambda: self._writer.register_schema(
                 name=type_name, encoding='ros2msg', data=definition.encode('utf-8')))
         metadata = {'offered_qos_profiles': yaml.safe_dump(offered_qos, sort_keys=False),
@@ -264,11 +303,13 @@ def recover(source: Path, destination: Path) -> Dict[str, int]:
                             writer = BagWriter(Path(destination))
                         if record.channel_id not in topics:
                             channel = channels[record.channel_id]
+                            schema = schemas[channel.schema_id]
                             topics[record.channel_id] = writer.add_topic(
-                                channel.topic, schemas[channel.schema_id].name,
+                                channel.topic, schema.name,
                                 channel.metadata.get('topic_type_hash', ''),
                                 yaml.safe_load(channel.metadata.get('offered_qos_profiles',
-                                                                    '[]')) or [])
+                                                                    '[]')) or [],
+                                definition=schema.data.decode('utf-8'))
                         writer.write(topics[record.channel_id], record.data, record.log_time,
                                      record.publish_time)
                         counts[channels[record.channel_id].topic] = counts.get(

@@ -15,14 +15,20 @@ import importlib
 import sys
 from typing import Callable, Dict, List, Optional
 
+from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import String
 
 from wmr_control import ros_params
-from wmr_control.bag import BagWriter, qos_dict, TopicRecord
+from wmr_control.bag import (BagWriter, qos_dict, STRING_TYPE_HASH, tf_encoder, TF_TEXT,
+                             TF_TYPE, TF_TYPE_HASH, TopicRecord, transform_message)
+from wmr_control.core.robot import RobotParams
 from wmr_control.errors import RecordingError, WmrError
+from wmr_control.ros_convert import robot_urdf, stamp_to_ns
 from wmr_control.ros_runtime import (BackgroundSpinner, init_context, lean_subscription,
                                      spin_nodes, start_error_message, StopRequest)
 
@@ -45,12 +51,19 @@ PIPELINE_TOPICS = {
 }
 TRANSIENT_LOCAL = {'reference', 'reference_accel', 'reference_path'}
 
+#: Written by the recorder itself: /tf from each odometry message (odom -> base_link), and
+#: the robot's description once, so that a bag opened in a 3D viewer shows the robot moving.
+DERIVED_TOPICS = {'/tf': TF_TYPE, '/robot_description': 'std_msgs/msg/String'}
+
 SPECS = [
     ros_params.Spec('bag', '', 'bag folder to create (it must not exist)'),
     ros_params.Spec('topics', [''], 'topics to record; [] or [""]: all the pipeline publishes'),
     ros_params.Spec('flush_period', 0.5, 'close and write a chunk this often [s]: the most a '
                     'SIGKILL can lose', 0.01, 60.0),
-]
+    ros_params.Spec('tf', True, 'also write /tf (odom -> base_link, from odom) and '
+                    '/robot_description (a URDF drawn to robot.*) when odom is recorded'),
+] + [spec for spec in ros_params.ROBOT_SPECS
+     if spec.name in ('robot.wheel_radius', 'robot.half_track', 'robot.com_offset')]
 
 
 def pipeline_type(topic: str) -> str:
@@ -102,6 +115,12 @@ class Recorder(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.flush_timer = self.create_timer(float(values['flush_period']),
                                              self.flush_callback, clock=self._steady)
+        self._tf = None      # (record, encoder) once odometry comes, if asked for
+        self._want_tf = bool(values['tf']) and any(
+            topic.lstrip('/') == 'odom' for topic in self._topics)
+        self._geometry = RobotParams(wheel_radius_m=float(values['robot.wheel_radius']),
+                                     half_track_m=float(values['robot.half_track']),
+                                     com_offset_m=float(values['robot.com_offset']))
         self.get_logger().info(f'recording {len(self._topics)} topics into {self.bag.path}')
 
     def _callback_for(self, topic: str):
@@ -145,8 +164,31 @@ class Recorder(Node):
         try:
             record = self._records.get(topic) or self._register(topic)
             self.bag.write(record, data, info['received_timestamp'], info['source_timestamp'])
+            if self._want_tf and topic.lstrip('/') == 'odom':
+                self._write_tf(data, info)
         except RecordingError as error:
             self._fail(str(error))
+
+    def _write_tf(self, data: bytes, info) -> None:
+        """Write the odometry's pose as /tf (and, the first time, /robot_description)."""
+        odometry = deserialize_message(data, Odometry)
+        if self._tf is None:
+            volatile = [qos_dict('reliable', 'volatile', 100)]
+            self._tf = (self.bag.add_topic('/tf', TF_TYPE, TF_TYPE_HASH, volatile, TF_TEXT),
+                        tf_encoder())
+            description = self.bag.add_topic('/robot_description', 'std_msgs/msg/String',
+                                             STRING_TYPE_HASH,
+                                             [qos_dict('reliable', 'transient_local', 1)])
+            urdf = robot_urdf(self._geometry, odometry.child_frame_id or 'base_link')
+            self.bag.write(description, serialize_message(String(data=urdf)),
+                           info['received_timestamp'], info['source_timestamp'])
+        record, encode = self._tf
+        pose = odometry.pose.pose
+        message = transform_message(stamp_to_ns(odometry.header.stamp),
+                                    odometry.header.frame_id, odometry.child_frame_id,
+                                    pose.position.x, pose.position.y, pose.orientation)
+        self.bag.write(record, encode(message), info['received_timestamp'],
+                       info['source_timestamp'])
 
     def flush_callback(self) -> None:
         """Close and write the current chunk."""

@@ -155,3 +155,36 @@ def trajectory_samples(msg: MultiDOFJointTrajectory) -> List[Tuple[int, Referenc
             raise InvalidCommandError(f'trajectory point {index} has a non-finite value')
         result.append((start_ns + offset_ns, ReferenceSample(*values)))
     return result
+
+
+def robot_urdf(robot, base_frame: str = 'base_link') -> str:
+    """Give a URDF of the robot drawn to its parameters, for viewers (Foxglove's 3D panel).
+
+    ``base_frame`` is the axle midpoint P on the ground; the body is a box spanning the wheel
+    track, the wheels are cylinders of the wheel radius at +-L, and two spheres mark P (blue)
+    and the centre of mass C, ``com_offset`` ahead (red). Every joint is fixed: the wheels
+    do not turn in the picture, so the odometry's transform alone places the robot.
+    """
+    r, half_track, offset = robot.wheel_radius_m, robot.half_track_m, robot.com_offset_m
+    length = max(2.0 * abs(offset) + 4.0 * r, 1.2 * half_track)
+    body = (f'<link name="{base_frame}"><visual><origin xyz="{offset / 2.0:.6g} 0 {r:.6g}"/>'
+            f'<geometry><box size="{length:.6g} {1.6 * half_track:.6g} {r:.6g}"/></geometry>'
+            '<material name="body"><color rgba="0.55 0.6 0.7 0.6"/></material></visual></link>')
+    parts = ['<robot name="wmr">', body]
+    for side, y in (('left', half_track), ('right', -half_track)):
+        parts.append(f'<link name="{base_frame}_{side}_wheel"><visual><origin rpy="1.5708 0 0"/>'
+                     f'<geometry><cylinder radius="{r:.6g}" length="{0.4 * r:.6g}"/></geometry>'
+                     '<material name="wheel"><color rgba="0.1 0.1 0.1 1"/></material></visual>'
+                     '</link>')
+        parts.append(f'<joint name="{side}_wheel_joint" type="fixed"><parent link="{base_frame}"/>'
+                     f'<child link="{base_frame}_{side}_wheel"/>'
+                     f'<origin xyz="0 {y:.6g} {r:.6g}"/></joint>')
+    for name, x, color in (('P', 0.0, '0.1 0.3 0.9 1'), ('C', offset, '0.9 0.1 0.1 1')):
+        parts.append(f'<link name="{base_frame}_point_{name}"><visual><geometry>'
+                     f'<sphere radius="{0.3 * r:.6g}"/></geometry><material name="point_{name}">'
+                     f'<color rgba="{color}"/></material></visual></link>')
+        parts.append(f'<joint name="point_{name}_joint" type="fixed">'
+                     f'<parent link="{base_frame}"/><child link="{base_frame}_point_{name}"/>'
+                     f'<origin xyz="{x:.6g} 0 {2.0 * r:.6g}"/></joint>')
+    parts.append('</robot>')
+    return '\n'.join(parts) + '\n'

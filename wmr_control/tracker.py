@@ -212,8 +212,9 @@ class Tracker(Node):
         self.pipeline = [trajectory, kinematic]
         if values['record']:
             # First, so that it listens before anything is published.
-            self.recorder = Recorder(context=context, parameter_overrides=[
-                Parameter('bag', value=values['record'])])
+            # The bag's robot description is drawn to the controllers' model.
+            self.recorder = Recorder(context=context, parameter_overrides=self._overrides(
+                'recorder', {'bag': values['record'], 'robot.com_offset': self._com_offset()}))
         if config in ('b', 'c', 'd'):
             mode = {'b': 'inversion', 'c': 'computed_torque', 'd': 'adaptive'}[config]
             self.dynamic = DynamicController(
