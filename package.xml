@@ -30,7 +30,8 @@
        rosdistro's rosdep/python.yaml, so they are not exec_depends (an unknown key would make
        `rosdep install` fail); install them with pip:
          mcap (the bag container, `import mcap`), mcap-ros2-support (CDR encoding of the
-         messages, `import mcap_ros2`), cobs (the serial protocol's framing, `import cobs`). -->
+         messages, `import mcap_ros2`), cobs (the serial protocol's framing, `import cobs`),
+         foxglove-sdk (the live viewer's WebSocket server, `import foxglove`). -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

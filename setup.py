@@ -20,6 +20,7 @@ console_scripts = [
     'serial_bridge = wmr_control.serial_bridge:main',
     'identify = wmr_control.identify:main',
     'calibrate = wmr_control.calibrate:main',
+    'viewer = wmr_control.viewer:main',
 ]
 
 setup(

@@ -158,6 +158,15 @@ def test_a_start_only_parameter_refuses_a_live_change(ros, node_class, name, val
     assert node.describe_parameter(name).read_only
 
 
+def test_the_recorder_refuses_live_changes_it_would_ignore(ros, tmp_path):
+    from wmr_control.recorder import Recorder
+    recorder = ros.add(Recorder(context=ros.context, parameter_overrides=[
+        Parameter('bag', value=str(tmp_path / 'bag'))]))
+    result = recorder.set_parameters([Parameter('flush_period', value=2.0)])[0]
+    assert not result.successful and 'reads its parameters at start only' in result.reason
+    recorder.finalize()
+
+
 def test_bad_parameters_at_start_are_errors(ros):
     with pytest.raises(InvalidParameterError, match='mode must be one of'):
         DynamicController(context=ros.context,

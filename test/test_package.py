@@ -72,7 +72,7 @@ def test_colcon_install_tree_is_what_ros2_run_expects(install_tree):
 # (then package.xml must name it in a comment as `import NAME`).
 IMPORT_KEYS = {'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'serial': 'python3-serial',
                'matplotlib': 'python3-matplotlib', 'mcap': None, 'mcap_ros2': None,
-               'cobs': None}
+               'cobs': None, 'foxglove': None}
 
 
 def test_package_xml_names_every_import_of_the_installed_code():

@@ -324,15 +324,21 @@ def test_foxglove_layout_shows_only_what_the_pipeline_publishes():
             walk(node['second'])
     walk(layout['layout'])
     assert panels == set(layout['configById'])
-    published = set(PIPELINE_TYPES)
+    # What bags hold (the pipeline's topics, /tf, /robot_description) or the viewer serves.
+    from wmr_control.viewer import VIEWER_TOPICS
+    published = set(PIPELINE_TYPES) | set(VIEWER_TOPICS)
     referenced = set()
     for config in layout['configById'].values():
         for path in config.get('paths', []):
             referenced.add(path['value'].split('.')[0])
         referenced.update(config.get('topics', {}))
+        referenced.update(layer['topic'] for layer in config.get('layers', {}).values()
+                          if 'topic' in layer)
         if 'topicToRender' in config:
             referenced.add(config['topicToRender'])
     assert referenced and referenced <= published
+    # The robot in the 3D panel: the bag's URDF, the live view's scene.
+    assert {'/robot_description', '/robot', '/paths'} <= referenced
     # What the issue asks to see: path vs reference, errors, velocities, torques, duty.
     for topic in ('/reference_path', '/tracking_error', '/cmd_vel', '/odom', '/wheel_torque',
                   '/wheel_duty'):

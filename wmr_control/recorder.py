@@ -96,6 +96,7 @@ class Recorder(Node):
         super().__init__('recorder', **kwargs)
         ros_params.declare(self, SPECS)
         values = ros_params.values(self, SPECS)
+        self.add_on_set_parameters_callback(ros_params.start_only_callback(self, SPECS))
         if not values['bag']:
             raise RecordingError('recorder: set the bag folder, e.g. -p bag:=out/run1')
         self.on_failure: Callable[[str], None] = lambda reason: None

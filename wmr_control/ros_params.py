@@ -198,6 +198,24 @@ def validating_callback(node: Node, specs: Sequence[Spec],
     return callback
 
 
+def start_only_callback(node: Node, specs: Sequence[Spec]):
+    """Make an on-set-parameters callback that refuses every change to ``specs``.
+
+    For a node that reads its parameters at start only: a live change must be refused, not
+    accepted and ignored.
+    """
+    names = {spec.name for spec in specs}
+
+    def callback(changes: List[Parameter]) -> SetParametersResult:
+        refused = sorted(change.name for change in changes if change.name in names)
+        if not refused:
+            return SetParametersResult(successful=True)
+        reason = (f"{', '.join(refused)}: {node.get_name()} reads its parameters at start "
+                  'only; restart it with the new value')
+        return SetParametersResult(successful=False, reason=reason)
+    return callback
+
+
 def dataclass_summary(instance) -> str:
     """`name=value` pairs of a dataclass, for log lines."""
     return ', '.join(f'{field.name}={getattr(instance, field.name)!r}'

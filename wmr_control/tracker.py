@@ -68,6 +68,8 @@ SPECS = [
     ros_params.Spec('start_delay', 3.0, 'backend serial: seconds from start to the '
                     "trajectory's t = 0 (time to connect)", 0.0, 600.0),
     ros_params.Spec('json', '', 'write {config, metrics} to this file; empty: do not'),
+    ros_params.Spec('viewer', 0, 'serve a live view for Foxglove on this port '
+                    '(ws://localhost:PORT, with config/foxglove_layout.json); 0: none', 0, 65535),
     ros_params.Spec('plot', '', 'write a summary figure (PNG) of the run to this file: path '
                     'against reference, the error over time on a log scale, wheel duties; '
                     'empty: do not'),
@@ -165,6 +167,7 @@ class Tracker(Node):
         self.pipeline: List[Node] = []
         self.dynamic: Optional[DynamicController] = None
         self.recorder: Optional[Recorder] = None
+        self.viewer: Optional[Node] = None
         self.sim: Optional[SimPlant] = None
         self.bridge: Optional[SerialBridge] = None
         self.serial = self.values['backend'] == 'serial'
@@ -225,6 +228,17 @@ class Tracker(Node):
             self.pipeline.append(self.dynamic)
         self.pipeline += self._backend(config)
         self._check_sections(self.pipeline)
+        if values['viewer']:
+            from wmr_control.viewer import Viewer    # foxglove-sdk only when asked for
+            # Drawn to the controllers' model, like the bag's robot description.
+            given = {p.name: p.value for p in self._overrides('viewer', {})}
+            settings = {name: given[name] for name in ('robot.wheel_radius', 'robot.half_track')
+                        if name in given}
+            settings.update(sim_time, port=int(values['viewer']))
+            settings['robot.com_offset'] = self._com_offset()
+            self.viewer = Viewer(context=context, parameter_overrides=[
+                Parameter(name, value=value) for name, value in settings.items()])
+            self.pipeline.append(self.viewer)
         return self.pipeline
 
     def _check_sections(self, nodes: List[Node]) -> None:

@@ -1,0 +1,130 @@
+"""Does the live viewer slow the control loop? The tracker with and without it, and clients.
+
+    python -m bench.bench_viewer [--seconds 20]
+
+The tracker (sim back end, configuration c, figure-eight, real_time_factor 1.0, 100 Hz) as a
+process, four ways: no viewer; the viewer with no client; with a client that reads everything
+(as the Foxglove app); with a client that subscribes to everything and never reads. For each:
+the tracker process's CPU (user + system over wall time), and the loop's timing seen from a
+probe on tracking_error: each control step's arrival on the wall clock against its stamp,
+the p50 and p99 of the lateness over the run's fastest step (a step the loop held up
+arrives late).
+"""
+
+import argparse
+import asyncio
+import json
+import os
+import resource
+import subprocess
+import sys
+import threading
+import time
+
+from geometry_msgs.msg import Vector3Stamped
+import numpy as np
+import rclpy
+import websockets
+
+from wmr_control.ros_convert import stamp_to_ns
+from wmr_control.ros_runtime import init_context, lean_subscription, make_executor
+
+PORT = 8797
+SUBPROTOCOLS = ['foxglove.sdk.v1', 'foxglove.websocket.v1']
+
+
+async def _client(seconds: float, read: bool) -> int:
+    """Subscribe to every channel; read (or not) for ``seconds``; give the bytes read."""
+    deadline = time.monotonic() + 20.0
+    while True:
+        try:
+            socket_ = await websockets.connect(f'ws://127.0.0.1:{PORT}',
+                                               subprotocols=SUBPROTOCOLS, max_size=None)
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.05)
+    total = 0
+    async with socket_:
+        channels = []
+        while not channels:
+            text = await socket_.recv()
+            if isinstance(text, str) and json.loads(text).get('op') == 'advertise':
+                channels = json.loads(text)['channels']
+        await socket_.send(json.dumps({'op': 'subscribe', 'subscriptions': [
+            {'id': c['id'], 'channelId': c['id']} for c in channels]}))
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            if not read:
+                await asyncio.sleep(0.1)
+                continue
+            try:
+                total += len(await asyncio.wait_for(socket_.recv(), 0.5))
+            except asyncio.TimeoutError:
+                pass
+            except websockets.ConnectionClosed:      # the run ended: its server with it
+                break
+    return total
+
+
+def run(seconds: float, viewer: bool, client: str, domain: int):
+    """Run the tracker once; give (CPU share, lateness p50 and p99 [ms], bytes to client)."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    context = init_context(domain_id=domain)
+    node = rclpy.create_node('bench_probe', context=context)
+    arrivals = []
+    lean_subscription(node, Vector3Stamped, 'tracking_error', lambda msg: arrivals.append(
+        (time.monotonic_ns(), stamp_to_ns(msg.header.stamp))), 10000)
+    executor = make_executor(context)
+    executor.add_node(node)
+    stop = threading.Event()
+
+    def spin():
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
+    spinner = threading.Thread(target=spin)
+    spinner.start()
+    arguments = [sys.executable, '-m', 'wmr_control.tracker', '--ros-args', '-p',
+                 'trajectory:=figure8', '-p', f'duration:={seconds}', '-p',
+                 'real_time_factor:=1.0']
+    if viewer:
+        arguments += ['-p', f'viewer:={PORT}']
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.monotonic()
+    process = subprocess.Popen(arguments, env=env, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+    received = 0
+    if client != 'none':
+        received = asyncio.run(_client(seconds, read=client == 'reads'))
+    process.wait(timeout=seconds * 3 + 60)
+    wall = time.monotonic() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    stop.set()
+    spinner.join()
+    node.destroy_node()
+    context.try_shutdown()
+    cpu = (after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime) / wall
+    lateness = np.array([arrival - stamp for arrival, stamp in arrivals], dtype=float)
+    lateness = (lateness - lateness.min()) * 1e-6
+    return cpu, np.percentile(lateness, 50), np.percentile(lateness, 99), received
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--seconds', type=float, default=20.0)
+    args = parser.parse_args()
+    print(f'tracker, figure-eight, {args.seconds:g} s at real_time_factor 1.0, 100 Hz')
+    print('| case | tracker CPU | lateness p50 [ms] | lateness p99 [ms] | bytes to the client |')
+    print('|---|---|---|---|---|')
+    cases = [('no viewer', False, 'none'), ('viewer, no client', True, 'none'),
+             ('viewer, a client reading everything', True, 'reads'),
+             ('viewer, a client that never reads', True, 'stuck')]
+    for index, (name, viewer, client) in enumerate(cases):
+        cpu, p50, p99, received = run(args.seconds, viewer, client, 150 + index)
+        print(f'| {name} | {100 * cpu:.1f} % | {p50:.2f} | {p99:.2f} | {received:,} |',
+              flush=True)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,187 @@
+"""The live view: a WebSocket client, as the Foxglove app, sees the robot move.
+
+And no client, however it behaves, can hold up the control loop.
+"""
+
+import asyncio
+import base64
+import json
+import math
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from nav_msgs.msg import Odometry
+import pytest
+import websockets
+
+from ros_helpers import Collector, RosHarness
+from wmr_control.viewer import VIEWER_TOPICS
+
+# The Foxglove app offers both; the SDK answers with the newer.
+SUBPROTOCOLS = ['foxglove.sdk.v1', 'foxglove.websocket.v1']
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(('127.0.0.1', 0))
+        return probe.getsockname()[1]
+
+
+def _tracker(*params):
+    arguments = [sys.executable, '-m', 'wmr_control.tracker', '--ros-args']
+    for param in params:
+        arguments += ['-p', param]
+    return subprocess.Popen(arguments, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+
+
+def _wait_for_server(port: int, timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            socket.create_connection(('127.0.0.1', port), timeout=1.0).close()
+            return
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)
+
+
+def _decoder(channel):
+    """Give a function bytes -> message for an advertised channel, from its own schema."""
+    if channel['encoding'] == 'json':
+        return lambda data: json.loads(data)
+    assert channel['encoding'] == 'protobuf' and channel['schemaEncoding'] == 'protobuf'
+    files = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(channel['schema']))
+    pool = descriptor_pool.DescriptorPool()
+    for file in files.file:
+        pool.Add(file)
+    message = message_factory.GetMessageClass(pool.FindMessageTypeByName(channel['schemaName']))
+    return message.FromString
+
+
+async def _watch(port: int, seconds: float, read: bool = True):
+    """Connect as Foxglove does, subscribe to every channel; give {topic: [decoded, ...]}."""
+    deadline = time.monotonic() + 20.0
+    while True:
+        try:
+            socket_ = await websockets.connect(f'ws://127.0.0.1:{port}',
+                                               subprotocols=SUBPROTOCOLS, max_size=None)
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.1)
+    channels = {}
+    async with socket_:
+        while set(VIEWER_TOPICS) - {c['topic'] for c in channels.values()}:
+            text = await asyncio.wait_for(socket_.recv(), 10.0)
+            if isinstance(text, str) and json.loads(text).get('op') == 'advertise':
+                for channel in json.loads(text)['channels']:
+                    channels[channel['id']] = channel
+        await socket_.send(json.dumps({'op': 'subscribe', 'subscriptions': [
+            {'id': channel_id, 'channelId': channel_id} for channel_id in channels]}))
+        decoders = {channel_id: _decoder(channel) for channel_id, channel in channels.items()}
+        received = {channel['topic']: [] for channel in channels.values()}
+        end = time.monotonic() + seconds
+        if not read:      # subscribed, and never reads a byte again
+            await asyncio.sleep(seconds)
+            return received
+        while time.monotonic() < end:
+            try:
+                data = await asyncio.wait_for(socket_.recv(), max(end - time.monotonic(), 0.01))
+            except (asyncio.TimeoutError, websockets.ConnectionClosed):   # or the run ended
+                break
+            if isinstance(data, bytes) and data[0] == 1:     # message data
+                subscription, log_time = struct.unpack_from('<IQ', data, 1)
+                received[channels[subscription]['topic']].append(
+                    (log_time, decoders[subscription](data[13:])))
+    return received
+
+
+def test_a_foxglove_client_sees_the_robot_move_with_the_odometry(ros_domain):
+    port = _free_port()
+    ros = RosHarness(ros_domain)
+    odometry = Collector(ros.node('odometry_watch'), Odometry, 'odom', 10000)
+    tracker = _tracker('trajectory:=figure8', 'duration:=8.0', 'real_time_factor:=1.0',
+                       f'viewer:={port}')
+    spinning = threading.Event()
+
+    def spin():
+        while not spinning.is_set():
+            ros.spin_for(0.05)
+    spinner = threading.Thread(target=spin)
+    spinner.start()
+    try:
+        received = asyncio.run(_watch(port, 6.0))
+    finally:
+        spinning.set()
+        spinner.join()
+        out, err = tracker.communicate(timeout=60)
+        ros.close()
+    assert tracker.returncode == 0, err[-2000:]
+    for topic in VIEWER_TOPICS:
+        assert received[topic], f'nothing on {topic}'
+    # The scene: the robot drawn to the model, the paths.
+    robot = received['/robot'][-1][1].entities[0]
+    assert robot.id == 'robot' and robot.frame_id == 'base_link'
+    assert len(robot.cylinders) == 2 and len(robot.spheres) == 2 and len(robot.cubes) == 1
+    assert {abs(c.pose.position.y) for c in robot.cylinders} == {0.5}      # half track
+    assert robot.cylinders[0].size.x == pytest.approx(0.1)               # wheel diameter
+    paths = {entity.id: entity for entity in received['/paths'][-1][1].entities}
+    assert len(paths['driven'].lines[0].points) > 10 and paths['reference'].lines[0].points
+    # The robot's transform is the odometry's pose at the same stamp.
+    poses = {(m.header.stamp.sec, m.header.stamp.nanosec): m.pose.pose
+             for m in odometry.messages}
+    matched = 0
+    for _, message in received['/tf']:
+        transform = message.transforms[0]
+        assert (transform.parent_frame_id, transform.child_frame_id) == ('odom', 'base_link')
+        pose = poses.get((transform.timestamp.seconds, transform.timestamp.nanos))
+        if pose is not None:
+            matched += 1
+            assert (transform.translation.x, transform.translation.y) == (pose.position.x,
+                                                                          pose.position.y)
+            assert transform.rotation.z == pose.orientation.z
+    assert matched > 20
+    errors = [message['vector'] for _, message in received['/tracking_error']]
+    assert all(math.isfinite(e['x']) and math.isfinite(e['y']) for e in errors)
+    assert 'commands' in received['/counters'][-1][1]
+
+
+def test_a_client_that_never_reads_or_vanishes_does_not_hold_up_the_loop(
+        ros_domain, tmp_path):
+    """The run ends, and its metrics are exactly those of a run with no viewer at all."""
+    port = _free_port()
+    with_viewer, without = tmp_path / 'with.json', tmp_path / 'without.json'
+    tracker = _tracker('trajectory:=figure8', 'duration:=15.0', 'real_time_factor:=0.0',
+                       f'viewer:={port}', f'json:={with_viewer}')
+
+    async def clients():
+        stuck = asyncio.ensure_future(_watch(port, 40.0, read=False))
+        vanished = await websockets.connect(f'ws://127.0.0.1:{port}',
+                                            subprotocols=SUBPROTOCOLS)
+        vanished.transport.abort()          # gone without a close handshake
+        await asyncio.sleep(1.0)
+        return stuck
+    try:
+        _wait_for_server(port)
+        loop = asyncio.new_event_loop()
+        stuck = loop.run_until_complete(clients())
+        out, err = tracker.communicate(timeout=120)
+        stuck.cancel()
+        loop.close()
+    finally:
+        if tracker.poll() is None:
+            tracker.kill()
+    assert tracker.returncode == 0, err[-2000:]
+    reference = _tracker('trajectory:=figure8', 'duration:=15.0', 'real_time_factor:=0.0',
+                         f'json:={without}')
+    reference.communicate(timeout=120)
+    assert json.loads(with_viewer.read_text())['metrics'] == \
+        json.loads(without.read_text())['metrics']
