@@ -4,11 +4,12 @@
 
 The tracker (sim back end, configuration c, figure-eight, real_time_factor 1.0, 100 Hz) as a
 process, four ways: no viewer; the viewer with no client; with a client that reads everything
-(as the Foxglove app); with a client that subscribes to everything and never reads. For each:
+(as the Foxglove app); with a client that subscribes to everything and never reads (each
+client a process of its own). For each:
 the tracker process's CPU (user + system over wall time), and the loop's timing seen from a
-probe on tracking_error: each control step's arrival on the wall clock against its stamp,
-the p50 and p99 of the lateness over the run's fastest step (a step the loop held up
-arrives late).
+probe on tracking_error: for each control step, its arrival after the step before on the
+wall clock less the 10 ms its stamp says (a step the loop held up arrives late): p50, p99
+and max of that jitter.
 """
 
 import argparse
@@ -96,7 +97,11 @@ def run(seconds: float, viewer: bool, client: str, domain: int):
                                stderr=subprocess.DEVNULL)
     received = 0
     if client != 'none':
-        received = asyncio.run(_client(seconds, read=client == 'reads'))
+        # In a process of its own: a client in this one would delay the probe's timestamps.
+        watcher = subprocess.run([sys.executable, '-m', 'bench.bench_viewer', '--client',
+                                  client, '--seconds', str(seconds)], capture_output=True,
+                                 text=True, timeout=seconds * 3 + 60)
+        received = int(watcher.stdout.strip() or 0)
     process.wait(timeout=seconds * 3 + 60)
     wall = time.monotonic() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -105,25 +110,33 @@ def run(seconds: float, viewer: bool, client: str, domain: int):
     node.destroy_node()
     context.try_shutdown()
     cpu = (after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime) / wall
-    lateness = np.array([arrival - stamp for arrival, stamp in arrivals], dtype=float)
-    lateness = (lateness - lateness.min()) * 1e-6
-    return cpu, np.percentile(lateness, 50), np.percentile(lateness, 99), received
+    # Step to step: how much later than its stamp says each step arrived after the one
+    # before (a one-off shift of the clocks moves every absolute lateness, not this).
+    arrivals = np.array(arrivals, dtype=float)
+    jitter = np.abs(np.diff(arrivals[:, 0]) - np.diff(arrivals[:, 1])) * 1e-6
+    return cpu, np.percentile(jitter, 50), np.percentile(jitter, 99), jitter.max(), received
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--seconds', type=float, default=20.0)
+    parser.add_argument('--client', choices=('reads', 'stuck'), default=None,
+                        help='(internal) be the WebSocket client, print the bytes read')
     args = parser.parse_args()
+    if args.client:
+        print(asyncio.run(_client(args.seconds, read=args.client == 'reads')))
+        return
     print(f'tracker, figure-eight, {args.seconds:g} s at real_time_factor 1.0, 100 Hz')
-    print('| case | tracker CPU | lateness p50 [ms] | lateness p99 [ms] | bytes to the client |')
-    print('|---|---|---|---|---|')
+    print('| case | tracker CPU | step jitter p50 [ms] | p99 [ms] | max [ms] | bytes to the '
+          'client |')
+    print('|---|---|---|---|---|---|')
     cases = [('no viewer', False, 'none'), ('viewer, no client', True, 'none'),
              ('viewer, a client reading everything', True, 'reads'),
              ('viewer, a client that never reads', True, 'stuck')]
     for index, (name, viewer, client) in enumerate(cases):
-        cpu, p50, p99, received = run(args.seconds, viewer, client, 150 + index)
-        print(f'| {name} | {100 * cpu:.1f} % | {p50:.2f} | {p99:.2f} | {received:,} |',
-              flush=True)
+        cpu, p50, p99, worst, received = run(args.seconds, viewer, client, 150 + index)
+        print(f'| {name} | {100 * cpu:.1f} % | {p50:.2f} | {p99:.2f} | {worst:.1f} | '
+              f'{received:,} |', flush=True)
 
 
 if __name__ == '__main__':
