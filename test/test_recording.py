@@ -131,9 +131,14 @@ def test_the_recorded_tf_is_the_odometry_pose_at_the_same_stamps(recorded):
     with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
         connections = [c for c in reader.connections if c.topic == '/tf']
         assert connections[0].msgtype == TF_TYPE
-        first = next(reader.messages(connections=connections))
-        decoded = reader.deserialize(first[2], TF_TYPE)
-        assert decoded.transforms[0].child_frame_id == 'base_link'
+        through_rosbags = {}
+        for _, _, raw in reader.messages(connections=connections):
+            (transform,) = reader.deserialize(raw, TF_TYPE).transforms
+            moved = transform.transform
+            through_rosbags[(transform.header.stamp.sec, transform.header.stamp.nanosec)] = (
+                transform.header.frame_id, transform.child_frame_id, moved.translation.x,
+                moved.translation.y, quaternion_to_yaw(moved.rotation))
+        assert through_rosbags == odometry
         description = [c for c in reader.connections if c.topic == '/robot_description']
         urdf = reader.deserialize(next(reader.messages(connections=description))[2],
                                   'std_msgs/msg/String').data
