@@ -175,6 +175,9 @@ def test_a_client_that_never_reads_or_vanishes_does_not_hold_up_the_loop(
         stuck = loop.run_until_complete(clients())
         out, err = tracker.communicate(timeout=120)
         stuck.cancel()
+        # Let the cancelled client and its keep-alive wind down before the loop closes.
+        loop.run_until_complete(asyncio.gather(stuck, return_exceptions=True))
+        loop.run_until_complete(loop.shutdown_asyncgens())
         loop.close()
     finally:
         if tracker.poll() is None:

@@ -159,7 +159,7 @@ class AdaptiveComputedTorque:
         self._window = _Window()
         self.frozen_steps = 0      # periods dropped because a wheel was saturated or limited
         self.updates = 0           # windows that moved the estimates
-        self.reversal_steps = 0    # periods dropped: a wheel near standstill or reversing
+        self.standstill_steps = 0   # periods dropped: a wheel near standstill or reversing
 
     def set_battery_voltage(self, volts: float) -> None:
         """Map torque to duty with this measured battery voltage from now on."""
@@ -211,13 +211,13 @@ class AdaptiveComputedTorque:
         robot = self.initial
         right0, left0 = body_to_wheels(robot, v0, w0)
         right1, left1 = body_to_wheels(robot, v, w)
-        reverses = self._reverses(right0, right1) or self._reverses(left0, left1)
-        if saturated or reverses:
+        unknown = self._friction_unknown(right0, right1) or self._friction_unknown(left0, left1)
+        if saturated or unknown:
             # The plant did not get the model's torque, or a wheel's friction passed through
             # its sign within the period: this period, and the window it belongs to, say
             # nothing reliable about the parameters.
             self.frozen_steps += saturated
-            self.reversal_steps += reverses and not saturated
+            self.standstill_steps += unknown and not saturated
             self._window = _Window()
             self._last_period = None
             return
@@ -262,7 +262,7 @@ class AdaptiveComputedTorque:
                  + [(tau_right + tau_left) / r, (tau_right - tau_left) / r])
         return v1, w1, terms
 
-    def _reverses(self, speed0: float, speed1: float) -> bool:
+    def _friction_unknown(self, speed0: float, speed1: float) -> bool:
         """Tell whether a wheel's Coulomb friction is unknown over the period.
 
         The smooth sign changes over a few coulomb_speed: a wheel that starts, ends or
