@@ -1,25 +1,29 @@
-"""The launch files: parsed here (launch itself is not installable from the registries).
+"""The launch files and the documented `ros2 run` lines, as launch_ros and rcl take them.
 
-Every node's executable is installed by setup.py, every parameter it is given is declared by
-that node with the same type, every key of the params file's section for it is its own; and
-the simulated pipeline, started as the launch file says (one process per node), tracks.
+launch is no wheel, so test/launch_helpers.py builds each node's command line the way
+launch_ros (jazzy) does: params files, then each <param> in a temporary file of its own,
+keyed by the node's full name. Nodes are started with exactly those arguments, in-process
+(one fresh context each: rcl resolves parameters alike in a process of its own) and, for
+the simulated pipeline, as processes.
 """
 
 import math
 from pathlib import Path
 import re
+import shlex
 import signal
 import subprocess
 import sys
-import xml.etree.ElementTree as ElementTree
 
 from geometry_msgs.msg import Vector3Stamped
 import pytest
 import yaml
 
+from launch_helpers import full_namespace, launch_arguments, launch_nodes, ros_arguments
 from ros_helpers import Collector, RosHarness
 from wmr_control import dynamic_controller, kinematic_controller, serial_bridge
 from wmr_control import trajectory_publisher
+from wmr_control.ros_runtime import init_context
 from wmr_control.tracker import load_params_file
 from wmr_sim import sim_plant
 
@@ -32,6 +36,13 @@ SPECS = {
     'sim_plant': sim_plant.SPECS,
     'serial_bridge': serial_bridge.SPECS,
 }
+NODE_CLASSES = {
+    'trajectory_publisher': trajectory_publisher.TrajectoryPublisher,
+    'kinematic_controller': kinematic_controller.KinematicController,
+    'dynamic_controller': dynamic_controller.DynamicController,
+    'sim_plant': sim_plant.SimPlant,
+    'serial_bridge': serial_bridge.SerialBridge,
+}
 
 
 def console_scripts():
@@ -40,26 +51,43 @@ def console_scripts():
     return dict(re.findall(r"'(\w+) = ([\w.]+:\w+)'", text))
 
 
-def launch_nodes(path: Path, **arguments):
-    """Give each <node> of a launch file: exec, name, {param: value}, [params files]."""
-    root = ElementTree.parse(path).getroot()
-    values = {arg.get('name'): arg.get('default') for arg in root.iter('arg')}
-    values.update(arguments)
+def start_node(executable: str, arguments, domain: int):
+    """Construct the node in a fresh context given ``arguments`` (its --ros-args)."""
+    context = init_context(['node'] + list(arguments), domain_id=domain)
+    return context, NODE_CLASSES[executable](context=context)
 
-    def substitute(text):
-        text = re.sub(r'\$\(var (\w+)\)', lambda match: values[match.group(1)], text)
-        return text.replace('$(find-pkg-share wmr_control)', str(REPO))   # the source tree
-    nodes = []
-    for node in root.iter('node'):
-        params, files = {}, []
-        for param in node.iter('param'):
-            if param.get('from') is not None:
-                files.append(substitute(param.get('from')))
-            else:
-                params[param.get('name')] = yaml.safe_load(substitute(param.get('value')))
-        nodes.append({'pkg': node.get('pkg'), 'exec': node.get('exec'), 'name': node.get('name'),
-                      'params': params, 'files': files})
-    return nodes
+
+def close_node(context, node) -> None:
+    """Stop (as run_node does), destroy, shut down."""
+    stop = getattr(node, 'stop', None)
+    if callable(stop):
+        stop()
+    node.destroy_node()
+    context.try_shutdown()
+
+
+def users_params_file(folder: Path) -> Path:
+    """Write a user's params file: another robot, and node sections for launch arguments.
+
+    The sections come in both spellings a user may write (``name`` and ``/**/name``).
+    """
+    path = folder / 'my_robot.yaml'
+    path.write_text(yaml.safe_dump({
+        '/**': {'ros__parameters': {'robot': {'mass': 7.5, 'wheel_radius': 0.04,
+                                              'com_offset': 0.07}}},
+        'trajectory_publisher': {'ros__parameters': {'trajectory': 'circle'}},
+        '/**/dynamic_controller': {'ros__parameters': {'mode': 'inversion'}},
+        '/**/sim_plant': {'ros__parameters': {'real_time_factor': 3.0, 'start.x': 9.0}},
+        'serial_bridge': {'ros__parameters': {'port': '/dev/ttyS9'}},
+    }), encoding='utf-8')
+    return path
+
+
+# A value other than the default for every launch argument (the file path filled in later).
+NON_DEFAULT = {'trajectory': 'square', 'mode': 'adaptive', 'real_time_factor': '0.0',
+               'lockstep': 'false', 'start_x': '0.25', 'start_y': '-0.5',
+               'start_theta': '1.5', 'namespace': 'robot1', 'frame_prefix': 'robot1/',
+               'port': '/dev/ttyUSB0', 'params_file': None}
 
 
 @pytest.mark.parametrize('path', LAUNCH_FILES, ids=lambda path: path.name)
@@ -71,37 +99,130 @@ def test_a_launch_file_starts_installed_nodes_with_parameters_they_declare(path)
     assert nodes
     for node in nodes:
         assert node['pkg'] == 'wmr_control' and node['exec'] in scripts, node['exec']
+        # Name and namespace given: launch_ros keys its parameters by the full name.
+        assert node['name'] and node['namespace'] is not None, node['exec']
         specs = {spec.name: spec for spec in SPECS[node['exec']]}
-        for name, value in node['params'].items():
+        for kind, value in node['params']:
+            if kind == 'file':
+                sections = load_params_file(value)
+                assert set(sections) == {'**'}, f'{value}: only /** (see the comment there)'
+                for key in sections['**']:
+                    assert any(key in {spec.name for spec in specs_}
+                               for specs_ in SPECS.values()), key
+                continue
+            name, typed = value
             if name == 'use_sim_time':
                 assert node['exec'] != 'sim_plant'   # it is the clock: it refuses sim time
-                assert isinstance(value, bool)
+                assert isinstance(typed, bool)
                 continue
             assert name in specs, f'{path.name}: {node["exec"]} has no parameter {name!r}'
             # rclpy refuses an integer for a double: the launch value has the declared type.
-            assert type(value) is type(specs[name].default), (name, value)
+            assert type(typed) is type(specs[name].default), (name, typed)
             if specs[name].choices:
-                assert value in specs[name].choices, (name, value)
-        for file in node['files']:
-            sections = load_params_file(file)
-            for key in sections.get(node['name'], {}):
-                assert key in specs, f'{file}: {node["name"]} has no parameter {key!r}'
+                assert typed in specs[name].choices, (name, typed)
 
 
-def test_the_simulated_pipeline_runs_as_its_launch_file_says_and_tracks(ros_domain):
-    """One process per <node>, with its params file, parameters and name, as ros2 launch would."""
+@pytest.mark.parametrize('path', LAUNCH_FILES, ids=lambda path: path.name)
+def test_every_launch_argument_is_described_and_tested(path):
+    for name, spec in launch_arguments(path).items():
+        assert spec['description'], f'{path.name}: argument {name} has no description'
+        assert name in NON_DEFAULT, f'{name}: give it a non-default value in this test'
+    assert 'excitation' in launch_arguments(path)['trajectory']['description']
+
+
+CASES = [(path, name) for path in LAUNCH_FILES for name in launch_arguments(path)]
+
+
+@pytest.mark.parametrize('path,argument', CASES,
+                         ids=[f'{path.stem}-{name}' for path, name in CASES])
+def test_a_launch_argument_with_a_non_default_value_takes_effect(path, argument, tmp_path,
+                                                                 ros_domain):
+    """Each node gets what the argument says, even against the sections of a user's file."""
+    users_file = users_params_file(tmp_path)
+    value = str(users_file) if argument == 'params_file' else NON_DEFAULT[argument]
+    # The user's file is given in every case: its node sections must lose to the arguments.
+    given = {'params_file': str(users_file), argument: value}
+    default_nodes = launch_nodes(path, **{key: text for key, text in given.items()
+                                          if key != argument})
+    nodes = launch_nodes(path, **given)
+    changed = False
+    for node, default in zip(nodes, default_nodes):
+        context, started = start_node(node['exec'], ros_arguments(node, tmp_path), ros_domain)
+        try:
+            assert started.get_namespace() == (full_namespace(node['namespace']) or '/')
+            for kind, item in node['params']:
+                if kind == 'value':
+                    name, typed = item
+                    assert started.get_parameter(name).value == typed, (node['exec'], name)
+            if started.has_parameter('robot.wheel_radius'):
+                assert started.get_parameter('robot.wheel_radius').value == 0.04
+            if started.has_parameter('robot.com_offset'):
+                assert started.get_parameter('robot.com_offset').value == 0.07
+        finally:
+            close_node(context, started)
+        changed |= node != default
+    assert changed, f'{argument}={value} changed nothing the nodes are given'
+
+
+def documented_ros2_run_lines():
+    """Give (executable, [ros arguments]) of each `ros2 run wmr_control` line of the docs."""
+    text = (REPO / 'docs' / 'INTERFACES.md').read_text()
+    lines = text.replace('\\\n', ' ').splitlines()
+    found = []
+    for line in lines:
+        words = shlex.split(line.strip()) if 'ros2 run wmr_control' in line else []
+        if words[:3] == ['ros2', 'run', 'wmr_control'] and words[3] in NODE_CLASSES:
+            found.append((words[3], words[4:]))
+    return found
+
+
+RUN_LINES = documented_ros2_run_lines()
+# Another value of each parameter the documented lines set, of the same type.
+OTHER_VALUE = {'use_sim_time': 'false', 'trajectory': 'circle', 'start_time': '5.0',
+               'mode': 'inversion', 'real_time_factor': '2.0', 'start.x': '0.5',
+               'start.y': '-1.0', 'start.theta': '0.5', 'odom_speeds': 'period_mean',
+               'port': '/dev/ttyUSB1', 'k_x': '12.0'}
+
+
+@pytest.mark.parametrize('executable,arguments', RUN_LINES, ids=[line[0] for line in RUN_LINES])
+def test_every_documented_ros2_run_line_takes_effect(executable, arguments, ros_domain):
+    """As typed in docs/INTERFACES.md ($P the package's file), and with each -p changed."""
+    shipped = str(REPO / 'config' / 'wmr_control.yaml')
+    arguments = [word.replace('$P', shipped) for word in arguments]
+    overrides = [arguments[index + 1] for index, word in enumerate(arguments) if word == '-p']
+    assert overrides, 'the line sets nothing: nothing to check'
+    variants = [arguments]
+    for override in overrides:
+        name = override.split(':=')[0]
+        assert name in OTHER_VALUE, f'{name}: give it another value in this test'
+        variants.append([f'{name}:={OTHER_VALUE[name]}' if word == override else word
+                         for word in arguments])
+    for variant in variants:
+        context, node = start_node(executable, variant, ros_domain)
+        try:
+            for index, word in enumerate(variant):
+                if word == '-p':
+                    name, text = variant[index + 1].split(':=')
+                    assert node.get_parameter(name).value == yaml.safe_load(text), variant
+        finally:
+            close_node(context, node)
+
+
+def test_the_documented_ros2_run_lines_cover_every_simulated_node():
+    assert {executable for executable, _ in RUN_LINES} >= {
+        'trajectory_publisher', 'kinematic_controller', 'dynamic_controller', 'sim_plant'}
+
+
+def test_the_simulated_pipeline_runs_as_its_launch_file_says_and_tracks(ros_domain, tmp_path):
+    """One process per <node>, as ros2 launch would start it, namespaced, as fast as it goes."""
     scripts = console_scripts()
     ros = RosHarness(ros_domain)
-    errors = Collector(ros.node('observer'), Vector3Stamped, 'tracking_error', 1000)
+    errors = Collector(ros.node('observer'), Vector3Stamped, '/robot1/tracking_error', 1000)
     processes = []
-    for node in launch_nodes(REPO / 'launch' / 'sim.launch.xml', real_time_factor='0.0'):
+    for node in launch_nodes(REPO / 'launch' / 'sim.launch.xml', real_time_factor='0.0',
+                             namespace='robot1', frame_prefix='robot1/'):
         module = scripts[node['exec']].split(':')[0]
-        command = [sys.executable, '-m', module, '--ros-args', '-r', f'__node:={node["name"]}']
-        for file in node['files']:
-            command += ['--params-file', file]
-        for name, value in node['params'].items():
-            shown = str(value).lower() if isinstance(value, bool) else repr(value)
-            command += ['-p', f'{name}:={shown.strip(chr(39))}']
+        command = [sys.executable, '-m', module] + ros_arguments(node, tmp_path)
         processes.append(subprocess.Popen(command, stdout=subprocess.PIPE,
                                           stderr=subprocess.PIPE, text=True))
     try:
@@ -111,6 +232,7 @@ def test_the_simulated_pipeline_runs_as_its_launch_file_says_and_tracks(ros_doma
             [process.poll() for process in processes]
         last = errors.last.vector
         assert math.hypot(last.x, last.y) < 0.005
+        assert errors.last.header.frame_id == 'robot1/base_link'
     finally:
         for process in processes:
             if process.poll() is None:

@@ -176,6 +176,42 @@ def test_a_typo_in_the_tracker_params_file_is_an_error_naming_the_closest(
     assert code == 2 and f"'{key}'" in err and hint in err, err[-2000:]
 
 
+@pytest.mark.parametrize('path, section, key, hint', [
+    ('-p', '/**', 'k_xx', "did you mean 'k_x'"),
+    ('--params-file', '/**', 'k_xx', "did you mean 'k_x'"),
+    ('--params-file', 'kinematic_controller', 'k_thetaa', "did you mean 'k_theta'"),
+    ('--params-file', '/**/sim_plant', 'encoder.nosie', "did you mean 'encoder.noise'"),
+])
+def test_a_typo_on_the_tracker_command_line_is_an_error_naming_the_closest(
+        ros_domain, tmp_path, path, section, key, hint):
+    """`--ros-args -p KEY:=V` and `--ros-args --params-file FILE` are checked like params_file."""
+    if path == '-p':      # it reaches every node, as a /** key does
+        arguments = ['-p', f'{key}:=1.0']
+    else:
+        params = tmp_path / 'typo.yaml'
+        params.write_text(f'{section}:\n  ros__parameters:\n    {key}: 1.0\n')
+        arguments = ['--params-file', str(params)]
+    process = subprocess.Popen([sys.executable, '-m', 'wmr_control.tracker', '--ros-args',
+                                '-p', 'duration:=1.0', '-p', 'real_time_factor:=0.0']
+                               + arguments, cwd=REPO, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    code, _, err = _finish(process, 60.0)
+    assert code == 2 and f"'{key}'" in err and hint in err, err[-2000:]
+    assert 'Traceback' not in err
+
+
+def test_a_namespace_proof_section_of_the_tracker_params_file_takes_effect(ros_domain,
+                                                                           tmp_path):
+    from wmr_control.tracker import load_params_file
+    params = tmp_path / 'sections.yaml'
+    params.write_text('/**/kinematic_controller:\n  ros__parameters:\n    k_x: 5.0\n'
+                      '/sim_plant:\n  ros__parameters:\n    seed: 3\n'
+                      '/**:\n  ros__parameters:\n    robot.mass: 9.0\n')
+    assert load_params_file(str(params)) == {'kinematic_controller': {'k_x': 5.0},
+                                             'sim_plant': {'seed': 3},
+                                             '**': {'robot.mass': 9.0}}
+
+
 def test_a_typo_reaching_a_single_node_is_warned_with_the_closest_name(ros_domain):
     import rclpy
     from rclpy.parameter import Parameter

@@ -8,9 +8,9 @@ venv="${WMR_VENV:-$root/.venv}"
 python="${WMR_PYTHON:-python3}"
 
 # Debian packages: the AVR toolchain and simulator for the firmware, a host C compiler for
-# the harness and the codec's tests, and venv support.
+# the harness and the codec's tests, cmake and a C++ compiler for tf2_msgs, and venv support.
 apt_packages=(gcc-avr avr-libc arduino-core-avr simavr libsimavr-dev libelf-dev pkg-config make
-              gcc libc6-dev)
+              gcc g++ libc6-dev cmake)
 "$python" -c 'import ensurepip, venv' 2>/dev/null || apt_packages+=(python3-venv)
 missing=()
 for package in "${apt_packages[@]}"; do
@@ -36,4 +36,10 @@ if [ ! -x "$venv/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$wanted" ]
   "$venv/bin/python" -m pip install -q --disable-pip-version-check --no-deps -e "$root" \
     2> >(grep -v "^WARNING: Location" >&2)
   echo "$wanted" > "$stamp"
+fi
+
+# tf2_msgs (for /tf) is no wheel: build it from its one message when it is missing.
+if ! "$venv/bin/python" -c 'import tf2_msgs.msg' 2>/dev/null; then
+  echo "setup: building tf2_msgs into $venv (about 20 s)" >&2
+  bash "$root/tools/build_tf2_msgs.sh" "$venv"
 fi

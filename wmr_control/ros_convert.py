@@ -4,7 +4,7 @@ import math
 from typing import List, Sequence, Tuple
 
 from builtin_interfaces.msg import Duration, Time
-from geometry_msgs.msg import AccelStamped, Quaternion, Transform, Twist
+from geometry_msgs.msg import AccelStamped, Quaternion, Transform, TransformStamped, Twist
 from nav_msgs.msg import Odometry
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
@@ -70,6 +70,19 @@ def fill_odometry(msg: Odometry, stamp_ns: int, frame_id: str, child_frame_id: s
     msg.twist.twist.linear.x = float(v)
     msg.twist.twist.angular.z = float(w)
     return msg
+
+
+def odometry_transform(msg: Odometry) -> TransformStamped:
+    """Give the odometry's pose as the transform frame_id -> child_frame_id, same stamp."""
+    transform = TransformStamped()
+    transform.header = msg.header
+    transform.child_frame_id = msg.child_frame_id
+    position = msg.pose.pose.position
+    transform.transform.translation.x = position.x
+    transform.transform.translation.y = position.y
+    transform.transform.translation.z = position.z
+    transform.transform.rotation = msg.pose.pose.orientation
+    return transform
 
 
 def reference_messages(sample: ReferenceSample, stamp_ns: int,

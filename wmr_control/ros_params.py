@@ -65,6 +65,12 @@ FRAME_PREFIX = Spec('frame_prefix', '', 'prefix of every frame id this node writ
                     read_only=True)
 
 
+#: Like diff_drive_controller's enable_odom_tf: the odometry's pose on /tf too.
+ENABLE_ODOM_TF = Spec('enable_odom_tf', True, 'publish the odometry as the transform '
+                      'odom -> base_link on /tf, at its stamp (RViz, Nav2, robot_localization '
+                      'read it there)', read_only=True)
+
+
 def _robot_specs() -> List[Spec]:
     defaults = RobotParams()
     rows = [

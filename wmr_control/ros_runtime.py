@@ -13,6 +13,7 @@ import threading
 import time
 from typing import Callable, Iterable, List, Optional, Sequence
 
+from nav_msgs.msg import Odometry
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.context import Context
@@ -22,10 +23,14 @@ from rclpy.executors import (ExternalShutdownException, ShutdownException,
                              SingleThreadedExecutor, TimeoutException)
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import String
+from tf2_msgs.msg import TFMessage
 
 from wmr_control import ros_params
 from wmr_control.errors import InvalidParameterError, WmrError
+from wmr_control.ros_convert import odometry_transform
 
 
 def lean_publisher(node: Node, msg_type, topic: str, qos):
@@ -48,6 +53,34 @@ def lean_subscription(node: Node, msg_type, topic: str, callback, qos, raw: bool
     return node.create_subscription(msg_type, topic, callback, qos, raw=raw,
                                     event_callbacks=SubscriptionEventCallbacks(
                                         use_default_callbacks=False))
+
+
+#: What a late joiner must still get (a robot description, a path): the last one, kept.
+LATCHED_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                         reliability=ReliabilityPolicy.RELIABLE)
+#: /tf as tf2_ros's TransformBroadcaster offers it (reliable, volatile, 100 deep).
+TF_QOS = QoSProfile(depth=100, durability=DurabilityPolicy.VOLATILE,
+                    reliability=ReliabilityPolicy.RELIABLE)
+
+
+class OdometryOutputs:
+    """What a robot node publishes besides odom: /tf (odom -> base_link) and its description.
+
+    Like diff_drive_controller's ``enable_odom_tf``: the odometry's pose goes on ``/tf`` at the
+    odometry's stamp, so RViz, Nav2, slam_toolbox and robot_localization can use the robot;
+    ``robot_description`` (std_msgs/String, latched) is the URDF drawn to the robot's
+    parameters, whose wheel joints are those of ``joint_states``.
+    """
+
+    def __init__(self, node: Node, publish_tf: bool, urdf: str):
+        self._tf = lean_publisher(node, TFMessage, '/tf', TF_QOS) if publish_tf else None
+        self._description = lean_publisher(node, String, 'robot_description', LATCHED_QOS)
+        self._description.publish(String(data=urdf))
+
+    def publish(self, odometry: Odometry) -> None:
+        """Publish the transform of this odometry message (if /tf is on)."""
+        if self._tf is not None:
+            self._tf.publish(TFMessage(transforms=[odometry_transform(odometry)]))
 
 
 EXECUTORS = ('events', 'single')

@@ -2,7 +2,8 @@
 
 Subscribes to ``wheel_duty`` (std_msgs/Float64MultiArray, [left, right]) and sends it to the
 firmware; publishes, at the telemetry rate, ``odom`` (nav_msgs/Odometry, from the encoder
-counts), ``joint_states`` and ``wheel_telemetry`` (sensor_msgs/JointState: position = the
+counts; its pose also on ``/tf`` with ``enable_odom_tf``), ``robot_description`` (latched
+URDF), ``joint_states`` and ``wheel_telemetry`` (sensor_msgs/JointState: position = the
 raw encoder counts, effort = the mean duty applied over the interval, in [-1, 1]), stamped
 with the time the firmware read its counts (its clock mapped onto the host's),
 ``firmware_time`` (sensor_msgs/TimeReference: the same stamp, and time_ref = the firmware's
@@ -40,8 +41,9 @@ from wmr_control import protocol, ros_params
 from wmr_control.core.odometry import encoder_covariances, EncoderOdometry
 from wmr_control.core.robot import body_to_wheels, RobotParams
 from wmr_control.errors import InvalidCommandError
-from wmr_control.ros_convert import fill_odometry, ns_to_stamp, WHEEL_JOINTS
-from wmr_control.ros_runtime import lean_publisher, lean_subscription, run_node
+from wmr_control.ros_convert import fill_odometry, ns_to_stamp, robot_urdf, WHEEL_JOINTS
+from wmr_control.ros_runtime import (lean_publisher, lean_subscription, OdometryOutputs,
+                                     run_node)
 
 SPECS = [
     ros_params.Spec('port', '/dev/ttyACM0', 'serial port of the Arduino'),
@@ -67,11 +69,12 @@ SPECS = [
     ros_params.Spec('odom_frame', 'odom', 'frame of the odometry pose'),
     ros_params.Spec('base_frame', 'base_link', 'frame of the robot'),
     ros_params.FRAME_PREFIX,
+    ros_params.ENABLE_ODOM_TF,
     ros_params.Spec('warn_hold', 10.0, '/diagnostics stays at WARN this long after a reset, a '
                     'refused command, a NACK or lost telemetry [s]', 0.0, 3600.0),
 ]
 SPECS += [spec for spec in ros_params.ROBOT_SPECS
-          if spec.name in ('robot.wheel_radius', 'robot.half_track')]
+          if spec.name in ('robot.wheel_radius', 'robot.half_track', 'robot.com_offset')]
 
 
 class SerialLink:
@@ -196,7 +199,8 @@ class SerialBridge(Node):
         ros_params.check_choices(SPECS, values)
         self.values = values
         self.robot = RobotParams(wheel_radius_m=float(values['robot.wheel_radius']),
-                                 half_track_m=float(values['robot.half_track']))
+                                 half_track_m=float(values['robot.half_track']),
+                                 com_offset_m=float(values['robot.com_offset']))
         self.counts_per_rev = int(values['encoder.counts_per_rev'])
         self.odometry = EncoderOdometry(self.robot, self.counts_per_rev,
                                         ros_params.pose_param(values, 'start'))
@@ -218,6 +222,8 @@ class SerialBridge(Node):
             self, SPECS, self._refuse, lambda _: None))
 
         self.odom_publisher = lean_publisher(self, Odometry, 'odom', 10)
+        self.outputs = OdometryOutputs(self, bool(values['enable_odom_tf']), robot_urdf(
+            self.robot, values['frame_prefix'] + values['base_frame']))
         self.joint_publisher = lean_publisher(self, JointState, 'joint_states', 10)
         self.telemetry_publisher = lean_publisher(self, JointState, 'wheel_telemetry', 10)
         self.firmware_time_publisher = lean_publisher(self, TimeReference, 'firmware_time', 10)
@@ -335,10 +341,12 @@ class SerialBridge(Node):
         if step.continuous and step.dt_us > 0:
             covariances = encoder_covariances(self.odometry.robot, self.counts_per_rev, 0.0,
                                               step.dt_us * 1e-6)
-        self.odom_publisher.publish(fill_odometry(
+        odometry = fill_odometry(
             Odometry(), stamp, self.values['frame_prefix'] + self.values['odom_frame'],
             self.values['frame_prefix'] + self.values['base_frame'],
-            self.odometry.pose, self.odometry.v, self.odometry.w, covariances))
+            self.odometry.pose, self.odometry.v, self.odometry.w, covariances)
+        self.odom_publisher.publish(odometry)
+        self.outputs.publish(odometry)
         joints = JointState()
         joints.header.stamp = ns_to_stamp(stamp)
         joints.name = list(WHEEL_JOINTS)

@@ -10,7 +10,8 @@ controller's counters) and optionally writes the same JSON. SIGINT or SIGTERM st
 zero torque is commanded first, and it exits 0.
 
 Parameters of the pipeline's nodes come from ``params_file`` (or ``--ros-args --params-file``)
-in the usual ``node_name: ros__parameters:`` form; the tracker's own parameters win.
+in the usual ``/**`` or ``node_name: ros__parameters:`` form; the tracker's own parameters win.
+A key that no node of the run declares is refused on every path (exit 2, closest name given).
 """
 
 import difflib
@@ -107,8 +108,18 @@ def load_params_file(path: str) -> Dict[str, Dict[str, Any]]:
         if not isinstance(section, dict) or 'ros__parameters' not in section:
             raise InvalidParameterError(f'params_file {path}: section {node_name!r} has no '
                                         'ros__parameters')
-        result[str(node_name).lstrip('/')] = _flatten(section['ros__parameters'])
+        result[section_name(str(node_name))] = _flatten(section['ros__parameters'])
     return result
+
+
+def section_name(key: str) -> str:
+    """Give the node a params-file section is for: '**' for /**, else the node's name.
+
+    rcl reads ``name``, ``/name`` and the namespace-proof ``/**/name`` alike for a node of
+    that name in the root namespace.
+    """
+    key = key.lstrip('/')
+    return key if key == '**' else key[3:] if key.startswith('**/') else key
 
 
 def _flatten(tree: Dict[str, Any], prefix: str = '') -> Dict[str, Any]:
@@ -239,7 +250,27 @@ class Tracker(Node):
             self.viewer = Viewer(context=context, parameter_overrides=[
                 Parameter(name, value=value) for name, value in settings.items()])
             self.pipeline.append(self.viewer)
+        self._check_overrides([self] + self.pipeline)
         return self.pipeline
+
+    def _check_overrides(self, nodes: List[Node]) -> None:
+        """Refuse overrides that no node of the run declares: typos in -p or --params-file.
+
+        ``--ros-args -p NAME:=VALUE`` and ``--ros-args --params-file FILE`` reach every node
+        of this process (the /** keys) or the node their section names; rclpy ignores an
+        undeclared one silently, so a typo would change nothing.
+        """
+        everyone = sorted({name for node in nodes for name in node.get_parameters_by_prefix('')})
+        problems = []
+        for name in sorted({name for node in nodes
+                            for name, _ in ros_params.unknown_overrides(node)}):
+            if name not in everyone:
+                close = difflib.get_close_matches(name, everyone, n=1, cutoff=0.6)
+                hint = f"; did you mean '{close[0]}'?" if close else ''
+                problems.append(f"'{name}' is not a parameter of the tracker or of any node "
+                                f'of its pipeline{hint}')
+        if problems:
+            raise InvalidParameterError('; '.join(problems))
 
     def _check_sections(self, nodes: List[Node]) -> None:
         """Refuse params-file keys that no node of the pipeline declares (typos).

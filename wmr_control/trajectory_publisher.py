@@ -116,7 +116,12 @@ class TrajectoryPublisher(Node):
         last_index = self._last_index()
         published = 0
         stretch = []
+        # The newest sample due; at rest after the end only it is sent, not every one since
+        # (with a start long past, start_time 0 on wall time say, they would be billions).
+        newest_due = (horizon - self._start_ns) // self._period_ns
         while True:
+            if self._next_index > last_index:
+                self._next_index = max(self._next_index, newest_due)
             # After the end the reference holds its last pose at rest, one sample per tick.
             stamp = self._start_ns + self._next_index * self._period_ns
             if stamp > horizon:

@@ -3,10 +3,11 @@
 Subscribes to ``wheel_duty`` (std_msgs/Float64MultiArray, [left, right] in [-1, 1]) for the
 dynamic model, or to ``cmd_vel`` (TwistStamped) with ``model: kinematic`` (configuration a,
 the ideal velocity plant). Publishes ``/clock``, ``odom`` (nav_msgs/Odometry, odom ->
-base_link, pose of P and body twist, REP 103/105) and ``joint_states`` (sensor_msgs/JointState
-of left_wheel_joint and right_wheel_joint: angle [rad], speed [rad/s], drive torque [N m]), and
-``wheel_telemetry`` as serial_bridge does (position = encoder counts, effort = the duty
-applied over the step that ended at the stamp).
+base_link, pose of P and body twist, REP 103/105), the same pose on ``/tf``
+(``enable_odom_tf``), ``robot_description`` (latched URDF) and ``joint_states``
+(sensor_msgs/JointState of left_wheel_joint and right_wheel_joint: angle [rad], speed
+[rad/s], drive torque [N m]), and ``wheel_telemetry`` as serial_bridge does (position =
+encoder counts, effort = the duty applied over the step that ended at the stamp).
 
 Time: the node owns the simulated clock and steps it by 1/rate, at ``real_time_factor`` times
 wall speed (0: as fast as the controllers answer). With ``lockstep`` (the default) it steps
@@ -31,8 +32,9 @@ from std_msgs.msg import Float64MultiArray
 from wmr_control import ros_params
 from wmr_control.core.odometry import encoder_covariances, EncoderOdometry
 from wmr_control.errors import InvalidParameterError
-from wmr_control.ros_convert import fill_odometry, ns_to_stamp, WHEEL_JOINTS
-from wmr_control.ros_runtime import lean_publisher, lean_subscription, run_node
+from wmr_control.ros_convert import fill_odometry, ns_to_stamp, robot_urdf, WHEEL_JOINTS
+from wmr_control.ros_runtime import (lean_publisher, lean_subscription, OdometryOutputs,
+                                     run_node)
 from wmr_sim.closed_loop import IdealVelocityPlant, MEASUREMENTS
 from wmr_sim.plant import EncoderParams, Plant, PlantParams
 
@@ -65,6 +67,7 @@ SPECS = [
     ros_params.Spec('odom_frame', 'odom', 'frame of the odometry pose'),
     ros_params.Spec('base_frame', 'base_link', 'frame of the robot'),
     ros_params.FRAME_PREFIX,
+    ros_params.ENABLE_ODOM_TF,
 ] + ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS
 
 
@@ -85,6 +88,8 @@ class SimPlant(Node):
 
         self.clock_publisher = lean_publisher(self, ClockMessage, '/clock', 10)
         self.odom_publisher = lean_publisher(self, Odometry, 'odom', 10)
+        self.outputs = OdometryOutputs(self, bool(values['enable_odom_tf']),
+                                       robot_urdf(self.robot, self.base_frame))
         self.joint_publisher = lean_publisher(self, JointState, 'joint_states', 10)
         self.telemetry_publisher = lean_publisher(self, JointState, 'wheel_telemetry', 10)
         self.firmware_time_publisher = lean_publisher(self, TimeReference, 'firmware_time', 10)
@@ -243,9 +248,10 @@ class SimPlant(Node):
             pose, v, w = self.plant.pose_p, self.plant.v, self.plant.w
         else:
             pose, (v, w) = self.plant.pose_p, self.plant.body_velocity
-        self.odom_publisher.publish(fill_odometry(Odometry(), stamp_ns, self.odom_frame,
-                                                  self.base_frame, pose, v, w,
-                                                  self.covariances))
+        odometry = fill_odometry(Odometry(), stamp_ns, self.odom_frame, self.base_frame, pose,
+                                 v, w, self.covariances)
+        self.odom_publisher.publish(odometry)
+        self.outputs.publish(odometry)
         if not self.kinematic:
             joints = JointState()
             joints.header.stamp = stamp
