@@ -6,8 +6,10 @@ publishing with default QoS, teleop sending unstamped Twist.
 """
 
 import math
+import time
 import xml.etree.ElementTree as ElementTree
 
+from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 import pytest
 from rclpy.parameter import Parameter
@@ -15,9 +17,13 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from tf2_msgs.msg import TFMessage
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from ros_helpers import Collector, RosHarness
-from wmr_control.ros_convert import stamp_to_ns
+from wmr_control.core.trajectories import ReferenceSample
+from wmr_control.dynamic_controller import DynamicController
+from wmr_control.kinematic_controller import KinematicController
+from wmr_control.ros_convert import fill_odometry, stamp_to_ns, trajectory_message
 from wmr_sim.sim_plant import SimPlant
 
 
@@ -29,7 +35,7 @@ def ros(ros_domain):
 
 
 def free_running_plant(ros, *extra):
-    """A sim_plant stepping on its own (no lockstep), five times real time."""
+    """Start a sim_plant stepping on its own (no lockstep), five times real time."""
     return ros.add(SimPlant(context=ros.context, parameter_overrides=[
         Parameter('lockstep', value=False), Parameter('real_time_factor', value=5.0),
         Parameter('start.x', value=1.0), Parameter('start.theta', value=0.5),
@@ -99,3 +105,165 @@ def test_the_robot_description_is_latched_and_names_the_joints_of_joint_states(r
         cylinder = next(link for link in robot.iter('link') if link.get('name') == child) \
             .find('visual/geometry/cylinder')
         assert float(cylinder.get('radius')) == 0.04
+
+
+# Planners ----------------------------------------------------------------------------------
+
+def straight_plan(speed: float = 0.1):
+    """Give a plan along x at ``speed`` for 5 s (the tracked point's samples)."""
+    return [ReferenceSample(t, speed * t, 0.0, 0.0, speed, 0.0, 0.0, 0.0)
+            for t in (0.0, 1.0, 2.0, 3.0, 4.0, 5.0)]
+
+
+def drive_one_odometry(ros, controller, planner, odom_pub, errors, stamp_ns, pose):
+    """Publish one odometry at ``stamp_ns``; give the tracking error the controller answers."""
+    count = len(errors)
+    odom_pub.publish(fill_odometry(Odometry(), stamp_ns, 'odom', 'base_link', pose, 0.1, 0.0))
+    assert ros.spin_until(lambda: len(errors) > count, 5.0), 'no answer to the odometry'
+    return errors.last
+
+
+def test_a_planner_publishing_with_the_default_qos_drives_the_controller(ros):
+    """`ros2 topic pub --once /trajectory ...` offers reliable, volatile, depth 10."""
+    controller = ros.add(KinematicController(context=ros.context))
+    planner = ros.node('planner')
+    trajectory_pub = planner.create_publisher(MultiDOFJointTrajectory, 'trajectory', 10)
+    odom_pub = planner.create_publisher(Odometry, 'odom', 10)
+    errors = Collector(planner, Vector3Stamped, 'tracking_error', 100)
+    assert ros.spin_until(lambda: trajectory_pub.get_subscription_count() >= 1
+                          and odom_pub.get_subscription_count()
+                          and controller.error_publisher.get_subscription_count())
+    trajectory_pub.publish(trajectory_message(straight_plan(), 10**9, 'odom'))   # t0 = 1 s
+    assert ros.spin_until(lambda: controller.references.exact(3 * 10**9) is not None, 5.0)
+    # At t = 2 s the plan is at x = 0.2: a robot at x = 0.15 is 5 cm behind.
+    error = drive_one_odometry(ros, controller, planner, odom_pub, errors, 3 * 10**9,
+                               (0.15, 0.0, 0.0))
+    assert (error.vector.x, error.vector.y) == pytest.approx((0.05, 0.0), abs=1e-12)
+
+
+def test_a_late_controller_still_gets_the_plan_a_latched_publisher_sent(ros):
+    """trajectory_publisher's stretches are transient local: a controller started later."""
+    planner = ros.node('latched_planner')
+    trajectory_pub = planner.create_publisher(MultiDOFJointTrajectory, 'trajectory', QoSProfile(
+        depth=50, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        reliability=ReliabilityPolicy.RELIABLE))
+    trajectory_pub.publish(trajectory_message(straight_plan(), 10**9, 'odom'))
+    ros.spin_for(0.2)
+    controller = ros.add(KinematicController(context=ros.context))
+    taken = []
+    original = controller.references.replace_from
+    controller.references.replace_from = lambda points: (taken.append(len(points)),
+                                                         original(points))
+    assert ros.spin_until(lambda: controller.references.exact(3 * 10**9) is not None, 5.0)
+    # Both readers match a transient-local writer; the message is taken once.
+    trajectory_pub.publish(trajectory_message(straight_plan(0.2)[2:], 10**9, 'odom'))
+    assert ros.spin_until(lambda: controller.references.exact(3 * 10**9).x_m == 0.4, 5.0)
+    ros.spin_for(0.3)
+    assert taken == [6, 4]
+
+
+def test_a_publisher_the_controller_cannot_read_is_reported(ros, capfd):
+    """A best-effort planner never matches a reliable reader: the controller says so."""
+    ros.add(KinematicController(context=ros.context))
+    planner = ros.node('best_effort_planner')
+    planner.create_publisher(MultiDOFJointTrajectory, 'trajectory', QoSProfile(
+        depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+
+    def reported():
+        err = capfd.readouterr().err
+        reported.text += err
+        return 'QoS this node cannot read (RELIABILITY' in reported.text
+    reported.text = ''
+    assert ros.spin_until(reported, 10.0), reported.text
+
+
+# Teleop ------------------------------------------------------------------------------------
+
+class TwoParticipants:
+    """The controller in one context, the driver in another (rcl refuses a second type on one
+    topic within one participant, as a teleop process is a participant of its own).
+
+    Both spin in turn; every wait is bounded.
+    """
+
+    def __init__(self, ros, domain):
+        self.ros = ros
+        self.driver_ros = RosHarness(domain)
+
+    def spin_until(self, condition, timeout_s=10.0):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            self.ros.executor.spin_once(timeout_sec=0.005)
+            self.driver_ros.executor.spin_once(timeout_sec=0.005)
+        return condition()
+
+    def spin_for(self, seconds):
+        self.spin_until(lambda: False, seconds)
+
+
+@pytest.fixture
+def teleop(ros, ros_domain):
+    both = TwoParticipants(ros, ros_domain)
+    yield both
+    both.driver_ros.close()
+
+
+def teleop_setup(teleop, msg_type):
+    """Start a dynamic_controller with its defaults, and a driver of that cmd_vel type."""
+    controller = teleop.ros.add(DynamicController(context=teleop.ros.context))
+    driver = teleop.driver_ros.node('teleop_twist_keyboard')
+    cmd_pub = driver.create_publisher(msg_type, 'cmd_vel', 10)
+    odom_pub = driver.create_publisher(Odometry, 'odom', 10)
+    duty = Collector(driver, Float64MultiArray, 'wheel_duty', 100)
+    return controller, driver, cmd_pub, odom_pub, duty
+
+
+def expected_duty(controller, v_c, w_c, v, w):
+    """Give the [left, right] duty the core's computed torque gives for this command."""
+    command = controller.settings.computed_torque.command(v_c, w_c, 0.0, 0.0, v, w)
+    return [command.duty_left, command.duty_right]
+
+
+@pytest.mark.parametrize('msg_type', [Twist, TwistStamped], ids=['Twist', 'TwistStamped'])
+def test_cmd_vel_of_either_type_drives_the_dynamic_controller_unconfigured(teleop, msg_type):
+    """teleop_twist_keyboard sends Twist; a TwistStamped driver may leave the stamp zero."""
+    controller, driver, cmd_pub, odom_pub, duty = teleop_setup(teleop, msg_type)
+    assert teleop.spin_until(lambda: cmd_pub.get_subscription_count() > 0
+                             and odom_pub.get_subscription_count() > 0
+                             and controller.duty_publisher.get_subscription_count() > 0,
+                             10.0), 'the controller never subscribed to the publisher\'s type'
+    assert controller.cmd_vel_subscription.msg_type is msg_type
+    command = msg_type()
+    twist = command if msg_type is Twist else command.twist     # stamp left at zero
+    twist.linear.x, twist.angular.z = 0.2, 0.3
+
+    def odometry_callback():       # the robot's odometry streams at 100 Hz
+        odom_pub.publish(fill_odometry(Odometry(), driver.get_clock().now().nanoseconds, 'odom',
+                                       'base_link', (0.0, 0.0, 0.0), 0.15, 0.1))
+    driver.create_timer(0.01, odometry_callback)
+    for _ in range(10):      # 10 Hz, as teleop sends
+        count = len(duty)
+        cmd_pub.publish(command)
+        assert teleop.spin_until(lambda: len(duty) > count, 2.0), 'a command went unanswered'
+        assert list(duty.last.data) == pytest.approx(
+            expected_duty(controller, 0.2, 0.3, 0.15, 0.1), abs=1e-12)
+        teleop.spin_for(0.1)
+    # No cmd_accel can belong to an unstamped command: none is waited for, none is missing.
+    assert controller.counters['missing_feedforward'] == 0
+    assert controller.counters['commands'] == 10
+    assert controller.counters['timeouts'] == 0
+
+
+def test_both_types_on_cmd_vel_read_the_stamped_one_and_say_so(teleop, capfd):
+    controller, driver, twist_pub, _, _ = teleop_setup(teleop, Twist)
+    other = teleop.ros.node('a_stamped_driver')        # in a participant of its own
+    other.create_publisher(TwistStamped, 'cmd_vel', 10)
+
+    def warned():
+        warned.text += capfd.readouterr().err
+        return 'publishers of both Twist and TwistStamped' in warned.text
+    warned.text = ''
+    assert teleop.spin_until(warned, 10.0), warned.text
+    assert controller.cmd_vel_subscription.msg_type is TwistStamped

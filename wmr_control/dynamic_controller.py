@@ -1,10 +1,12 @@
 """dynamic_controller: cmd_vel -> wheel torques and PWM duty.
 
 Modes: ``computed_torque`` (configuration c: the computed-torque law with the command's rate
-import sys
 from ``cmd_accel`` as feedforward) and ``inversion`` (configuration b: steady-state motor
 inversion, no dynamic loop). The measured (v, w) come from ``odom``, taken at the command's
-stamp when there is one.
+stamp when there is one. ``cmd_vel`` is read as Twist or TwistStamped, whichever its
+publishers send (teleop_twist_keyboard's Twist as the kinematic controller's TwistStamped);
+an unstamped command (Twist, or a zero stamp) is taken at its arrival and waits for no
+``cmd_accel``.
 
 Publishes ``wheel_torque`` (sensor_msgs/JointState: name = [left_wheel_joint,
 right_wheel_joint], effort = wheel torques [N m]) and then ``wheel_duty``
@@ -22,7 +24,7 @@ import sys
 from typing import Any, Dict, List, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import AccelStamped, Twist, TwistStamped
+from geometry_msgs.msg import AccelStamped, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -36,7 +38,8 @@ from wmr_control.core.computed_torque import (ComputedTorqueController, DynamicG
 from wmr_control.core.limits import CommandLimits, SpeedLimiter
 from wmr_control.errors import InvalidCommandError
 from wmr_control.ros_convert import ns_to_stamp, odometry_velocity, stamp_to_ns, WHEEL_JOINTS
-from wmr_control.ros_runtime import lean_publisher, lean_subscription, run_node
+from wmr_control.ros_runtime import (lean_publisher, lean_subscription, run_node,
+                                     TwistSubscription)
 
 MODES = ('computed_torque', 'inversion', 'adaptive')
 
@@ -67,7 +70,8 @@ SPECS = [
                     'published at all) before going without [s]', 0.0, 1.0),
 ] + ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS
 
-STARTUP_SPECS = [ros_params.Spec('use_stamped', True, 'cmd_vel is TwistStamped (false: Twist)',
+STARTUP_SPECS = [ros_params.Spec('use_stamped', True, 'read cmd_vel as TwistStamped (false: '
+                                 'Twist) until a publisher of it is seen: then its type',
                                  read_only=True),
                  ros_params.Spec('battery_compensation', True, 'map torque to duty with the '
                                  'measured battery voltage (the battery topic) when there is '
@@ -115,7 +119,8 @@ class DynamicController(Node):
         self._newest_odom_ns = -1
         self._latest_odom: Optional[Tuple[int, float, float]] = None  # (received_ns, v, w)
         self._accels: Dict[int, Tuple[float, float]] = {}
-        self._pending: Optional[Tuple[int, float, float, int]] = None  # stamp, v, w, steady
+        # stamp, v, w, and whether the publisher stamped it (else the stamp is its arrival)
+        self._pending: Optional[Tuple[int, float, float, bool]] = None
         self._last_cmd_ns: Optional[int] = None
         self._accel_stream: Optional[bool] = None  # None: not known yet
         self._last_applied_stamp: Optional[int] = None
@@ -133,8 +138,8 @@ class DynamicController(Node):
         if bool(self.get_parameter('battery_compensation').value):
             lean_subscription(self, BatteryState, 'battery', self.battery_callback, 10)
         lean_subscription(self, AccelStamped, 'cmd_accel', self.cmd_accel_callback, 10)
-        lean_subscription(self, TwistStamped if use_stamped else Twist, 'cmd_vel',
-                          self.cmd_vel_callback, 10)
+        self.cmd_vel_subscription = TwistSubscription(self, 'cmd_vel', self.cmd_vel_callback,
+                                                      10, stamped=use_stamped)
         self.watchdog = self.create_timer(0.05, self.watchdog_callback)
         # One-shot: armed only while a command waits for its feedforward.
         self.feedforward_timer = self.create_timer(
@@ -191,7 +196,9 @@ class DynamicController(Node):
         if self.shutting_down:
             return  # after stop(): nothing may follow the zero command
         twist = msg.twist if isinstance(msg, TwistStamped) else msg
-        stamp = (stamp_to_ns(msg.header.stamp) if isinstance(msg, TwistStamped)
+        # A zero stamp is no stamp (a TwistStamped filled without a header): now, like Twist.
+        stamped = isinstance(msg, TwistStamped) and stamp_to_ns(msg.header.stamp) > 0
+        stamp = (stamp_to_ns(msg.header.stamp) if stamped
                  else self.get_clock().now().nanoseconds)
         v_c, w_c = twist.linear.x, twist.angular.z
         if not (math.isfinite(v_c) and math.isfinite(w_c)):
@@ -204,7 +211,7 @@ class DynamicController(Node):
         self._last_cmd_ns = self.get_clock().now().nanoseconds
         if self._pending is not None:
             self._answer(force=True)
-        self._pending = (stamp, v_c, w_c, self._steady.now().nanoseconds)
+        self._pending = (stamp, v_c, w_c, stamped)
         self._try_pending()
         if self._pending is not None and self._feedforward_expected():
             self.feedforward_timer.reset()
@@ -230,7 +237,7 @@ class DynamicController(Node):
         stamp = self._pending[0]
         if stamp not in self._odom and not self._odom_newer_than(stamp):
             return  # its measurement is still on the way
-        if stamp not in self._accels and self._feedforward_expected():
+        if stamp not in self._accels and self._pending[3] and self._feedforward_expected():
             return  # its feedforward is still on the way (the timer gives up on it)
         self._answer()
 
@@ -238,7 +245,7 @@ class DynamicController(Node):
         return self._newest_odom_ns > stamp
 
     def _answer(self, force: bool = False) -> None:
-        stamp, v_c, w_c, _ = self._pending
+        stamp, v_c, w_c, stamped = self._pending
         self._pending = None
         self.feedforward_timer.cancel()
         if self.shutting_down:
@@ -254,7 +261,8 @@ class DynamicController(Node):
         accel = self._accels.get(stamp)
         if accel is None:
             accel = (0.0, 0.0)
-            if self.settings.mode != 'inversion':
+            # An unstamped command cannot have one (nothing could say which it belongs to).
+            if self.settings.mode != 'inversion' and stamped:
                 self.counters['missing_feedforward'] += 1
         dt = 0.0 if self._last_applied_stamp is None else (stamp - self._last_applied_stamp) * 1e-9
         v_lim, w_lim, limited = self.limiter.limit(v_c, w_c, dt)

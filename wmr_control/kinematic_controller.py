@@ -14,13 +14,15 @@ No odometry for ``odom_timeout`` seconds, or no reference covering it: a zero co
 warning once (not once per cycle); it resumes by itself.
 """
 
+import collections
 import sys
 from typing import Any, Dict, Optional, Tuple
 
 from geometry_msgs.msg import AccelStamped, Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
+from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEventCallbacks
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, qos_policy_name_from_kind, QoSProfile, ReliabilityPolicy
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_control import ros_params
@@ -97,11 +99,23 @@ class KinematicController(Node):
         self.cmd_publisher = lean_publisher(self, TwistStamped if self._use_stamped else Twist,
                                             'cmd_vel', 10)
         self.error_publisher = lean_publisher(self, Vector3Stamped, 'tracking_error', 10)
-        # Transient local, like the publisher: stretches sent before we joined still arrive.
-        trajectory_qos = QoSProfile(depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                                    reliability=ReliabilityPolicy.RELIABLE)
-        lean_subscription(self, MultiDOFJointTrajectory, 'trajectory', self.trajectory_callback,
-                          trajectory_qos)
+        # Two readers of one topic: a transient-local one gets what a latched publisher (the
+        # trajectory_publisher) sent before we joined, and a volatile one matches a planner
+        # publishing with the default QoS, which a transient-local reader would not (DDS
+        # refuses a reader more durable than its writer). A message both deliver is taken once.
+        for durability in (DurabilityPolicy.TRANSIENT_LOCAL, DurabilityPolicy.VOLATILE):
+            qos = QoSProfile(depth=1000, durability=durability,
+                             reliability=ReliabilityPolicy.RELIABLE)
+            # Only the volatile reader says when a writer cannot match (a best-effort one):
+            # the transient-local one refuses every default-QoS planner by design.
+            events = SubscriptionEventCallbacks(
+                incompatible_qos=self.incompatible_qos_callback) \
+                if durability == DurabilityPolicy.VOLATILE else \
+                SubscriptionEventCallbacks(use_default_callbacks=False)
+            self.create_subscription(MultiDOFJointTrajectory, 'trajectory',
+                                     self.trajectory_callback, qos, event_callbacks=events)
+        self._seen_trajectories: 'collections.OrderedDict[tuple, None]' = \
+            collections.OrderedDict()
         lean_subscription(self, Odometry, 'odom', self.odom_callback, 10)
         self.watchdog = self.create_timer(0.05, self.watchdog_callback)
 
@@ -109,8 +123,32 @@ class KinematicController(Node):
         self.settings = settings
         self.controller = KanayamaController(settings.gains)
 
+    def incompatible_qos_callback(self, event: QoSRequestedIncompatibleQoSInfo) -> None:
+        """Say that a trajectory publisher cannot reach us, and why."""
+        policy = qos_policy_name_from_kind(event.last_policy_kind)
+        self.get_logger().warning(
+            f'a publisher of trajectory offers a QoS this node cannot read ({policy} '
+            'incompatible; it reads reliable, volatile or transient local): its plans will '
+            f'not arrive ({event.total_count} such publishers so far)')
+
+    def _first_time(self, msg: MultiDOFJointTrajectory) -> bool:
+        """Tell whether this message was not taken already (by the other reader)."""
+        points = msg.points
+        key = (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id,
+               len(points),
+               tuple((point.time_from_start.sec, point.time_from_start.nanosec)
+                     for point in (points[:1] + points[-1:])))
+        if key in self._seen_trajectories:
+            return False
+        self._seen_trajectories[key] = None
+        if len(self._seen_trajectories) > 64:
+            self._seen_trajectories.popitem(last=False)
+        return True
+
     def trajectory_callback(self, msg: MultiDOFJointTrajectory) -> None:
         """Take a stretch of trajectory (it replaces the rest from its first point on)."""
+        if not self._first_time(msg):
+            return
         try:
             points = trajectory_samples(msg)
         except InvalidCommandError as error:

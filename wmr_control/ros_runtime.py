@@ -13,9 +13,11 @@ import threading
 import time
 from typing import Callable, Iterable, List, Optional, Sequence
 
+from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
+from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
@@ -81,6 +83,59 @@ class OdometryOutputs:
         """Publish the transform of this odometry message (if /tf is on)."""
         if self._tf is not None:
             self._tf.publish(TFMessage(transforms=[odometry_transform(odometry)]))
+
+
+class TwistSubscription:
+    """``cmd_vel`` as either geometry_msgs/Twist or TwistStamped: the type its publishers use.
+
+    One node cannot read both types on one topic (rcl refuses a second subscription of
+    another type), and DDS never matches a reader with a writer of another type, so a
+    TwistStamped reader would ignore teleop_twist_keyboard's Twist without a word. This one
+    looks at the graph every ``check_period_s`` and subscribes to the type the publishers
+    have (TwistStamped, Jazzy's convention, when there are both: the others are named in a
+    warning). The callback gets either message.
+    """
+
+    TYPES = {'geometry_msgs/msg/Twist': Twist, 'geometry_msgs/msg/TwistStamped': TwistStamped}
+
+    def __init__(self, node: Node, topic: str, callback, qos, stamped: bool = True,
+                 check_period_s: float = 0.25):
+        self._node = node
+        self._callback = callback
+        self._qos = qos
+        self._warned_mixed = False
+        self.msg_type = TwistStamped if stamped else Twist
+        self._subscription = lean_subscription(node, self.msg_type, topic, callback, qos)
+        self.topic = self._subscription.topic_name
+        self._timer = node.create_timer(check_period_s, self.graph_callback,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def graph_callback(self) -> None:
+        """Follow the publishers' type (a switch takes two ticks: rcl frees the old first)."""
+        if self._subscription is None:
+            try:
+                self._subscription = lean_subscription(self._node, self.msg_type, self.topic,
+                                                       self._callback, self._qos)
+            except RCLError:
+                return    # the old reader is not released yet: next tick
+            self._node.get_logger().info(f'{self.topic}: reading {self.msg_type.__name__}, '
+                                         'the type its publishers have')
+            return
+        types = {info.topic_type for info in self._node.get_publishers_info_by_topic(self.topic)
+                 if info.topic_type in self.TYPES}
+        if not types:
+            return
+        wanted = TwistStamped if 'geometry_msgs/msg/TwistStamped' in types else Twist
+        if len(types) > 1 and not self._warned_mixed:
+            self._warned_mixed = True
+            self._node.get_logger().warning(
+                f'{self.topic} has publishers of both Twist and TwistStamped: reading '
+                'TwistStamped, the Twist ones are not heard (give each driver a topic of its '
+                'own)')
+        if wanted is not self.msg_type:
+            self._node.destroy_subscription(self._subscription)
+            self._subscription = None
+            self.msg_type = wanted
 
 
 EXECUTORS = ('events', 'single')

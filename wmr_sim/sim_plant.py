@@ -1,10 +1,10 @@
 """sim_plant: the simulated robot as a ROS node, and the graph's clock.
 
 Subscribes to ``wheel_duty`` (std_msgs/Float64MultiArray, [left, right] in [-1, 1]) for the
-dynamic model, or to ``cmd_vel`` (TwistStamped) with ``model: kinematic`` (configuration a,
-the ideal velocity plant). Publishes ``/clock``, ``odom`` (nav_msgs/Odometry, odom ->
-base_link, pose of P and body twist, REP 103/105), the same pose on ``/tf``
-(``enable_odom_tf``), ``robot_description`` (latched URDF) and ``joint_states``
+dynamic model, or to ``cmd_vel`` (Twist or TwistStamped) with ``model: kinematic``
+(configuration a, the ideal velocity plant). Publishes ``/clock``, ``odom``
+(nav_msgs/Odometry, odom -> base_link, pose of P and body twist, REP 103/105), the same pose
+on ``/tf`` (``enable_odom_tf``), ``robot_description`` (latched URDF) and ``joint_states``
 (sensor_msgs/JointState of left_wheel_joint and right_wheel_joint: angle [rad], speed
 [rad/s], drive torque [N m]), and ``wheel_telemetry`` as serial_bridge does (position =
 encoder counts, effort = the duty applied over the step that ended at the stamp).
@@ -34,7 +34,7 @@ from wmr_control.core.odometry import encoder_covariances, EncoderOdometry
 from wmr_control.errors import InvalidParameterError
 from wmr_control.ros_convert import fill_odometry, ns_to_stamp, robot_urdf, WHEEL_JOINTS
 from wmr_control.ros_runtime import (lean_publisher, lean_subscription, OdometryOutputs,
-                                     run_node)
+                                     run_node, TwistSubscription)
 from wmr_sim.closed_loop import IdealVelocityPlant, MEASUREMENTS
 from wmr_sim.plant import EncoderParams, Plant, PlantParams
 
@@ -94,7 +94,8 @@ class SimPlant(Node):
         self.telemetry_publisher = lean_publisher(self, JointState, 'wheel_telemetry', 10)
         self.firmware_time_publisher = lean_publisher(self, TimeReference, 'firmware_time', 10)
         if self.kinematic:
-            lean_subscription(self, TwistStamped, 'cmd_vel', self.cmd_vel_callback, 10)
+            self.cmd_vel_subscription = TwistSubscription(self, 'cmd_vel',
+                                                          self.cmd_vel_callback, 10)
         else:
             lean_subscription(self, Float64MultiArray, 'wheel_duty', self.wheel_duty_callback,
                               10)
@@ -181,9 +182,10 @@ class SimPlant(Node):
         left, right = msg.data
         self._take((right, left))
 
-    def cmd_vel_callback(self, msg: TwistStamped) -> None:
-        """Velocity for the next step (kinematic model)."""
-        v, w = msg.twist.linear.x, msg.twist.angular.z
+    def cmd_vel_callback(self, msg) -> None:
+        """Velocity for the next step (kinematic model): Twist or TwistStamped."""
+        twist = msg.twist if isinstance(msg, TwistStamped) else msg
+        v, w = twist.linear.x, twist.angular.z
         if not (math.isfinite(v) and math.isfinite(w)):
             self.get_logger().warning('ignoring a non-finite cmd_vel', throttle_duration_sec=5.0)
             return
