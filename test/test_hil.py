@@ -265,6 +265,9 @@ def test_stamps_follow_the_firmware_clock_and_wheel_telemetry_has_counts_and_dut
         assert last.position[0] > 100 and last.position[1] < -100          # raw counts
         assert float(last.position[0]).is_integer()
         assert last.header.stamp in [message.header.stamp for message in odometry.messages]
+        # Stamps published on a topic never go back (a correction is slewed in).
+        stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in odometry.messages]
+        assert all(later > earlier for earlier, later in zip(stamps, stamps[1:]))
     finally:
         ros.close()
         harness.stop()

@@ -273,3 +273,26 @@ def test_a_robot_that_never_answers_ends_the_run_with_a_reason(ros_domain):
                                   'start_delay:=0.5'), 30.0)
     assert code == 1
     assert 'did not follow the run' in err and '/nonexistent/tty' in err
+
+
+def test_two_namespaced_simulated_robots_on_one_domain_run_as_each_would_alone(
+        ros_domain, tmp_path):
+    """Each tracker's sim_plant is its robot's clock: `clock` in its namespace, not /clock."""
+    def tracker(name, namespace=None):
+        arguments = [sys.executable, '-m', 'wmr_control.tracker', '--ros-args',
+                     '-p', 'duration:=6.0', '-p', 'real_time_factor:=0.0', '-p',
+                     'settle_time:=2.0', '-p', f'json:={tmp_path / name}.json']
+        if namespace:
+            arguments += ['-r', f'__ns:=/{namespace}', '-p', f'frame_prefix:={namespace}/']
+        return subprocess.Popen(arguments, cwd=REPO, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+    code, _, err = _finish(tracker('alone'), 120.0)
+    assert code == 0, err[-2000:]
+    both = [tracker('robot1', 'robot1'), tracker('robot2', 'robot2')]
+    for process in both:
+        code, _, err = _finish(process, 180.0)
+        assert code == 0, err[-2000:]
+        assert 'no odometry' not in err and 'no cmd_vel' not in err, err[-2000:]
+    alone = json.loads((tmp_path / 'alone.json').read_text())['metrics']
+    for name in ('robot1', 'robot2'):
+        assert json.loads((tmp_path / f'{name}.json').read_text())['metrics'] == alone, name

@@ -225,3 +225,30 @@ def test_a_stamp_never_comes_after_the_frame_arrived():
     # A frame arriving far later than its stamp (a stall of the host) re-anchors.
     assert clock.stamp_ns(410_000, 900_000_000) == 900_000_000 - wire_ns
     assert clock.reanchors == 1
+
+
+def test_monotonic_stamps_never_go_back_and_slew_a_correction_in(rng):
+    """Raw stamps 10 ms apart with jitter, back-steps up to 1.9 ms, repeats and a jump."""
+    raw = np.cumsum(rng.normal(10e6, 0.3e6, 2000)).astype(np.int64)
+    steps_back = rng.choice(len(raw), 60, replace=False)
+    raw[steps_back] -= rng.integers(10_000_000, 11_900_000, 60)     # 0.0-1.9 ms behind
+    raw[1000] = raw[999]                                            # the same stamp twice
+    raw[1500:] += 20_000_000                                        # a 20 ms re-anchoring
+    stamps = protocol.MonotonicStamps()
+    out = np.array([stamps(int(value)) for value in raw])
+    assert np.all(np.diff(out) >= 1000)                 # strictly later, every one
+    assert stamps.corrected > 0
+    # Slewed, not stepped: each interval is within 10 % of the raw one it stands for, or the
+    # minimum step where the raw one was not positive.
+    raw_steps, out_steps = np.diff(raw), np.diff(out)
+    forward = raw_steps > 0
+    assert np.all(out_steps[forward] >= 0.9 * raw_steps[forward] - 1)
+    assert np.all(out_steps[forward] <= 1.1 * raw_steps[forward] + 1)
+    # And they rejoin the raw stamps: at the end nothing is left to work off.
+    np.testing.assert_array_equal(out[-100:], raw[-100:])
+
+
+def test_monotonic_stamps_pass_good_stamps_through_unchanged():
+    stamps = protocol.MonotonicStamps()
+    raw = [10**9 + 10_000_000 * k for k in range(100)]
+    assert [stamps(value) for value in raw] == raw and stamps.corrected == 0

@@ -180,10 +180,10 @@ def test_a_publisher_the_controller_cannot_read_is_reported(ros, capfd):
 # Teleop ------------------------------------------------------------------------------------
 
 class TwoParticipants:
-    """The controller in one context, the driver in another (rcl refuses a second type on one
-    topic within one participant, as a teleop process is a participant of its own).
+    """The controller in one context, the driver in another: two participants.
 
-    Both spin in turn; every wait is bounded.
+    rcl refuses a second type on one topic within one participant, and a teleop process is
+    a participant of its own. Both spin in turn; every wait is bounded.
     """
 
     def __init__(self, ros, domain):
@@ -233,7 +233,7 @@ def test_cmd_vel_of_either_type_drives_the_dynamic_controller_unconfigured(teleo
     assert teleop.spin_until(lambda: cmd_pub.get_subscription_count() > 0
                              and odom_pub.get_subscription_count() > 0
                              and controller.duty_publisher.get_subscription_count() > 0,
-                             10.0), 'the controller never subscribed to the publisher\'s type'
+                             10.0), "the controller never subscribed to the publisher's type"
     assert controller.cmd_vel_subscription.msg_type is msg_type
     command = msg_type()
     twist = command if msg_type is Twist else command.twist     # stamp left at zero

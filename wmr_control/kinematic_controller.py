@@ -103,17 +103,19 @@ class KinematicController(Node):
         # trajectory_publisher) sent before we joined, and a volatile one matches a planner
         # publishing with the default QoS, which a transient-local reader would not (DDS
         # refuses a reader more durable than its writer). A message both deliver is taken once.
-        for durability in (DurabilityPolicy.TRANSIENT_LOCAL, DurabilityPolicy.VOLATILE):
-            qos = QoSProfile(depth=1000, durability=durability,
-                             reliability=ReliabilityPolicy.RELIABLE)
-            # Only the volatile reader says when a writer cannot match (a best-effort one):
-            # the transient-local one refuses every default-QoS planner by design.
-            events = SubscriptionEventCallbacks(
-                incompatible_qos=self.incompatible_qos_callback) \
-                if durability == DurabilityPolicy.VOLATILE else \
-                SubscriptionEventCallbacks(use_default_callbacks=False)
-            self.create_subscription(MultiDOFJointTrajectory, 'trajectory',
-                                     self.trajectory_callback, qos, event_callbacks=events)
+        self._latched_reader = self.create_subscription(
+            MultiDOFJointTrajectory, 'trajectory', self.trajectory_callback,
+            QoSProfile(depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                       reliability=ReliabilityPolicy.RELIABLE),
+            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+        # Only the volatile reader says when a writer cannot match (a best-effort one): the
+        # transient-local one refuses every default-QoS planner by design.
+        self._volatile_reader = self.create_subscription(
+            MultiDOFJointTrajectory, 'trajectory', self.volatile_trajectory_callback,
+            QoSProfile(depth=1000, durability=DurabilityPolicy.VOLATILE,
+                       reliability=ReliabilityPolicy.RELIABLE),
+            event_callbacks=SubscriptionEventCallbacks(
+                incompatible_qos=self.incompatible_qos_callback))
         self._seen_trajectories: 'collections.OrderedDict[tuple, None]' = \
             collections.OrderedDict()
         lean_subscription(self, Odometry, 'odom', self.odom_callback, 10)
@@ -144,6 +146,18 @@ class KinematicController(Node):
         if len(self._seen_trajectories) > 64:
             self._seen_trajectories.popitem(last=False)
         return True
+
+    def volatile_trajectory_callback(self, msg: MultiDOFJointTrajectory) -> None:
+        """Take a stretch from the volatile reader, unless the latched one has them all.
+
+        The volatile reader matches every publisher, the latched one the latched publishers
+        only: when both match as many, each message is the latched reader's too, in order
+        (history first), so this copy is dropped before it can arrive ahead of the history.
+        """
+        if self._volatile_reader.get_publisher_count() <= \
+                self._latched_reader.get_publisher_count():
+            return
+        self.trajectory_callback(msg)
 
     def trajectory_callback(self, msg: MultiDOFJointTrajectory) -> None:
         """Take a stretch of trajectory (it replaces the rest from its first point on)."""

@@ -491,3 +491,36 @@ class FirmwareClock:
         self._bias_ns = 0.0
         self.anchored = True
         return int(latest)
+
+
+class MonotonicStamps:
+    """Stamps that never go back: what the mapping corrects is slewed in, never stepped.
+
+    Pure. Fed each raw stamp [ns] (FirmwareClock's, moved onto the node's clock), it gives
+    one that is later than the last by at least ``min_step_ns``: a raw stamp at or before
+    the last (a clamp, a re-anchoring, the host clock's own step) is moved just after it,
+    and the difference is then worked off by at most ``slew`` of each raw interval, so
+    consecutive stamps keep at least (1 - slew) of the raw intervals and rejoin the raw
+    stamps. A raw jump forward is slewed the same way (at most 1 + slew of the interval).
+    """
+
+    def __init__(self, min_step_ns: int = 1000, slew: float = 0.1):
+        self.min_step_ns = min_step_ns
+        self.slew = slew
+        self._last_raw: 'int | None' = None
+        self._last: 'int | None' = None
+        self.corrected = 0                 # how many stamps were moved off their raw value
+
+    def __call__(self, raw_ns: int) -> int:
+        """Give the stamp to publish for ``raw_ns``."""
+        if self._last is None:
+            stamp = raw_ns
+        else:
+            interval = max(raw_ns - self._last_raw, 0)
+            offset = self._last - self._last_raw           # what is still to work off
+            budget = int(self.slew * interval)
+            offset -= min(max(offset, -budget), budget)
+            stamp = max(raw_ns + offset, self._last + self.min_step_ns)
+        self.corrected += int(stamp != raw_ns)
+        self._last_raw, self._last = raw_ns, stamp
+        return stamp

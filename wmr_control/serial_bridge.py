@@ -206,11 +206,13 @@ class SerialBridge(Node):
                                         ros_params.pose_param(values, 'start'))
         self.monitor: Optional[protocol.LinkMonitor] = None
         self.clock = protocol.FirmwareClock()
+        self.stamps = protocol.MonotonicStamps()    # one for the node's life: across reconnects
         self._seq = 0
         self.stats: Dict[str, Any] = {'telemetry': 0, 'lost_telemetry': 0, 'firmware_resets': 0,
                                       'reset_seen_after_frames': None,
                                       'rejected_commands': 0, 'nacks': 0, 'rtt_ms': None,
                                       'clock_reanchors': 0, 'clock_clamped': 0,
+                                      'stamps_corrected': 0,
                                       'firmware_frame_errors': 0, 'flags': 0}
         self._last_trouble: Dict[str, float] = {}
         self._ping_sent: Dict[int, int] = {}
@@ -328,7 +330,9 @@ class SerialBridge(Node):
         read_ns = self.clock.stamp_ns(record.micros, received_ns)
         self.stats['clock_reanchors'] = self.clock.reanchors
         self.stats['clock_clamped'] = self.clock.clamped
-        stamp = self.get_clock().now().nanoseconds - (time.monotonic_ns() - read_ns)
+        # Never back, whatever the mapping or the host clock did: a correction is slewed in.
+        stamp = self.stamps(self.get_clock().now().nanoseconds - (time.monotonic_ns() - read_ns))
+        self.stats['stamps_corrected'] = self.stamps.corrected
         stats = self.stats
         stats['telemetry'] = monitor.telemetry
         if monitor.lost_telemetry != stats['lost_telemetry']:

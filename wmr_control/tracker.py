@@ -493,8 +493,12 @@ class Tracker(Node):
 
 def main(args=None) -> int:
     """Entry point of `tracker`."""
+    # The simulated robot is the clock of this run alone: `clock` in the tracker's namespace
+    # (/clock without one), so several trackers in namespaces share a domain. A remapping of
+    # the user's own comes first and wins.
+    argv = list(sys.argv if args is None else args) + ['--ros-args', '-r', '/clock:=clock']
     try:
-        context = init_context(args)
+        context = init_context(argv)
     except WmrError as error:
         sys.stderr.write(f'tracker: error: {error}\n')
         return 2
