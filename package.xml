@@ -11,6 +11,10 @@
   <maintainer email="wmr-control@example.com">wmr_control developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every key resolves with `rosdep install --from-paths . --simulate` (docs/INTERFACES.md,
+       "Installing with rosdep", lists them; a test checks this file against that list).
+       python3-foxglove-sdk-pip has no rosdistro key yet: rosdep/wmr_control.yaml gives it a
+       pip rule (add that file to rosdep's sources as INTERFACES.md shows). -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
@@ -21,22 +25,23 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
+  <exec_depend>ros2launch</exec_depend>
+  <exec_depend>launch_xml</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-serial</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- Imported by the tracker, recorder, analyze, identify and serial_bridge, and installed
-       from pip by requirements.txt (pinned there). No rosdep key for them was found in
-       rosdistro's rosdep/python.yaml, so they are not exec_depends (an unknown key would make
-       `rosdep install` fail); install them with pip:
-         mcap (the bag container, `import mcap`), mcap-ros2-support (CDR encoding of the
-         messages, `import mcap_ros2`), cobs (the serial protocol's framing, `import cobs`),
-         foxglove-sdk (the live viewer's WebSocket server, `import foxglove`). -->
+  <exec_depend>mcap-ros2-support</exec_depend>
+  <exec_depend>python-cobs-pip</exec_depend>
+  <exec_depend>python3-foxglove-sdk-pip</exec_depend>
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-scipy</test_depend>
+  <test_depend>python3-websockets</test_depend>
+  <test_depend>python3-protobuf</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -32,6 +32,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.json')),
         ('share/' + package_name + '/launch', glob('launch/*.launch.xml')),
+        ('share/' + package_name + '/rosdep', ['rosdep/wmr_control.yaml']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

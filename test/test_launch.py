@@ -14,6 +14,7 @@ import shlex
 import signal
 import subprocess
 import sys
+import time
 
 from geometry_msgs.msg import Vector3Stamped
 import pytest
@@ -242,3 +243,44 @@ def test_the_simulated_pipeline_runs_as_its_launch_file_says_and_tracks(ros_doma
         ros.close()
     for out, err, code in results:
         assert code == 0, err[-2000:]
+
+
+def test_every_node_exits_within_2_s_of_sigint_under_load_zero_commanded_first(ros_domain,
+                                                                               tmp_path):
+    """As `ros2 launch` ends: SIGINT to every process at once, both cores busy meanwhile."""
+    from std_msgs.msg import Float64MultiArray
+    scripts = console_scripts()
+    hogs = [subprocess.Popen([sys.executable, '-c', 'import time\nend = time.time() + 60\n'
+                              'while time.time() < end: pass']) for _ in range(2)]
+    ros = RosHarness(ros_domain)
+    duties = Collector(ros.node('observer'), Float64MultiArray, 'wheel_duty', 1000)
+    processes = []
+    try:
+        for node in launch_nodes(REPO / 'launch' / 'sim.launch.xml'):
+            module = scripts[node['exec']].split(':')[0]
+            processes.append(subprocess.Popen(
+                [sys.executable, '-m', module] + ros_arguments(node, tmp_path),
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+        assert ros.spin_until(lambda: len(duties) > 100, 60.0), 'the pipeline never drove'
+        assert any(any(duty.data) for duty in duties.messages)
+        for process in processes:
+            process.send_signal(signal.SIGINT)
+        signalled = time.monotonic()
+        exits = {}
+        while len(exits) < len(processes) and time.monotonic() - signalled < 10.0:
+            for process in processes:
+                if process.pid not in exits and process.poll() is not None:
+                    exits[process.pid] = time.monotonic() - signalled
+            ros.executor.spin_once(timeout_sec=0.01)
+        ros.spin_for(0.5)
+    finally:
+        for process in hogs + processes:
+            if process.poll() is None:
+                process.kill()
+        outputs = [process.communicate(timeout=10) for process in processes]
+        ros.close()
+    slow = {process.args[2]: exits.get(process.pid) for process in processes
+            if exits.get(process.pid) is None or exits[process.pid] > 2.0}
+    assert not slow, (slow, [err[-1500:] for _, err in outputs])
+    assert all(process.returncode == 0 for process in processes)
+    assert list(duties.last.data) == [0.0, 0.0]          # the last word to the motors

@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import pytest
+import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -68,16 +69,20 @@ def test_colcon_install_tree_is_what_ros2_run_expects(install_tree):
         assert (install_tree / 'share' / 'wmr_control' / 'launch' / launch.name).is_file()
 
 
-# Third-party imports and the package.xml key that brings each, or None where it comes from pip
-# (then package.xml must name it in a comment as `import NAME`).
+# Third-party imports and the rosdep key of package.xml that brings each.
 IMPORT_KEYS = {'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'serial': 'python3-serial',
-               'matplotlib': 'python3-matplotlib', 'mcap': None, 'mcap_ros2': None,
-               'cobs': None, 'foxglove': None}
+               'matplotlib': 'python3-matplotlib', 'mcap': 'mcap-ros2-support',
+               'mcap_ros2': 'mcap-ros2-support', 'cobs': 'python-cobs-pip',
+               'foxglove': 'python3-foxglove-sdk-pip'}
+
+
+def _depends(kind: str):
+    package = (REPO / 'package.xml').read_text()
+    return set(re.findall(rf'<{kind}>([\w-]+)</{kind}>', package))
 
 
 def test_package_xml_names_every_import_of_the_installed_code():
-    package = (REPO / 'package.xml').read_text()
-    depends = set(re.findall(r'<exec_depend>([\w-]+)</exec_depend>', package))
+    depends = _depends('exec_depend')
     standard = set(sys.stdlib_module_names) | {'wmr_control', 'wmr_sim'}
     imported = set()
     for folder in ('wmr_control', 'wmr_sim'):
@@ -88,11 +93,27 @@ def test_package_xml_names_every_import_of_the_installed_code():
                 elif isinstance(node, ast.ImportFrom) and node.level == 0:
                     imported.add(node.module.split('.')[0])
     for name in sorted(imported - standard):
-        if name in IMPORT_KEYS:
-            key = IMPORT_KEYS[name]
-            assert (key in depends) if key else f'`import {name}`' in package, name
-        else:      # a ROS package: its own name is its key
-            assert name in depends, f'package.xml has no exec_depend for {name}'
+        # A ROS package's own name is its key.
+        assert IMPORT_KEYS.get(name, name) in depends, f'package.xml: no exec_depend for {name}'
+
+
+def test_every_rosdep_key_is_documented_and_the_pip_only_one_has_a_rule():
+    """`rosdep install --from-paths . --simulate` resolves what INTERFACES.md lists."""
+    text = (REPO / 'docs' / 'INTERFACES.md').read_text()
+    section = text.split('### Installing with rosdep', 1)[1].split('\n#', 1)[0]
+    documented = {}
+    for row in re.findall(r'^\| `([\w-]+)` \| (\w+) \|', section, flags=re.M):
+        documented[row[0]] = row[1]
+    keys = _depends('exec_depend') | _depends('test_depend')
+    assert set(documented) == keys, set(documented) ^ keys
+    rules = yaml.safe_load((REPO / 'rosdep' / 'wmr_control.yaml').read_text())
+    for key, where in documented.items():
+        assert where in ('ros', 'rosdistro', 'local'), (key, where)
+        if where == 'local':      # no rosdistro key: the package's own rule, by pip
+            assert set(rules[key]) >= {'debian', 'ubuntu'}
+            for platform in ('debian', 'ubuntu'):
+                assert rules[key][platform]['pip']['packages'], key
+    assert set(rules) == {key for key, where in documented.items() if where == 'local'}
 
 
 def test_installed_study_runs(install_tree, tmp_path):

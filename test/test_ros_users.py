@@ -6,6 +6,11 @@ publishing with default QoS, teleop sending unstamped Twist.
 """
 
 import math
+from pathlib import Path
+import shlex
+import signal
+import subprocess
+import sys
 import time
 import xml.etree.ElementTree as ElementTree
 
@@ -19,6 +24,7 @@ from std_msgs.msg import Float64MultiArray, String
 from tf2_msgs.msg import TFMessage
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
+from conftest import REPO
 from ros_helpers import Collector, RosHarness
 from wmr_control.core.trajectories import ReferenceSample
 from wmr_control.dynamic_controller import DynamicController
@@ -267,3 +273,44 @@ def test_both_types_on_cmd_vel_read_the_stamped_one_and_say_so(teleop, capfd):
     warned.text = ''
     assert teleop.spin_until(warned, 10.0), warned.text
     assert controller.cmd_vel_subscription.msg_type is TwistStamped
+
+
+def readme_base_commands():
+    """Give the `.venv/bin/...` lines of the README's "Use it with RViz, teleop and Nav2"."""
+    text = (REPO / 'README.md').read_text()
+    section = text.split('## Use it with RViz, teleop and Nav2', 1)[1].split('\n## ', 1)[0]
+    block = section.split('```bash', 1)[1].split('```', 1)[0]
+    return [shlex.split(line) for line in block.splitlines() if line.startswith('.venv/bin/')]
+
+
+def test_teleop_drives_the_simulated_base_started_as_the_readme_says(ros_domain):
+    """The README's processes, and a teleop's Twist at 10 Hz from another participant."""
+    scripts = {'sim_plant': 'wmr_sim.sim_plant',
+               'dynamic_controller': 'wmr_control.dynamic_controller'}
+    commands = readme_base_commands()
+    assert [Path(words[0]).name for words in commands] == list(scripts)
+    processes = [subprocess.Popen([sys.executable, '-m', scripts[Path(words[0]).name]]
+                                  + words[1:], cwd=REPO, stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True) for words in commands]
+    ros = RosHarness(ros_domain)
+    try:
+        teleop = ros.node('teleop_twist_keyboard')
+        cmd_pub = teleop.create_publisher(Twist, 'cmd_vel', 10)
+        odometry = Collector(teleop, Odometry, 'odom', 1000)
+        command = Twist()
+        command.linear.x, command.angular.z = 0.2, 0.3
+        teleop.create_timer(0.1, lambda: cmd_pub.publish(command))
+        assert ros.spin_until(lambda: len(odometry) and odometry.last.header.stamp.sec >= 4,
+                              60.0), [process.poll() for process in processes]
+        twist = odometry.last.twist.twist
+        assert twist.linear.x == pytest.approx(0.2, rel=0.05)
+        assert twist.angular.z == pytest.approx(0.3, rel=0.05)
+    finally:
+        for process in processes:
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        results = [process.communicate(timeout=20) + (process.returncode,)
+                   for process in processes]
+        ros.close()
+    for _, err, code in results:
+        assert code == 0, err[-2000:]
