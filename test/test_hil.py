@@ -234,6 +234,7 @@ def test_a_bridge_setting_out_of_range_is_refused_in_one_line(setting, named, ro
 def test_stamps_follow_the_firmware_clock_and_wheel_telemetry_has_counts_and_duty(
         tmp_path, ros_domain):
     from sensor_msgs.msg import JointState
+    from tf2_msgs.msg import TFMessage
     harness = Harness(tmp_path / 'link').start()
     ros = RosHarness(ros_domain)
     try:
@@ -242,6 +243,7 @@ def test_stamps_follow_the_firmware_clock_and_wheel_telemetry_has_counts_and_dut
         duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
         odometry = Collector(driver, Odometry, 'odom', 1000)
         raw = Collector(driver, JointState, 'wheel_telemetry', 1000)
+        transforms = Collector(driver, TFMessage, '/tf', 1000)
         assert ros.spin_until(lambda: bridge.link.connected, 20.0)
         _drive(ros, duty, 4.0, (0.4, -0.3))
         # The firmware's own times of those frames, matched by their raw counts.
@@ -265,6 +267,14 @@ def test_stamps_follow_the_firmware_clock_and_wheel_telemetry_has_counts_and_dut
         assert last.position[0] > 100 and last.position[1] < -100          # raw counts
         assert float(last.position[0]).is_integer()
         assert last.header.stamp in [message.header.stamp for message in odometry.messages]
+        # The bridge's odometry is on /tf too, at the same stamps, for RViz and Nav2.
+        by_stamp = {(t.header.stamp.sec, t.header.stamp.nanosec): t
+                    for message in transforms.messages for t in message.transforms}
+        for message in odometry.messages[-100:]:
+            transform = by_stamp[(message.header.stamp.sec, message.header.stamp.nanosec)]
+            assert (transform.header.frame_id, transform.child_frame_id) == ('odom', 'base_link')
+            assert transform.transform.translation.x == message.pose.pose.position.x
+            assert transform.transform.rotation == message.pose.pose.orientation
         # Stamps published on a topic never go back (a correction is slewed in).
         stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in odometry.messages]
         assert all(later > earlier for earlier, later in zip(stamps, stamps[1:]))

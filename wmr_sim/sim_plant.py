@@ -14,7 +14,8 @@ wall speed (0: as fast as the controllers answer). With ``lockstep`` (the defaul
 only once the command answering its last odometry has arrived, so the loop is the same
 sampled-data system as ``study run``: the ROS plumbing adds sampling, nothing else. A command
 that does not come within ``lockstep_timeout`` wall seconds makes it publish its state again,
-then (after a second timeout) step with zero duty and warn once.
+then (after a second timeout) step with zero duty and warn once; before the first command
+ever, it only publishes its state again (the controllers are still starting).
 """
 
 import math
@@ -160,6 +161,7 @@ class SimPlant(Node):
         self._waiting_since_ns = 0
         self._republished = False
         self._warned_timeout = False
+        self._told_waiting = False
 
     @property
     def now_ns(self) -> int:
@@ -208,10 +210,15 @@ class SimPlant(Node):
             waited = self._steady.now().nanoseconds - self._waiting_since_ns
             if waited < self.lockstep_timeout_ns:
                 return
-            if not self._republished:
-                # The odometry may have gone out before anyone listened: say it again.
+            if not self._republished or self._command_sim_ns is None:
+                # The odometry may have gone out before anyone listened: say it again. Before
+                # the first command ever, the controllers are still starting (a launch takes
+                # seconds under load): keep saying it, and do not step or warn.
                 self._republished = True
                 self._waiting_since_ns = self._steady.now().nanoseconds
+                if self._command_sim_ns is None and not self._told_waiting:
+                    self._told_waiting = True
+                    self.get_logger().info('lockstep: waiting for the first wheel command')
                 self._publish_state()
                 return
             if not self._warned_timeout:
