@@ -393,3 +393,52 @@ def test_the_firmware_reports_the_battery_and_the_bridge_publishes_it_as_it_sags
     finally:
         ros.close()
         harness.stop()
+
+
+def test_kill_9_of_the_bridge_under_a_1_khz_publisher_stops_the_motors_within_the_watchdog(
+        tmp_path, ros_domain):
+    """A publisher faster than the link builds no queue: nothing stale outlives the bridge."""
+    harness = Harness(tmp_path / 'link').start()
+    bridge = subprocess.Popen([sys.executable, '-m', 'wmr_control.serial_bridge', '--ros-args',
+                               '-p', f'port:={harness.link}'], cwd=REPO,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ros = RosHarness(ros_domain)
+    try:
+        driver = ros.node('driver')
+        duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+
+        def publish_at_1_khz(seconds):
+            start = time.monotonic()
+            sent = 0
+            while time.monotonic() - start < seconds:
+                # On schedule on average: as many as have fallen due (a loaded host is late).
+                while sent < (time.monotonic() - start) * 1000.0:
+                    duty.publish(Float64MultiArray(data=[0.6, 0.6]))
+                    sent += 1
+                ros.executor.spin_once(timeout_sec=0.0)
+                time.sleep(0.0005)
+        deadline = time.monotonic() + 30.0
+        while not any(change.left > 0.3 for change in harness.snapshot()[1]):
+            assert time.monotonic() < deadline, 'the bridge never drove the motors'
+            publish_at_1_khz(0.1)
+        publish_at_1_khz(1.0)
+        _, _, before = harness.snapshot()
+        bridge.kill()                                  # SIGKILL: no shutdown code runs
+        bridge.wait(timeout=10)
+        # The firmware's time at the kill: its latest event by then (no later than the kill).
+        killed_us = max(frame.sim_us for frame in before)
+        publish_at_1_khz(1.0)                          # the planner keeps publishing
+        _, pwm, received = harness.snapshot()
+        duties_before = sum(isinstance(frame.record, protocol.SetDuty) for frame in before)
+        late = sum(isinstance(frame.record, protocol.SetDuty) for frame in received) \
+            - duties_before
+        assert late <= 2, f'{late} duty frames reached the firmware after the kill'
+        stop = first_stop_after(pwm, killed_us)
+        assert stop is not None, 'the motors kept running'
+        # The watchdog's 200 ms, from the last duty: at most one frame (1.3 ms) was on its way.
+        assert (stop.sim_us - killed_us) / 1000 <= 200.0 + 2 * 1.3, stop.sim_us - killed_us
+    finally:
+        if bridge.poll() is None:
+            bridge.kill()
+        ros.close()
+        harness.stop()

@@ -78,7 +78,21 @@ SPECS += [spec for spec in ros_params.ROBOT_SPECS
 
 
 class SerialLink:
-    """The port, its reading thread, and writes from any thread under one lock."""
+    """The port, its reading thread, and writes from any thread under one lock.
+
+    No stale command can queue on the way to the motors. Duties go out at most every
+    ``DUTY_SPACING`` frame times of the wire (at ``baud``: half its capacity at most), and
+    only while the port's output buffer is empty where the driver can tell: the far end
+    drains faster than the bridge fills, so at most one frame is ever on its way. A newer
+    duty that comes meanwhile takes the place of the one waiting (newest wins, the older
+    counted in ``dropped_duties``) and a writer thread sends it when its time comes. A write
+    can then not block. Other records (pings, settings) are skipped, and counted in
+    ``skipped_writes``, when the buffer holds more than ``OUTPUT_BACKLOG`` bytes. The output
+    is discarded on every (re)connection and before the last zero duty at stop.
+    """
+
+    OUTPUT_BACKLOG = 64
+    DUTY_SPACING = 2.0
 
     def __init__(self, port: str, baud: int, hello_timeout_s: float, link_timeout_s: float,
                  reconnect_period_s: float, on_connect, logger):
@@ -94,27 +108,83 @@ class SerialLink:
         self.connections = 0
         self.last_error = ''
         self._port = None
+        self._pending_duty: Optional[protocol.Record] = None
+        self._next_duty_ns = 0
+        self._duty_interval_ns = int(self.DUTY_SPACING * len(protocol.encode(
+            protocol.SetDuty(0, 0, 0))) * 10 * 1e9 / baud)   # 10 bits a byte on the wire
+        self.dropped_duties = 0
+        self.skipped_writes = 0
         self._write_lock = threading.Lock()
+        self._duty_waiting = threading.Condition(self._write_lock)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name='serial-link', daemon=True)
+        self._writer = threading.Thread(target=self._write_pending, name='serial-duty',
+                                        daemon=True)
 
     def start(self) -> None:
-        """Start the reading thread."""
+        """Start the reading and the duty-writing threads."""
         self._thread.start()
+        self._writer.start()
 
     def send(self, record: protocol.Record) -> bool:
-        """Write a record to the port now; False (not sent) while the link is down."""
-        frame = protocol.encode(record)
+        """Write a record to the port now; False (not sent) while the link is down or busy."""
         with self._write_lock:
             port = self._port if self.connected else None
             if port is None:
                 return False
-            try:
-                port.write(frame)
-            except Exception as error:  # noqa: B902 - any port error means the link is down
-                self.last_error = f'write failed: {error}'
-                self.connected = False
+            if self._backlog(port) > self.OUTPUT_BACKLOG:
+                self.skipped_writes += 1
                 return False
+            return self._write(port, record)
+
+    def send_duty(self, record: protocol.Record) -> None:
+        """Send a duty now if the wire is free, else keep it (newest wins) until it is."""
+        with self._write_lock:
+            if self._pending_duty is not None:
+                self.dropped_duties += 1
+            self._pending_duty = record
+            if not self._send_pending_duty():
+                self._duty_waiting.notify()
+
+    def _send_pending_duty(self) -> bool:
+        """Under the lock: write the waiting duty if its time has come; True if none waits."""
+        port = self._port if self.connected else None
+        if self._pending_duty is None:
+            return True
+        now = time.monotonic_ns()
+        if port is None or now < self._next_duty_ns or self._backlog(port) > 0:
+            return False
+        record, self._pending_duty = self._pending_duty, None
+        self._next_duty_ns = now + self._duty_interval_ns
+        self._write(port, record)
+        return True
+
+    def _write_pending(self) -> None:
+        """Run the duty-writing thread: send a waiting duty when the wire is free for it."""
+        with self._write_lock:
+            while not self._stop.is_set():
+                if self._send_pending_duty():
+                    self._duty_waiting.wait(0.1)            # until the next one waits
+                else:
+                    delay = (self._next_duty_ns - time.monotonic_ns()) * 1e-9
+                    self._duty_waiting.wait(min(max(delay, 0.0005), 0.01))
+
+    @staticmethod
+    def _backlog(port) -> int:
+        try:
+            return port.out_waiting
+        except (OSError, AttributeError):
+            return 0
+
+    def _write(self, port, record: protocol.Record) -> bool:
+        """Under the lock: write one frame; a failure drops the link, and says why once."""
+        try:
+            port.write(protocol.encode(record))
+        except Exception as error:  # noqa: B902 - any port error means the link is down
+            self.last_error = f'write failed: {error}'
+            self.connected = False
+            self.logger.warning(f'serial link {self.port}: {self.last_error}; reconnecting')
+            return False
         return True
 
     def _run(self) -> None:
@@ -135,6 +205,7 @@ class SerialLink:
 
     def _handshake(self, port) -> protocol.Hello:
         port.reset_input_buffer()
+        port.reset_output_buffer()        # nothing from an earlier connection goes out
         port.write(protocol.encode(protocol.HelloRequest(0)))
         deadline = time.monotonic() + self.hello_timeout_s
         asked_again = False
@@ -153,6 +224,7 @@ class SerialLink:
             raise OSError(f'firmware speaks protocol {hello.protocol_version}, this bridge '
                           f'{protocol.PROTOCOL_VERSION}: flash the matching firmware')
         with self._write_lock:
+            self._pending_duty = None         # a duty from before the link was up is stale
             for record in self.on_connect(hello):
                 port.write(protocol.encode(record))
             self._port = port
@@ -182,11 +254,22 @@ class SerialLink:
             raise OSError(self.last_error or 'link lost')
 
     def stop(self, last: Optional[protocol.Record] = None) -> None:
-        """Send ``last`` if the link is up, then end the thread."""
-        if last is not None:
-            self.send(last)
-        self._stop.set()
-        self._thread.join(timeout=2.0)
+        """Discard what is still to go out, send ``last`` if the link is up, end the thread."""
+        with self._write_lock:
+            self._pending_duty = None
+            port = self._port if self.connected else None
+            if port is not None:
+                try:
+                    port.reset_output_buffer()
+                except (OSError, AttributeError):
+                    pass                       # closed under us: nothing is queued then
+                if last is not None:
+                    self._write(port, last)
+            self._stop.set()
+            self._duty_waiting.notify()
+        for thread in (self._thread, self._writer):
+            if thread.is_alive():
+                thread.join(timeout=2.0)
 
 
 class SerialBridge(Node):
@@ -231,7 +314,8 @@ class SerialBridge(Node):
         self.firmware_time_publisher = lean_publisher(self, TimeReference, 'firmware_time', 10)
         self.battery_publisher = lean_publisher(self, BatteryState, 'battery', 10)
         self.diagnostics_publisher = lean_publisher(self, DiagnosticArray, '/diagnostics', 10)
-        lean_subscription(self, Float64MultiArray, 'wheel_duty', self.wheel_duty_callback, 10)
+        # Depth 1: the newest duty wins here too; a faster publisher never builds a queue.
+        lean_subscription(self, Float64MultiArray, 'wheel_duty', self.wheel_duty_callback, 1)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.inbox_timer = self.create_timer(0.002, self.inbox_callback, clock=steady)
         self.diagnostics_timer = self.create_timer(1.0, self.diagnostics_callback, clock=steady)
@@ -279,7 +363,7 @@ class SerialBridge(Node):
             self.get_logger().warning(f'wheel_duty {list(msg.data)!r} refused, not sent: '
                                       f'{error}', throttle_duration_sec=5.0)
             return
-        self.link.send(record)
+        self.link.send_duty(record)
 
     def inbox_callback(self) -> None:
         """Turn what the link thread received into messages."""
@@ -409,7 +493,8 @@ class SerialBridge(Node):
             status.message = 'link up; motors off (no wheel_duty)'
         else:
             status.level, status.message = DiagnosticStatus.OK, 'link up'
-        values = dict(self.stats, connected=self.link.connected,
+        values = dict(self.stats, dropped_duties=self.link.dropped_duties,
+                      skipped_writes=self.link.skipped_writes, connected=self.link.connected,
                       connections=self.link.connections,
                       host_frame_errors=self.link.decoder.errors)
         if self.monitor is not None:
