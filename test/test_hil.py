@@ -422,17 +422,17 @@ def test_kill_9_of_the_bridge_under_a_1_khz_publisher_stops_the_motors_within_th
             assert time.monotonic() < deadline, 'the bridge never drove the motors'
             publish_at_1_khz(0.1)
         publish_at_1_khz(1.0)
-        _, _, before = harness.snapshot()
+        killed_ns = time.monotonic_ns()                # the harness stamps CLOCK_MONOTONIC too
         bridge.kill()                                  # SIGKILL: no shutdown code runs
         bridge.wait(timeout=10)
-        # The firmware's time at the kill: its latest event by then (no later than the kill).
-        killed_us = max(frame.sim_us for frame in before)
         publish_at_1_khz(1.0)                          # the planner keeps publishing
         _, pwm, received = harness.snapshot()
-        duties_before = sum(isinstance(frame.record, protocol.SetDuty) for frame in before)
-        late = sum(isinstance(frame.record, protocol.SetDuty) for frame in received) \
-            - duties_before
-        assert late <= 2, f'{late} duty frames reached the firmware after the kill'
+        # The firmware's time at the kill, from the frames' (firmware, wall) instants around it.
+        events = sorted((frame.wall_ns, frame.sim_us) for frame in received)
+        killed_us = float(np.interp(killed_ns, [w for w, _ in events], [u for _, u in events]))
+        late = sum(isinstance(frame.record, protocol.SetDuty) and frame.wall_ns > killed_ns
+                   for frame in received)
+        assert late <= 1, f'{late} duty frames reached the firmware after the kill'
         stop = first_stop_after(pwm, killed_us)
         assert stop is not None, 'the motors kept running'
         # The watchdog's 200 ms, from the last duty: at most one frame (1.3 ms) was on its way.

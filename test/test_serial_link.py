@@ -5,10 +5,19 @@ never drains); the link's writer thread is not started, so each step is the test
 """
 
 import logging
+import os
+import pty
+import select
+import threading
 import time
+import tty
 
+import pytest
+from rclpy.parameter import Parameter
+
+from ros_helpers import RosHarness
 from wmr_control import protocol
-from wmr_control.serial_bridge import SerialLink
+from wmr_control.serial_bridge import Connected, SerialBridge, SerialLink
 
 
 class FakePort:
@@ -108,3 +117,119 @@ def test_stop_discards_what_is_still_to_go_and_sends_zero_last():
     assert port.discarded == 1 and link._pending_duty is None
     assert [(frame.left, frame.right) for frame in port.frames] == [
         (duty(0, 0.8).left, duty(0, 0.8).right), (0, 0)]
+
+
+# The bridge node over a link fed by the test ---------------------------------------------
+
+@pytest.fixture
+def bridge(ros_domain):
+    """Give a serial_bridge whose port never opens: the test feeds its inbox as a link would."""
+    ros = RosHarness(ros_domain)
+    node = ros.add(SerialBridge(context=ros.context, parameter_overrides=[
+        Parameter('port', value='/nonexistent/tty'), Parameter('reconnect_period', value=60.0)]))
+    yield node
+    ros.close()
+
+
+class Firmware:
+    """What the firmware says, frame by frame, into the bridge's inbox."""
+
+    def __init__(self, bridge):
+        self.bridge = bridge
+        self.seq = 0
+        self.micros = 5_000_000           # it booted a while ago
+
+    def feed(self, record) -> None:
+        self.bridge.link.inbox.append((time.monotonic_ns(), record))
+        self.bridge.inbox_callback()
+
+    def connect(self, boot: int) -> None:
+        self.feed(Connected(protocol.Hello(0, boot_count=boot)))
+
+    def telemetry(self, frames: int = 1, skip: int = 0, flags: int = 0) -> None:
+        for _ in range(frames):
+            self.seq = (self.seq + 1 + skip) & 0xFF
+            self.micros += 10_000
+            self.feed(protocol.Telemetry(self.seq, micros=self.micros, flags=flags))
+            skip = 0
+
+
+COUNTERS = ('telemetry', 'lost_telemetry', 'firmware_resets')
+
+
+def test_counters_count_every_event_across_connections_and_never_go_down(bridge):
+    firmware = Firmware(bridge)
+    seen = []
+
+    def step(action):
+        action()
+        seen.append(tuple(bridge.stats[name] for name in COUNTERS))
+    step(lambda: firmware.connect(1))
+    step(lambda: firmware.telemetry(10))
+    step(lambda: firmware.telemetry(1, skip=2))              # two frames lost
+    step(lambda: firmware.feed(protocol.Hello(0, boot_count=2)))   # a reset, in its HELLO
+    step(lambda: firmware.telemetry(5))
+    step(lambda: firmware.connect(2))                        # reconnected: the same boot
+    step(lambda: firmware.telemetry(5, skip=1))              # a new monitor: no step yet
+    step(lambda: firmware.telemetry(3, skip=3))              # three more lost
+    step(lambda: firmware.connect(3))                        # it reset while the link was down
+    step(lambda: firmware.telemetry(4))
+    step(lambda: firmware.telemetry(1, flags=protocol.FLAG_UNCONFIGURED))   # reset, seen first
+    step(lambda: firmware.feed(protocol.Hello(0, boot_count=4)))            # ... in telemetry
+    for earlier, later in zip(seen, seen[1:]):
+        assert all(b >= a for a, b in zip(earlier, later)), (earlier, later)
+    assert bridge.stats['firmware_resets'] == 3
+    assert bridge.stats['lost_telemetry'] == 2 + 3
+    assert bridge.stats['telemetry'] == 10 + 1 + 5 + 5 + 3 + 4 + 1
+
+
+def test_time_ref_is_the_firmware_clock_continuous_across_a_reconnect_of_one_boot(bridge):
+    firmware = Firmware(bridge)
+    firmware.connect(7)
+    firmware.telemetry(3)
+    assert bridge.clock.firmware_us == firmware.micros          # since its boot, not from 0
+    firmware.connect(7)                                          # the same boot again
+    firmware.telemetry(1)
+    assert bridge.clock.firmware_us == firmware.micros
+    firmware.micros = 1_000_000                                  # a new boot: its clock
+    firmware.connect(8)
+    firmware.telemetry(1)
+    assert bridge.clock.firmware_us == firmware.micros
+
+
+def test_the_link_is_down_when_no_telemetry_comes_whatever_else_does(tmp_path):
+    """A firmware that answers HELLO and pings but sends no telemetry (or garbage)."""
+    master, slave = pty.openpty()
+    tty.setraw(slave)
+    link = SerialLink(os.ttyname(slave), 115200, 2.0, 0.3, 60.0, lambda hello: [],
+                      logging.getLogger('test'))
+    done = threading.Event()
+
+    def chatter():
+        decoder = protocol.FrameDecoder()
+        while not done.is_set():
+            ready, _, _ = select.select([master], [], [], 0.01)
+            if ready:
+                for record in decoder.feed(os.read(master, 256)):
+                    if isinstance(record, protocol.HelloRequest):
+                        os.write(master, protocol.encode(protocol.Hello(0)))
+            os.write(master, protocol.encode(protocol.Pong(0, 1, 1)) + b'\x55\x13\x00')
+    thread = threading.Thread(target=chatter, daemon=True)
+    thread.start()
+    link.start()
+    try:
+        deadline = time.monotonic() + 5.0
+        while not link.connected and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert link.connected, link.last_error
+        up = time.monotonic()
+        while link.connected and time.monotonic() - up < 5.0:
+            time.sleep(0.01)
+        assert not link.connected and 'no telemetry for 0.3 s' in link.last_error
+        assert time.monotonic() - up < 0.3 + 0.2
+    finally:
+        done.set()
+        link.stop()
+        thread.join(timeout=2)
+        os.close(master)
+        os.close(slave)

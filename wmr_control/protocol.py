@@ -430,7 +430,9 @@ class FirmwareClock:
         self.clamped = 0
 
     def _unwrap(self, micros: int) -> int:
-        if self._last_raw is not None:
+        if self._last_raw is None:
+            self._unwrapped = micros     # the firmware's clock since its boot, from the first
+        else:
             self._unwrapped += wrapped_difference(micros, self._last_raw)
         self._last_raw = micros
         return self._unwrapped

@@ -24,6 +24,7 @@ shutdown it sends zero duty. The firmware's own watchdog stops the motors no lat
 """
 
 import collections
+from dataclasses import dataclass
 import math
 import sys
 import threading
@@ -75,6 +76,13 @@ SPECS = [
 ]
 SPECS += [spec for spec in ros_params.ROBOT_SPECS
           if spec.name in ('robot.wheel_radius', 'robot.half_track', 'robot.com_offset')]
+
+
+@dataclass(frozen=True)
+class Connected:
+    """In the link's inbox: the link came up, the firmware said this HELLO."""
+
+    hello: protocol.Hello
 
 
 class SerialLink:
@@ -180,7 +188,12 @@ class SerialLink:
         """Under the lock: write one frame; a failure drops the link, and says why once."""
         try:
             port.write(protocol.encode(record))
-        except Exception as error:  # noqa: B902 - any port error means the link is down
+        except Exception as error:  # noqa: B902 - any other port error: the link is down
+            if type(error).__name__ == 'SerialTimeoutException':
+                # pyserial's write timeout: a stalled thread, not a lost link (the frame may
+                # even be out). Counted; the link stays up while telemetry comes.
+                self.skipped_writes += 1
+                return False
             self.last_error = f'write failed: {error}'
             self.connected = False
             self.logger.warning(f'serial link {self.port}: {self.last_error}; reconnecting')
@@ -245,10 +258,12 @@ class SerialLink:
             if data:
                 records = self.decoder.feed(data)
                 if records:
-                    last_heard = time.monotonic()
                     now = time.monotonic_ns()
                     self.inbox.extend((now, record) for record in records)
-            elif time.monotonic() - last_heard > self.link_timeout_s:
+                    if any(isinstance(record, protocol.Telemetry) for record in records):
+                        last_heard = time.monotonic()
+            # Whatever else comes (pongs, garbage), only telemetry keeps the link up.
+            if time.monotonic() - last_heard > self.link_timeout_s:
                 raise OSError(f'no telemetry for {self.link_timeout_s:g} s')
         if not self._stop.is_set():
             raise OSError(self.last_error or 'link lost')
@@ -288,6 +303,7 @@ class SerialBridge(Node):
         self.odometry = EncoderOdometry(self.robot, self.counts_per_rev,
                                         ros_params.pose_param(values, 'start'))
         self.monitor: Optional[protocol.LinkMonitor] = None
+        self._counted = {'resets': 0, 'lost_telemetry': 0}
         self.clock = protocol.FirmwareClock()
         self.stamps = protocol.MonotonicStamps()    # one for the node's life: across reconnects
         self._seq = 0
@@ -314,8 +330,8 @@ class SerialBridge(Node):
         self.firmware_time_publisher = lean_publisher(self, TimeReference, 'firmware_time', 10)
         self.battery_publisher = lean_publisher(self, BatteryState, 'battery', 10)
         self.diagnostics_publisher = lean_publisher(self, DiagnosticArray, '/diagnostics', 10)
-        # Depth 1: the newest duty wins here too; a faster publisher never builds a queue.
-        lean_subscription(self, Float64MultiArray, 'wheel_duty', self.wheel_duty_callback, 1)
+        # Each one is checked (a refused one counted); the link keeps only the newest to send.
+        lean_subscription(self, Float64MultiArray, 'wheel_duty', self.wheel_duty_callback, 10)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.inbox_timer = self.create_timer(0.002, self.inbox_callback, clock=steady)
         self.diagnostics_timer = self.create_timer(1.0, self.diagnostics_callback, clock=steady)
@@ -337,11 +353,30 @@ class SerialBridge(Node):
                 protocol.SetWatchdog(self._next_seq(), int(self.values['watchdog_ms']))]
 
     def _connected(self, hello: protocol.Hello):
-        """On the link thread, at each connection: a fresh monitor, and the settings."""
-        self.monitor = protocol.LinkMonitor(hello)
-        self.monitor.configuration_sent()
-        self.clock.reset()
+        """On the link thread, at each connection: the settings to send, and word of it.
+
+        The connection itself is taken in order with what was received (``_take_connection``
+        on the executor's thread), so no counter is touched from two threads.
+        """
+        self.link.inbox.append((time.monotonic_ns(), Connected(hello)))
         return self._configuration()
+
+    def _take_connection(self, hello: protocol.Hello) -> None:
+        """Take a new connection: a monitor of its own; counters and the clock carry on."""
+        previous, self.monitor = self.monitor, protocol.LinkMonitor(hello)
+        self.monitor.configuration_sent()
+        self._counted = {'resets': 0, 'lost_telemetry': 0}   # of this monitor, in stats
+        self._ping_sent.clear()
+        if previous is not None and hello.boot_count == previous.boot_count:
+            return     # the same boot: its clock ran on, and time_ref with it
+        self.clock.reset()
+        if previous is not None:
+            self._trouble('firmware_resets')
+            self.get_logger().warning(
+                f'the firmware has reset while the link was down (boot {previous.boot_count} '
+                f'-> {hello.boot_count}, {", ".join(protocol.reset_causes(hello.reset_cause))} '
+                'reset): the settings were sent again; the odometry continues from its last '
+                'pose')
 
     def _next_seq(self) -> int:
         self._seq = (self._seq + 1) & 0xFF
@@ -369,10 +404,14 @@ class SerialBridge(Node):
         """Turn what the link thread received into messages."""
         while self.link.inbox:
             received_ns, record = self.link.inbox.popleft()
-            if isinstance(record, protocol.Telemetry):
+            if isinstance(record, Connected):
+                self._take_connection(record.hello)
+            elif self.monitor is None:
+                continue                     # nothing is known of the firmware yet
+            elif isinstance(record, protocol.Telemetry):
                 self._telemetry(record, received_ns)
             elif isinstance(record, protocol.Hello):
-                if self.monitor is not None and self.monitor.on_hello(record):
+                if self.monitor.on_hello(record):
                     self._firmware_reset(record)
             elif isinstance(record, protocol.Pong):
                 sent = self._ping_sent.pop(record.token, None)
@@ -388,7 +427,9 @@ class SerialBridge(Node):
 
     def _firmware_reset(self, hello: Optional[protocol.Hello]) -> None:
         """Handle a reset mid-session: say so, count it, send the settings again."""
-        self._trouble('firmware_resets', self.monitor.resets - self.stats['firmware_resets'])
+        # Counted over every connection: this monitor's resets that stats does not have yet.
+        self._trouble('firmware_resets', self.monitor.resets - self._counted['resets'])
+        self._counted['resets'] = self.monitor.resets
         # 0: seen in its HELLO, 1: in the first telemetry frame of the new boot.
         self.stats['reset_seen_after_frames'] = self.monitor.telemetry_this_boot
         cause = ('unknown cause (asking for its HELLO)' if hello is None else
@@ -418,9 +459,11 @@ class SerialBridge(Node):
         stamp = self.stamps(self.get_clock().now().nanoseconds - (time.monotonic_ns() - read_ns))
         self.stats['stamps_corrected'] = self.stamps.corrected
         stats = self.stats
-        stats['telemetry'] = monitor.telemetry
-        if monitor.lost_telemetry != stats['lost_telemetry']:
-            self._trouble('lost_telemetry', monitor.lost_telemetry - stats['lost_telemetry'])
+        stats['telemetry'] += 1
+        lost = monitor.lost_telemetry - self._counted['lost_telemetry']
+        if lost:
+            self._trouble('lost_telemetry', lost)
+            self._counted['lost_telemetry'] = monitor.lost_telemetry
         stats['firmware_frame_errors'] = record.frame_errors
         stats['flags'] = record.flags
         if step.continuous and step.dt_us > 0:
