@@ -29,7 +29,7 @@ from ros_helpers import Collector, RosHarness
 from wmr_control.core.trajectories import ReferenceSample
 from wmr_control.dynamic_controller import DynamicController
 from wmr_control.kinematic_controller import KinematicController
-from wmr_control.ros_convert import fill_odometry, stamp_to_ns, trajectory_message
+from wmr_control.ros_convert import fill_odometry, ns_to_stamp, stamp_to_ns, trajectory_message
 from wmr_sim.sim_plant import SimPlant
 
 
@@ -330,3 +330,35 @@ def test_a_lockstep_plant_waits_for_its_first_command_without_stepping_or_warnin
     assert ros.spin_until(lambda: duty.get_subscription_count() > 0)
     duty.publish(Float64MultiArray(data=[0.0, 0.0]))
     assert ros.spin_until(lambda: stamp_to_ns(odometry.last.header.stamp) > 0, 5.0)
+
+
+def test_a_cmd_accel_that_never_matches_makes_only_the_first_command_wait(teleop):
+    """A stamped driver and a cmd_accel publisher of its own, stamped otherwise."""
+    from geometry_msgs.msg import AccelStamped
+    controller, driver, cmd_pub, odom_pub, duty = teleop_setup(teleop, TwistStamped)
+    accel_pub = driver.create_publisher(AccelStamped, 'cmd_accel', 10)
+    assert teleop.spin_until(lambda: cmd_pub.get_subscription_count() > 0
+                             and accel_pub.get_subscription_count() > 0
+                             and controller.duty_publisher.get_subscription_count() > 0, 10.0)
+
+    def odometry_callback():
+        odom_pub.publish(fill_odometry(Odometry(), driver.get_clock().now().nanoseconds, 'odom',
+                                       'base_link', (0.0, 0.0, 0.0), 0.15, 0.1))
+    driver.create_timer(0.01, odometry_callback)
+    waits = []
+    for _ in range(8):
+        now = driver.get_clock().now().nanoseconds
+        accel = AccelStamped()
+        accel.header.stamp = ns_to_stamp(now - 10**9)       # never a command's stamp
+        accel_pub.publish(accel)
+        command = TwistStamped()
+        command.header.stamp = ns_to_stamp(now)
+        command.twist.linear.x = 0.2
+        count = len(duty)
+        sent = time.monotonic()
+        cmd_pub.publish(command)
+        assert teleop.spin_until(lambda: len(duty) > count, 2.0)
+        waits.append(time.monotonic() - sent)
+        teleop.spin_for(0.1)
+    # The first waits out feedforward_wait (0.1 s); none after it does.
+    assert max(waits[1:]) < 0.05, waits

@@ -184,8 +184,12 @@ class DynamicController(Node):
 
     def cmd_accel_callback(self, msg: AccelStamped) -> None:
         """Keep the feedforward by stamp."""
-        self._accels[stamp_to_ns(msg.header.stamp)] = (msg.accel.linear.x, msg.accel.angular.z)
-        self._accel_stream = True
+        stamp = stamp_to_ns(msg.header.stamp)
+        self._accels[stamp] = (msg.accel.linear.x, msg.accel.angular.z)
+        if self._pending is not None and self._pending[0] == stamp:
+            # Only a cmd_accel that belongs to a command shows that they come in pairs (one
+            # from a publisher of its own, stamped otherwise, must not make each command wait).
+            self._accel_stream = True
         if len(self._accels) > 200:
             for old in sorted(self._accels)[:100]:
                 del self._accels[old]
@@ -259,6 +263,8 @@ class DynamicController(Node):
             self._stop('no fresh odometry')
             return
         accel = self._accels.get(stamp)
+        if accel is not None:
+            self._accel_stream = True      # commands and their cmd_accel come in pairs
         if accel is None:
             accel = (0.0, 0.0)
             # An unstamped command cannot have one (nothing could say which it belongs to).
