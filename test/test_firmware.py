@@ -144,6 +144,25 @@ def test_settings_out_of_range_are_refused_with_a_nack(robot):
     assert (hello.watchdog_ms, hello.telemetry_hz, hello.stop_mode) == (200, 100, 1)
 
 
+@pytest.mark.parametrize('left, right', [(32767, -32768), (10001, -10001), (0, 10001),
+                                         (-10001, 0)])
+def test_a_duty_beyond_full_scale_is_refused_with_a_nack_and_the_motors_keep_theirs(
+        robot, left, right):
+    harness, link = robot
+    link.send(protocol.SetDuty(1, 3000, 3000))
+    link.read(0.1)
+    link.send(protocol.SetDuty(2, left, right))        # raw, as a broken host could send
+    nack = link.first(protocol.Nack)
+    assert nack == protocol.Nack(nack.seq, protocol.SetDuty.TYPE, 2, 1)
+    link.read(0.05)
+    _, pwm, _ = harness.snapshot()
+    assert max(abs(change.left) for change in pwm) == pytest.approx(0.3)
+    assert max(abs(change.right) for change in pwm) == pytest.approx(0.3)
+    link.send(protocol.SetDuty(3, 10000, -10000))      # full scale is still accepted
+    link.read(0.1)
+    assert not [r for r in link.records if isinstance(r, protocol.Nack) and r.refused_seq == 3]
+
+
 def test_pwm_is_20_khz_and_a_reversal_passes_through_zero_with_a_dead_time(robot):
     harness, link = robot
     link.send(protocol.SetDuty(1, 8000, 8000))

@@ -331,10 +331,9 @@ static uint8_t send_telemetry() {
 }
 
 /* ---- Frames in. ---- */
-/* 1/10000 to PWM counts, rounded half away from zero, within full scale. */
+/* 1/10000 to PWM counts, rounded half away from zero (|duty| <= 10000: handle checks). */
 static int16_t to_pwm_counts(int16_t duty) {
   int32_t magnitude = duty < 0 ? -(int32_t)duty : duty;
-  if (magnitude > 10000) magnitude = 10000;
   int16_t counts = (int16_t)((magnitude * WMR_PWM_STEPS + 5000L) / 10000L);
   return duty < 0 ? -counts : counts;
 }
@@ -361,10 +360,18 @@ static void set_duty(int16_t left, int16_t right) {
 static void handle(const uint8_t *payload) {
   const uint8_t *body = payload + WMR_HEADER;
   switch (payload[1]) {
-    case WMR_SET_DUTY:
+    case WMR_SET_DUTY: {
+      int16_t left = (int16_t)get16(body), right = (int16_t)get16(body + 2);
+      /* Beyond full scale is refused, never clamped to full power: the motors keep what
+       * they had, and the watchdog is not fed by it. */
+      if (left > 10000 || left < -10000 || right > 10000 || right < -10000) {
+        nack(payload, WMR_NACK_OUT_OF_RANGE);
+        break;
+      }
       last_duty_seq = payload[2];
-      set_duty((int16_t)get16(body), (int16_t)get16(body + 2));
+      set_duty(left, right);
       break;
+    }
     case WMR_SET_TELEMETRY: {
       uint16_t hz = get16(body);
       if (hz > WMR_TELEMETRY_HZ_MAX) nack(payload, WMR_NACK_OUT_OF_RANGE);
