@@ -6,7 +6,7 @@ is timed on 20 robots and its rate per robot-step taken as it is (it does not de
 Both at the default RK4 sub-step (1 ms, 10 per control period) and at one RK4 step per period
 (10 ms), with the largest difference in tracking error between the two.
 
-    python -m bench.bench_batch [--profile]
+    python -m bench.bench_batch [--profile] [--robots 1000] [--seconds 20]
 
 --profile: where the 1 ms run spends its time (cProfile), at N = 1000 and 10,000: what a
 faster batch simulator would have to remove.
@@ -47,10 +47,13 @@ def profile() -> None:
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--profile', action='store_true')
-    if parser.parse_args().profile:
+    parser.add_argument('--robots', type=int, default=1000)
+    parser.add_argument('--seconds', type=float, default=20.0)
+    args = parser.parse_args()
+    if args.profile:
         profile()
         return
-    n, duration = 1000, 20.0
+    n, duration = args.robots, args.seconds
     trajectory = FigureEight()
     model = BatchModel.from_params([RobotParams()] * n, [MotorParams()] * n)
     print(f'numpy {np.__version__}; N = {n}, {duration:g} s at 100 Hz, one core')

@@ -14,7 +14,7 @@ Accuracy is the final position error against a reference run (RK4 at 10 us sub-s
 The peers are slow, so every integrator is timed on the same first ``--horizon`` seconds and
 wmr_sim also on the whole 200 s square; steps per second are per control period.
 
-    python -m bench.bench_closed_loop [--horizon 5] [--repeats 3]
+    python -m bench.bench_closed_loop [--horizon 5] [--repeats 3] [--full SECONDS]
 """
 
 import argparse
@@ -26,7 +26,7 @@ import numpy as np
 
 from wmr_control.core.trajectories import Square
 from wmr_sim.closed_loop import LoopConfig, simulate
-from wmr_sim.plant import PlantParams, rate_function
+from wmr_sim.plant import mean_drive_torques, Plant, PlantParams, rate_function
 
 
 class _PeerPlant:
@@ -35,11 +35,16 @@ class _PeerPlant:
     def __init__(self, params: PlantParams, start_pose_p, solve):
         self.x = (start_pose_p[0], start_pose_p[1], start_pose_p[2], 0.0, 0.0, 0.0)
         self._rates = rate_function(params)
+        self._model = Plant(params)._model      # the same drive, for the delivered torques
         self._solve = solve
+        self.last_drive_torques_N_m = (0.0, 0.0)
 
     def step(self, dt_s, u_right, u_left):
         solution = self._solve(self._rates, self.x, dt_s, (u_right, u_left))
-        self.x = tuple(float(value) for value in solution)
+        x = tuple(float(value) for value in solution)
+        self.last_drive_torques_N_m = mean_drive_torques(
+            self._model, self._model.drive(u_right, u_left), self.x, x, dt_s)
+        self.x = x
 
     @property
     def pose_p(self):
@@ -93,14 +98,18 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--horizon', type=float, default=5.0)
     parser.add_argument('--repeats', type=int, default=3)
+    parser.add_argument('--full', type=float, default=None,
+                        help='seconds of the long run (default: the whole 200 s square)')
     args = parser.parse_args()
     short = LoopConfig(config='c', rate_hz=1000.0, duration_s=args.horizon)
     reference = simulate(Square(), LoopConfig(config='c', rate_hz=1000.0,
                                               duration_s=args.horizon, max_substep_s=1e-5))
     reference_final = np.array([reference.column('x')[-1], reference.column('y')[-1]])
     params = PlantParams()
-    full_runs = sorted((timed('wmr_sim RK4, whole 200 s square',
-                              LoopConfig(config='c', rate_hz=1000.0))
+    full_label = ('wmr_sim RK4, whole 200 s square' if args.full is None
+                  else f'wmr_sim RK4, first {args.full:g} s of the square')
+    full_runs = sorted((timed(full_label, LoopConfig(config='c', rate_hz=1000.0,
+                                                     duration_s=args.full))
                         for _ in range(args.repeats)), key=lambda row: row['steps_per_s'])
     full = full_runs[len(full_runs) // 2]
     full['error'] = None

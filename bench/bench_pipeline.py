@@ -12,7 +12,7 @@
    plant's step timer is the loop's clock, and the jitter is its p99 deviation from the period.
    CPU is the process's user + system time over the wall time of the run.
 
-    python -m bench.bench_pipeline [--seconds 20]       # WMR_EXECUTOR=events (default)
+    python -m bench.bench_pipeline [--seconds 20] [--jitter-seconds 30]   # WMR_EXECUTOR=events
     WMR_EXECUTOR=single python -m bench.bench_pipeline  # rclpy's SingleThreadedExecutor
 """
 
@@ -120,7 +120,12 @@ def latency_across_processes(rate_hz, seconds, domain):
     executor = make_executor(context)
     executor.add_node(probe)
     try:
-        _spin(executor, 6.0)  # the processes start, discover each other, warm up
+        # The processes start, discover each other and warm up: until answers come (a
+        # loaded machine takes longer than the 6 s this waits at least).
+        deadline = time.monotonic() + 60.0
+        _spin(executor, 6.0)
+        while len(probe.latencies_ns) < 10 and time.monotonic() < deadline:
+            _spin(executor, 0.5)
         probe.latencies_ns.clear()
         _spin(executor, seconds)
         latencies = np.array(probe.latencies_ns) * 1e-6
@@ -177,6 +182,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--seconds', type=float, default=20.0)
     parser.add_argument('--domain', type=int, default=150)
+    parser.add_argument('--jitter-seconds', type=float, default=30.0,
+                        help='of the real-time run (CPU and step jitter); at least --seconds')
     args = parser.parse_args()
     rows = []
     for rate in (100, 500):
@@ -189,7 +196,7 @@ def main():
     print('| nodes | control rate | samples | median | p99 | max |')
     print('|---|---|---|---|---|---|')
     print('\n'.join(rows))
-    result = jitter_and_cpu(max(args.seconds, 30.0), args.domain + 2)
+    result = jitter_and_cpu(max(args.seconds, args.jitter_seconds), args.domain + 2)
     print()
     print(f'Pipeline at 100 Hz, real time, {result["wall_s"]:.1f} s: CPU '
           f'{100 * result["cpu_fraction"]:.1f} % of one core; step timer deviation from the '

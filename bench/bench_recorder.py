@@ -8,7 +8,7 @@
    tracker pipeline (figure-eight, config c, 100 Hz, real time) with ``record``; the
    recorder runs on its own thread, so its CPU is read from that thread's clock.
 
-    python -m bench.bench_recorder [--seconds 5]
+    python -m bench.bench_recorder [--seconds 5] [--rates 1000 5000 ...] [--tracker-seconds 30]
 """
 
 import argparse
@@ -121,6 +121,9 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--seconds', type=float, default=5.0)
     parser.add_argument('--domain', type=int, default=190)
+    parser.add_argument('--rates', type=int, nargs='+',
+                        default=[1000, 5000, 10000, 20000, 50000], help='msg/s to try')
+    parser.add_argument('--tracker-seconds', type=float, default=30.0)
     args = parser.parse_args()
     from wmr_control.recorder import BATCH_S
     print(f'recorder: its own SingleThreadedExecutor and thread, taking messages every '
@@ -128,13 +131,15 @@ def main():
     print('| message | rate [msg/s] | sent | recorded | dropped |')
     print('|---|---|---|---|---|')
     for kind in ('twist', 'odometry'):
-        for rate in (1000, 5000, 10000, 20000, 50000):
+        for rate in args.rates:
             sent, recorded = throughput(kind, rate, args.seconds, args.domain)
             print(f'| {kind} | {rate} | {sent} | {recorded} | {sent - recorded} |', flush=True)
             if recorded < sent:
                 break
-    cpu, message_rate, bytes_per_minute = tracker_cpu_and_size(30.0, args.domain + 1)
-    print(f'\ntracker run (100 Hz, real time, 30 s): {message_rate:.0f} msg/s recorded, recorder '
+    cpu, message_rate, bytes_per_minute = tracker_cpu_and_size(args.tracker_seconds,
+                                                               args.domain + 1)
+    print(f'\ntracker run (100 Hz, real time, {args.tracker_seconds:g} s): {message_rate:.0f} '
+          'msg/s recorded, recorder '
           f'thread CPU {100 * cpu:.1f} % of one core, bag {bytes_per_minute / 1e6:.2f} MB per '
           'minute')
 

@@ -7,9 +7,10 @@
    telemetry (gaps in its sequence numbers), frame errors, and the echoed last SET_DUTY.
 3. Flash and RAM of the firmware (avr-size).
 
-    python -m bench.bench_serial
+    python -m bench.bench_serial [--pings 500] [--seconds 5]
 """
 
+import argparse
 from pathlib import Path
 import statistics
 import sys
@@ -75,22 +76,26 @@ def rate_test(link, rate_hz, seconds=5.0):
 
 
 def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--pings', type=int, default=500)
+    parser.add_argument('--seconds', type=float, default=5.0, help='of each rate test')
+    args = parser.parse_args()
     sizes = build()
     with tempfile.TemporaryDirectory() as folder:
         harness = Harness(Path(folder) / 'link').start()
         try:
             link = serial.Serial(str(harness.link), 115200, timeout=0.0005)
-            times = round_trips(link)
+            times = round_trips(link, args.pings)
             times.sort()
             p99 = times[int(len(times) * 0.99)]
-            print(f'Ping -> Pong round trip over the pty, {len(times)} of 500: median '
+            print(f'Ping -> Pong round trip over the pty, {len(times)} of {args.pings}: median '
                   f'{statistics.median(times):.2f} ms, p99 {p99:.2f} ms, max {times[-1]:.2f} ms')
             print('| rate [Hz] both ways | commands sent | telemetry received (expected by '
                   'the firmware clock) | telemetry lost | frame errors host / firmware | '
                   'last SET_DUTY echoed |')
             print('|---|---|---|---|---|---|')
             for rate in (100, 200, 250):
-                result = rate_test(link, rate)
+                result = rate_test(link, rate, args.seconds)
                 print(f'| {rate} | {result["sent"]} | {result["telemetry"]} '
                       f'({result["expected_telemetry"]:.0f}) | {result["lost_telemetry"]} | '
                       f'{result["host_frame_errors"]} / {result["firmware_frame_errors"]} | '

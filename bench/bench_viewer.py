@@ -112,7 +112,10 @@ def run(seconds: float, viewer: bool, client: str, domain: int):
     cpu = (after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime) / wall
     # Step to step: how much later than its stamp says each step arrived after the one
     # before (a one-off shift of the clocks moves every absolute lateness, not this).
-    arrivals = np.array(arrivals, dtype=float)
+    arrivals = np.array(arrivals, dtype=float).reshape(-1, 2)
+    if len(arrivals) < 3:     # the probe heard (almost) nothing: say so, not a number
+        raise RuntimeError(f'the probe heard {len(arrivals)} control steps of a {seconds:g} s '
+                           'run: too short for the tracker and the probe to meet; run longer')
     jitter = np.abs(np.diff(arrivals[:, 0]) - np.diff(arrivals[:, 1])) * 1e-6
     return cpu, np.percentile(jitter, 50), np.percentile(jitter, 99), jitter.max(), received
 

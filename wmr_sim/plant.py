@@ -139,6 +139,21 @@ def derivative(t: float, x: Sequence[float], u: Sequence[float],
 RateFunction = Callable[[float, Sequence[float], Sequence[float]], Tuple[float, ...]]
 
 
+def mean_drive_torques(model: '_Model', drive: Tuple[float, float, float, float],
+                       x_before: Sequence[float], x_after: Sequence[float],
+                       dt_s: float) -> Tuple[float, float]:
+    """Give the (right, left) drive torques [N m] averaged over a step, as a sensor reports.
+
+    Exact: the back-EMF term is linear in the wheel speed, whose mean over the step is the
+    wheel's angle change over ``dt_s`` (from the distance and heading states).
+    """
+    tau0_right, tau0_left, slope_right, slope_left = drive
+    along = (x_after[5] - x_before[5]) / dt_s
+    turn = model.half_track * (x_after[2] - x_before[2]) / dt_s
+    return (tau0_right - slope_right * (along + turn) / model.r,
+            tau0_left - slope_left * (along - turn) / model.r)
+
+
 def rate_function(params: PlantParams) -> RateFunction:
     """Give f(t, x, u) -> dx/dt with the parameters bound once (for external integrators)."""
     model = _Model(params)
@@ -208,14 +223,10 @@ class Plant:
                  x3 + sixth * (a[3] + 2.0 * (b[3] + c[3]) + d[3]),
                  x4 + sixth * (a[4] + 2.0 * (b[4] + c[4]) + d[4]),
                  x5 + sixth * (a[5] + 2.0 * (b[5] + c[5]) + d[5]))
-        # The mean drive torque over the step (exact: the back-EMF term is linear in the wheel
-        # speed, whose mean is the wheel's angle change over dt), as a torque sensor reports.
-        along = (x[5] - self.x[5]) / dt_s
-        turn = model.half_track * (x[2] - self.x[2]) / dt_s
+        self.last_drive_torques_N_m = mean_drive_torques(
+            model, (tau0_right, tau0_left, slope_right, slope_left), self.x, x, dt_s)
         self.x = x
         self.t_s += dt_s
-        self.last_drive_torques_N_m = (tau0_right - slope_right * (along + turn) / model.r,
-                                       tau0_left - slope_left * (along - turn) / model.r)
         if sagging:
             # The terminal voltage for the next step, from the motors' currents at this
             # step's end (I = (V u - K phi') / R per motor; none while coasting).

@@ -1,0 +1,40 @@
+"""Every benchmark runs, at a tiny size: none can break unseen.
+
+docs/BENCHMARKS.md's figures come from them at their full size.
+"""
+
+from pathlib import Path
+import subprocess
+import sys
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+# Each bench/ script with arguments that make it quick; what its output must show.
+TINY = {
+    'bench_batch': ['--robots', '3', '--seconds', '0.2'],
+    'bench_closed_loop': ['--horizon', '0.02', '--repeats', '1', '--full', '0.05'],
+    'bench_duty_latency': ['--count', '50'],
+    'bench_firmware': ['--trials', '1'],
+    'bench_fuzz': ['--count', '2000'],
+    'bench_identification': ['--robots', '1', '--seconds', '8'],
+    'bench_pipeline': ['--seconds', '1', '--jitter-seconds', '1'],
+    'bench_recorder': ['--seconds', '0.5', '--rates', '200', '--tracker-seconds', '2'],
+    'bench_serial': ['--pings', '20', '--seconds', '0.3'],
+    'bench_viewer': ['--seconds', '4'],
+}
+
+
+def test_every_bench_script_has_a_tiny_run_here():
+    scripts = {path.stem for path in (REPO / 'bench').glob('bench_*.py')}
+    assert scripts == set(TINY), scripts ^ set(TINY)
+
+
+@pytest.mark.parametrize('name', sorted(TINY))
+def test_a_bench_script_runs_at_a_tiny_size(name, ros_domain):
+    result = subprocess.run([sys.executable, '-m', f'bench.{name}'] + TINY[name], cwd=REPO,
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
+    assert 'Traceback' not in result.stderr
+    assert result.stdout.strip(), 'it printed no figure'
