@@ -268,9 +268,10 @@ def test_stamps_follow_the_firmware_clock_and_wheel_telemetry_has_counts_and_dut
         assert float(last.position[0]).is_integer()
         assert last.header.stamp in [message.header.stamp for message in odometry.messages]
         # The bridge's odometry is on /tf too, at the same stamps, for RViz and Nav2.
+        ros.spin_for(0.2)        # the newest transforms may still be on their way
         by_stamp = {(t.header.stamp.sec, t.header.stamp.nanosec): t
                     for message in transforms.messages for t in message.transforms}
-        for message in odometry.messages[-100:]:
+        for message in odometry.messages[-100:-5]:
             transform = by_stamp[(message.header.stamp.sec, message.header.stamp.nanosec)]
             assert (transform.header.frame_id, transform.child_frame_id) == ('odom', 'base_link')
             assert transform.transform.translation.x == message.pose.pose.position.x
