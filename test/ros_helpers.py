@@ -1,5 +1,6 @@
 """Helpers for the tests that use ROS: contexts, bounded spinning, message collectors."""
 
+import signal
 import time
 from typing import Callable, List
 
@@ -67,3 +68,11 @@ class Collector:
     def last(self):
         """The newest message."""
         return self.messages[-1]
+
+
+def interrupt(processes) -> List[tuple]:
+    """SIGINT each process still running (as ros2 launch ends); give (out, err, code) each."""
+    for process in processes:
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+    return [process.communicate(timeout=20) + (process.returncode,) for process in processes]

@@ -21,7 +21,7 @@ import pytest
 import yaml
 
 from launch_helpers import full_namespace, launch_arguments, launch_nodes, ros_arguments
-from ros_helpers import Collector, RosHarness
+from ros_helpers import Collector, interrupt, RosHarness
 from wmr_control import dynamic_controller, kinematic_controller, serial_bridge
 from wmr_control import trajectory_publisher
 from wmr_control.ros_runtime import init_context
@@ -235,13 +235,9 @@ def test_the_simulated_pipeline_runs_as_its_launch_file_says_and_tracks(ros_doma
         assert math.hypot(last.x, last.y) < 0.005
         assert errors.last.header.frame_id == 'robot1/base_link'
     finally:
-        for process in processes:
-            if process.poll() is None:
-                process.send_signal(signal.SIGINT)
-        results = [process.communicate(timeout=20) + (process.returncode,)
-                   for process in processes]
+        results = interrupt(processes)
         ros.close()
-    for out, err, code in results:
+    for _, err, code in results:
         assert code == 0, err[-2000:]
 
 

@@ -8,7 +8,6 @@ publishing with default QoS, teleop sending unstamped Twist.
 import math
 from pathlib import Path
 import shlex
-import signal
 import subprocess
 import sys
 import time
@@ -25,7 +24,7 @@ from tf2_msgs.msg import TFMessage
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from conftest import REPO
-from ros_helpers import Collector, RosHarness
+from ros_helpers import Collector, interrupt, RosHarness
 from wmr_control.core.trajectories import ReferenceSample
 from wmr_control.dynamic_controller import DynamicController
 from wmr_control.kinematic_controller import KinematicController
@@ -306,11 +305,7 @@ def test_teleop_drives_the_simulated_base_started_as_the_readme_says(ros_domain)
         assert twist.linear.x == pytest.approx(0.2, rel=0.05)
         assert twist.angular.z == pytest.approx(0.3, rel=0.05)
     finally:
-        for process in processes:
-            if process.poll() is None:
-                process.send_signal(signal.SIGINT)
-        results = [process.communicate(timeout=20) + (process.returncode,)
-                   for process in processes]
+        results = interrupt(processes)
         ros.close()
     for _, err, code in results:
         assert code == 0, err[-2000:]

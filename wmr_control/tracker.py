@@ -133,6 +133,13 @@ def _flatten(tree: Dict[str, Any], prefix: str = '') -> Dict[str, Any]:
     return flat
 
 
+def _not_declared(name: str, known: List[str], where: str) -> str:
+    """Say that ``name`` is no parameter of ``where``, with the closest known one."""
+    close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
+    hint = f"; did you mean '{close[0]}'?" if close else ''
+    return f"'{name}' is not a parameter of {where}{hint}"
+
+
 class Tracker(Node):
     """Owns the run: builds the pipeline, listens to it, and judges it."""
 
@@ -265,10 +272,8 @@ class Tracker(Node):
         for name in sorted({name for node in nodes
                             for name, _ in ros_params.unknown_overrides(node)}):
             if name not in everyone:
-                close = difflib.get_close_matches(name, everyone, n=1, cutoff=0.6)
-                hint = f"; did you mean '{close[0]}'?" if close else ''
-                problems.append(f"'{name}' is not a parameter of the tracker or of any node "
-                                f'of its pipeline{hint}')
+                problems.append(_not_declared(name, everyone,
+                                              'the tracker or of any node of its pipeline'))
         if problems:
             raise InvalidParameterError('; '.join(problems))
 
@@ -290,10 +295,8 @@ class Tracker(Node):
                 continue   # a node this run does not start (another backend, say)
             for key in sorted(keys):
                 if key not in known:
-                    close = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
-                    hint = f"; did you mean '{close[0]}'?" if close else ''
-                    problems.append(f"'{key}' under {section or '/**'} is not a parameter of "
-                                    f'{where}{hint}')
+                    problems.append(f"under {section or '/**'}: "
+                                    + _not_declared(key, known, where))
         if problems:
             raise InvalidParameterError(f"params_file {self.values['params_file']}: "
                                         + '; '.join(problems))
