@@ -248,6 +248,7 @@ def test_cmd_vel_of_either_type_drives_the_dynamic_controller_unconfigured(teleo
         odom_pub.publish(fill_odometry(Odometry(), driver.get_clock().now().nanoseconds, 'odom',
                                        'base_link', (0.0, 0.0, 0.0), 0.15, 0.1))
     driver.create_timer(0.01, odometry_callback)
+    torques = Collector(driver, JointState, 'wheel_torque', 1000)
     for _ in range(10):      # 10 Hz, as teleop sends
         count = len(duty)
         cmd_pub.publish(command)
@@ -257,8 +258,14 @@ def test_cmd_vel_of_either_type_drives_the_dynamic_controller_unconfigured(teleo
         teleop.spin_for(0.1)
     # No cmd_accel can belong to an unstamped command: none is waited for, none is missing.
     assert controller.counters['missing_feedforward'] == 0
-    assert controller.counters['commands'] == 10
     assert controller.counters['timeouts'] == 0
+    # Held between commands: the loop ran at the odometry's 100 Hz, not teleop's 10 Hz,
+    # each answer stamped with the odometry it answers.
+    assert controller.counters['commands'] >= 60
+    answered = [stamp_to_ns(message.header.stamp) for message in torques.messages[-30:]]
+    assert all(later > earlier for earlier, later in zip(answered, answered[1:]))
+    assert all(data == pytest.approx(expected_duty(controller, 0.2, 0.3, 0.15, 0.1), abs=1e-12)
+               for data in (list(message.data) for message in duty.messages[-30:]))
 
 
 def test_both_types_on_cmd_vel_read_the_stamped_one_and_say_so(teleop, capfd):
@@ -357,3 +364,54 @@ def test_a_cmd_accel_that_never_matches_makes_only_the_first_command_wait(teleop
         teleop.spin_for(0.1)
     # The first waits out feedforward_wait (0.1 s); none after it does.
     assert max(waits[1:]) < 0.05, waits
+
+
+def test_a_held_command_answers_each_odometry_until_cmd_timeout_then_stops_once(teleop):
+    controller, driver, cmd_pub, odom_pub, duty = teleop_setup(teleop, Twist)
+    assert teleop.spin_until(lambda: cmd_pub.get_subscription_count() > 0
+                             and controller.duty_publisher.get_subscription_count() > 0, 10.0)
+    driver.create_timer(0.01, lambda: odom_pub.publish(fill_odometry(
+        Odometry(), driver.get_clock().now().nanoseconds, 'odom', 'base_link', (0.0, 0.0, 0.0),
+        0.0, 0.0)))
+    command = Twist()
+    command.linear.x = 0.3
+    cmd_pub.publish(command)                               # one command, then silence
+    sent = time.monotonic()
+    assert teleop.spin_until(lambda: len(duty) and not any(duty.last.data), 2.0)
+    stopped_after = time.monotonic() - sent
+    moving = [message for message in duty.messages if any(message.data)]
+    assert len(moving) >= 30                               # 0.5 s of 100 Hz odometry
+    assert 0.5 <= stopped_after <= 0.5 + 0.2               # cmd_timeout, watched at 20 Hz
+    count = len(duty)
+    teleop.spin_for(0.3)
+    assert len(duty) == count and controller.counters['timeouts'] == 1   # once
+
+
+def test_teleop_runs_a_lockstep_simulation_at_its_real_time_factor(ros_domain):
+    """sim_plant in lockstep steps on each answer: a 10 Hz driver no longer slows it 10x."""
+    processes = [subprocess.Popen([sys.executable, '-m', module, '--ros-args'] + arguments,
+                                  cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                  text=True)
+                 for module, arguments in (('wmr_sim.sim_plant', []),
+                                           ('wmr_control.dynamic_controller',
+                                            ['-p', 'use_sim_time:=true']))]
+    ros = RosHarness(ros_domain)
+    try:
+        teleop = ros.node('teleop_twist_keyboard')
+        cmd_pub = teleop.create_publisher(Twist, 'cmd_vel', 10)
+        odometry = Collector(teleop, Odometry, 'odom', 1000)
+        command = Twist()
+        command.linear.x = 0.2
+        teleop.create_timer(0.1, lambda: cmd_pub.publish(command))
+        assert ros.spin_until(lambda: len(odometry) and odometry.last.header.stamp.sec >= 1,
+                              60.0), [process.poll() for process in processes]
+        first = stamp_to_ns(odometry.last.header.stamp)
+        wall = time.monotonic()
+        ros.spin_for(3.0)
+        simulated = (stamp_to_ns(odometry.last.header.stamp) - first) * 1e-9
+        assert simulated >= 0.8 * (time.monotonic() - wall), simulated
+    finally:
+        results = interrupt(processes)
+        ros.close()
+    for _, err, code in results:
+        assert code == 0, err[-2000:]

@@ -6,7 +6,9 @@ inversion, no dynamic loop). The measured (v, w) come from ``odom``, taken at th
 stamp when there is one. ``cmd_vel`` is read as Twist or TwistStamped, whichever its
 publishers send (teleop_twist_keyboard's Twist as the kinematic controller's TwistStamped);
 an unstamped command (Twist, or a zero stamp) is taken at its arrival and waits for no
-``cmd_accel``.
+``cmd_accel``. A command that answers no odometry of its own (teleop's, Nav2's: any but the
+kinematic controller's, whose stamps are the odometry's) is held and answers every odometry
+message until a newer one or ``cmd_timeout``: the loop runs at the odometry's rate.
 
 Publishes ``wheel_torque`` (sensor_msgs/JointState: name = [left_wheel_joint,
 right_wheel_joint], effort = wheel torques [N m]) and then ``wheel_duty``
@@ -124,6 +126,8 @@ class DynamicController(Node):
         self._last_cmd_ns: Optional[int] = None
         self._accel_stream: Optional[bool] = None  # None: not known yet
         self._last_applied_stamp: Optional[int] = None
+        self._held: Optional[Tuple[float, float]] = None   # (v, w) answering each odometry
+        self._matched_ns: Optional[int] = None  # when a command last matched an odometry
         self._stopped = True
         self.shutting_down = False
         self.battery_V: Optional[float] = None     # measured, when the battery topic has one
@@ -180,7 +184,11 @@ class DynamicController(Node):
             for old in sorted(self._odom)[:100]:
                 del self._odom[old]
         self._latest_odom = (self.get_clock().now().nanoseconds, v, w)
-        self._try_pending()
+        if self._try_pending() or self._pending is not None or self._held is None:
+            return
+        if not self.shutting_down and not self._stopped:
+            # The held command answers this odometry: at its stamp, with its measurement.
+            self._command(stamp, self._held[0], self._held[1], (0.0, 0.0), (v, w))
 
     def cmd_accel_callback(self, msg: AccelStamped) -> None:
         """Keep the feedforward by stamp."""
@@ -235,15 +243,17 @@ class DynamicController(Node):
 
     # Control ----------------------------------------------------------------------------
 
-    def _try_pending(self) -> None:
+    def _try_pending(self) -> bool:
+        """Answer the waiting command if its measurement (and feedforward) are in."""
         if self._pending is None:
-            return
+            return False
         stamp = self._pending[0]
         if stamp not in self._odom and not self._odom_newer_than(stamp):
-            return  # its measurement is still on the way
+            return False  # its measurement is still on the way
         if stamp not in self._accels and self._pending[3] and self._feedforward_expected():
-            return  # its feedforward is still on the way (the timer gives up on it)
+            return False  # its feedforward is still on the way (the timer gives up on it)
         self._answer()
+        return True
 
     def _odom_newer_than(self, stamp: int) -> bool:
         return self._newest_odom_ns > stamp
@@ -270,6 +280,21 @@ class DynamicController(Node):
             # An unstamped command cannot have one (nothing could say which it belongs to).
             if self.settings.mode != 'inversion' and stamped:
                 self.counters['missing_feedforward'] += 1
+        now = self.get_clock().now().nanoseconds
+        if stamped and stamp in self._odom:
+            self._matched_ns = now         # a controller answering each odometry (ours)
+        # A command that answers no odometry of its own (teleop, Nav2: a rate of their own)
+        # is held, and answers every odometry from here until a newer one or cmd_timeout:
+        # the loop runs at the odometry's rate, not the driver's. Not while a controller
+        # answers each odometry itself: its odd unmatched command (a stop) is answered once.
+        matching = (self._matched_ns is not None
+                    and now - self._matched_ns <= self.settings.cmd_timeout_ns)
+        self._held = None if matching else (v_c, w_c)
+        self._command(stamp, v_c, w_c, accel, measured)
+
+    def _command(self, stamp: int, v_c: float, w_c: float, accel: Tuple[float, float],
+                 measured: Tuple[float, float]) -> None:
+        """Limit, control and publish one wheel command stamped ``stamp``."""
         dt = 0.0 if self._last_applied_stamp is None else (stamp - self._last_applied_stamp) * 1e-9
         v_lim, w_lim, limited = self.limiter.limit(v_c, w_c, dt)
         self.counters['limited'] += int(limited)
@@ -308,6 +333,7 @@ class DynamicController(Node):
         self.duty_publisher.publish(duty)
 
     def _stop(self, why: str) -> None:
+        self._held = None
         if not self._stopped:
             self.get_logger().warning(f'{why}: zero torque')
             self._stopped = True
