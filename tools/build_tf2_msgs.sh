@@ -15,7 +15,7 @@ trap 'rm -rf "$work"' EXIT
 # point them at this venv's Python and numpy.
 py_include=$("$python" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')
 np_include=$("$python" -c 'import numpy; print(numpy.get_include())')
-grep -rlZ '/opt/python/cp311-cp311' "$venv"/share/*/cmake 2>/dev/null \
+{ grep -rlZ '/opt/python/cp311-cp311' "$venv"/share/*/cmake 2>/dev/null || true; } \
   | xargs -0 -r sed -i \
       -e "s#/opt/python/cp311-cp311/include/python3.11#$py_include#g" \
       -e "s#/opt/python/cp311-cp311/lib/python3.11/site-packages/numpy/_core/include#$np_include#g"
