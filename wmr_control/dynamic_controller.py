@@ -208,8 +208,10 @@ class DynamicController(Node):
         if self.shutting_down:
             return  # after stop(): nothing may follow the zero command
         twist = msg.twist if isinstance(msg, TwistStamped) else msg
-        # A zero stamp is no stamp (a TwistStamped filled without a header): now, like Twist.
-        stamped = isinstance(msg, TwistStamped) and stamp_to_ns(msg.header.stamp) > 0
+        # A zero stamp is no stamp (a TwistStamped filled without a header): now, like Twist;
+        # unless it answers an odometry of stamp 0 (simulated time starts there).
+        stamped = isinstance(msg, TwistStamped) and (stamp_to_ns(msg.header.stamp) > 0
+                                                     or 0 in self._odom)
         stamp = (stamp_to_ns(msg.header.stamp) if stamped
                  else self.get_clock().now().nanoseconds)
         v_c, w_c = twist.linear.x, twist.angular.z
