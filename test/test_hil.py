@@ -4,6 +4,7 @@ The serial bridge and the tracker against the real firmware, running in simavr u
 project's harness.
 """
 
+import gc
 import json
 import subprocess
 import sys
@@ -233,7 +234,7 @@ def test_a_bridge_setting_out_of_range_is_refused_in_one_line(setting, named, ro
 
 def test_stamps_follow_the_firmware_clock_and_wheel_telemetry_has_counts_and_duty(
         tmp_path, ros_domain):
-    from sensor_msgs.msg import JointState
+    from sensor_msgs.msg import JointState, TimeReference
     from tf2_msgs.msg import TFMessage
     harness = Harness(tmp_path / 'link').start()
     ros = RosHarness(ros_domain)
@@ -244,15 +245,18 @@ def test_stamps_follow_the_firmware_clock_and_wheel_telemetry_has_counts_and_dut
         odometry = Collector(driver, Odometry, 'odom', 1000)
         raw = Collector(driver, JointState, 'wheel_telemetry', 1000)
         transforms = Collector(driver, TFMessage, '/tf', 1000)
+        firmware_time = Collector(driver, TimeReference, 'firmware_time', 1000)
         assert ros.spin_until(lambda: bridge.link.connected, 20.0)
+        gc.collect()      # a collection of this test process's heap would stall the host side
         _drive(ros, duty, 4.0, (0.4, -0.3))
-        # The firmware's own times of those frames, matched by their raw counts.
-        micros = {(r.left_count, r.right_count): r.micros for r in list(harness.sent)
-                  if isinstance(r, protocol.Telemetry)}
+        # The firmware's own time of each frame, as the firmware sent it (its micros since
+        # boot, what firmware_time's time_ref is), beside the stamp the bridge gave it.
+        sent_micros = {r.micros for r in list(harness.sent) if isinstance(r, protocol.Telemetry)}
         pairs = [(m.header.stamp.sec * 1e9 + m.header.stamp.nanosec,
-                  micros.get((int(m.position[0]), int(m.position[1]))))
-                 for m in raw.messages]
-        pairs = [pair for pair in pairs if pair[1] is not None]
+                  (m.time_ref.sec * 10**9 + m.time_ref.nanosec) // 1000)
+                 for m in firmware_time.messages]
+        assert {micros for _, micros in pairs} <= sent_micros      # time_ref is the firmware's
+        assert len(pairs) >= len(raw.messages) - 1
         # After the first pings (a second): every step between stamps is the firmware's
         # own step to 0.5 ms, whatever the host's receipt jitter.
         settled = pairs[len(pairs) // 3:]
