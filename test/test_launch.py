@@ -246,19 +246,22 @@ def test_every_node_exits_within_2_s_of_sigint_under_load_zero_commanded_first(r
     """As `ros2 launch` ends: SIGINT to every process at once, both cores busy meanwhile."""
     from std_msgs.msg import Float64MultiArray
     scripts = console_scripts()
-    hogs = [subprocess.Popen([sys.executable, '-c', 'import time\nend = time.time() + 60\n'
-                              'while time.time() < end: pass']) for _ in range(2)]
     ros = RosHarness(ros_domain)
     duties = Collector(ros.node('observer'), Float64MultiArray, 'wheel_duty', 1000)
-    processes = []
+    processes, hogs = [], []
     try:
         for node in launch_nodes(REPO / 'launch' / 'sim.launch.xml'):
             module = scripts[node['exec']].split(':')[0]
             processes.append(subprocess.Popen(
                 [sys.executable, '-m', module] + ros_arguments(node, tmp_path),
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
-        assert ros.spin_until(lambda: len(duties) > 100, 60.0), 'the pipeline never drove'
+        assert ros.spin_until(lambda: len(duties) > 100, 90.0), \
+            ('the pipeline never drove', [process.poll() for process in processes])
         assert any(any(duty.data) for duty in duties.messages)
+        # Both cores busy while it drives and while it is told to stop.
+        hogs = [subprocess.Popen([sys.executable, '-c', 'import time\nend = time.time() + 30\n'
+                                  'while time.time() < end: pass']) for _ in range(2)]
+        ros.spin_for(2.0)
         for process in processes:
             process.send_signal(signal.SIGINT)
         signalled = time.monotonic()

@@ -318,20 +318,25 @@ def test_teleop_drives_the_simulated_base_started_as_the_readme_says(ros_domain)
         assert code == 0, err[-2000:]
 
 
-def test_a_lockstep_plant_waits_for_its_first_command_without_stepping_or_warning(ros, capfd):
-    """A launch under load starts the controllers seconds after sim_plant."""
+def test_a_lockstep_plant_before_its_first_command_steps_on_without_a_warning(ros, capfd):
+    """A launch under load starts the controllers seconds after sim_plant: not a fault.
+
+    It must step on (not wait for ever): a controller answers each odometry stamp once, so
+    one that answered stamp 0 before the rest of the pipeline listened needs a new stamp.
+    """
     ros.add(SimPlant(context=ros.context, parameter_overrides=[
         Parameter('real_time_factor', value=0.0), Parameter('lockstep_timeout', value=0.05)]))
     controller = ros.node('late_controller')
     odometry = Collector(controller, Odometry, 'odom', 1000)
-    ros.spin_for(1.0)                                   # twenty timeouts
-    assert len(odometry) >= 5                           # said again and again...
-    assert {stamp_to_ns(message.header.stamp) for message in odometry.messages} == {0}
-    assert 'no wheel command' not in capfd.readouterr().err     # ...and never stepped
+    assert ros.spin_until(lambda: len(odometry) and stamp_to_ns(odometry.last.header.stamp) > 0,
+                          5.0)
+    err = capfd.readouterr().err
+    assert 'no wheel command yet' in err and '[WARN]' not in err
     duty = controller.create_publisher(Float64MultiArray, 'wheel_duty', 10)
     assert ros.spin_until(lambda: duty.get_subscription_count() > 0)
     duty.publish(Float64MultiArray(data=[0.0, 0.0]))
-    assert ros.spin_until(lambda: stamp_to_ns(odometry.last.header.stamp) > 0, 5.0)
+    ros.spin_for(0.5)                       # then, once commands came, a silence is warned
+    assert ros.spin_until(lambda: 'no wheel command for' in capfd.readouterr().err, 5.0)
 
 
 def test_a_cmd_accel_that_never_matches_makes_only_the_first_command_wait(teleop):

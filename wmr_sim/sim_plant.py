@@ -14,8 +14,8 @@ wall speed (0: as fast as the controllers answer). With ``lockstep`` (the defaul
 only once the command answering its last odometry has arrived, so the loop is the same
 sampled-data system as ``study run``: the ROS plumbing adds sampling, nothing else. A command
 that does not come within ``lockstep_timeout`` wall seconds makes it publish its state again,
-then (after a second timeout) step with zero duty and warn once; before the first command
-ever, it only publishes its state again (the controllers are still starting).
+then (after a second timeout) step with zero duty and warn once (before the first command
+ever, only say so at INFO: the controllers may still be starting).
 """
 
 import math
@@ -210,18 +210,21 @@ class SimPlant(Node):
             waited = self._steady.now().nanoseconds - self._waiting_since_ns
             if waited < self.lockstep_timeout_ns:
                 return
-            if not self._republished or self._command_sim_ns is None:
-                # The odometry may have gone out before anyone listened: say it again. Before
-                # the first command ever, the controllers are still starting (a launch takes
-                # seconds under load): keep saying it, and do not step or warn.
+            if not self._republished:
+                # The odometry may have gone out before anyone listened: say it again.
                 self._republished = True
                 self._waiting_since_ns = self._steady.now().nanoseconds
-                if self._command_sim_ns is None and not self._told_waiting:
-                    self._told_waiting = True
-                    self.get_logger().info('lockstep: waiting for the first wheel command')
                 self._publish_state()
                 return
-            if not self._warned_timeout:
+            if self._command_sim_ns is None:
+                # Before the first command ever the controllers are still starting (a launch
+                # takes seconds under load): nothing is wrong yet, so no warning. Stepping
+                # on gives them new odometry to answer (each answers a stamp once).
+                if not self._told_waiting:
+                    self.get_logger().info('no wheel command yet (the controllers are still '
+                                           'starting?): stepping with zero until one comes')
+                    self._told_waiting = True
+            elif not self._warned_timeout:
                 self.get_logger().warning(
                     f'no wheel command for {waited * 1e-9:.1f} s of wall time: stepping with '
                     'zero (warned once)')
