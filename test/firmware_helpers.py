@@ -76,8 +76,9 @@ class Harness:
     """One simulated robot on a pty whose link path is ours alone."""
 
     def __init__(self, link: Path, elf: Path = ELF, driver: str = 'pwm_dir',
-                 robot: Optional[Path] = None):
+                 robot: Optional[Path] = None, eeprom: Optional[Path] = None):
         self.link = Path(link)
+        self.eeprom = eeprom       # an image file that survives the run (a power cycle)
         self.elf = Path(elf)
         self.driver = driver
         self.robot = robot
@@ -98,6 +99,8 @@ class Harness:
         command = [str(HARNESS), str(self.elf), str(self.link), '--driver', self.driver]
         if self.robot is not None:
             command += ['--robot', str(self.robot)]
+        if self.eeprom is not None:
+            command += ['--eeprom', str(self.eeprom)]
         self.process = subprocess.Popen(command, stdout=subprocess.PIPE,
                                         stderr=subprocess.PIPE, text=True)
         self._reader = threading.Thread(target=self._read, daemon=True)

@@ -14,7 +14,8 @@ import time
 import pytest
 import serial
 
-from firmware_helpers import build, FIRMWARE, first_stop_after, Harness, write_robot
+from firmware_helpers import (build, ELF, FIRMWARE, first_stop_after, HARNESS, Harness,
+                              write_robot)
 from wmr_control import protocol
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
@@ -358,3 +359,79 @@ def test_encoder_edges_are_cheap_and_the_ram_with_its_peak_stack_fits(robot):
     assert cycles / count < 80                         # 5 us at 16 MHz (attachInterrupt: ~250)
     static_ram = build()['ram']
     assert static_ram + int(stats['stack_peak']) < 1024
+
+
+def _power_cycles(tmp_path, image, count):
+    """Boot the board ``count`` times with one EEPROM; give the boot count each HELLO told."""
+    counts = []
+    for _ in range(count):
+        harness, link = _start(tmp_path, eeprom=image)
+        try:
+            link.send(protocol.HelloRequest(1))
+            counts.append(link.first(protocol.Hello).boot_count)
+        finally:
+            link.port.close()
+            harness.stop()
+    return counts
+
+
+def _slots(data: bytes):
+    """Give the 64 boot-count slots of an EEPROM image."""
+    return [int.from_bytes(data[k:k + 4], 'little') for k in range(0, 64 * 4, 4)]
+
+
+def test_the_boot_count_survives_power_cycles_and_each_boot_writes_another_cell(
+        sizes, tmp_path):
+    image = tmp_path / 'eeprom.bin'
+    assert _power_cycles(tmp_path, image, 3) == [1, 2, 3]
+    erased = 0xFFFFFFFF
+    # One slot per boot, not slot 0 every time.
+    assert _slots(image.read_bytes()) == [1, 2, 3] + [erased] * 61
+    assert image.read_bytes()[256:] == b'\xff' * (1024 - 256)
+
+
+@pytest.mark.parametrize('slots, expected_count, written_slot', [
+    ({0: 41}, 42, 1),                        # the one-slot firmware's EEPROM counts on
+    ({k: 100 + k for k in range(64)}, 164, 0),   # a full ring wraps to slot 0
+    ({k: 100 + k for k in range(10)}, 110, 10),
+])
+def test_the_boot_ring_goes_on_from_its_newest_slot(sizes, tmp_path, slots, expected_count,
+                                                    written_slot):
+    image = tmp_path / 'eeprom.bin'
+    data = bytearray(b'\xff' * 1024)
+    for slot, count in slots.items():
+        data[slot * 4:slot * 4 + 4] = count.to_bytes(4, 'little')
+    image.write_bytes(bytes(data))
+    assert _power_cycles(tmp_path, image, 1) == [expected_count]
+    before, after = _slots(bytes(data)), _slots(image.read_bytes())
+    assert after[written_slot] == expected_count
+    del before[written_slot], after[written_slot]
+    assert after == before                                 # one cell written, no other
+
+
+def test_an_eeprom_image_of_the_wrong_size_is_refused(sizes, tmp_path):
+    image = tmp_path / 'eeprom.bin'
+    image.write_bytes(b'\xff' * 100)
+    result = subprocess.run([str(HARNESS), str(ELF), str(tmp_path / 'link'), '--eeprom',
+                             str(image)], capture_output=True, text=True, timeout=30)
+    assert result.returncode == 2 and '100 bytes' in result.stderr
+
+
+def test_the_first_frame_after_telemetry_is_off_reports_its_own_interval(robot):
+    """Close the duty sums without a frame while telemetry is off.
+
+    So they stay bounded (not 45 min to an int32 overflow at full duty), and the first frame
+    after it reports its own interval.
+    """
+    harness, link = robot
+    link.send(protocol.SetTelemetryRate(1, 0))
+    link.read(0.1)
+    for seq in range(2, 14):                             # 0.6 s at 80 %, telemetry off
+        link.send(protocol.SetDuty(seq, 8000, -8000))
+        link.read(0.05)
+    link.send(protocol.SetDuty(14, 0, 0))
+    link.read(0.3)                                       # at rest at the pins, still off
+    assert not link.telemetry(0.0)
+    link.send(protocol.SetTelemetryRate(15, 100))
+    first = next(record for record in link.read(0.5) if isinstance(record, protocol.Telemetry))
+    assert (first.left_duty, first.right_duty) == (0, 0)

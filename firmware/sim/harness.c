@@ -2,6 +2,7 @@
  * simulated DC motors with quadrature encoders, in real time.
  *
  *   wmr_harness FIRMWARE.elf LINK_PATH [--fast] [--driver pwm_dir|tb6612|l298n] [--robot FILE]
+ *               [--eeprom FILE]
  *
  * The link path (a symlink to the pty's slave side) is an argument, so tests can run side by
  * side. What the harness sees is printed on stdout, one event a line, times in simulated
@@ -47,6 +48,7 @@
 #include <unistd.h>
 
 #include "avr_adc.h"
+#include "avr_eeprom.h"
 #include "avr_ioport.h"
 #include "avr_uart.h"
 #include "sim_avr.h"
@@ -418,6 +420,38 @@ static avr_cycle_count_t byte_cycles(void) {
   return (avr_cycle_count_t)10 * divisor * (ubrr + 1);
 }
 
+/* --eeprom FILE: the EEPROM survives the run, as a board's does a power cycle. Read at the
+ * start (a missing file is an erased EEPROM), written at the end. */
+static const char *eeprom_file = NULL;
+#define EEPROM_BYTES 1024
+
+static int load_eeprom(void) {
+  if (!eeprom_file) return 0;
+  FILE *file = fopen(eeprom_file, "rb");
+  if (!file) return 0;
+  uint8_t bytes[EEPROM_BYTES];
+  size_t length = fread(bytes, 1, sizeof(bytes), file);
+  fclose(file);
+  if (length != EEPROM_BYTES) {
+    fprintf(stderr, "wmr_harness: %s holds %zu bytes, not the %d of an EEPROM image\n",
+            eeprom_file, length, EEPROM_BYTES);
+    return 2;
+  }
+  avr_eeprom_desc_t image = {.ee = bytes, .offset = 0, .size = EEPROM_BYTES};
+  avr_ioctl(avr, AVR_IOCTL_EEPROM_SET, &image);
+  return 0;
+}
+
+static void save_eeprom(void) {
+  if (!eeprom_file) return;
+  avr_eeprom_desc_t image = {.ee = NULL, .offset = 0, .size = EEPROM_BYTES};
+  avr_ioctl(avr, AVR_IOCTL_EEPROM_GET, &image);
+  FILE *file = fopen(eeprom_file, "wb");
+  if (!file || fwrite(image.ee, 1, EEPROM_BYTES, file) != EEPROM_BYTES)
+    fprintf(stderr, "wmr_harness: cannot write %s\n", eeprom_file);
+  if (file) fclose(file);
+}
+
 int main(int argc, char **argv) {
   if (argc < 3) {
     fprintf(stderr, "usage: %s FIRMWARE.elf LINK_PATH [--fast] [--driver pwm_dir|tb6612|"
@@ -439,6 +473,8 @@ int main(int argc, char **argv) {
       }
     } else if (strcmp(argv[i], "--robot") == 0 && i + 1 < argc) {
       robot_file = argv[++i];
+    } else if (strcmp(argv[i], "--eeprom") == 0 && i + 1 < argc) {
+      eeprom_file = argv[++i];
     } else {
       fprintf(stderr, "wmr_harness: unknown argument %s\n", argv[i]);
       return 2;
@@ -458,6 +494,7 @@ int main(int argc, char **argv) {
   firmware.frequency = 16000000;
   avr_load_firmware(avr, &firmware);
   avr->log = LOG_ERROR;
+  if (load_eeprom() != 0) return 2;
 
   uint32_t flags = 0;
   avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags); /* no echo to stdout */
@@ -545,6 +582,7 @@ int main(int argc, char **argv) {
     }
   }
   print_stats();
+  save_eeprom();
   unlink(link_path);
   return 0;
 }

@@ -10,7 +10,7 @@
  * - An e-stop holds the motors off until released; a reversal passes through zero with a
  *   dead time; duty changes are slew-limited.
  * - The AVR's hardware watchdog (250 ms) resets a hung loop. Every boot increments a counter
- *   in EEPROM and reports it, with the reset cause, in HELLO; telemetry says UNCONFIGURED
+ *   in EEPROM (spread over 64 cells, see count_this_boot) and reports it, with the reset cause, in HELLO; telemetry says UNCONFIGURED
  *   until the host has set the watchdog, so a host sees a reset at the first frame.
  * - Input is decoded at most WMR_RX_BYTES_PER_PASS bytes per loop pass and replies are
  *   rate-limited and never block, so a flood cannot starve the loop or the telemetry.
@@ -330,6 +330,21 @@ static uint8_t send_telemetry() {
   return 1;
 }
 
+/* With telemetry off no frame takes the sums out: close their interval without one, so they
+ * stay bounded (at full duty they overflow int32 after 45 min) and the first frame after
+ * telemetry comes back reports its own interval, not the time it was off. */
+static void discard_duty_sums() {
+  ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {   /* as send_telemetry closes an interval */
+    uint16_t timer_counts = TCNT2;
+    if (TIFR2 & _BV(OCF2A)) timer_counts = (uint16_t)TCNT2 + OCR2A + 1;
+    left_pwm_sum = right_pwm_sum = 0;
+    duty_ticks = 0;
+    left_carried = (int32_t)left_motor.applied * timer_counts;
+    right_carried = (int32_t)right_motor.applied * timer_counts;
+    carried_timer_counts = timer_counts;
+  }
+}
+
 /* ---- Frames in. ---- */
 /* 1/10000 to PWM counts, rounded half away from zero (|duty| <= 10000: handle checks). */
 static int16_t to_pwm_counts(int16_t duty) {
@@ -431,6 +446,27 @@ static void handle(const uint8_t *payload) {
   }
 }
 
+/* The boot count lives in a ring of WMR_BOOT_SLOTS 4-byte slots at the start of the EEPROM,
+ * the newest the largest count: each boot writes the slot after the newest, so a cell is
+ * written once every WMR_BOOT_SLOTS boots (the datasheet's 100,000 writes per cell last
+ * 6.4 million boots, against 100,000 with one slot). An erased slot reads 0xFFFFFFFF; an
+ * EEPROM of the one-slot firmware (slot 0 only) counts on from its value. */
+#define WMR_BOOT_SLOTS 64
+static uint32_t count_this_boot(void) {
+  uint32_t newest = 0;
+  uint8_t newest_slot = WMR_BOOT_SLOTS - 1;      /* all erased: the first boot goes to 0 */
+  for (uint8_t slot = 0; slot < WMR_BOOT_SLOTS; ++slot) {
+    uint32_t count = eeprom_read_dword((const uint32_t *)(slot * 4));
+    if (count != 0xFFFFFFFFUL && count >= newest) {
+      newest = count;
+      newest_slot = slot;
+    }
+  }
+  uint8_t next = (uint8_t)((newest_slot + 1) % WMR_BOOT_SLOTS);
+  eeprom_update_dword((uint32_t *)(next * 4), newest + 1);
+  return newest + 1;
+}
+
 void setup() {
   /* Outputs first, all off: direction pins, PWM pins, the TB6612's standby. */
   DDRB |= _BV(PB0) | _BV(PB1) | _BV(PB2) | _BV(PB3) | _BV(PB4);
@@ -466,9 +502,7 @@ void setup() {
   ADCSRA = _BV(ADEN) | _BV(ADSC) | _BV(ADPS2) | _BV(ADPS1) | _BV(ADPS0);
 #endif
 
-  boot_count = eeprom_read_dword((uint32_t *)0);
-  boot_count = boot_count == 0xFFFFFFFFUL ? 1 : boot_count + 1;   /* erased EEPROM: first */
-  eeprom_update_dword((uint32_t *)0, boot_count);
+  boot_count = count_this_boot();
 
   wmr_decoder_init(&decoder);
   Serial.begin(WMR_BAUD);
@@ -487,7 +521,9 @@ void loop() {
     if (wmr_decoder_feed(&decoder, (uint8_t)Serial.read(), payload) > 0) handle(payload);
   }
   uint32_t now_us = micros();
-  if (telemetry_hz && (int32_t)(now_us - next_telemetry_us) >= 0) {
+  if (!telemetry_hz) {
+    discard_duty_sums();
+  } else if ((int32_t)(now_us - next_telemetry_us) >= 0) {
     GPIOR0 = 1;
     if (send_telemetry()) {
       next_telemetry_us += 1000000UL / telemetry_hz;
