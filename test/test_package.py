@@ -132,3 +132,23 @@ def test_code_follows_ament_flake8_settings():
                              'bench', 'setup.py'], cwd=REPO, capture_output=True, text=True,
                             timeout=300)
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+NODE_MODULES = ('wmr_control.dynamic_controller', 'wmr_control.kinematic_controller',
+                'wmr_control.trajectory_publisher', 'wmr_sim.sim_plant',
+                'wmr_control.serial_bridge', 'wmr_control.recorder', 'wmr_control.viewer',
+                'wmr_control.tracker')
+
+
+@pytest.mark.parametrize('module', NODE_MODULES)
+def test_every_declared_parameter_is_in_the_interfaces_table(module):
+    """A parameter a user can set is one INTERFACES.md's Parameters table names."""
+    import importlib
+    import re
+    table = (REPO / 'docs' / 'INTERFACES.md').read_text().split('## Parameters', 1)[1]
+    documented = set(re.findall(r'^\|([^|]*)\|', table, flags=re.MULTILINE))
+    names = {name for cell in documented for name in re.findall(r'`([^`]+)`', cell)}
+    loaded = importlib.import_module(module)
+    declared = {spec.name for value in vars(loaded).values() if isinstance(value, list)
+                for spec in value if hasattr(spec, 'descriptor')}
+    assert declared and not declared - names, sorted(declared - names)

@@ -25,8 +25,10 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from conftest import REPO
 from ros_helpers import Collector, interrupt, RosHarness
+from wmr_control import ros_params
 from wmr_control.core.trajectories import ReferenceSample
-from wmr_control.dynamic_controller import DynamicController
+from wmr_control.dynamic_controller import (DynamicController, MAX_SHAPING_STEP_S, Settings,
+                                            SPECS)
 from wmr_control.kinematic_controller import KinematicController
 from wmr_control.ros_convert import fill_odometry, ns_to_stamp, stamp_to_ns, trajectory_message
 from wmr_sim.sim_plant import SimPlant
@@ -225,10 +227,23 @@ def teleop_setup(teleop, msg_type):
     return controller, driver, cmd_pub, odom_pub, duty
 
 
-def expected_duty(controller, v_c, w_c, v, w):
-    """Give the [left, right] duty the core's computed torque gives for this command."""
-    command = controller.settings.computed_torque.command(v_c, w_c, 0.0, 0.0, v, w)
-    return [command.duty_left, command.duty_right]
+def expected_driver_duties(controller, stamps_ns, v_c, w_c, v, w):
+    """Give the [left, right] duties the core gives a driver's held command at these stamps.
+
+    A fresh shaped reference (core/shaping.py) and the driver's law of the node's settings,
+    stepped from rest by the stamps' differences: what dynamic_controller must have done.
+    """
+    settings = Settings(ros_params.values(controller, SPECS))
+    duties, saturated, last = [], False, None
+    for stamp in stamps_ns:
+        dt = 0.0 if last is None else min((stamp - last) * 1e-9, MAX_SHAPING_STEP_S)
+        last = stamp
+        ref = settings.reference.step(v_c, w_c, v, w, dt, saturated)
+        command = settings.driver_law.command(ref.v_m_s, ref.w_rad_s, ref.v_dot_m_s2,
+                                              ref.w_dot_rad_s2, v, w)
+        saturated = command.saturated
+        duties.append([command.duty_left, command.duty_right])
+    return duties
 
 
 @pytest.mark.parametrize('msg_type', [Twist, TwistStamped], ids=['Twist', 'TwistStamped'])
@@ -253,9 +268,14 @@ def test_cmd_vel_of_either_type_drives_the_dynamic_controller_unconfigured(teleo
         count = len(duty)
         cmd_pub.publish(command)
         assert teleop.spin_until(lambda: len(duty) > count, 2.0), 'a command went unanswered'
-        assert list(duty.last.data) == pytest.approx(
-            expected_duty(controller, 0.2, 0.3, 0.15, 0.1), abs=1e-12)
         teleop.spin_for(0.1)
+    # Every answer is the core's shaped reference and driver's law at its stamp, the
+    # profile starting at the measured velocity (the step is not applied at once).
+    stamps = [stamp_to_ns(message.header.stamp) for message in torques.messages]
+    expected = expected_driver_duties(controller, stamps, 0.2, 0.3, 0.15, 0.1)
+    assert len(duty.messages) == len(expected)
+    for got, want in zip(duty.messages, expected):
+        assert list(got.data) == pytest.approx(want, abs=1e-12)
     # No cmd_accel can belong to an unstamped command: none is waited for, none is missing.
     assert controller.counters['missing_feedforward'] == 0
     assert controller.counters['timeouts'] == 0
@@ -264,8 +284,6 @@ def test_cmd_vel_of_either_type_drives_the_dynamic_controller_unconfigured(teleo
     assert controller.counters['commands'] >= 60
     answered = [stamp_to_ns(message.header.stamp) for message in torques.messages[-30:]]
     assert all(later > earlier for earlier, later in zip(answered, answered[1:]))
-    assert all(data == pytest.approx(expected_duty(controller, 0.2, 0.3, 0.15, 0.1), abs=1e-12)
-               for data in (list(message.data) for message in duty.messages[-30:]))
 
 
 def test_both_types_on_cmd_vel_read_the_stamped_one_and_say_so(teleop, capfd):
@@ -382,8 +400,10 @@ def test_a_held_command_answers_each_odometry_until_cmd_timeout_then_stops_once(
     command.linear.x = 0.3
     cmd_pub.publish(command)                               # one command, then silence
     sent = time.monotonic()
-    assert teleop.spin_until(lambda: len(duty) and not any(duty.last.data), 2.0)
+    # The first answer is zero too (the profile starts at the robot's rest): wait for the stop.
+    assert teleop.spin_until(lambda: controller.counters['timeouts'], 2.0)
     stopped_after = time.monotonic() - sent
+    assert teleop.spin_until(lambda: not any(duty.last.data), 1.0)
     moving = [message for message in duty.messages if any(message.data)]
     assert len(moving) >= 30                               # 0.5 s of 100 Hz odometry
     assert 0.5 <= stopped_after <= 0.5 + 0.2               # cmd_timeout, watched at 20 Hz
@@ -420,3 +440,38 @@ def test_teleop_runs_a_lockstep_simulation_at_its_real_time_factor(ros_domain):
         ros.close()
     for _, err, code in results:
         assert code == 0, err[-2000:]
+
+
+def test_teleop_on_a_robot_the_model_does_not_know_settles_without_overshoot(teleop):
+    """The default (uncalibrated) controller on a robot 25 % heavier with a 4 % dead band.
+
+    teleop's 0.3 m/s at 10 Hz; what the wheels did (joint_states, the plant's truth) rises
+    without overshooting 5 % and settles within 3 % (the integral), nothing saturated.
+    """
+    true_robot = [Parameter('robot.mass', value=12.5), Parameter('robot.inertia', value=6.25),
+                  Parameter('robot.viscous_friction', value=0.01),
+                  Parameter('robot.coulomb_friction', value=0.05),
+                  Parameter('motor.deadband', value=0.04)]
+    ros = teleop.ros
+    ros.add(SimPlant(context=ros.context, parameter_overrides=[
+        Parameter('lockstep', value=False), Parameter('measurement', value='encoders'),
+        Parameter('cmd_timeout', value=60.0)] + true_robot))
+    controller = ros.add(DynamicController(context=ros.context, parameter_overrides=[
+        Parameter('use_sim_time', value=True), Parameter('odom_speeds', value='period_mean')]))
+    driver = teleop.driver_ros.node('teleop_twist_keyboard')   # a participant of its own
+    cmd_pub = driver.create_publisher(Twist, 'cmd_vel', 10)
+    joints = Collector(driver, JointState, 'joint_states', 1000)
+    assert teleop.spin_until(lambda: cmd_pub.get_subscription_count() > 0 and len(joints), 10.0)
+    command = Twist()
+    command.linear.x = 0.3
+    driver.create_timer(0.1, lambda: cmd_pub.publish(command))
+    start = stamp_to_ns(joints.last.header.stamp)
+    assert teleop.spin_until(
+        lambda: stamp_to_ns(joints.last.header.stamp) - start >= 3 * 10**9, 30.0)
+    samples = [(stamp_to_ns(message.header.stamp) - start, 0.05 * sum(message.velocity) / 2)
+               for message in joints.messages if stamp_to_ns(message.header.stamp) > start]
+    speeds = [v for _, v in samples]
+    tail = [v for t, v in samples if t >= samples[-1][0] - 5 * 10**8]
+    assert max(speeds) <= 0.3 * 1.05
+    assert sum(tail) / len(tail) == pytest.approx(0.3, rel=0.03)
+    assert controller.counters['saturated'] == 0 and controller.counters['commands'] > 250

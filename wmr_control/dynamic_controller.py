@@ -7,8 +7,14 @@ stamp when there is one. ``cmd_vel`` is read as Twist or TwistStamped, whichever
 publishers send (teleop_twist_keyboard's Twist as the kinematic controller's TwistStamped);
 an unstamped command (Twist, or a zero stamp) is taken at its arrival and waits for no
 ``cmd_accel``. A command that answers no odometry of its own (teleop's, Nav2's: any but the
-kinematic controller's, whose stamps are the odometry's) is held and answers every odometry
-message until a newer one or ``cmd_timeout``: the loop runs at the odometry's rate.
+kinematic controller's, whose stamps are the odometry's) is a driver's: it is held and answers
+every odometry message until a newer one or ``cmd_timeout`` (the loop runs at the odometry's
+rate), and its steps are shaped (core/shaping.py): speeds held to what the motors sustain,
+acceleration within what they give at (1 - ``cmd_vel.margin``) of the battery voltage, jerk
+bounded by ``cmd_vel.jerk_time``; the profile's rate is the feedforward, and an integral on
+the velocity error (``cmd_vel.k_i_*``) removes what the model does not know (friction, a dead
+band), with gains of its own (``cmd_vel.k_p_*``). The kinematic controller's commands are
+applied as they come, with their cmd_accel (the study's loop, unchanged).
 
 Publishes ``wheel_torque`` (sensor_msgs/JointState: name = [left_wheel_joint,
 right_wheel_joint], effort = wheel torques [N m]) and then ``wheel_duty``
@@ -38,12 +44,16 @@ from wmr_control.core.adaptive import AdaptiveComputedTorque, PARAMETERS as ADAP
 from wmr_control.core.computed_torque import (ComputedTorqueController, DynamicGains,
                                               SteadyStateInversion, WheelCommand, ZERO_COMMAND)
 from wmr_control.core.limits import CommandLimits, SpeedLimiter
+from wmr_control.core.shaping import (BASE_GAINS, BASE_K_I, CmdVelReference, CmdVelShaper,
+                                      ShapedCommand, ShapingParams, VelocityIntegral)
 from wmr_control.errors import InvalidCommandError
 from wmr_control.ros_convert import ns_to_stamp, odometry_velocity, stamp_to_ns, WHEEL_JOINTS
 from wmr_control.ros_runtime import (lean_publisher, lean_subscription, run_node,
                                      TwistSubscription)
 
 MODES = ('computed_torque', 'inversion', 'adaptive')
+#: The longest step the shaped profile takes between two odometry messages [s].
+MAX_SHAPING_STEP_S = 0.1
 
 SPECS = [
     ros_params.Spec('mode', 'computed_torque', 'computed_torque (config c), inversion '
@@ -67,6 +77,20 @@ SPECS = [
                     'stamp (instant: the truth of a simulator) or the mean over the last period '
                     '(period_mean: encoder counts, as serial_bridge gives); adaptive learns '
                     'from it accordingly', choices=('instant', 'period_mean')),
+    ros_params.Spec('cmd_vel.k_p_v', BASE_GAINS.k_p_v_1_s, 'velocity-error gain for v under a '
+                    "driver's command (teleop, Nav2) [1/s]", 1e-6, 1e4),
+    ros_params.Spec('cmd_vel.k_p_w', BASE_GAINS.k_p_w_1_s, 'velocity-error gain for w under a '
+                    "driver's command [1/s]", 1e-6, 1e4),
+    ros_params.Spec('cmd_vel.k_i_v', BASE_K_I[0], 'integral gain on the v error under a '
+                    "driver's command [1/s^2]; 0: none", 0.0, 1e6),
+    ros_params.Spec('cmd_vel.k_i_w', BASE_K_I[1], 'integral gain on the w error under a '
+                    "driver's command [1/s^2]; 0: none", 0.0, 1e6),
+    ros_params.Spec('cmd_vel.margin', ShapingParams.margin, 'share of the battery voltage a '
+                    "driver's steps leave to the feedback: the shaped profile asks the model "
+                    'for at most the rest', 0.0, 0.95),
+    ros_params.Spec('cmd_vel.jerk_time', ShapingParams.jerk_time_s, "a driver's step reaches "
+                    'its acceleration limit in this long (bounded jerk) [s]; 0: no jerk limit',
+                    0.0, 10.0),
     ros_params.Spec('feedforward_wait', 0.1,
                     'how long a command waits for its cmd_accel (while cmd_accel is being '
                     'published at all) before going without [s]', 0.0, 1.0),
@@ -100,6 +124,16 @@ class Settings:
             speeds_are_period_means=values['odom_speeds'] == 'period_mean')
         self.limits = CommandLimits(float(values['max_v']), float(values['max_w']),
                                     float(values['max_accel_v']), float(values['max_accel_w']))
+        # Under a driver's command: its own gains, the shaped reference and the integral.
+        self.driver_law = ComputedTorqueController(
+            robot, motor, DynamicGains(float(values['cmd_vel.k_p_v']),
+                                       float(values['cmd_vel.k_p_w'])), torque_limit)
+        shaper = CmdVelShaper(robot, motor, ShapingParams(float(values['cmd_vel.margin']),
+                                                          float(values['cmd_vel.jerk_time'])),
+                              self.limits)
+        self.reference = CmdVelReference(shaper, VelocityIntegral(
+            float(values['cmd_vel.k_i_v']), float(values['cmd_vel.k_i_w']),
+            shaper.standstill_accelerations()))
         self.cmd_timeout_ns = int(float(values['cmd_timeout']) * 1e9)
         self.odom_timeout_ns = int(float(values['odom_timeout']) * 1e9)
         self.feedforward_wait_ns = int(float(values['feedforward_wait']) * 1e9)
@@ -129,6 +163,7 @@ class DynamicController(Node):
         self._held: Optional[Tuple[float, float]] = None   # (v, w) answering each odometry
         self._matched_ns: Optional[int] = None  # when a command last matched an odometry
         self._stopped = True
+        self._saturated = False           # the last wheel command's (the integral's guard)
         self.shutting_down = False
         self.battery_V: Optional[float] = None     # measured, when the battery topic has one
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -160,7 +195,8 @@ class DynamicController(Node):
 
     def _use_battery(self, volts: float) -> None:
         for controller in (self.settings.computed_torque, self.settings.inversion,
-                           self.settings.adaptive):
+                           self.settings.adaptive, self.settings.driver_law,
+                           self.settings.reference.shaper):
             controller.set_battery_voltage(volts)
 
     def battery_callback(self, msg: BatteryState) -> None:
@@ -188,7 +224,7 @@ class DynamicController(Node):
             return
         if not self.shutting_down and not self._stopped:
             # The held command answers this odometry: at its stamp, with its measurement.
-            self._command(stamp, self._held[0], self._held[1], (0.0, 0.0), (v, w))
+            self._command(stamp, self._held[0], self._held[1], (0.0, 0.0), (v, w), driver=True)
 
     def cmd_accel_callback(self, msg: AccelStamped) -> None:
         """Keep the feedforward by stamp."""
@@ -274,37 +310,51 @@ class DynamicController(Node):
         if measured is None:
             self._stop('no fresh odometry')
             return
+        now = self.get_clock().now().nanoseconds
+        if stamped and stamp in self._odom:
+            self._matched_ns = now         # a controller answering each odometry (ours)
+        # A command that answers no odometry of its own (teleop, Nav2: a rate of their own)
+        # is a driver's: held, it answers every odometry from here until a newer one or
+        # cmd_timeout (the loop runs at the odometry's rate, not the driver's), shaped into a
+        # profile whose rate is the feedforward. Not while a controller answers each
+        # odometry itself: its odd unmatched command (a stop) is answered once, as it is.
+        matching = (self._matched_ns is not None
+                    and now - self._matched_ns <= self.settings.cmd_timeout_ns)
+        self._held = None if matching else (v_c, w_c)
         accel = self._accels.get(stamp)
         if accel is not None:
             self._accel_stream = True      # commands and their cmd_accel come in pairs
         if accel is None:
             accel = (0.0, 0.0)
-            # An unstamped command cannot have one (nothing could say which it belongs to).
-            if self.settings.mode != 'inversion' and stamped:
+            # An unstamped command cannot have one (nothing could say which it belongs to),
+            # and a driver's gets the shaped profile's.
+            if self.settings.mode != 'inversion' and stamped and self._held is None:
                 self.counters['missing_feedforward'] += 1
-        now = self.get_clock().now().nanoseconds
-        if stamped and stamp in self._odom:
-            self._matched_ns = now         # a controller answering each odometry (ours)
-        # A command that answers no odometry of its own (teleop, Nav2: a rate of their own)
-        # is held, and answers every odometry from here until a newer one or cmd_timeout:
-        # the loop runs at the odometry's rate, not the driver's. Not while a controller
-        # answers each odometry itself: its odd unmatched command (a stop) is answered once.
-        matching = (self._matched_ns is not None
-                    and now - self._matched_ns <= self.settings.cmd_timeout_ns)
-        self._held = None if matching else (v_c, w_c)
-        self._command(stamp, v_c, w_c, accel, measured)
+        self._command(stamp, v_c, w_c, accel, measured, driver=self._held is not None)
 
     def _command(self, stamp: int, v_c: float, w_c: float, accel: Tuple[float, float],
-                 measured: Tuple[float, float]) -> None:
-        """Limit, control and publish one wheel command stamped ``stamp``."""
+                 measured: Tuple[float, float], driver: bool = False) -> None:
+        """Limit, control and publish one wheel command stamped ``stamp``.
+
+        ``driver``: the command is a driver's (held): the shaped reference and its gains.
+        """
         dt = 0.0 if self._last_applied_stamp is None else (stamp - self._last_applied_stamp) * 1e-9
-        v_lim, w_lim, limited = self.limiter.limit(v_c, w_c, dt)
-        self.counters['limited'] += int(limited)
         v, w = measured
+        reference = self.settings.reference
+        if driver:
+            shaped = self._shape(v_c, w_c, v, w, dt)
+            v_lim, w_lim, limited = shaped.v_m_s, shaped.w_rad_s, shaped.limited
+            accel = (shaped.v_dot_m_s2, shaped.w_dot_rad_s2)
+            law = self.settings.driver_law
+        else:
+            if reference.active:
+                reference.reset()       # the kinematic controller has taken over
+            v_lim, w_lim, limited = self.limiter.limit(v_c, w_c, dt)
+            law = self.settings.computed_torque
+        self.counters['limited'] += int(limited)
         try:
             if self.settings.mode == 'computed_torque':
-                command = self.settings.computed_torque.command(v_lim, w_lim, accel[0], accel[1],
-                                                                v, w)
+                command = law.command(v_lim, w_lim, accel[0], accel[1], v, w)
             elif self.settings.mode == 'adaptive':
                 command = self.settings.adaptive.command(v_lim, w_lim, accel[0], accel[1], v, w,
                                                          dt)
@@ -315,12 +365,22 @@ class DynamicController(Node):
             self._stop(f'refused: {error}')
             return
         self._last_applied_stamp = stamp
+        self._saturated = command.saturated
         if self._stopped:
             self.get_logger().info('commands and odometry present: driving')
             self._stopped = False
         self.counters['commands'] += 1
         self.counters['saturated'] += int(command.saturated)
         self._publish(stamp, command)
+
+    def _shape(self, v_c: float, w_c: float, v: float, w: float,
+               dt_s: float) -> ShapedCommand:
+        reference = self.settings.reference
+        if not reference.active:
+            dt_s = 0.0       # the profile starts at the measured velocity, this instant
+        # A gap in the odometry (below odom_timeout) must not let the profile leap.
+        dt_s = min(max(dt_s, 0.0), MAX_SHAPING_STEP_S)
+        return reference.step(v_c, w_c, v, w, dt_s, self._saturated)
 
     def _publish(self, stamp_ns: int, command: WheelCommand) -> None:
         torque = JointState()
@@ -336,6 +396,7 @@ class DynamicController(Node):
 
     def _stop(self, why: str) -> None:
         self._held = None
+        self.settings.reference.reset()
         if not self._stopped:
             self.get_logger().warning(f'{why}: zero torque')
             self._stopped = True
