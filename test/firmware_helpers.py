@@ -91,6 +91,9 @@ class Harness:
         self.pwm: List[Pwm] = []
         self.received: List[Received] = []
         self.stats: List[Dict[str, str]] = []
+        # The outputs' writes in order: ('ocr', 'A'|'B', sim_us) and ('dir', 'R', sim_us,
+        # in1, in2) (the right motor's inputs only, see harness.c).
+        self.writes: List[tuple] = []
         self._lock = threading.Lock()
         self._reader = None
 
@@ -139,6 +142,11 @@ class Harness:
                     except protocol.ProtocolError:
                         record = None
                     self.received.append(Received(float(fields[0]), int(fields[1]), record))
+                elif kind == 'ocr':
+                    self.writes.append(('ocr', fields[0], float(fields[1])))
+                elif kind == 'dir':
+                    self.writes.append(('dir', fields[0], float(fields[1]), int(fields[2]),
+                                        int(fields[3])))
                 elif kind == 'stats':
                     values = dict(item.split('=', 1) for item in fields[1:])
                     values['sim_us'] = fields[0]

@@ -435,3 +435,39 @@ def test_the_first_frame_after_telemetry_is_off_reports_its_own_interval(robot):
     link.send(protocol.SetTelemetryRate(15, 100))
     first = next(record for record in link.read(0.5) if isinstance(record, protocol.Telemetry))
     assert (first.left_duty, first.right_duty) == (0, 0)
+
+
+def test_leaving_the_brake_on_the_l298n_sets_the_compare_a_period_before_the_inputs(tmp_path):
+    """Set the compare first, the inputs a tick later.
+
+    The L298N brakes with its enable at full: inputs set before the double-buffered compare
+    takes effect (at the end of the 50 us period) would drive the motor at full duty.
+    """
+    result = build(tmp_path / 'l298n', DRIVER='L298N')
+    harness, link = _start(tmp_path, elf=result['elf'], driver='l298n')
+    try:
+        link.read(0.1)
+        for seq, duty in ((1, 6000), (2, 0), (3, -4000)):   # leave the brake twice
+            for repeat in range(4):
+                link.send(protocol.SetDuty(seq, duty, duty))
+                link.read(0.05)
+        writes = list(harness.writes)
+    finally:
+        link.port.close()
+        harness.stop()
+    pwm_period_us = 1e6 / 20000
+    exits = 0
+    braking = True                                       # at boot: zero duty, brake
+    compares = []           # compare writes since the brake began: the brake's own first
+    for write in writes:
+        if write[0] == 'ocr' and write[1] == 'B':
+            compares.append(write[2])
+        elif write[0] == 'dir':
+            inputs = write[3:]
+            if braking and inputs != (0, 0):
+                exits += 1
+                assert len(compares) >= 2, 'the inputs changed before the compare'
+                assert write[2] - compares[1] >= pwm_period_us, write
+            braking = inputs == (0, 0)
+            compares = []
+    assert exits == 2

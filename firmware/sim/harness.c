@@ -204,6 +204,25 @@ static void gpior0_write(struct avr_t *a, avr_io_addr_t addr, uint8_t v, void *p
   a->data[addr] = v;
 }
 
+/* The order of the outputs' writes, for the tests: "ocr A|B SIM_US" when a compare register
+ * is written (its low byte completes the 16-bit write; the timer makes it active at the end
+ * of the period), "dir R SIM_US IN1 IN2" when the right motor's direction inputs change
+ * (both on PORTB; simavr shares at most 4 written registers with its own modules, so the
+ * left motor's, on PORTD and PORTB, is not watched: the firmware runs the same code). */
+static uint8_t shadow_portb = 0;
+
+static void portb_write(struct avr_t *a, avr_io_addr_t addr, uint8_t v, void *param) {
+  (void)a; (void)addr; (void)param;
+  if ((v ^ shadow_portb) & ((1 << 4) | (1 << 3)))
+    printf("dir R %.3f %d %d\n", sim_us(), (v >> 4) & 1, (v >> 3) & 1);
+  shadow_portb = v;
+}
+
+static void ocr_write(struct avr_t *a, avr_io_addr_t addr, uint8_t v, void *param) {
+  (void)a; (void)addr; (void)v;
+  printf("ocr %c %.3f\n", param ? 'B' : 'A', sim_us());
+}
+
 /* Timer1: the PWM frequency, and the duty of one compare channel (or the pin level when
  * the channel is disconnected from the timer). */
 static double timer1_hz(void) {
@@ -519,6 +538,9 @@ int main(int argc, char **argv) {
   }
   avr_register_io_write(avr, REG_GPIOR0, gpior0_write, NULL);
   avr_register_io_write(avr, REG_TCCR0B, tccr0b_write, NULL);
+  avr_register_io_write(avr, REG_PORTB, portb_write, NULL);
+  avr_register_io_write(avr, REG_OCR1AL, ocr_write, NULL);
+  avr_register_io_write(avr, REG_OCR1BL, ocr_write, (void *)1);
   avr->avcc = avr->aref = 5000;   /* mV: the ADC's reference, AVCC */
   battery_adc = avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC2);
   avr_cycle_timer_register_usec(avr, STEP_US, motors, NULL);

@@ -129,6 +129,9 @@ static void set_pwm(uint8_t right, uint16_t counts) {
   if (counts == 0) {
     TCCR1A &= (uint8_t)~com;
     PORTB &= (uint8_t)~pin;
+    /* And a zero compare (buffered: in place by the next period), so that reconnecting the
+     * pin later never starts with the old compare for the rest of a period. */
+    if (right) OCR1B = 0; else OCR1A = 0;
     return;
   }
   if (right) OCR1B = counts - 1; else OCR1A = counts - 1;
@@ -145,6 +148,22 @@ static void set_direction(uint8_t right, uint8_t in1, uint8_t in2) {
   }
 }
 
+#if WMR_DRIVER == WMR_DRIVER_L298N
+/* The L298N brakes with its enable at full and both inputs low. Leaving the brake, the
+ * enable's compare is double-buffered (the new one takes effect at the end of the PWM
+ * period, up to 50 us on): inputs set at once would drive the motor at full duty until
+ * then. So the compare is set first, the inputs still low (braking at the new duty), and
+ * the inputs at the next tick, long after the compare took effect. */
+static volatile uint8_t braking[2] = {0, 0};
+static volatile uint8_t leaving_brake[2] = {0, 0};
+
+static void finish_leaving_brake(volatile channel_t *channel, uint8_t right) {
+  if (!leaving_brake[right]) return;
+  leaving_brake[right] = 0;
+  if (channel->applied != 0) set_direction(right, channel->applied > 0, channel->applied < 0);
+}
+#endif
+
 static void write_output(uint8_t right, int16_t duty) {
   uint16_t counts = (uint16_t)(duty < 0 ? -duty : duty);
   if (counts == 0) {
@@ -154,6 +173,8 @@ static void write_output(uint8_t right, int16_t duty) {
 #elif WMR_DRIVER == WMR_DRIVER_L298N
     set_direction(right, 0, 0);                   /* enable H brakes, enable L coasts */
     if (stop_mode) set_pwm(right, WMR_PWM_TOP + 1); else set_pwm(right, 0);
+    braking[right] = stop_mode;
+    leaving_brake[right] = 0;
 #else
     set_pwm(right, 0);                            /* PWM low: the board brakes */
 #endif
@@ -161,6 +182,14 @@ static void write_output(uint8_t right, int16_t duty) {
   }
 #if WMR_DRIVER == WMR_DRIVER_PWM_DIR
   set_direction(right, duty > 0, 0);              /* DIR high: forward */
+#elif WMR_DRIVER == WMR_DRIVER_L298N
+  if (braking[right]) {
+    braking[right] = 0;
+    leaving_brake[right] = 1;
+    set_pwm(right, counts);                       /* the inputs follow at the next tick */
+    return;
+  }
+  set_direction(right, duty > 0, duty < 0);
 #else
   set_direction(right, duty > 0, duty < 0);
 #endif
@@ -205,6 +234,10 @@ ISR(TIMER2_COMPA_vect) {
     channel_stop(&left_motor, 0);
     channel_stop(&right_motor, 1);
   }
+#if WMR_DRIVER == WMR_DRIVER_L298N
+  finish_leaving_brake(&left_motor, 0);
+  finish_leaving_brake(&right_motor, 1);
+#endif
   channel_tick(&left_motor, 0);
   channel_tick(&right_motor, 1);
   if (--reply_refill_ms == 0) {
