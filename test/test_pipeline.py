@@ -60,6 +60,42 @@ def test_tracker_agrees_with_study_run(ros_domain, tmp_path, config):
                 f'{key}: {context}'
 
 
+@pytest.mark.parametrize('noise_rad', [0.0, 0.005])
+def test_adaptive_on_encoder_odometry_agrees_with_the_study(ros_domain, tmp_path, noise_rad):
+    """Run config d on encoder odometry (and noisy encoders) as the study does.
+
+    Its dead zone and period-mean learning are the study's: the metrics agree to 1e-9.
+    """
+    params = tmp_path / 'noise.yaml'
+    params.write_text('sim_plant:\n  ros__parameters:\n    encoder:\n'
+                      f'      noise: {noise_rad!r}\n')
+    tracker_json, study_json = tmp_path / 'tracker.json', tmp_path / 'study.json'
+    code, _, err = _finish(_start('wmr_control.tracker', 'trajectory:=figure8', 'config:=d',
+                                  'measurement:=encoders', 'seed:=3', 'duration:=20.0',
+                                  'settle_time:=5.0', 'real_time_factor:=0.0',
+                                  f'params_file:={params}', f'json:={tracker_json}'), 120.0)
+    assert code == 0, err[-3000:]
+    study.main(['run', '--trajectory', 'figure8', '--config', 'd', '--duration', '20',
+                '--settle-time', '5', '--measurement', 'encoders', '--seed', '3',
+                '--encoder-noise', repr(noise_rad), '--json', str(study_json), '--quiet'])
+    from_ros = json.loads(tracker_json.read_text())['metrics']
+    from_study = json.loads(study_json.read_text())['metrics']
+    # What the loop did. (The position errors differ by definition: the study reports the
+    # true pose's, the tracker its odometry's, which is all a robot knows; issue 21.)
+    for key in ('control_effort_N2m2s', 'commanded_control_effort_N2m2s', 'peak_torque_Nm',
+                'commanded_peak_torque_Nm', 'saturation_fraction'):
+        assert from_ros[key] == pytest.approx(from_study[key], rel=1e-9), key
+    # Without noise the adaptation moved (this is not configuration c in disguise); with
+    # 0.005 rad the dead zone, sized to what counts and noise resolve, blocks every update
+    # here, so d is c: what README and MODEL.md say.
+    study.main(['run', '--trajectory', 'figure8', '--config', 'c', '--duration', '20',
+                '--settle-time', '5', '--measurement', 'encoders', '--seed', '3',
+                '--encoder-noise', repr(noise_rad), '--json', str(study_json), '--quiet'])
+    fixed = json.loads(study_json.read_text())['metrics']
+    moved = abs(fixed['control_effort_N2m2s'] / from_ros['control_effort_N2m2s'] - 1) > 1e-6
+    assert moved == (noise_rad == 0.0)
+
+
 def test_tracker_agrees_with_the_study_when_the_model_is_not_the_robot(
         ros_domain, tmp_path, rng):
     """One convention for the tracked point C: the controllers' model places it, everywhere.

@@ -40,7 +40,8 @@ from sensor_msgs.msg import BatteryState, JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from wmr_control import ros_params
-from wmr_control.core.adaptive import AdaptiveComputedTorque, PARAMETERS as ADAPTED
+from wmr_control.core.adaptive import (AdaptiveComputedTorque, PARAMETERS as ADAPTED,
+                                       SpeedResolution)
 from wmr_control.core.computed_torque import (ComputedTorqueController, DynamicGains,
                                               SteadyStateInversion, WheelCommand, ZERO_COMMAND)
 from wmr_control.core.limits import CommandLimits, SpeedLimiter
@@ -91,6 +92,13 @@ SPECS = [
     ros_params.Spec('cmd_vel.jerk_time', ShapingParams.jerk_time_s, "a driver's step reaches "
                     'its acceleration limit in this long (bounded jerk) [s]; 0: no jerk limit',
                     0.0, 10.0),
+    ros_params.Spec('encoder.counts_per_rev', 0, 'encoder counts per wheel turn behind the '
+                    'odometry (0: its speeds are not counted: no dead zone); mode adaptive '
+                    'ignores a prediction error the counts cannot resolve', 0, 10_000_000),
+    ros_params.Spec('encoder.noise', 0.0, 'wheel angle noise behind the odometry, std [rad] '
+                    '(widens that dead zone)', 0.0, 10.0),
+    ros_params.Spec('odom_rate', 100.0, 'odometry messages per second: the period encoder '
+                    'speeds are counted over (for that dead zone) [Hz]', 0.1, 10000.0),
     ros_params.Spec('feedforward_wait', 0.1,
                     'how long a command waits for its cmd_accel (while cmd_accel is being '
                     'published at all) before going without [s]', 0.0, 1.0),
@@ -118,10 +126,13 @@ class Settings:
             torque_limit)
         self.inversion = SteadyStateInversion(robot, motor)
         # Built fresh: a parameter change restarts the adaptation from the new model.
+        counts = int(values['encoder.counts_per_rev'])
         self.adaptive = AdaptiveComputedTorque(
             robot, motor, DynamicGains(float(values['k_p_v']), float(values['k_p_w'])),
             torque_limit_N_m=torque_limit,
-            speeds_are_period_means=values['odom_speeds'] == 'period_mean')
+            speeds_are_period_means=values['odom_speeds'] == 'period_mean',
+            resolution=SpeedResolution(counts, 1.0 / float(values['odom_rate']),
+                                       float(values['encoder.noise'])) if counts else None)
         self.limits = CommandLimits(float(values['max_v']), float(values['max_w']),
                                     float(values['max_accel_v']), float(values['max_accel_w']))
         # Under a driver's command: its own gains, the shaped reference and the integral.

@@ -216,6 +216,30 @@ class Tracker(Node):
         offset = com_offset_m if self.values['tracked_point'] == 'C' else 0.0
         return offset_pose(start, -offset)
 
+    def _tell_the_measurement(self) -> None:
+        """Give dynamic_controller what the odometry's speeds are, from the back end.
+
+        Encoder odometry (the serial robot's, sim_plant's with measurement encoders) gives
+        each period's mean speed, at a resolution of one count over the period (mode adaptive
+        learns accordingly, and ignores what the counts cannot resolve); the truth gives the
+        speed at the stamp.
+        """
+        if self.serial:
+            counts, noise = self.bridge.counts_per_rev, 0.0
+            rate = float(self.bridge.values['telemetry_rate'])
+        elif self.values['measurement'] == 'encoders':
+            counts, noise = self.sim.encoder.counts_per_rev, self.sim.encoder.angle_noise_std_rad
+            rate = float(self.values['rate'])
+        else:
+            counts, noise, rate = 0, 0.0, float(self.values['rate'])
+        result = self.dynamic.set_parameters_atomically([
+            Parameter('odom_speeds', value='period_mean' if counts else 'instant'),
+            Parameter('encoder.counts_per_rev', value=int(counts)),
+            Parameter('encoder.noise', value=float(noise)), Parameter('odom_rate', value=rate)])
+        if not result.successful:
+            raise InvalidParameterError(f"dynamic_controller refused the back end's "
+                                        f'measurement: {result.reason}')
+
     def build_pipeline(self) -> List[Node]:
         """Create the pipeline's nodes in this node's context."""
         values = self.values
@@ -240,11 +264,11 @@ class Tracker(Node):
             mode = {'b': 'inversion', 'c': 'computed_torque', 'd': 'adaptive'}[config]
             self.dynamic = DynamicController(
                 context=context, parameter_overrides=self._overrides(
-                    'dynamic_controller', dict(
-                        sim_time, mode=mode,
-                        odom_speeds='period_mean' if self.serial else 'instant')))
+                    'dynamic_controller', dict(sim_time, mode=mode)))
             self.pipeline.append(self.dynamic)
         self.pipeline += self._backend(config)
+        if self.dynamic is not None:
+            self._tell_the_measurement()
         self._check_sections(self.pipeline)
         if values['viewer']:
             from wmr_control.viewer import Viewer    # foxglove-sdk only when asked for

@@ -13,14 +13,14 @@ Configurations (the study's):
 """
 
 import collections
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 import math
 from typing import Callable, Dict, Optional
 
 import numpy as np
 
 from wmr_control.core.adaptive import (AdaptationGains, AdaptiveComputedTorque,
-                                       encoder_dead_zone_N)
+                                       SpeedResolution)
 from wmr_control.core.computed_torque import (ComputedTorqueController, DynamicGains,
                                               SteadyStateInversion)
 from wmr_control.core.kanayama import KanayamaController, KanayamaGains, tracking_error
@@ -194,15 +194,12 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
     computed_torque = ComputedTorqueController(model_robot, model_motor, loop.dynamic,
                                                loop.torque_limit_N_m)
     inversion = SteadyStateInversion(model_robot, model_motor)
-    adaptation = AdaptationGains()
-    if loop.measurement == 'encoders':
-        # What the encoders cannot resolve must not move the estimates.
-        adaptation = replace(adaptation, dead_zone_N=encoder_dead_zone_N(
-            model_robot, loop.encoder.counts_per_rev, dt, adaptation.window_s,
-            loop.encoder.angle_noise_std_rad))
-    adaptive = AdaptiveComputedTorque(model_robot, model_motor, loop.dynamic, adaptation,
-                                      torque_limit_N_m=loop.torque_limit_N_m,
-                                      speeds_are_period_means=loop.measurement == 'encoders')
+    encoders = loop.measurement == 'encoders'
+    adaptive = AdaptiveComputedTorque(
+        model_robot, model_motor, loop.dynamic, AdaptationGains(),
+        torque_limit_N_m=loop.torque_limit_N_m, speeds_are_period_means=encoders,
+        resolution=SpeedResolution(loop.encoder.counts_per_rev, dt,
+                                   loop.encoder.angle_noise_std_rad) if encoders else None)
     estimates = []
     odometry = None
     if loop.measurement == 'encoders' and not ideal:

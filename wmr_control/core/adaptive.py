@@ -85,6 +85,24 @@ def encoder_dead_zone_N(robot: RobotParams, counts_per_rev: int, period_s: float
 
 
 @dataclass(frozen=True)
+class SpeedResolution:
+    """What measured speeds resolve.
+
+    Encoder counts per wheel turn, the period they are counted over [s] (the odometry's),
+    and the wheel-angle noise std [rad].
+    """
+
+    counts_per_rev: int
+    period_s: float
+    noise_rad: float = 0.0
+
+    def __post_init__(self):
+        check_positive('SpeedResolution', 'counts_per_rev', self.counts_per_rev)
+        check_positive('SpeedResolution', 'period_s', self.period_s)
+        check_non_negative('SpeedResolution', 'noise_rad', self.noise_rad)
+
+
+@dataclass(frozen=True)
 class ParameterBounds:
     """The box the estimates are projected on: what a real robot of this kind can be.
 
@@ -137,8 +155,16 @@ class AdaptiveComputedTorque:
                  gains: DynamicGains = DynamicGains(),
                  adaptation: AdaptationGains = AdaptationGains(),
                  bounds: ParameterBounds = ParameterBounds(), torque_limit_N_m=None,
-                 speeds_are_period_means: bool = False):
+                 speeds_are_period_means: bool = False,
+                 resolution: Optional[SpeedResolution] = None):
         self.initial = initial
+        if resolution is not None:
+            # What the encoders cannot resolve must not move the estimates: the dead zone
+            # is sized here, from the resolution, for every caller alike.
+            adaptation = replace(adaptation, dead_zone_N=max(
+                adaptation.dead_zone_N, encoder_dead_zone_N(
+                    initial, resolution.counts_per_rev, resolution.period_s,
+                    adaptation.window_s, resolution.noise_rad)))
         # Encoder odometry gives each period's mean speed (counts over the period), not the
         # speed at its end: the learning pairs periods accordingly (see _learn).
         self.speeds_are_period_means = speeds_are_period_means
