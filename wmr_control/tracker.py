@@ -55,7 +55,8 @@ BACKENDS = ('sim', 'serial')
 
 SPECS = [
     ros_params.Spec('trajectory', 'figure8', 'square, figure8, circle, excitation (for '
-                    'identify) or csv:FILE'),
+                    'identify), csv:FILE (timed waypoints t,x,y) or path:FILE (waypoints x,y, '
+                    'timed to be the fastest the motors follow)'),
     ros_params.Spec('config', 'c', 'a: ideal velocity plant; b: kinematic only (motor '
                     'inversion); c: kinematic + computed torque; d: c learning its model',
                     choices=('a', 'b', 'c', 'd')),
@@ -148,14 +149,16 @@ class Tracker(Node):
         ros_params.declare(self, SPECS)
         self.values = ros_params.values(self, SPECS)
         ros_params.check_choices(SPECS, self.values)
-        self.trajectory = build_trajectory({'trajectory': self.values['trajectory'],
-                                            'time_scale': self.values['time_scale'],
-                                            'duration': self.values['duration']})
+        self.file_params = (load_params_file(self.values['params_file'])
+                            if self.values['params_file'] else {})
+        # The trajectory_publisher's: the same model times a path:FILE (params file).
+        given = {p.name: p.value for p in self._overrides('trajectory_publisher', {})}
+        given.update(trajectory=self.values['trajectory'], time_scale=self.values['time_scale'],
+                     duration=self.values['duration'])
+        self.trajectory = build_trajectory(given)
         self.duration_s = self.trajectory.duration_s
         self.dt_ns = int(round(1e9 / float(self.values['rate'])))
         self.end_ns = int(round(self.duration_s * 1e9 / self.dt_ns)) * self.dt_ns
-        self.file_params = (load_params_file(self.values['params_file'])
-                            if self.values['params_file'] else {})
         self.done = False
         self.timed_out = False
         self._latest_ns = -1

@@ -27,7 +27,8 @@ from wmr_control.ros_runtime import lean_publisher, run_node
 
 SPECS = [
     ros_params.Spec('trajectory', 'figure8', 'reference: square, figure8, circle, excitation '
-                    '(for identify) or csv:FILE'),
+                    '(for identify), csv:FILE (timed waypoints t,x,y) or path:FILE (waypoints '
+                    'x,y, timed to be the fastest the motors follow)'),
     ros_params.Spec('time_scale', 1.0, 'figure8: stretch time by this factor', 1e-3, 1e3),
     ros_params.Spec('duration', 0.0, "length of the reference [s]; 0: the trajectory's own",
                     0.0, 1e6),
@@ -41,7 +42,7 @@ SPECS = [
     ros_params.FRAME_PREFIX,
     ros_params.Spec('path_spacing', 0.5, 'time between poses of reference_path [s]', 1e-3,
                     1e3),
-]
+] + ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS   # path:FILE is timed to the model
 
 
 def reference_qos(lookahead_s: float, rate_hz: float) -> QoSProfile:
@@ -52,10 +53,17 @@ def reference_qos(lookahead_s: float, rate_hz: float) -> QoSProfile:
 
 
 def build_trajectory(values: Dict[str, Any]) -> Trajectory:
-    """Build the trajectory the parameters describe (raises TrajectoryError if they don't)."""
+    """Build the trajectory the parameters describe (raises TrajectoryError if they don't).
+
+    The robot.* and motor.* values (their defaults where absent) are the model a
+    ``path:FILE`` is timed to.
+    """
     duration = float(values['duration']) or None
+    model = {spec.name: spec.default for spec in ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS}
+    model.update({name: value for name, value in values.items() if name in model})
     return make_trajectory(values['trajectory'], time_scale=float(values['time_scale']),
-                           duration_s=duration)
+                           duration_s=duration, robot=ros_params.robot_params(model),
+                           motor=ros_params.motor_params(model))
 
 
 class TrajectoryPublisher(Node):

@@ -495,7 +495,7 @@ class Excitation(Trajectory):
         return ReferenceSample(t_s, x, y, wrap_angle(theta), v, w, v_dot, w_dot)
 
 
-TRAJECTORY_NAMES = ('square', 'figure8', 'circle', 'excitation', 'csv:FILE')
+TRAJECTORY_NAMES = ('square', 'figure8', 'circle', 'excitation', 'csv:FILE', 'path:FILE')
 
 
 class Cut(Trajectory):
@@ -521,9 +521,13 @@ class Cut(Trajectory):
         return self.trajectory.sample(t_s)
 
 
-def make_trajectory(spec: str, time_scale: float = 1.0,
-                    duration_s: Optional[float] = None) -> Trajectory:
-    """Build a trajectory from its name: square, figure8, circle or csv:FILE."""
+def make_trajectory(spec: str, time_scale: float = 1.0, duration_s: Optional[float] = None,
+                    robot=None, motor=None) -> Trajectory:
+    """Build a trajectory from its name: square, figure8, circle, csv:FILE or path:FILE.
+
+    ``path:FILE`` (untimed waypoints x,y) is timed to be the fastest the motors of
+    ``robot`` and ``motor`` (the controllers' model; default: the defaults) follow.
+    """
     if spec == 'square':
         return Square() if duration_s is None else Cut(Square(), duration_s)
     if spec == 'figure8':
@@ -535,5 +539,13 @@ def make_trajectory(spec: str, time_scale: float = 1.0,
     if spec.startswith('csv:') and len(spec) > 4:
         waypoints = CsvWaypoints.from_csv(spec[4:])
         return waypoints if duration_s is None else Cut(waypoints, duration_s)
+    if spec.startswith('path:') and len(spec) > 5:
+        # Imported here: path_timing builds on this module.
+        from wmr_control.core.motor import MotorParams
+        from wmr_control.core.path_timing import read_waypoints, timed_path
+        from wmr_control.core.robot import RobotParams
+        timed = timed_path(read_waypoints(spec[5:]), robot or RobotParams(),
+                           motor or MotorParams(), source=spec[5:])
+        return timed if duration_s is None else Cut(timed, duration_s)
     raise TrajectoryError(f'unknown trajectory {spec!r}; choose one of '
                           f'{", ".join(TRAJECTORY_NAMES)}')

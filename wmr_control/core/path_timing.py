@@ -1,0 +1,400 @@
+"""A planner's path (poses, no timing) made into the fastest trajectory the robot follows.
+
+Two steps:
+
+1. **Geometry.** ``SmoothPath.from_waypoints``: the polyline through the waypoints, sampled
+   every ``spacing_m`` of its length, extended along its first and last segments, and
+   smoothed by a Gaussian of width ``corner_m`` / 3. A corner becomes a curve of continuous
+   curvature that cuts it by less than ``corner_m``; a densely sampled arc (what a planner
+   sends) stays the arc; the ends keep their points and headings. (A polyline corner has
+   infinite curvature, a circular arc a curvature step that asks an infinite angular
+   acceleration at any speed; a fillet at each vertex of a dense path would make its
+   curvature a row of bumps. Rounding is the package's choice over stopping and turning in
+   place: a planner's 90 degree corner is driven through, slowly enough.) A 180 degree
+   turn is refused. The path is then resampled by arc length: position, heading,
+   curvature kappa and its rate dkappa/ds.
+
+2. **Timing.** ``time_optimal``: the speed profile v(s) under the model's limits, by the
+   forward-backward pass of time-optimal path parameterisation (Bobrow; Pham's
+   numerical integration). At each s and speed v the wheel speeds are v (1 +- L kappa) / r
+   and the wheel torques the model needs are affine in the path acceleration a (w = kappa
+   v, w_dot = kappa a + dkappa/ds v^2, friction and the Coriolis terms included); each must
+   lie within what its motor gives at that wheel speed at (1 - margin) of the battery
+   voltage (and of the current limit): ``MotorEnvelope``, the same budget as the cmd_vel
+   shaping. That gives a_min(s, v) <= a <= a_max(s, v) and, where the interval closes or a
+   wheel would spin beyond what the budget sustains, the maximum velocity curve. Forward
+   from the start speed at a_max, backward from rest at the end at a_min, the smaller of
+   the two and the curve: continuous speed, bounded acceleration, the rest of the budget
+   (the margin) left to the feedback.
+
+Pure: numpy and the standard library.
+"""
+
+from dataclasses import dataclass
+import math
+from pathlib import Path
+from typing import List, Sequence, Tuple
+
+import numpy as np
+
+from wmr_control.core.computed_torque import ComputedTorqueController, DynamicGains
+from wmr_control.core.motor import MotorParams
+from wmr_control.core.robot import RobotParams
+from wmr_control.core.shaping import MotorEnvelope
+from wmr_control.core.trajectories import ReferenceSample, Trajectory
+from wmr_control.core.validation import check_non_negative, check_positive, check_range
+from wmr_control.errors import TrajectoryError
+
+
+@dataclass(frozen=True)
+class SampledPath:
+    """A path sampled every ``spacing_m`` of arc length, arrays of shape (N,)."""
+
+    s_m: np.ndarray
+    x_m: np.ndarray
+    y_m: np.ndarray
+    theta_rad: np.ndarray          # unwrapped
+    kappa_1_m: np.ndarray          # curvature
+    kappa_s_1_m2: np.ndarray       # d kappa / d s
+
+    @property
+    def length_m(self) -> float:
+        """Arc length of the path."""
+        return float(self.s_m[-1])
+
+
+class SmoothPath:
+    """Builds the sampled path through waypoints with rounded corners (see the module)."""
+
+    @staticmethod
+    def from_waypoints(waypoints: Sequence[Tuple[float, float]], corner_m: float = 0.3,
+                       spacing_m: float = 0.005, source: str = 'path') -> SampledPath:
+        """Sample the polyline through ``waypoints`` [(x, y) m], corners rounded."""
+        check_positive('SmoothPath', 'corner_m', corner_m)
+        check_positive('SmoothPath', 'spacing_m', spacing_m)
+        points = _distinct(waypoints, source)
+        chords = np.diff(points, axis=0)
+        lengths = np.hypot(chords[:, 0], chords[:, 1])
+        units = chords / lengths[:, None]
+        turning = np.einsum('ij,ij->i', units[:-1], units[1:])
+        if np.any(turning < -1.0 + 1e-6):
+            k = int(np.argmax(turning < -1.0 + 1e-6)) + 1
+            raise TrajectoryError(
+                f'{source}: waypoint {k + 1} {tuple(points[k])} turns the path back on itself '
+                '(a 180 degree corner): a differential drive cannot round it; add a waypoint '
+                'to the side')
+        # The polyline at uniform steps, extended along its end segments (so the smoothing
+        # keeps the end points and headings), then smoothed by a Gaussian of width
+        # corner_m / 3: a corner becomes a curve of continuous curvature, a densely sampled
+        # arc (a planner's) stays the arc.
+        sigma = corner_m / 3.0
+        s_polyline = np.concatenate(([0.0], np.cumsum(lengths)))
+        grid = np.arange(0.0, s_polyline[-1] + 0.5 * spacing_m, spacing_m)
+        grid[-1] = s_polyline[-1]
+        x = np.interp(grid, s_polyline, points[:, 0])
+        y = np.interp(grid, s_polyline, points[:, 1])
+        pad = int(math.ceil(4.0 * sigma / spacing_m))
+        before = -spacing_m * np.arange(pad, 0, -1)[:, None] * units[0] + points[0]
+        after = spacing_m * np.arange(1, pad + 1)[:, None] * units[-1] + points[-1]
+        kernel = np.exp(-0.5 * (np.arange(-pad, pad + 1) * spacing_m / sigma) ** 2)
+        kernel /= kernel.sum()
+        smooth = [np.convolve(np.concatenate((before[:, axis], values, after[:, axis])),
+                              kernel, mode='valid')
+                  for axis, values in ((0, x), (1, y))]
+        derivatives = []
+        for values in smooth:
+            first = np.gradient(values, spacing_m)
+            second = np.gradient(first, spacing_m)
+            derivatives.append((values, first, second, np.gradient(second, spacing_m)))
+        (x, dx, ddx, dddx), (y, dy, ddy, dddy) = derivatives
+        if np.min(np.hypot(dx, dy)) < 0.2:
+            raise TrajectoryError(f'{source}: the rounded path nearly stops on itself (corners '
+                                  f'closer than corner {corner_m:g} m allows): space the '
+                                  'waypoints out or lower the corner')
+        return _resample([np.column_stack([x, y, dx, dy, ddx, ddy, dddx, dddy])], spacing_m)
+
+
+def _distinct(waypoints: Sequence[Tuple[float, float]], source: str) -> np.ndarray:
+    points = []
+    for index, point in enumerate(waypoints, start=1):
+        if len(point) != 2 or not all(math.isfinite(float(c)) for c in point):
+            raise TrajectoryError(f'{source}: waypoint {index} must be two finite numbers '
+                                  f'(x, y) in metres, got {point!r}')
+        if not points or math.hypot(point[0] - points[-1][0], point[1] - points[-1][1]) > 1e-9:
+            points.append((float(point[0]), float(point[1])))
+    if len(points) < 2:
+        raise TrajectoryError(f'{source}: needs at least 2 distinct waypoints, got '
+                              f'{len(points)}')
+    return np.array(points)
+
+
+def _resample(pieces: List[np.ndarray], spacing_m: float) -> SampledPath:
+    """Join the pieces, measure arc length, and sample at uniform spacing."""
+    rows = np.vstack([piece if k == 0 else piece[1:] for k, piece in enumerate(pieces)])
+    x, y, dx, dy, ddx, ddy, dddx, dddy = rows.T
+    speed = np.hypot(dx, dy)
+    cross = dx * ddy - dy * ddx
+    kappa = cross / speed ** 3
+    dcross = dx * dddy - dy * dddx
+    dkappa_du = (dcross * speed ** 2 - 3 * cross * (dx * ddx + dy * ddy)) / speed ** 5
+    kappa_s = dkappa_du / speed
+    chord = np.hypot(np.diff(x), np.diff(y))
+    s = np.concatenate(([0.0], np.cumsum(chord)))
+    theta = np.unwrap(np.arctan2(dy, dx))
+    count = max(2, int(math.ceil(s[-1] / spacing_m)) + 1)
+    grid = np.linspace(0.0, s[-1], count)
+    keep = np.concatenate(([True], np.diff(s) > 0))     # joins repeat no point
+    s, x, y, theta, kappa, kappa_s = (array[keep] for array in (s, x, y, theta, kappa,
+                                                                kappa_s))
+    return SampledPath(grid, np.interp(grid, s, x), np.interp(grid, s, y),
+                       np.interp(grid, s, theta), np.interp(grid, s, kappa),
+                       np.interp(grid, s, kappa_s))
+
+
+class TimingModel:
+    """The acceleration bounds a_min(s, v), a_max(s, v) and the wheel-speed limit."""
+
+    def __init__(self, robot: RobotParams, motor: MotorParams, margin: float = 0.25):
+        check_range('TimingModel', 'margin', margin, 0.0, 1.0, high_open=True)
+        self.robot = robot
+        self.envelope = MotorEnvelope(robot, motor, margin)
+        self._model = ComputedTorqueController(robot, motor, DynamicGains())
+        self.max_wheel_speed_rad_s = self.envelope.max_wheel_speed_rad_s
+
+    def wheel_speeds(self, v: float, kappa: float) -> Tuple[float, float]:
+        """Right and left wheel speeds [rad/s] at path speed ``v`` and curvature ``kappa``."""
+        robot = self.robot
+        return ((v + robot.half_track_m * kappa * v) / robot.wheel_radius_m,
+                (v - robot.half_track_m * kappa * v) / robot.wheel_radius_m)
+
+    def bounds(self, kappa: float, kappa_s: float, v: float) -> Tuple[float, float]:
+        """(a_min, a_max) [m/s^2] at this point and speed; a_min > a_max: infeasible."""
+        w = kappa * v
+        turn = kappa_s * v * v
+        base = self._model.torques(v, w, 0.0, turn, v, w)
+        unit = self._model.torques(v, w, 1.0, turn + kappa, v, w)
+        low_a, high_a = -math.inf, math.inf
+        for speed, tau0, tau1 in zip(self.wheel_speeds(v, kappa), base, unit):
+            if abs(speed) > self.max_wheel_speed_rad_s * (1 + 1e-12):
+                return math.inf, -math.inf
+            low, high = self.envelope.torque_range_N_m(speed)
+            slope = tau1 - tau0
+            if slope == 0.0:
+                if not low <= tau0 <= high:
+                    return math.inf, -math.inf
+                continue
+            a1, a2 = (low - tau0) / slope, (high - tau0) / slope
+            low_a, high_a = max(low_a, min(a1, a2)), min(high_a, max(a1, a2))
+        return low_a, high_a
+
+    def max_speed(self, kappa: float, kappa_s: float, cap_m_s: float = 10.0) -> float:
+        """Largest path speed with a non-empty acceleration interval here (bisection)."""
+        robot = self.robot
+        # No faster than the outer wheel's limit; on a straight that is all (one check).
+        spin = self.max_wheel_speed_rad_s * robot.wheel_radius_m / (
+            1.0 + robot.half_track_m * abs(kappa))
+        low, high = 0.0, min(cap_m_s, spin)
+        if self._feasible(kappa, kappa_s, high):
+            return high
+        if not self._feasible(kappa, kappa_s, 0.0):
+            return 0.0
+        for _ in range(50):
+            middle = 0.5 * (low + high)
+            if self._feasible(kappa, kappa_s, middle):
+                low = middle
+            else:
+                high = middle
+        return low
+
+    def _feasible(self, kappa: float, kappa_s: float, v: float) -> bool:
+        low, high = self.bounds(kappa, kappa_s, v)
+        return low <= high
+
+
+@dataclass(frozen=True)
+class SpeedProfile:
+    """v(s) on the path's samples [m/s] and the time at each sample [s]."""
+
+    v_m_s: np.ndarray
+    t_s: np.ndarray
+
+    @property
+    def duration_s(self) -> float:
+        """Time from the start to the end of the path."""
+        return float(self.t_s[-1])
+
+
+def times_of(s_m: np.ndarray, v_m_s: np.ndarray) -> np.ndarray:
+    """Time at each sample for v(s) with constant acceleration between samples."""
+    step = np.diff(s_m)
+    mean = v_m_s[:-1] + v_m_s[1:]
+    if np.any(mean <= 0.0):
+        raise TrajectoryError('the speed profile stands still inside the path: the robot '
+                              'cannot follow it (a limit too tight for its curvature?)')
+    return np.concatenate(([0.0], np.cumsum(2.0 * step / mean)))
+
+
+#: Where a repair is needed, the limit curve is lowered by this factor per pass.
+REPAIR = 0.98
+
+
+def time_optimal(path: SampledPath, model: TimingModel, v_start_m_s: float = 0.0,
+                 max_v_m_s: float = 0.0, max_repairs: int = 200) -> SpeedProfile:
+    """Give the forward-backward speed profile, from ``v_start_m_s`` to rest at the end.
+
+    ``max_v_m_s``: a speed limit of the user's (0: none but the motors'). Where the profile
+    rides the maximum velocity curve, the curve's own slope need not be an acceleration the
+    motors give there (the interval has shrunk to a point): every interval is checked at
+    both ends, the curve lowered by 2 % where one fails, and the passes run again.
+    """
+    check_non_negative('time_optimal', 'v_start_m_s', v_start_m_s)
+    check_non_negative('time_optimal', 'max_v_m_s', max_v_m_s)
+    count = len(path.s_m)
+    cap = max_v_m_s or 10.0
+    limit = np.array([min(model.max_speed(path.kappa_1_m[k], path.kappa_s_1_m2[k], cap), cap)
+                      for k in range(count)])
+    for _ in range(max_repairs):
+        speeds = _passes(path, model, limit, min(v_start_m_s, limit[0]))
+        failing = _violations(path, model, speeds)
+        if not failing.size:
+            return SpeedProfile(speeds, times_of(path.s_m, speeds))
+        limit[failing] = REPAIR * np.minimum(limit[failing], speeds[failing])
+    raise TrajectoryError(f'the speed profile still asks more than the motors give after '
+                          f'{max_repairs} repairs at s = {path.s_m[failing[0]]:.3f} m: '
+                          'round the corners more (a larger corner) or lower the speed')
+
+
+def _passes(path: SampledPath, model: TimingModel, limit: np.ndarray,
+            v_start: float) -> np.ndarray:
+    """Forward at a_max from ``v_start``, backward at a_min from rest, under ``limit``."""
+    count = len(path.s_m)
+    step = np.diff(path.s_m)
+    forward = np.empty(count)
+    forward[0] = v_start
+    kappa, kappa_s = path.kappa_1_m, path.kappa_s_1_m2
+    # Each step's acceleration holds at both of its ends (predicted, then the smaller of
+    # the two bounds): the bounds change with the speed (back-EMF), so a step taken at its
+    # start's bound alone would ask more than the motors give at its end.
+    for k in range(count - 1):
+        _, a_start = model.bounds(kappa[k], kappa_s[k], forward[k])
+        predicted = math.sqrt(forward[k] ** 2 + 2.0 * max(a_start, 0.0) * step[k])
+        _, a_end = model.bounds(kappa[k + 1], kappa_s[k + 1], min(predicted, limit[k + 1]))
+        reach = forward[k] ** 2 + 2.0 * max(min(a_start, a_end), 0.0) * step[k]
+        forward[k + 1] = min(math.sqrt(reach), limit[k + 1])
+    backward = np.empty(count)
+    backward[-1] = 0.0
+    for k in range(count - 2, -1, -1):
+        a_end, _ = model.bounds(kappa[k + 1], kappa_s[k + 1], backward[k + 1])
+        predicted = math.sqrt(backward[k + 1] ** 2 - 2.0 * min(a_end, 0.0) * step[k])
+        a_start, _ = model.bounds(kappa[k], kappa_s[k], min(predicted, forward[k]))
+        reach = backward[k + 1] ** 2 - 2.0 * min(max(a_start, a_end), 0.0) * step[k]
+        backward[k] = min(math.sqrt(reach), forward[k])
+    return backward
+
+
+def _violations(path: SampledPath, model: TimingModel, speeds: np.ndarray,
+                tolerance_m_s2: float = 1e-6) -> np.ndarray:
+    """Give the samples at either end of an interval whose acceleration the motors cannot give."""
+    accel = (speeds[1:] ** 2 - speeds[:-1] ** 2) / (2.0 * np.diff(path.s_m))
+    failing = set()
+    for k, a in enumerate(accel):
+        for end in (k, k + 1):
+            low, high = model.bounds(path.kappa_1_m[end], path.kappa_s_1_m2[end], speeds[end])
+            if not low - tolerance_m_s2 <= a <= high + tolerance_m_s2:
+                failing.update((k, k + 1))
+    return np.array(sorted(failing), dtype=int)
+
+
+def constant_speed(path: SampledPath, speed_m_s: float) -> SpeedProfile:
+    """Give the naive timing for comparison: one speed from start to end (steps at both)."""
+    check_positive('constant_speed', 'speed_m_s', speed_m_s)
+    speeds = np.full(len(path.s_m), float(speed_m_s))
+    return SpeedProfile(speeds, path.s_m / speed_m_s)
+
+
+class TimedPath(Trajectory):
+    """A sampled path (``geometry``) with a speed profile: the reference at any time."""
+
+    def __init__(self, path: SampledPath, profile: SpeedProfile, start_t_s: float = 0.0):
+        self.geometry = path
+        self.profile = profile
+        self.start_t_s = start_t_s
+        step = np.diff(path.s_m)
+        v = profile.v_m_s
+        # Constant acceleration on each interval (a jump where the profile switches).
+        self._accel = (v[1:] ** 2 - v[:-1] ** 2) / (2.0 * step)
+        self.default_start_pose = (float(path.x_m[0]), float(path.y_m[0]),
+                                   float(path.theta_rad[0]))
+
+    @property
+    def duration_s(self) -> float:
+        """Time from the start of the path to its end."""
+        return self.profile.duration_s
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        """Give the reference at ``t_s``: at rest on the end points outside the path's time."""
+        times, path, v = self.profile.t_s, self.geometry, self.profile.v_m_s
+        if t_s <= times[0] or t_s >= times[-1]:
+            k = 0 if t_s <= times[0] else len(times) - 1
+            speed = v[k] if t_s <= times[0] and times[0] == t_s else 0.0
+            return ReferenceSample(t_s, float(path.x_m[k]), float(path.y_m[k]),
+                                   float(path.theta_rad[k]), float(speed),
+                                   float(path.kappa_1_m[k] * speed), 0.0, 0.0)
+        k = int(np.searchsorted(times, t_s, side='right')) - 1
+        tau = t_s - times[k]
+        accel = float(self._accel[k])
+        along = v[k] * tau + 0.5 * accel * tau * tau
+        speed = float(v[k] + accel * tau)
+        fraction = along / (path.s_m[k + 1] - path.s_m[k])
+
+        def at(array):
+            return float(array[k] + fraction * (array[k + 1] - array[k]))
+        kappa, kappa_s = at(path.kappa_1_m), at(path.kappa_s_1_m2)
+        return ReferenceSample(t_s, at(path.x_m), at(path.y_m), at(path.theta_rad), speed,
+                               kappa * speed, accel, kappa * accel + kappa_s * speed * speed)
+
+
+def read_waypoints(path: str) -> List[Tuple[float, float]]:
+    """Read an untimed path from a CSV file with the header ``x,y`` [m]; ``#`` comments.
+
+    Every problem names the file and the line.
+    """
+    try:
+        text = Path(path).read_text(encoding='utf-8')
+    except OSError as error:
+        raise TrajectoryError(f'cannot read path file {path}: {error.strerror}') from None
+    rows: List[Tuple[float, float]] = []
+    header_seen = False
+    for number, raw in enumerate(text.splitlines(), start=1):
+        line = raw.split('#', 1)[0].strip()
+        if not line:
+            continue
+        fields = [field.strip() for field in line.split(',')]
+        if not header_seen:
+            if [field.lower() for field in fields] != ['x', 'y']:
+                raise TrajectoryError(
+                    f'{path}:{number}: expected the header "x,y", got {raw.strip()!r}')
+            header_seen = True
+            continue
+        try:
+            values = tuple(float(field) for field in fields)
+        except ValueError:
+            raise TrajectoryError(f'{path}:{number}: not a number in {raw.strip()!r}') from None
+        if len(values) != 2 or not all(math.isfinite(value) for value in values):
+            raise TrajectoryError(f'{path}:{number}: expected two finite values x,y, got '
+                                  f'{raw.strip()!r}')
+        rows.append(values)
+    if not header_seen:
+        raise TrajectoryError(f'{path}: the file is empty; expected the header "x,y" and at '
+                              'least 2 waypoints')
+    return rows
+
+
+def timed_path(waypoints: Sequence[Tuple[float, float]], robot: RobotParams,
+               motor: MotorParams, corner_m: float = 0.3, margin: float = 0.25,
+               max_v_m_s: float = 0.0, v_start_m_s: float = 0.0,
+               source: str = 'path') -> TimedPath:
+    """Give the fastest trajectory the model's motors follow along the waypoints."""
+    sampled = SmoothPath.from_waypoints(waypoints, corner_m, source=source)
+    return TimedPath(sampled, time_optimal(sampled, TimingModel(robot, motor, margin),
+                                           v_start_m_s, max_v_m_s))
