@@ -11,6 +11,7 @@ console_scripts = [
     'study = wmr_control.study:main',
     'tracker = wmr_control.tracker:main',
     'trajectory_publisher = wmr_control.trajectory_publisher:main',
+    'path_to_trajectory = wmr_control.path_to_trajectory:main',
     'kinematic_controller = wmr_control.kinematic_controller:main',
     'dynamic_controller = wmr_control.dynamic_controller:main',
     'sim_plant = wmr_sim.sim_plant:main',

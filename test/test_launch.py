@@ -22,7 +22,8 @@ import yaml
 
 from launch_helpers import full_namespace, launch_arguments, launch_nodes, ros_arguments
 from ros_helpers import Collector, interrupt, RosHarness
-from wmr_control import dynamic_controller, kinematic_controller, serial_bridge
+from wmr_control import dynamic_controller, kinematic_controller, path_to_trajectory
+from wmr_control import serial_bridge
 from wmr_control import trajectory_publisher
 from wmr_control.ros_runtime import init_context
 from wmr_control.tracker import load_params_file
@@ -43,6 +44,7 @@ NODE_CLASSES = {
     'dynamic_controller': dynamic_controller.DynamicController,
     'sim_plant': sim_plant.SimPlant,
     'serial_bridge': serial_bridge.SerialBridge,
+    'path_to_trajectory': path_to_trajectory.PathToTrajectory,
 }
 
 

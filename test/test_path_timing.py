@@ -1,7 +1,8 @@
 """A planner's untimed path made into the fastest trajectory the motors follow.
 
 Checked against an independent method (dynamic programming over a grid of arc length and
-speed, the global minimum-time search under the same limits), and in the closed loop.
+speed, the global minimum-time search under the same limits: bench/bench_path.py's, with
+its paths), and in the closed loop.
 """
 
 import math
@@ -10,6 +11,7 @@ import numpy as np
 from numpy.testing import assert_allclose
 import pytest
 
+from bench.bench_path import optimal_time_by_dynamic_programming, PATHS, TEN_METRES
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.path_timing import (constant_speed, read_waypoints, SmoothPath,
                                           time_optimal, timed_path, TimedPath, TimingModel)
@@ -19,56 +21,6 @@ from wmr_control.errors import TrajectoryError
 from wmr_sim.closed_loop import LoopConfig, simulate
 
 ROBOT, MOTOR = RobotParams(), MotorParams()
-
-
-def _arc(center, radius, start_rad, end_rad, count):
-    return [(center[0] + radius * math.cos(a), center[1] + radius * math.sin(a))
-            for a in np.linspace(start_rad, end_rad, count)]
-
-
-#: About 10 m of straights, 90 degree corners and a half-circle arc (waypoints every 10 cm).
-TEN_METRES = ([(0.0, 0.0), (2.5, 0.0), (2.5, 1.5)]
-              + _arc((2.0, 1.5), 0.5, 0.0, math.pi, 16)[1:]
-              + [(1.5, 0.5), (0.0, 0.5), (0.0, 2.5), (0.4, 2.5)])
-
-
-def _hidden_path(seed=20261217, count=7):
-    """Give a path the tests are not tuned to: random turns and lengths."""
-    rng = np.random.default_rng(seed)
-    points, heading = [(0.0, 0.0)], 0.0
-    for _ in range(count):
-        heading += rng.uniform(-2.2, 2.2)
-        length = rng.uniform(0.8, 2.5)
-        points.append((points[-1][0] + length * math.cos(heading),
-                       points[-1][1] + length * math.sin(heading)))
-    return points
-
-
-PATHS = {'ten_metres': TEN_METRES, 'hidden': _hidden_path()}
-
-
-def optimal_time_by_dynamic_programming(path, model, every=4, levels=300):
-    """Give the minimum time over a grid of (s, v), transitions checked at both ends."""
-    stations = np.arange(0, len(path.s_m), every)
-    if stations[-1] != len(path.s_m) - 1:
-        stations = np.append(stations, len(path.s_m) - 1)
-    speeds = np.linspace(0.0, model.max_wheel_speed_rad_s * ROBOT.wheel_radius_m, levels)
-    low = np.empty((len(stations), levels))
-    high = np.empty_like(low)
-    for i, k in enumerate(stations):
-        for j, v in enumerate(speeds):
-            low[i, j], high[i, j] = model.bounds(path.kappa_1_m[k], path.kappa_s_1_m2[k], v)
-    best = np.full(levels, np.inf)
-    best[0] = 0.0
-    for i in range(len(stations) - 1):
-        step = path.s_m[stations[i + 1]] - path.s_m[stations[i]]
-        accel = (speeds[None, :] ** 2 - speeds[:, None] ** 2) / (2 * step)
-        feasible = ((accel >= low[i][:, None]) & (accel <= high[i][:, None])
-                    & (accel >= low[i + 1][None, :]) & (accel <= high[i + 1][None, :]))
-        with np.errstate(divide='ignore'):
-            duration = 2 * step / (speeds[:, None] + speeds[None, :])
-        best = np.where(feasible, best[:, None] + duration, np.inf).min(axis=0)
-    return float(best[0])
 
 
 @pytest.fixture(scope='module', params=sorted(PATHS))
@@ -151,9 +103,10 @@ def test_the_reference_samples_are_consistent_with_the_path():
         now, later = trajectory.sample(t), trajectory.sample(t + dt)
         moved = math.hypot(later.x_m - now.x_m, later.y_m - now.y_m) / dt
         assert moved == pytest.approx(now.v_m_s, rel=1e-2, abs=1e-3)
-        # Within what 5 mm samples resolve where the curvature changes fastest.
         turn = (later.theta_rad - now.theta_rad) / dt
-        assert turn == pytest.approx(now.w_rad_s, rel=0.05, abs=2e-2)
+        # Within what the 5 mm samples resolve (the curvature changes within one).
+        resolved = now.v_m_s * np.max(np.abs(trajectory.geometry.kappa_s_1_m2)) * 0.005
+        assert turn == pytest.approx(now.w_rad_s, abs=resolved + 1e-2)
     end = trajectory.sample(trajectory.duration_s + 1.0)
     assert (end.x_m, end.y_m, end.v_m_s) == pytest.approx((2.0, 2.0, 0.0))
 
@@ -184,3 +137,13 @@ def test_bad_path_files_name_the_problem(tmp_path, text, message):
 def test_a_missing_path_file_is_named(tmp_path):
     with pytest.raises(TrajectoryError, match='cannot read path file'):
         make_trajectory(f'path:{tmp_path}/none.csv')
+
+
+def test_the_benchmarks_path_table_is_what_its_command_gives():
+    """Recompute docs/BENCHMARKS.md's path table (bench/bench_path.py at its full size)."""
+    from bench import bench_path
+    from conftest import REPO
+    text = (REPO / 'docs' / 'BENCHMARKS.md').read_text()
+    section = text.split('## Paths timed to the motors', 1)[1].split('\n## ', 1)[0]
+    documented = [line for line in section.splitlines() if line.startswith('|')]
+    assert documented == bench_path.table(bench_path.measure(sorted(PATHS), 300)).splitlines()

@@ -475,3 +475,101 @@ def test_teleop_on_a_robot_the_model_does_not_know_settles_without_overshoot(tel
     assert max(speeds) <= 0.3 * 1.05
     assert sum(tail) / len(tail) == pytest.approx(0.3, rel=0.03)
     assert controller.counters['saturated'] == 0 and controller.counters['commands'] > 250
+
+
+def plan_message(points, frame='odom'):
+    """Give a nav_msgs/Path of these (x, y) points, as a planner sends it (no timing)."""
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Path as PathMessage
+    plan = PathMessage()
+    plan.header.frame_id = frame
+    for x, y in points:
+        pose = PoseStamped()
+        pose.header.frame_id = frame
+        pose.pose.position.x, pose.pose.position.y = float(x), float(y)
+        plan.poses.append(pose)
+    return plan
+
+
+def _trajectory_points(msg):
+    """Give (stamp ns, x, y, v) of each point of a MultiDOFJointTrajectory."""
+    start = stamp_to_ns(msg.header.stamp)
+    return [(start + point.time_from_start.sec * 10**9 + point.time_from_start.nanosec,
+             point.transforms[0].translation.x, point.transforms[0].translation.y,
+             point.velocities[0].linear.x) for point in msg.points]
+
+
+def test_a_plan_becomes_a_timed_trajectory_and_a_new_plan_takes_over_without_a_jump(ros):
+    from nav_msgs.msg import Path as PathMessage
+    from wmr_control.path_to_trajectory import PathToTrajectory
+    timer = ros.add(PathToTrajectory(context=ros.context, parameter_overrides=[
+        Parameter('max_v', value=0.4)]))
+    planner = ros.node('planner_server')
+    plan_pub = planner.create_publisher(PathMessage, 'plan', 10)     # Nav2's default QoS
+    trajectories = Collector(planner, MultiDOFJointTrajectory, 'trajectory', 10)
+    assert ros.spin_until(lambda: plan_pub.get_subscription_count() > 0
+                          and timer.trajectory_publisher.get_subscription_count() > 0)
+    plan_pub.publish(plan_message([(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (2.0, 1.0)]))
+    assert ros.spin_until(lambda: len(trajectories) == 1, 10.0)
+    first = _trajectory_points(trajectories.last)
+    assert first[0][1:] == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)       # from rest
+    assert first[-1][1:] == pytest.approx((2.0, 1.0, 0.0), abs=1e-6)      # to rest there
+    assert all(b[0] > a[0] for a, b in zip(first, first[1:]))
+    assert max(point[3] for point in first) == pytest.approx(0.4)        # max_v, reached
+    ros.spin_for(1.0)                       # the robot is on its way: then a new plan
+    plan_pub.publish(plan_message([(0.3, 0.0), (1.5, -0.8), (2.5, -0.8)]))
+    assert ros.spin_until(lambda: len(trajectories) == 2, 10.0)
+    second = _trajectory_points(trajectories.last)
+    start = second[0][0]
+    # The first trajectory's reference at the second's start, between its points.
+    before = max(point for point in first if point[0] <= start)
+    after = min(point for point in first if point[0] > start)
+    share = (start - before[0]) / (after[0] - before[0])
+    expected = [b + share * (a - b) for b, a in zip(before[1:], after[1:])]
+    assert second[0][1:] == pytest.approx(expected, abs=2e-3)         # no jump, same speed
+    assert second[0][3] > 0.1
+    assert second[-1][1:] == pytest.approx((2.5, -0.8, 0.0), abs=1e-6)
+
+
+@pytest.mark.parametrize('plan, message', [
+    (plan_message([(0.0, 0.0), (1.0, 0.0)], frame='map'), "in frame 'map'"),
+    (plan_message([]), 'no poses'),
+    (plan_message([(0.0, 0.0), (1.0, 0.0), (0.0, 0.0)]), 'back on itself'),
+])
+def test_a_plan_it_cannot_time_is_refused_and_said(ros, capfd, plan, message):
+    from nav_msgs.msg import Path as PathMessage
+    from wmr_control.path_to_trajectory import PathToTrajectory
+    timer = ros.add(PathToTrajectory(context=ros.context))
+    planner = ros.node('planner_server')
+    plan_pub = planner.create_publisher(PathMessage, 'plan', 10)
+    assert ros.spin_until(lambda: plan_pub.get_subscription_count() > 0)
+    plan_pub.publish(plan)
+    assert ros.spin_until(lambda: timer.refused == 1, 5.0)
+    assert message in capfd.readouterr().err and timer.plans == 0
+
+
+def test_a_planners_path_drives_the_simulated_robot_within_a_millimetre(ros):
+    """Drive plan -> path_to_trajectory -> kinematic and dynamic controllers -> sim_plant."""
+    from nav_msgs.msg import Path as PathMessage
+    from wmr_control.path_to_trajectory import PathToTrajectory
+    sim_time = [Parameter('use_sim_time', value=True)]
+    ros.add(SimPlant(context=ros.context, parameter_overrides=[
+        Parameter('real_time_factor', value=0.0), Parameter('lockstep_timeout', value=0.05)]))
+    ros.add(KinematicController(context=ros.context, parameter_overrides=sim_time))
+    controller = ros.add(DynamicController(context=ros.context, parameter_overrides=sim_time))
+    timer = ros.add(PathToTrajectory(context=ros.context, parameter_overrides=sim_time))
+    planner = ros.node('planner_server')
+    plan_pub = planner.create_publisher(PathMessage, 'plan', 10)
+    errors = Collector(planner, Vector3Stamped, 'tracking_error', 5000)
+    assert ros.spin_until(lambda: plan_pub.get_subscription_count() > 0)
+    plan_pub.publish(plan_message([(0.0, 0.0), (1.5, 0.0), (1.5, 1.0), (0.5, 1.0)]))
+    assert ros.spin_until(lambda: timer.current is not None, 10.0)
+    start, trajectory = timer.current
+    end = start + int((trajectory.duration_s + 0.5) * 1e9)
+    assert ros.spin_until(lambda: len(errors) and stamp_to_ns(errors.last.header.stamp) >= end,
+                          120.0)
+    during = [math.hypot(e.vector.x, e.vector.y) for e in errors.messages
+              if stamp_to_ns(e.header.stamp) >= start]
+    assert len(during) > 100 * trajectory.duration_s
+    assert math.sqrt(sum(e * e for e in during) / len(during)) <= 1e-3
+    assert controller.counters['saturated'] == 0

@@ -3,10 +3,11 @@
 Two steps:
 
 1. **Geometry.** ``SmoothPath.from_waypoints``: the polyline through the waypoints, sampled
-   every ``spacing_m`` of its length, extended along its first and last segments, and
-   smoothed by a Gaussian of width ``corner_m`` / 3. A corner becomes a curve of continuous
-   curvature that cuts it by less than ``corner_m``; a densely sampled arc (what a planner
-   sends) stays the arc; the ends keep their points and headings. (A polyline corner has
+   every ``spacing_m`` of its length, extended at each end by its point reflection and
+   smoothed by a Gaussian of width ``corner_m`` / 3. A corner becomes a curve of
+   continuous curvature that cuts it by less than ``corner_m``; a densely sampled arc (what
+   a planner sends) stays the arc; the ends keep their points (at zero curvature) and
+   their headings if no corner is within 4/3 ``corner_m`` of them. (A polyline corner has
    infinite curvature, a circular arc a curvature step that asks an infinite angular
    acceleration at any speed; a fillet at each vertex of a dense path would make its
    curvature a row of bumps. Rounding is the package's choice over stopping and turning in
@@ -83,24 +84,28 @@ class SmoothPath:
                 f'{source}: waypoint {k + 1} {tuple(points[k])} turns the path back on itself '
                 '(a 180 degree corner): a differential drive cannot round it; add a waypoint '
                 'to the side')
-        # The polyline at uniform steps, extended along its end segments (so the smoothing
-        # keeps the end points and headings), then smoothed by a Gaussian of width
-        # corner_m / 3: a corner becomes a curve of continuous curvature, a densely sampled
-        # arc (a planner's) stays the arc.
+        # The polyline at uniform steps, smoothed by a Gaussian of width corner_m / 3: a
+        # corner becomes a curve of continuous curvature, a densely sampled arc (a
+        # planner's) stays the arc. Each end is extended by its point reflection (2 p_end -
+        # p), so the smoothing keeps the end points, with zero curvature there, and the
+        # end headings wherever no corner lies within 4/3 corner_m of an end.
         sigma = corner_m / 3.0
         s_polyline = np.concatenate(([0.0], np.cumsum(lengths)))
         grid = np.arange(0.0, s_polyline[-1] + 0.5 * spacing_m, spacing_m)
         grid[-1] = s_polyline[-1]
-        x = np.interp(grid, s_polyline, points[:, 0])
-        y = np.interp(grid, s_polyline, points[:, 1])
+        raw = np.column_stack([np.interp(grid, s_polyline, points[:, 0]),
+                               np.interp(grid, s_polyline, points[:, 1])])
         pad = int(math.ceil(4.0 * sigma / spacing_m))
-        before = -spacing_m * np.arange(pad, 0, -1)[:, None] * units[0] + points[0]
-        after = spacing_m * np.arange(1, pad + 1)[:, None] * units[-1] + points[-1]
+        reach = min(pad, len(raw) - 1)
+        before = 2.0 * raw[0] - raw[reach:0:-1]
+        after = 2.0 * raw[-1] - raw[-2:-reach - 2:-1]
+        if reach < pad:                  # a path shorter than the kernel: extend it straight
+            before = np.vstack([np.repeat(before[:1], pad - reach, axis=0), before])
+            after = np.vstack([after, np.repeat(after[-1:], pad - reach, axis=0)])
         kernel = np.exp(-0.5 * (np.arange(-pad, pad + 1) * spacing_m / sigma) ** 2)
         kernel /= kernel.sum()
-        smooth = [np.convolve(np.concatenate((before[:, axis], values, after[:, axis])),
-                              kernel, mode='valid')
-                  for axis, values in ((0, x), (1, y))]
+        padded = np.vstack([before, raw, after])
+        smooth = tuple(np.convolve(padded[:, axis], kernel, mode='valid') for axis in (0, 1))
         derivatives = []
         for values in smooth:
             first = np.gradient(values, spacing_m)

@@ -1,0 +1,164 @@
+"""path_to_trajectory: a planner's path (nav_msgs/Path on ``plan``) timed into a trajectory.
+
+Subscribes ``plan`` (nav_msgs/Path: poses only, any spacing, e.g. Nav2's planner server's)
+and publishes ``trajectory`` (trajectory_msgs/MultiDOFJointTrajectory, what
+kinematic_controller reads) timed to be the fastest the robot follows (core/path_timing.py:
+corners rounded within ``corner``, the model's wheel speeds and torques at (1 - ``margin``)
+of the battery voltage), and the timed path as ``reference_path`` (nav_msgs/Path, latched).
+
+A new plan replaces the trajectory from where the reference is now, at its speed: the new
+one starts at the present reference point with its heading, so the robot's reference does
+not jump (the plan's poses within ``rejoin`` of that point are dropped: a planner's plan
+starts where the robot is). A plan in a frame other than ``frame_id`` is refused (this
+node does no TF lookup: give the plan in the odometry's frame), as is an empty one.
+"""
+
+import math
+import sys
+from typing import List, Optional, Tuple
+
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path
+from rclpy.node import Node
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from wmr_control import ros_params
+from wmr_control.core.path_timing import timed_path, TimedPath
+from wmr_control.core.trajectories import ReferenceSample
+from wmr_control.errors import TrajectoryError
+from wmr_control.ros_convert import ns_to_stamp, trajectory_message, yaw_to_quaternion
+from wmr_control.ros_runtime import LATCHED_QOS, lean_publisher, lean_subscription, run_node
+
+#: How long the trajectory holds the goal at rest after its end [s].
+REST_TAIL_S = 1.0
+
+SPECS = [
+    ros_params.Spec('corner', 0.3, 'corners are rounded within this distance [m]', 1e-3, 10.0),
+    ros_params.Spec('margin', 0.25, 'share of the battery voltage left to the feedback', 0.0,
+                    0.95),
+    ros_params.Spec('max_v', 0.0, 'speed limit [m/s]; 0: what the motors sustain', 0.0, 100.0),
+    ros_params.Spec('rate', 100.0, 'trajectory points per second [Hz]', 1.0, 1000.0),
+    ros_params.Spec('rejoin', 0.1, "a new plan's poses this close to the present reference "
+                    'point are dropped [m]', 0.0, 10.0),
+    ros_params.Spec('frame_id', 'odom', 'the frame plans must be in (that of the odometry)'),
+    ros_params.FRAME_PREFIX,
+] + ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS
+
+
+class PathToTrajectory(Node):
+    """Times each plan and publishes it as the trajectory."""
+
+    def __init__(self, **kwargs):
+        super().__init__('path_to_trajectory', **kwargs)
+        ros_params.declare(self, SPECS)
+        self.values = ros_params.values(self, SPECS)
+        self.robot = ros_params.robot_params(self.values)
+        self.motor = ros_params.motor_params(self.values)
+        self.frame_id = self.values['frame_prefix'] + self.values['frame_id']
+        self.current: Optional[Tuple[int, TimedPath]] = None   # (start stamp, trajectory)
+        self.plans = 0
+        self.refused = 0
+        self.add_on_set_parameters_callback(ros_params.validating_callback(
+            self, SPECS, self._check_change, lambda _: None))
+
+        self.trajectory_publisher = lean_publisher(self, MultiDOFJointTrajectory, 'trajectory',
+                                                   LATCHED_QOS)
+        self.path_publisher = lean_publisher(self, Path, 'reference_path', LATCHED_QOS)
+        lean_subscription(self, Path, 'plan', self.plan_callback, 10)
+
+    @staticmethod
+    def _check_change(values) -> None:
+        raise ValueError('path_to_trajectory parameters are read at start; restart the node '
+                         'to change them')
+
+    def plan_callback(self, msg: Path) -> None:
+        """Time the plan from where the reference is now and publish it."""
+        now = self.get_clock().now().nanoseconds
+        try:
+            waypoints, v_start = self._waypoints(msg, now)
+            trajectory = timed_path(waypoints, self.robot, self.motor,
+                                    float(self.values['corner']), float(self.values['margin']),
+                                    float(self.values['max_v']), v_start, source='plan')
+        except TrajectoryError as error:
+            self.refused += 1
+            self.get_logger().error(f'plan refused: {error}')
+            return
+        self.plans += 1
+        self.current = (now, trajectory)
+        self.trajectory_publisher.publish(trajectory_message(
+            self._samples(trajectory), now, self.frame_id))
+        self._publish_path(trajectory, now)
+        self.get_logger().info(
+            f'plan of {len(msg.poses)} poses: {trajectory.geometry.length_m:.2f} m in '
+            f'{trajectory.duration_s:.2f} s, up to {max(trajectory.profile.v_m_s):.2f} m/s')
+
+    def _waypoints(self, msg: Path, now_ns: int) -> Tuple[List[Tuple[float, float]], float]:
+        """Give the plan's points, led by the present reference point, and the start speed."""
+        frame = msg.header.frame_id or self.frame_id
+        if frame != self.frame_id:
+            raise TrajectoryError(f"the plan is in frame '{frame}', not '{self.frame_id}': "
+                                  'give it in the odometry frame (this node does no TF '
+                                  'lookup), or set frame_id')
+        points = [(pose.pose.position.x, pose.pose.position.y) for pose in msg.poses]
+        if not points:
+            raise TrajectoryError('the plan has no poses')
+        present = self._present(now_ns)
+        if present is None:
+            return points, 0.0
+        # On from the present reference point, along its heading (no jump in position or
+        # heading), at its speed; the plan's poses it has already reached are dropped.
+        # The lead-in straight is long enough that the smoothing keeps its heading at the
+        # start (4/3 corner, see core/path_timing.py), and the turn towards the plan is
+        # rounded like any corner.
+        step = 1.4 * float(self.values['corner'])
+        lead = [(present.x_m, present.y_m),
+                (present.x_m + step * math.cos(present.theta_rad),
+                 present.y_m + step * math.sin(present.theta_rad))]
+        ahead = [point for point in points if math.hypot(point[0] - lead[1][0],
+                                                         point[1] - lead[1][1]) > 1e-3
+                 and math.hypot(point[0] - present.x_m, point[1] - present.y_m)
+                 > float(self.values['rejoin'])]
+        return lead + ahead, present.v_m_s
+
+    def _present(self, now_ns: int) -> Optional[ReferenceSample]:
+        if self.current is None:
+            return None
+        start, trajectory = self.current
+        t = (now_ns - start) * 1e-9
+        if t >= trajectory.duration_s:
+            return None                  # the last plan is done: start from rest
+        return trajectory.sample(t)
+
+    def _samples(self, trajectory: TimedPath) -> List[ReferenceSample]:
+        period = 1.0 / float(self.values['rate'])
+        count = int(math.floor((trajectory.duration_s + REST_TAIL_S) / period)) + 1
+        samples = []
+        for k in range(count):
+            sample = trajectory.sample(k * period)
+            if k * period >= trajectory.duration_s:
+                sample = sample._replace(v_m_s=0.0, w_rad_s=0.0, v_dot_m_s2=0.0,
+                                         w_dot_rad_s2=0.0)
+            samples.append(sample)
+        return samples
+
+    def _publish_path(self, trajectory: TimedPath, start_ns: int) -> None:
+        path = Path()
+        path.header.frame_id = self.frame_id
+        path.header.stamp = ns_to_stamp(start_ns)
+        for sample in trajectory.path(0.1):
+            pose = PoseStamped()
+            pose.header.frame_id = self.frame_id
+            pose.header.stamp = ns_to_stamp(start_ns + int(sample.t_s * 1e9))
+            pose.pose.position.x, pose.pose.position.y = float(sample.x_m), float(sample.y_m)
+            pose.pose.orientation = yaw_to_quaternion(sample.theta_rad)
+            path.poses.append(pose)
+        self.path_publisher.publish(path)
+
+
+def main(args=None) -> int:
+    """Run the path_to_trajectory node."""
+    return run_node(PathToTrajectory, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
