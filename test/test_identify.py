@@ -97,3 +97,71 @@ def test_identify_from_duty_and_counts_recovers_what_they_can_tell(tmp_path, ros
         identify.main([str(bag), '--max-validation-error', '0.001'])
     assert exit_info.value.code == 2
     assert 'fails its validation' in capsys.readouterr().err
+
+
+# --- Reading a bridge's telemetry: frames paired with their firmware time -----------------
+
+COUNTS_PER_REV = 1600
+
+
+def _telemetry_bag(path, frames):
+    """Write a bag as serial_bridge records one.
+
+    Per frame joint_states, wheel_telemetry, then firmware_time; each frame is (host stamp
+    ns, firmware time ns, boot, (right, left) counts).
+    """
+    import math
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState, TimeReference
+    from wmr_control.bag import BagWriter, qos_dict
+    from wmr_control.ros_convert import ns_to_stamp
+    writer = BagWriter(path)
+    qos = [qos_dict('reliable', 'volatile', 10)]
+    joints = writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState', '', qos)
+    telemetry = writer.add_topic('/wheel_telemetry', 'sensor_msgs/msg/JointState', '', qos)
+    firmware = writer.add_topic('/firmware_time', 'sensor_msgs/msg/TimeReference', '', qos)
+    log_ns = 10**9
+    for stamp, time_ref, boot, (right, left) in frames:
+        angles = JointState(position=[left * 2 * math.pi / COUNTS_PER_REV,
+                                      right * 2 * math.pi / COUNTS_PER_REV])
+        raw = JointState(position=[float(left), float(right)], effort=[0.3, 0.4])
+        angles.header.stamp = raw.header.stamp = ns_to_stamp(stamp)
+        time = TimeReference(time_ref=ns_to_stamp(time_ref), source=f'wmr_firmware boot {boot}')
+        time.header.stamp = ns_to_stamp(stamp)
+        for topic, message in ((joints, angles), (telemetry, raw), (firmware, time)):
+            log_ns += 1000
+            writer.write(topic, serialize_message(message), log_ns, log_ns)
+    writer.close()
+
+
+def _frames(count=600, boot=1):
+    """Give frames every 10 ms of firmware time, the counts rising by 12 and 10 a frame."""
+    return [(10**12 + k * 10**7, 5 * 10**9 + k * 10**7, boot, (1000 + 12 * k, 1000 + 10 * k))
+            for k in range(count)]
+
+
+def test_frames_whose_host_stamps_repeat_or_go_back_keep_their_own_firmware_time(tmp_path):
+    frames = _frames()
+    for k in range(10, len(frames), 7):                      # the host's stamps misbehave
+        stamp, *rest = frames[k]
+        frames[k] = (frames[k - 1][0] if k % 2 else frames[k - 1][0] - 2 * 10**6, *rest)
+    _telemetry_bag(tmp_path / 'bag', frames)
+    times, counts, duties, counts_per_rev = identify.read_telemetry(tmp_path / 'bag')
+    assert len(times) == len(frames) and counts_per_rev == COUNTS_PER_REV
+    assert list(times) == pytest.approx([frame[1] * 1e-9 for frame in frames])
+    assert [tuple(row) for row in counts] == [frame[3] for frame in frames]
+    assert duties.shape == (len(frames) - 1, 2)
+
+
+def test_a_frame_published_twice_counts_once(tmp_path):
+    frames = _frames()
+    frames.insert(100, frames[99])
+    _telemetry_bag(tmp_path / 'bag', frames)
+    times, *_ = identify.read_telemetry(tmp_path / 'bag')
+    assert len(times) == len(frames) - 1
+
+
+def test_a_restart_is_what_the_boot_count_says(tmp_path):
+    _telemetry_bag(tmp_path / 'bag', _frames(300, boot=3) + _frames(300, boot=4)[1:])
+    with pytest.raises(identify.IdentificationError, match='boot 3 then 4'):
+        identify.read_telemetry(tmp_path / 'bag')

@@ -271,6 +271,7 @@ def test_cmd_vel_of_either_type_drives_the_dynamic_controller_unconfigured(teleo
         teleop.spin_for(0.1)
     # Every answer is the core's shaped reference and driver's law at its stamp, the
     # profile starting at the measured velocity (the step is not applied at once).
+    assert teleop.spin_until(lambda: len(duty.messages) == len(torques.messages), 2.0)
     stamps = [stamp_to_ns(message.header.stamp) for message in torques.messages]
     expected = expected_driver_duties(controller, stamps, 0.2, 0.3, 0.15, 0.1)
     assert len(duty.messages) == len(expected)
@@ -516,7 +517,9 @@ def test_a_plan_becomes_a_timed_trajectory_and_a_new_plan_takes_over_without_a_j
     assert first[-1][1:] == pytest.approx((2.0, 1.0, 0.0), abs=1e-6)      # to rest there
     assert all(b[0] > a[0] for a, b in zip(first, first[1:]))
     assert max(point[3] for point in first) == pytest.approx(0.4)        # max_v, reached
-    ros.spin_for(1.0)                       # the robot is on its way: then a new plan
+    # The robot on its way, 1 s into the first plan (before its first corner): a new plan.
+    assert ros.spin_until(
+        lambda: timer.get_clock().now().nanoseconds - timer.current[0] >= 10**9, 5.0)
     plan_pub.publish(plan_message([(0.3, 0.0), (1.5, -0.8), (2.5, -0.8)]))
     assert ros.spin_until(lambda: len(trajectories) == 2, 10.0)
     second = _trajectory_points(trajectories.last)

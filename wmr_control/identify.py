@@ -22,7 +22,7 @@ defaults. ``--torque`` fits instead from the drive torques only sim_plant record
 import argparse
 from pathlib import Path
 import sys
-from typing import Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
@@ -87,60 +87,105 @@ def identify(bag: Path, wheel_radius_m: float, half_track_m: float, motor_guess:
     return robot, identified_motor, body, drive
 
 
+def _boot_of(source: str) -> str:
+    """Give the boot a firmware_time's source names ('wmr_firmware boot N'), else itself."""
+    return source.rsplit(' boot ', 1)[-1] if ' boot ' in source else source
+
+
 def read_telemetry(bag: Path):
     """Give (times [s] (N+1,), counts (N+1, 2) and duty (N, 2) right/left, counts_per_rev).
 
     The duty over each interval is the one the telemetry at its end reports as applied. The
     times are the firmware's own clock where the bag has it (serial_bridge's firmware_time:
-    the time the robot's physics runs on), else the stamps (sim_plant: simulated time). The
-    encoder resolution comes from the bag: joint_states gives the same wheel angles in rad.
+    the time the robot's physics runs on), else the stamps (sim_plant: simulated time). Each
+    firmware_time is paired with the wheel_telemetry of the same stamp in the order both
+    were published (not by the stamp alone: a host's stamps may repeat), so every frame keeps
+    its own firmware time; a frame sent twice (the same firmware time) counts once. A
+    restart is what the boot count says (firmware_time's source), not a clock that seems to
+    go back. The encoder resolution comes from the bag: joint_states gives the same wheel
+    angles in rad.
     """
-    stamps, counts, duties, ratios = [], [], [], []
-    firmware = {}
+    frames: List[dict] = []
+    unpaired: Dict[int, List[int]] = {}          # stamp -> frames waiting for their time
+    early: Dict[int, List[Tuple[int, str]]] = {}  # stamp -> times waiting for their frame
+    ratios = []
     last_angles = None
     with open(mcap_file(bag), 'rb') as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         for _, channel, _, msg in reader.iter_decoded_messages(
                 topics=['/joint_states', '/wheel_telemetry', '/firmware_time'],
                 log_time_order=True):
+            stamp = stamp_to_ns(msg.header.stamp)
             if channel.topic == '/firmware_time':
-                firmware[stamp_to_ns(msg.header.stamp)] = stamp_to_ns(msg.time_ref)
+                time = (stamp_to_ns(msg.time_ref), _boot_of(msg.source))
+                if unpaired.get(stamp):
+                    frames[unpaired[stamp].pop(0)]['firmware'] = time
+                else:
+                    early.setdefault(stamp, []).append(time)
                 continue
             if channel.topic == '/joint_states':
                 if len(msg.position) == 2:
-                    last_angles = (stamp_to_ns(msg.header.stamp), msg.position)
+                    last_angles = (stamp, msg.position)
                 continue
             if len(msg.position) != 2 or len(msg.effort) != 2:
                 raise IdentificationError(f'{bag}: a wheel_telemetry message without two '
                                           'counts and two duties')
-            stamp = stamp_to_ns(msg.header.stamp)
-            if stamps and stamp <= stamps[-1]:
-                continue                                  # a repeated or late sample
-            stamps.append(stamp)
-            counts.append((msg.position[1], msg.position[0]))
-            duties.append((msg.effort[1], msg.effort[0]))
+            frame = {'stamp': stamp, 'counts': (msg.position[1], msg.position[0]),
+                     'duty': (msg.effort[1], msg.effort[0]), 'firmware': None}
+            if early.get(stamp):
+                frame['firmware'] = early[stamp].pop(0)
+            else:
+                unpaired.setdefault(stamp, []).append(len(frames))
+            frames.append(frame)
             if last_angles is not None and last_angles[0] == stamp:
                 for count, angle in zip(msg.position, last_angles[1]):
                     if abs(count) >= 1000 and angle != 0.0:
                         ratios.append(2.0 * np.pi * count / angle)
-    if len(stamps) < 500:
-        raise IdentificationError(f'{bag}: {len(stamps)} wheel_telemetry messages (at least 500 '
+    if frames and all(frame['firmware'] is not None for frame in frames):
+        frames = _on_the_firmware_clock(bag, frames)
+    else:
+        kept = []
+        for frame in frames:
+            if not kept or frame['stamp'] > kept[-1]['time']:    # else repeated or late
+                frame['time'] = frame['stamp']
+                kept.append(frame)
+        frames = kept
+    if len(frames) < 500:
+        raise IdentificationError(f'{bag}: {len(frames)} wheel_telemetry messages (at least 500 '
                                   'needed): record the excitation with serial_bridge or '
                                   'sim_plant (`tracker -p trajectory:=excitation -p record:=DIR`)')
     if not ratios:
         raise IdentificationError(f'{bag}: cannot tell the encoder resolution (no joint_states '
                                   'beside wheel_telemetry): give --counts-per-rev')
     counts_per_rev = int(round(float(np.median(ratios))))
-    times = np.array(stamps, dtype=float)
-    if firmware and all(stamp in firmware for stamp in stamps):
-        times = np.array([firmware[stamp] for stamp in stamps], dtype=float)
-        restarts = np.flatnonzero(np.diff(times) <= 0)
-        if restarts.size:
+    times = np.array([frame['time'] for frame in frames], dtype=float)
+    counts = np.array([frame['counts'] for frame in frames])
+    duties = np.array([frame['duty'] for frame in frames])
+    return times * 1e-9, counts, duties[1:], counts_per_rev
+
+
+def _on_the_firmware_clock(bag: Path, frames: List[dict]) -> List[dict]:
+    """Give the frames timed by the firmware's clock; refuse a recording across boots."""
+    boots = []
+    for frame in frames:
+        if not boots or boots[-1] != frame['firmware'][1]:
+            boots.append(frame['firmware'][1])
+    if len(boots) > 1:
+        raise IdentificationError(
+            f'{bag}: the firmware restarted during the recording (boot {boots[0]} then '
+            f'{", ".join(boots[1:])}): record the excitation again')
+    kept = []
+    for frame in frames:
+        frame['time'] = frame['firmware'][0]
+        if kept and frame['time'] == kept[-1]['time']:
+            continue                                  # the same frame, published twice
+        if kept and frame['time'] < kept[-1]['time']:
             raise IdentificationError(
-                f'{bag}: the firmware restarted during the recording (its clock went back '
-                f'{restarts.size} time(s), first after '
-                f'{(times[restarts[0]] - times[0]) * 1e-9:.1f} s): record the excitation again')
-    return times * 1e-9, np.array(counts), np.array(duties)[1:], counts_per_rev
+                f"{bag}: the firmware's clock went back within boot {boots[0]} "
+                f"({kept[-1]['time'] * 1e-9:.6f} s, then {frame['time'] * 1e-9:.6f} s): "
+                'the recording is not what the firmware sent')
+        kept.append(frame)
+    return kept
 
 
 def simulator(robot_guess: RobotParams, motor_guess: MotorParams, counts_per_rev: int):

@@ -7,10 +7,12 @@ corners rounded within ``corner``, the model's wheel speeds and torques at (1 - 
 of the battery voltage), and the timed path as ``reference_path`` (nav_msgs/Path, latched).
 
 A new plan replaces the trajectory from where the reference is now, at its speed: the new
-one starts at the present reference point with its heading, so the robot's reference does
-not jump (the plan's poses within ``rejoin`` of that point are dropped: a planner's plan
-starts where the robot is). A plan in a frame other than ``frame_id`` is refused (this
-node does no TF lookup: give the plan in the odometry's frame), as is an empty one.
+one starts at the present reference point with a straight along its heading (1.4
+``corner`` long), so the robot's reference does not jump; the plan's poses up to the one
+nearest the present point, and those within the straight (or ``rejoin``) of it, are
+dropped (a planner's plan starts where the robot is). A plan in a frame other than
+``frame_id`` is refused (this node does no TF lookup: give the plan in the odometry's
+frame), as is an empty one.
 """
 
 import math
@@ -114,10 +116,15 @@ class PathToTrajectory(Node):
         lead = [(present.x_m, present.y_m),
                 (present.x_m + step * math.cos(present.theta_rad),
                  present.y_m + step * math.sin(present.theta_rad))]
-        ahead = [point for point in points if math.hypot(point[0] - lead[1][0],
-                                                         point[1] - lead[1][1]) > 1e-3
-                 and math.hypot(point[0] - present.x_m, point[1] - present.y_m)
-                 > float(self.values['rejoin'])]
+        # The plan's poses up to the one nearest the present point are behind the robot, and
+        # those within the lead-in (or `rejoin`) of it are passed by it.
+        distances = [math.hypot(x - present.x_m, y - present.y_m) for x, y in points]
+        nearest = distances.index(min(distances))
+        reach = max(step, float(self.values['rejoin']))
+        ahead = [point for point, distance in zip(points[nearest + 1:], distances[nearest + 1:])
+                 if distance > reach]
+        if not ahead and distances[-1] > float(self.values['rejoin']):
+            ahead = [points[-1]]                 # the goal itself, nearer than the lead-in
         return lead + ahead, present.v_m_s
 
     def _present(self, now_ns: int) -> Optional[ReferenceSample]:
