@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from wmr_control.core.adaptive import (AdaptationGains, AdaptiveComputedTorque,
-                                       encoder_dead_zone_N, ParameterBounds)
+                                       encoder_dead_zone_N, ParameterBounds, PARAMETERS)
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.trajectories import make_trajectory
@@ -122,3 +122,17 @@ def test_bad_adaptation_settings_are_named():
         ParameterBounds(low_factor=0.0)
     with pytest.raises(ValueError, match='nominal model is inside the box'):
         ParameterBounds(high_factor=0.8)
+
+
+def test_an_unknown_dead_band_is_learnt_as_coulomb_friction_as_model_md_says():
+    """docs/MODEL.md: the dead band goes into the Coulomb estimate; tracking still gains."""
+    import dataclasses
+    loop = dict(robot=RobotParams(mass_kg=7.2, coulomb_friction_N_m=0.03),
+                motor=dataclasses.replace(MotorParams(), deadband_duty=0.04),
+                controller_robot=RobotParams(), controller_motor=MotorParams())
+    c, _ = _steady_rms('figure8', 'c', **loop)
+    d, log = _steady_rms('figure8', 'd', **loop)
+    final = dict(zip(PARAMETERS, log.estimates[-1]))
+    assert final['coulomb_friction_N_m'] > 3 * 0.03
+    assert final['mass_kg'] > 9.0                        # not the robot's 7.2 kg
+    assert d < c / 10
