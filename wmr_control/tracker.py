@@ -34,6 +34,7 @@ from std_msgs.msg import Float64MultiArray
 import yaml
 
 from wmr_control import ros_params
+from wmr_control.core.kanayama import tracking_error
 from wmr_control.core.metrics import tracking_metrics
 from wmr_control.core.robot import offset_pose, TRACKED_POINTS
 from wmr_control.dynamic_controller import DynamicController
@@ -173,6 +174,11 @@ class Tracker(Node):
         # torque sensor: with backend serial there are none, and none are reported).
         self.delivered: Dict[int, tuple] = {}
         lean_subscription(self, JointState, 'joint_states', self.joint_states_callback, 1000)
+        # The simulated robot's true pose (sim_plant's ground_truth): the error on the floor,
+        # reported beside the odometry's (which is all a real robot knows).
+        self.true_poses: Dict[int, tuple] = {}
+        if self.values['backend'] != 'serial':
+            lean_subscription(self, Odometry, 'ground_truth', self.ground_truth_callback, 1000)
         # For the summary figure (-p plot:=FILE): what the robot and the reference did.
         self.poses: Dict[int, tuple] = {}
         self.reference_poses: Dict[int, tuple] = {}
@@ -394,6 +400,11 @@ class Tracker(Node):
             self.torques[stamp_to_ns(msg.header.stamp) - self.t0_ns] = (msg.effort[1],
                                                                         msg.effort[0])
 
+    def ground_truth_callback(self, msg: Odometry) -> None:
+        """Keep the plant's true pose of P by stamp."""
+        if not self.done:
+            self.true_poses[stamp_to_ns(msg.header.stamp) - self.t0_ns] = odometry_pose(msg)
+
     def odom_callback(self, msg: Odometry) -> None:
         """Keep the robot's pose of P by stamp (for the summary figure)."""
         if not self.done:
@@ -474,11 +485,31 @@ class Tracker(Node):
                                    delivered, saturated, settle,
                                    commanded_torques_N_m=commanded,
                                    resolution_m=self.resolution_m())
+        true_errors = self.true_errors(stamps)
+        if true_errors is not None:
+            # What the robot did on the floor, named apart from the odometry's figures.
+            truth = tracking_metrics(t, np.hypot(true_errors[:, 0], true_errors[:, 1]),
+                                     true_errors[:, 2], None, None, settle,
+                                     resolution_m=self.resolution_m())
+            metrics.update({f'true_{key}': value for key, value in truth.items()
+                            if 'position' in key or 'heading' in key})
         counters = self.dynamic.counters if self.dynamic is not None else None
         metrics['saturation_fraction'] = (
             counters['saturated'] / counters['commands'] if counters and counters['commands']
             else 0.0)
         return metrics
+
+    def true_errors(self, stamps: List[int]) -> Optional[np.ndarray]:
+        """Give the true pose's tracking errors (N, 3) at ``stamps`` (None without truth)."""
+        if not stamps or any(stamp not in self.true_poses for stamp in stamps):
+            return None
+        offset = self._com_offset() if self.values['tracked_point'] == 'C' else 0.0
+        rows = []
+        for stamp in stamps:
+            pose = self.true_poses[stamp]
+            tracked = offset_pose(pose, offset) if offset else pose
+            rows.append(tracking_error(tracked, self.trajectory.sample(stamp * 1e-9).pose))
+        return np.array(rows)
 
     def resolution_m(self) -> Optional[float]:
         """Give one encoder count of wheel travel [m] (None on the ideal plant)."""

@@ -7,7 +7,9 @@ dynamic model, or to ``cmd_vel`` (Twist or TwistStamped) with ``model: kinematic
 on ``/tf`` (``enable_odom_tf``), ``robot_description`` (latched URDF) and ``joint_states``
 (sensor_msgs/JointState of left_wheel_joint and right_wheel_joint: angle [rad], speed
 [rad/s], drive torque [N m]), and ``wheel_telemetry`` as serial_bridge does (position =
-encoder counts, effort = the duty applied over the step that ended at the stamp).
+encoder counts, effort = the duty applied over the step that ended at the stamp), and
+``ground_truth`` (nav_msgs/Odometry: the plant's true pose of P and twist at the odometry's
+stamp, which a robot does not have; with ``measurement: truth`` it equals ``odom``).
 
 Time: the node owns the simulated clock and steps it by 1/rate, at ``real_time_factor`` times
 wall speed (0: as fast as the controllers answer). With ``lockstep`` (the default) it steps
@@ -89,6 +91,7 @@ class SimPlant(Node):
 
         self.clock_publisher = lean_publisher(self, ClockMessage, '/clock', 10)
         self.odom_publisher = lean_publisher(self, Odometry, 'odom', 10)
+        self.truth_publisher = lean_publisher(self, Odometry, 'ground_truth', 10)
         self.outputs = OdometryOutputs(self, bool(values['enable_odom_tf']),
                                        robot_urdf(self.robot, self.base_frame))
         self.joint_publisher = lean_publisher(self, JointState, 'joint_states', 10)
@@ -254,15 +257,21 @@ class SimPlant(Node):
         stamp = ns_to_stamp(stamp_ns)
         if self.publish_clock:
             self.clock_publisher.publish(ClockMessage(clock=stamp))
-        if self.odometry is not None:
-            pose, v, w = self.odometry.pose, self.odometry.v, self.odometry.w
-        elif self.kinematic:
-            pose, v, w = self.plant.pose_p, self.plant.v, self.plant.w
+        if self.kinematic:
+            true_pose, true_v, true_w = self.plant.pose_p, self.plant.v, self.plant.w
         else:
-            pose, (v, w) = self.plant.pose_p, self.plant.body_velocity
-        odometry = fill_odometry(Odometry(), stamp_ns, self.odom_frame, self.base_frame, pose,
-                                 v, w, self.covariances)
+            true_pose, (true_v, true_w) = self.plant.pose_p, self.plant.body_velocity
+        truth = fill_odometry(Odometry(), stamp_ns, self.odom_frame, self.base_frame, true_pose,
+                              true_v, true_w)
+        if self.odometry is not None:
+            odometry = fill_odometry(Odometry(), stamp_ns, self.odom_frame, self.base_frame,
+                                     self.odometry.pose, self.odometry.v, self.odometry.w,
+                                     self.covariances)
+        else:
+            odometry = fill_odometry(Odometry(), stamp_ns, self.odom_frame, self.base_frame,
+                                     true_pose, true_v, true_w, self.covariances)
         self.odom_publisher.publish(odometry)
+        self.truth_publisher.publish(truth)
         self.outputs.publish(odometry)
         if not self.kinematic:
             joints = JointState()
