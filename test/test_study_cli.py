@@ -114,11 +114,19 @@ def test_the_committed_study_tables_are_what_study_report_gives(tmp_path):
     assert fresh == committed, 'docs/STUDY.md is stale: run `.venv/bin/study report`'
     for name in ('square', 'figure8', 'hidden'):
         assert f'<!-- study report: {name} -->\n|' in committed
+    # The names the report checks before it runs are the blocks it writes.
+    import re
+    assert re.findall(r'<!-- study report: ([\w-]+) -->', committed) == list(
+        study.REPORT_BLOCK_NAMES)
 
 
-def test_study_report_refuses_a_document_without_its_markers(tmp_path, capsys):
+def test_study_report_refuses_a_document_without_its_markers(tmp_path, capsys, monkeypatch):
     doc = tmp_path / 'doc.md'
     doc.write_text('# nothing to fill\n')
+
+    def study_run(quiet):
+        raise AssertionError('the study ran before the document was checked')
+    monkeypatch.setattr(study, 'report_blocks', study_run)   # told at once, not minutes later
     with pytest.raises(SystemExit) as exit_info:
         study.main(['report', '--doc', str(doc), '--quiet'])
     assert exit_info.value.code == 2

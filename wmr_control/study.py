@@ -15,7 +15,7 @@ import math
 import os
 from pathlib import Path
 import sys
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams, TRACKED_POINTS
@@ -225,6 +225,9 @@ ROBUSTNESS_REPORT = {'trajectories': ('figure8', 'square'), 'samples': 3, 'durat
                      'draws': 20}
 REPORT_BEGIN = '<!-- study report: {} -->'
 REPORT_END = '<!-- /study report -->'
+#: The generated blocks of docs/STUDY.md, as report_blocks names them.
+REPORT_BLOCK_NAMES = ('square', 'square-conditions', 'figure8', 'figure8-conditions', 'hidden',
+                      'robustness')
 
 
 def report_blocks(quiet: bool = True) -> Dict[str, str]:
@@ -295,16 +298,22 @@ def report_blocks(quiet: bool = True) -> Dict[str, str]:
     return blocks
 
 
+def _block_span(text: str, name: str) -> Tuple[int, int]:
+    """Give where block ``name``'s body goes in ``text``; a missing marker is an error."""
+    begin = REPORT_BEGIN.format(name)
+    start = text.find(begin)
+    end = text.find(REPORT_END, start)
+    if start < 0 or end < 0:
+        raise InvalidParameterError(f'no "{begin}" ... "{REPORT_END}" in the document: '
+                                    'add the markers where the block goes')
+    return start + len(begin), end
+
+
 def replace_blocks(text: str, blocks: Dict[str, str]) -> str:
     """Put each block between its markers in ``text``; a missing marker is an error."""
     for name, body in blocks.items():
-        begin = REPORT_BEGIN.format(name)
-        start = text.find(begin)
-        end = text.find(REPORT_END, start)
-        if start < 0 or end < 0:
-            raise InvalidParameterError(f'no "{begin}" ... "{REPORT_END}" in the document: '
-                                        'add the markers where the block goes')
-        text = text[:start + len(begin)] + '\n' + body + '\n' + text[end:]
+        start, end = _block_span(text, name)
+        text = text[:start] + '\n' + body + '\n' + text[end:]
     return text
 
 
@@ -313,6 +322,8 @@ def command_report(args) -> int:
     path = Path(args.doc)
     check_writable(path, '--doc')
     text = path.read_text(encoding='utf-8')
+    for name in REPORT_BLOCK_NAMES:      # before minutes of simulation, not after them
+        _block_span(text, name)
     updated = replace_blocks(text, report_blocks(args.quiet))
     path.write_text(updated, encoding='utf-8')
     sys.stdout.write(f'{"rewrote" if updated != text else "unchanged:"} {path}\n')
