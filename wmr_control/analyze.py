@@ -22,7 +22,8 @@ from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 
 from wmr_control.bag import mcap_file, RUN_METADATA
-from wmr_control.core.metrics import tracking_metrics
+from wmr_control.core.kanayama import tracking_error
+from wmr_control.core.metrics import tracking_metrics, true_pose_metrics
 from wmr_control.core.robot import offset_pose
 from wmr_control.errors import RecordingError, WmrError
 from wmr_control.report import metrics_table, Signals, write_figures, write_report
@@ -30,7 +31,7 @@ from wmr_control.ros_convert import quaternion_to_yaw, stamp_to_ns
 from wmr_control.study import print_metrics
 
 TOPICS = ['/tracking_error', '/reference', '/odom', '/cmd_vel', '/wheel_torque', '/joint_states',
-          '/diagnostics']
+          '/diagnostics', '/ground_truth']
 
 
 class Run:
@@ -41,6 +42,7 @@ class Run:
         self.errors: Dict[int, tuple] = {}
         self.references: Dict[int, tuple] = {}
         self.odometry: Dict[int, tuple] = {}
+        self.truth: Dict[int, tuple] = {}           # a simulator's ground truth
         self.commands: Dict[int, tuple] = {}
         self.torques: Dict[int, tuple] = {}
         self.joint_efforts: Dict[int, tuple] = {}   # sim_plant's: delivered torques
@@ -81,6 +83,8 @@ def read_run(bag: Path) -> Run:
                     run.references.setdefault(stamp, _pose_twist(msg))
                 elif topic == '/odom':
                     run.odometry.setdefault(stamp, _pose_twist(msg))
+                elif topic == '/ground_truth':
+                    run.truth.setdefault(stamp, _pose_twist(msg))
                 elif topic == '/cmd_vel':
                     run.commands.setdefault(stamp, (msg.twist.linear.x, msg.twist.angular.z))
                 elif topic == '/wheel_torque' and len(msg.effort) == 2:
@@ -106,6 +110,20 @@ def _steps(run: Run) -> List[int]:
     return stamps
 
 
+def _true_errors(run: Run, stamps: List[int]) -> Optional[np.ndarray]:
+    """Give the true pose's errors (N, 3) against the recorded reference, if the bag has both."""
+    if not all(stamp in run.truth and stamp in run.references for stamp in stamps):
+        return None
+    offset = (float(run.run.get('com_offset_m', 0.05))
+              if run.run.get('tracked_point') == 'C' else 0.0)
+    rows = []
+    for stamp in stamps:
+        pose = run.truth[stamp][:3]
+        tracked = offset_pose(pose, offset) if offset else pose
+        rows.append(tracking_error(tracked, run.references[stamp][:3]))
+    return np.array(rows)
+
+
 def metrics(run: Run, settle_time_s: Optional[float] = None) -> Dict[str, Optional[float]]:
     """Compute the study's metrics of a recorded run."""
     stamps = _steps(run)
@@ -129,6 +147,10 @@ def metrics(run: Run, settle_time_s: Optional[float] = None) -> Dict[str, Option
     result = tracking_metrics(t, np.hypot(errors[:, 0], errors[:, 1]), errors[:, 2], delivered,
                               None, min(settle, t[-1]), commanded_torques_N_m=torques,
                               resolution_m=None if resolution is None else float(resolution))
+    true_errors = _true_errors(run, stamps)
+    if true_errors is not None:
+        result.update(true_pose_metrics(t, true_errors, min(settle, t[-1]),
+                                        None if resolution is None else float(resolution)))
     counters = run.counters
     result['saturation_fraction'] = (counters['saturated'] / counters['commands']
                                      if counters and counters.get('commands') else 0.0)

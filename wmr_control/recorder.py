@@ -38,6 +38,7 @@ PIPELINE_TOPICS = {
     'reference_accel': 'geometry_msgs/msg/AccelStamped',
     'reference_path': 'nav_msgs/msg/Path',
     'odom': 'nav_msgs/msg/Odometry',
+    'ground_truth': 'nav_msgs/msg/Odometry',
     'joint_states': 'sensor_msgs/msg/JointState',
     'wheel_telemetry': 'sensor_msgs/msg/JointState',
     'firmware_time': 'sensor_msgs/msg/TimeReference',

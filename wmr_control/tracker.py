@@ -35,7 +35,7 @@ import yaml
 
 from wmr_control import ros_params
 from wmr_control.core.kanayama import tracking_error
-from wmr_control.core.metrics import tracking_metrics
+from wmr_control.core.metrics import tracking_metrics, true_pose_metrics
 from wmr_control.core.robot import offset_pose, TRACKED_POINTS
 from wmr_control.dynamic_controller import DynamicController
 from wmr_control.errors import InvalidParameterError, WmrError
@@ -364,7 +364,8 @@ class Tracker(Node):
         if self.dynamic is not None:
             checks += [self.dynamic.duty_publisher, self.dynamic.torque_publisher]
         recorded = ['reference', 'odom', 'cmd_vel', 'tracking_error'] + (
-            ['wheel_torque', 'wheel_duty'] if self.dynamic is not None else [])
+            ['wheel_torque', 'wheel_duty'] if self.dynamic is not None else []) + (
+            [] if self.serial else ['ground_truth'])
         return (all(publisher.get_subscription_count() > 0 for publisher in checks)
                 and (self.recorder is None or self.recorder.ready(recorded)))
 
@@ -487,12 +488,7 @@ class Tracker(Node):
                                    resolution_m=self.resolution_m())
         true_errors = self.true_errors(stamps)
         if true_errors is not None:
-            # What the robot did on the floor, named apart from the odometry's figures.
-            truth = tracking_metrics(t, np.hypot(true_errors[:, 0], true_errors[:, 1]),
-                                     true_errors[:, 2], None, None, settle,
-                                     resolution_m=self.resolution_m())
-            metrics.update({f'true_{key}': value for key, value in truth.items()
-                            if 'position' in key or 'heading' in key})
+            metrics.update(true_pose_metrics(t, true_errors, settle, self.resolution_m()))
         counters = self.dynamic.counters if self.dynamic is not None else None
         metrics['saturation_fraction'] = (
             counters['saturated'] / counters['commands'] if counters and counters['commands']

@@ -138,3 +138,18 @@ def tracking_metrics(t_s: np.ndarray, position_error_m: np.ndarray,
         metrics['saturation_fraction'] = float(np.mean(flags))
         metrics['saturation_intervals_s'] = intervals_s(t_s, flags)
     return metrics
+
+
+def true_pose_metrics(t_s: np.ndarray, true_errors: np.ndarray, settle_time_s: float,
+                      resolution_m: Optional[float] = None) -> Dict[str, Any]:
+    """Give the position and heading metrics of the true pose's errors, keys ``true_*``.
+
+    ``true_errors``: (N, 3) e_x, e_y [m], e_theta [rad] of the true pose (a simulator's
+    ground truth) against the reference, beside the odometry's own figures: what the robot
+    did on the floor, named so that nobody takes one for the other.
+    """
+    truth = tracking_metrics(t_s, np.hypot(true_errors[:, 0], true_errors[:, 1]),
+                             true_errors[:, 2], None, None, settle_time_s,
+                             resolution_m=resolution_m)
+    return {f'true_{key}': value for key, value in truth.items()
+            if 'position' in key or 'heading' in key}
