@@ -23,6 +23,10 @@ from ros_helpers import Collector, RosHarness
 from wmr_control import protocol
 from wmr_control.serial_bridge import SerialBridge
 
+# simavr paces itself against the host's clock: a second test on the other core makes it
+# fall behind (issue 19), so these run alone (tools/test.sh).
+pytestmark = pytest.mark.serial
+
 
 @pytest.fixture(scope='module', autouse=True)
 def firmware():

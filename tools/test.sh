@@ -5,4 +5,18 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 bash "$root/tools/setup.sh"
 cd "$root"
-exec "${WMR_VENV:-$root/.venv}/bin/python" -m pytest -q -p no:cacheprovider "$@"
+python="${WMR_VENV:-$root/.venv}/bin/python"
+# Two at a time (pytest-xdist; each test has a ROS domain of its own), then the tests marked
+# serial alone: they measure real time against a simulator that a second test would slow.
+# Exit 5 (no test selected, e.g. by -k) is fine for either part, not for both.
+set +e
+"$python" -m pytest -q -p no:cacheprovider -n 2 -m 'not serial' "$@"
+parallel=$?
+"$python" -m pytest -q -p no:cacheprovider -m serial "$@"
+alone=$?
+set -e
+for code in "$parallel" "$alone"; do
+  if [ "$code" -ne 0 ] && [ "$code" -ne 5 ]; then exit "$code"; fi
+done
+if [ "$parallel" -eq 5 ] && [ "$alone" -eq 5 ]; then exit 5; fi
+exit 0
