@@ -33,7 +33,6 @@ Pure: numpy and the standard library.
 
 from dataclasses import dataclass
 import math
-from pathlib import Path
 from typing import List, Sequence, Tuple
 
 import numpy as np
@@ -42,7 +41,7 @@ from wmr_control.core.computed_torque import ComputedTorqueController, DynamicGa
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.shaping import MotorEnvelope
-from wmr_control.core.trajectories import ReferenceSample, Trajectory
+from wmr_control.core.trajectories import read_csv_rows, ReferenceSample, Trajectory
 from wmr_control.core.validation import check_non_negative, check_positive, check_range
 from wmr_control.errors import TrajectoryError
 
@@ -364,35 +363,7 @@ def read_waypoints(path: str) -> List[Tuple[float, float]]:
 
     Every problem names the file and the line.
     """
-    try:
-        text = Path(path).read_text(encoding='utf-8')
-    except OSError as error:
-        raise TrajectoryError(f'cannot read path file {path}: {error.strerror}') from None
-    rows: List[Tuple[float, float]] = []
-    header_seen = False
-    for number, raw in enumerate(text.splitlines(), start=1):
-        line = raw.split('#', 1)[0].strip()
-        if not line:
-            continue
-        fields = [field.strip() for field in line.split(',')]
-        if not header_seen:
-            if [field.lower() for field in fields] != ['x', 'y']:
-                raise TrajectoryError(
-                    f'{path}:{number}: expected the header "x,y", got {raw.strip()!r}')
-            header_seen = True
-            continue
-        try:
-            values = tuple(float(field) for field in fields)
-        except ValueError:
-            raise TrajectoryError(f'{path}:{number}: not a number in {raw.strip()!r}') from None
-        if len(values) != 2 or not all(math.isfinite(value) for value in values):
-            raise TrajectoryError(f'{path}:{number}: expected two finite values x,y, got '
-                                  f'{raw.strip()!r}')
-        rows.append(values)
-    if not header_seen:
-        raise TrajectoryError(f'{path}: the file is empty; expected the header "x,y" and at '
-                              'least 2 waypoints')
-    return rows
+    return read_csv_rows(path, ('x', 'y'), 'path file')
 
 
 def timed_path(waypoints: Sequence[Tuple[float, float]], robot: RobotParams,

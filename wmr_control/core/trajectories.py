@@ -309,6 +309,48 @@ class _CubicSpline:
         return value, slope, a * m0 + b * m1, (m1 - m0) / h
 
 
+def read_csv_rows(path: str, header: Sequence[str], what: str) -> List[Tuple[float, ...]]:
+    """Read rows of finite numbers under ``header`` from a CSV file; ``#`` starts a comment.
+
+    Every problem names the file and the line (``what`` names the file's kind).
+    """
+    try:
+        text = Path(path).read_text(encoding='utf-8')
+    except OSError as error:
+        raise TrajectoryError(f'cannot read {what} {path}: {error.strerror}') from None
+    names = ','.join(header)
+    rows = []
+    header_seen = False
+    for number, raw in enumerate(text.splitlines(), start=1):
+        line = raw.split('#', 1)[0].strip()
+        if not line:
+            continue
+        fields = [field.strip() for field in line.split(',')]
+        if not header_seen:
+            if [field.lower() for field in fields] != list(header):
+                raise TrajectoryError(
+                    f'{path}:{number}: expected the header "{names}", got {raw.strip()!r}')
+            header_seen = True
+            continue
+        if len(fields) != len(header):
+            raise TrajectoryError(
+                f'{path}:{number}: expected {len(header)} values {names}, got {len(fields)}: '
+                f'{raw.strip()!r}')
+        try:
+            values = tuple(float(field) for field in fields)
+        except ValueError:
+            raise TrajectoryError(
+                f'{path}:{number}: not a number in {raw.strip()!r}') from None
+        if not all(math.isfinite(value) for value in values):
+            raise TrajectoryError(f'{path}:{number}: values must be finite, got '
+                                  f'{raw.strip()!r}')
+        rows.append(values)
+    if not header_seen:
+        raise TrajectoryError(f'{path}: the file is empty; expected the header "{names}" '
+                              'and at least 2 waypoints')
+    return rows
+
+
 class CsvWaypoints(Trajectory):
     """Timed waypoints (t, x, y) joined by a clamped cubic spline in each coordinate.
 
@@ -357,41 +399,7 @@ class CsvWaypoints(Trajectory):
     @classmethod
     def from_csv(cls, path: str) -> 'CsvWaypoints':
         """Read waypoints from a CSV file; every problem names the file and the line."""
-        file_path = Path(path)
-        try:
-            text = file_path.read_text(encoding='utf-8')
-        except OSError as error:
-            raise TrajectoryError(f'cannot read waypoint file {path}: {error.strerror}') from None
-        rows = []
-        header_seen = False
-        for number, raw in enumerate(text.splitlines(), start=1):
-            line = raw.split('#', 1)[0].strip()
-            if not line:
-                continue
-            fields = [field.strip() for field in line.split(',')]
-            if not header_seen:
-                if [field.lower() for field in fields] != ['t', 'x', 'y']:
-                    raise TrajectoryError(
-                        f'{path}:{number}: expected the header "t,x,y", got {raw.strip()!r}')
-                header_seen = True
-                continue
-            if len(fields) != 3:
-                raise TrajectoryError(
-                    f'{path}:{number}: expected 3 values t,x,y, got {len(fields)}: '
-                    f'{raw.strip()!r}')
-            try:
-                values = tuple(float(field) for field in fields)
-            except ValueError:
-                raise TrajectoryError(
-                    f'{path}:{number}: not a number in {raw.strip()!r}') from None
-            if not all(math.isfinite(value) for value in values):
-                raise TrajectoryError(f'{path}:{number}: values must be finite, got '
-                                      f'{raw.strip()!r}')
-            rows.append(values)
-        if not header_seen:
-            raise TrajectoryError(f'{path}: the file is empty; expected the header "t,x,y" '
-                                  'and at least 2 waypoints')
-        return cls(rows, source=path)
+        return cls(read_csv_rows(path, ('t', 'x', 'y'), 'waypoint file'), source=path)
 
     @property
     def duration_s(self) -> float:
