@@ -576,3 +576,87 @@ def test_a_planners_path_drives_the_simulated_robot_within_a_millimetre(ros):
     assert len(during) > 100 * trajectory.duration_s
     assert math.sqrt(sum(e * e for e in during) / len(during)) <= 1e-3
     assert controller.counters['saturated'] == 0
+
+
+def test_path_to_trajectory_takes_its_parameters(ros):
+    """Every parameter with a value other than its default: the plan timed accordingly."""
+    from nav_msgs.msg import Path as PathMessage
+    from wmr_control.core.motor import MotorParams
+    from wmr_control.core.path_timing import timed_path
+    from wmr_control.core.robot import RobotParams
+    from wmr_control.path_to_trajectory import PathToTrajectory
+    timer = ros.add(PathToTrajectory(context=ros.context, parameter_overrides=[
+        Parameter('corner', value=0.2), Parameter('margin', value=0.4),
+        Parameter('max_v', value=0.3), Parameter('rate', value=50.0),
+        Parameter('frame_id', value='map'), Parameter('robot.mass', value=14.0)]))
+    planner = ros.node('planner_server')
+    plan_pub = planner.create_publisher(PathMessage, 'plan', 10)
+    trajectories = Collector(planner, MultiDOFJointTrajectory, 'trajectory', 10)
+    assert ros.spin_until(lambda: plan_pub.get_subscription_count() > 0
+                          and timer.trajectory_publisher.get_subscription_count() > 0)
+    points = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0)]
+    plan_pub.publish(plan_message(points, frame='map'))
+    assert ros.spin_until(lambda: len(trajectories) == 1, 10.0)
+    message = trajectories.last
+    assert message.header.frame_id == 'map'
+    expected = timed_path(points, RobotParams(mass_kg=14.0), MotorParams(), corner_m=0.2,
+                          margin=0.4, max_v_m_s=0.3)
+    assert timer.current[1].duration_s == pytest.approx(expected.duration_s, rel=1e-12)
+    times = [point.time_from_start.sec + point.time_from_start.nanosec * 1e-9
+             for point in message.points]
+    assert times[1] - times[0] == pytest.approx(0.02)                  # rate 50 Hz
+    assert max(point.velocities[0].linear.x for point in message.points) == pytest.approx(0.3)
+    # Read at start: a live change is refused, as by the other start-only nodes.
+    assert not timer.set_parameters([Parameter('corner', value=0.5)])[0].successful
+
+
+def test_trajectory_publisher_times_a_path_file_to_its_robot_parameters(ros, tmp_path):
+    from wmr_control.core.robot import RobotParams
+    from wmr_control.core.trajectories import make_trajectory
+    from wmr_control.trajectory_publisher import TrajectoryPublisher
+    file = tmp_path / 'plan.csv'
+    file.write_text('x,y\n0,0\n2,0\n2,2\n')
+    publisher = ros.add(TrajectoryPublisher(context=ros.context, parameter_overrides=[
+        Parameter('trajectory', value=f'path:{file}'), Parameter('robot.mass', value=20.0),
+        Parameter('robot.inertia', value=10.0)]))
+    heavier = make_trajectory(f'path:{file}', robot=RobotParams(mass_kg=20.0,
+                                                                inertia_kg_m2=10.0))
+    assert publisher.trajectory.duration_s == pytest.approx(heavier.duration_s, rel=1e-12)
+    assert publisher.trajectory.duration_s > make_trajectory(f'path:{file}').duration_s
+
+
+def test_the_cmd_vel_parameters_reach_the_shaping_and_the_driver_gains(teleop):
+    """cmd_vel.* with values other than their defaults: the duties are the core's for them."""
+    chosen = [Parameter('cmd_vel.margin', value=0.5), Parameter('cmd_vel.jerk_time', value=0.0),
+              Parameter('cmd_vel.k_p_v', value=15.0), Parameter('cmd_vel.k_p_w', value=12.0),
+              Parameter('cmd_vel.k_i_v', value=0.0), Parameter('cmd_vel.k_i_w', value=40.0)]
+    controller = teleop.ros.add(DynamicController(context=teleop.ros.context,
+                                                  parameter_overrides=chosen))
+    driver = teleop.driver_ros.node('teleop_twist_keyboard')
+    cmd_pub = driver.create_publisher(Twist, 'cmd_vel', 10)
+    odom_pub = driver.create_publisher(Odometry, 'odom', 10)
+    duty = Collector(driver, Float64MultiArray, 'wheel_duty', 100)
+    torques = Collector(driver, JointState, 'wheel_torque', 1000)
+    assert teleop.spin_until(lambda: cmd_pub.get_subscription_count() > 0
+                             and odom_pub.get_subscription_count() > 0
+                             and controller.duty_publisher.get_subscription_count() > 0, 10.0)
+    driver.create_timer(0.01, lambda: odom_pub.publish(fill_odometry(
+        Odometry(), driver.get_clock().now().nanoseconds, 'odom', 'base_link', (0.0, 0.0, 0.0),
+        0.1, 0.05)))
+    command = Twist()
+    command.linear.x, command.angular.z = 0.25, 0.4
+    cmd_pub.publish(command)
+    assert teleop.spin_until(lambda: len(torques.messages) >= 20, 5.0)
+    teleop.spin_for(0.05)
+    cmd_pub.publish(Twist())       # then a stop command, and compare what came before it
+    assert teleop.spin_until(lambda: len(duty.messages) == len(torques.messages), 2.0)
+    count = 20
+    stamps = [stamp_to_ns(message.header.stamp) for message in torques.messages[:count]]
+    expected = expected_driver_duties(controller, stamps, 0.25, 0.4, 0.1, 0.05)
+    for got, want in zip(duty.messages[:count], expected):
+        assert list(got.data) == pytest.approx(want, abs=1e-12)
+    with_defaults = expected_driver_duties(teleop.ros.add(DynamicController(
+        context=teleop.ros.context, parameter_overrides=[Parameter('use_stamped', value=False)],
+        namespace='defaults')), stamps, 0.25, 0.4, 0.1, 0.05)
+    assert any(abs(a - b) > 1e-3 for got, default in zip(expected, with_defaults)
+               for a, b in zip(got, default))
