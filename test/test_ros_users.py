@@ -308,6 +308,7 @@ def readme_base_commands():
     return [shlex.split(line) for line in block.splitlines() if line.startswith('.venv/bin/')]
 
 
+@pytest.mark.serial   # sim_plant free-running at real time: a loaded core starves teleop
 def test_teleop_drives_the_simulated_base_started_as_the_readme_says(ros_domain):
     """The README's processes, and a teleop's Twist at 10 Hz from another participant."""
     scripts = {'sim_plant': 'wmr_sim.sim_plant',
@@ -413,6 +414,7 @@ def test_a_held_command_answers_each_odometry_until_cmd_timeout_then_stops_once(
     assert len(duty) == count and controller.counters['timeouts'] == 1   # once
 
 
+@pytest.mark.serial   # a real-time factor measured against the wall clock
 def test_teleop_runs_a_lockstep_simulation_at_its_real_time_factor(ros_domain):
     """sim_plant in lockstep steps on each answer: a 10 Hz driver no longer slows it 10x."""
     processes = [subprocess.Popen([sys.executable, '-m', module, '--ros-args'] + arguments,
@@ -556,8 +558,9 @@ def test_a_planners_path_drives_the_simulated_robot_within_a_millimetre(ros):
     from nav_msgs.msg import Path as PathMessage
     from wmr_control.path_to_trajectory import PathToTrajectory
     sim_time = [Parameter('use_sim_time', value=True)]
+    # Lockstep with its default timeout: a loaded machine slows the run, never the loop.
     ros.add(SimPlant(context=ros.context, parameter_overrides=[
-        Parameter('real_time_factor', value=0.0), Parameter('lockstep_timeout', value=0.05)]))
+        Parameter('real_time_factor', value=0.0)]))
     ros.add(KinematicController(context=ros.context, parameter_overrides=sim_time))
     controller = ros.add(DynamicController(context=ros.context, parameter_overrides=sim_time))
     timer = ros.add(PathToTrajectory(context=ros.context, parameter_overrides=sim_time))
