@@ -39,10 +39,11 @@ from wmr_sim.base_loop import (BaseRun, commands_ending_saturated, ModelBase,
                                pure_pursuit_driver, reversals_against, run_base,
                                shaped_rise_time, step_driver, step_response, teleop_driver,
                                velocity_rms)
-from wmr_sim.plant import counts_for_duties, PlantParams
+from wmr_sim.plant import counts_for_duties, EncoderParams, Plant, PlantParams
 
 MODEL_ROBOT, MODEL_MOTOR = RobotParams(), MotorParams()
 COUNTS_PER_REV = 3200
+ENCODER = EncoderParams(counts_per_rev=COUNTS_PER_REV)
 
 #: The Nav2-like path: straights joined by 90 degree corners.
 CORNER_PATH = ((0.0, 0.0), (2.0, 0.0), (2.0, 1.5), (0.5, 1.5), (0.5, 0.5))
@@ -149,13 +150,8 @@ def _driver(name: str, spec: dict):
 def run(plant: PlantParams, controller, name: str, spec: dict) -> BaseRun:
     """One scenario with one controller."""
     return run_base(plant, controller, _driver(name, spec), spec['seconds'],
-                    driver_rate_hz=spec['rate'], encoder=_encoder(),
+                    driver_rate_hz=spec['rate'], encoder=ENCODER,
                     nominal_robot=MODEL_ROBOT)
-
-
-def _encoder():
-    from wmr_sim.plant import EncoderParams
-    return EncoderParams(counts_per_rev=COUNTS_PER_REV)
 
 
 def score(name: str, spec: dict, result: BaseRun) -> Dict[str, float]:
@@ -193,7 +189,6 @@ def tune_pid(plant: PlantParams, name: str, spec: dict, grid: dict) -> Tuple[tup
 
 def full_duty_rise(plant: PlantParams, v: float, w: float) -> float:
     """10-90 % rise time [s] of the true robot at full duty: the motors' own limit."""
-    from wmr_sim.plant import Plant
     right, left = body_to_wheels(plant.robot, v, w)
     duty_right, duty_left = math.copysign(1.0, right) if right else 0.0, \
         math.copysign(1.0, left) if left else 0.0

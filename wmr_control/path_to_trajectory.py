@@ -19,7 +19,6 @@ import math
 import sys
 from typing import List, Optional, Tuple
 
-from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
@@ -28,7 +27,7 @@ from wmr_control import ros_params
 from wmr_control.core.path_timing import timed_path, TimedPath
 from wmr_control.core.trajectories import ReferenceSample
 from wmr_control.errors import TrajectoryError
-from wmr_control.ros_convert import ns_to_stamp, trajectory_message, yaw_to_quaternion
+from wmr_control.ros_convert import path_message, trajectory_message
 from wmr_control.ros_runtime import LATCHED_QOS, lean_publisher, lean_subscription, run_node
 
 #: How long the trajectory holds the goal at rest after its end [s].
@@ -89,7 +88,7 @@ class PathToTrajectory(Node):
         self.current = (now, trajectory)
         self.trajectory_publisher.publish(trajectory_message(
             self._samples(trajectory), now, self.frame_id))
-        self._publish_path(trajectory, now)
+        self.path_publisher.publish(path_message(trajectory.path(0.1), now, self.frame_id))
         self.get_logger().info(
             f'plan of {len(msg.poses)} poses: {trajectory.geometry.length_m:.2f} m in '
             f'{trajectory.duration_s:.2f} s, up to {max(trajectory.profile.v_m_s):.2f} m/s')
@@ -147,19 +146,6 @@ class PathToTrajectory(Node):
                                          w_dot_rad_s2=0.0)
             samples.append(sample)
         return samples
-
-    def _publish_path(self, trajectory: TimedPath, start_ns: int) -> None:
-        path = Path()
-        path.header.frame_id = self.frame_id
-        path.header.stamp = ns_to_stamp(start_ns)
-        for sample in trajectory.path(0.1):
-            pose = PoseStamped()
-            pose.header.frame_id = self.frame_id
-            pose.header.stamp = ns_to_stamp(start_ns + int(sample.t_s * 1e9))
-            pose.pose.position.x, pose.pose.position.y = float(sample.x_m), float(sample.y_m)
-            pose.pose.orientation = yaw_to_quaternion(sample.theta_rad)
-            path.poses.append(pose)
-        self.path_publisher.publish(path)
 
 
 def main(args=None) -> int:

@@ -4,8 +4,9 @@ import math
 from typing import List, Sequence, Tuple
 
 from builtin_interfaces.msg import Duration, Time
-from geometry_msgs.msg import AccelStamped, Quaternion, Transform, TransformStamped, Twist
-from nav_msgs.msg import Odometry
+from geometry_msgs.msg import (AccelStamped, PoseStamped, Quaternion, Transform,
+                               TransformStamped, Twist)
+from nav_msgs.msg import Odometry, Path
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from wmr_control.core.robot import Pose
@@ -103,6 +104,22 @@ def reference_from_messages(odometry: Odometry, accel: AccelStamped) -> Referenc
     v, w = odometry_velocity(odometry)
     return ReferenceSample(stamp_to_ns(odometry.header.stamp) * 1e-9, x, y, theta, v, w,
                            accel.accel.linear.x, accel.accel.angular.z)
+
+
+def path_message(samples: Sequence[ReferenceSample], start_ns: int, frame_id: str) -> Path:
+    """Give the samples as a nav_msgs/Path, each pose stamped start_ns + its t (for viewers)."""
+    path = Path()
+    path.header.frame_id = frame_id
+    path.header.stamp = ns_to_stamp(start_ns)
+    for sample in samples:
+        pose = PoseStamped()
+        pose.header.frame_id = frame_id
+        pose.header.stamp = ns_to_stamp(start_ns + int(sample.t_s * 1e9))
+        pose.pose.position.x = float(sample.x_m)
+        pose.pose.position.y = float(sample.y_m)
+        pose.pose.orientation = yaw_to_quaternion(sample.theta_rad)
+        path.poses.append(pose)
+    return path
 
 
 def trajectory_message(samples: Sequence[ReferenceSample], start_ns: int,

@@ -13,7 +13,7 @@ import math
 import sys
 from typing import Any, Dict, Optional
 
-from geometry_msgs.msg import AccelStamped, PoseStamped
+from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -21,8 +21,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_control import ros_params
 from wmr_control.core.trajectories import make_trajectory, Trajectory
-from wmr_control.ros_convert import (ns_to_stamp, reference_messages, trajectory_message,
-                                     yaw_to_quaternion)
+from wmr_control.ros_convert import path_message, reference_messages, trajectory_message
 from wmr_control.ros_runtime import lean_publisher, run_node
 
 SPECS = [
@@ -153,18 +152,8 @@ class TrajectoryPublisher(Node):
 
     def publish_path(self, spacing_s: float) -> None:
         """Publish the whole reference as a latched nav_msgs/Path."""
-        path = Path()
-        path.header.frame_id = self._frame_id
-        path.header.stamp = ns_to_stamp(max(self._start_ns, 0))
-        for sample in self.trajectory.path(spacing_s):
-            pose = PoseStamped()
-            pose.header.frame_id = self._frame_id
-            pose.header.stamp = ns_to_stamp(max(self._start_ns, 0) + int(sample.t_s * 1e9))
-            pose.pose.position.x = float(sample.x_m)
-            pose.pose.position.y = float(sample.y_m)
-            pose.pose.orientation = yaw_to_quaternion(sample.theta_rad)
-            path.poses.append(pose)
-        self.path_publisher.publish(path)
+        self.path_publisher.publish(path_message(self.trajectory.path(spacing_s),
+                                                 max(self._start_ns, 0), self._frame_id))
 
 
 def main(args=None) -> int:
