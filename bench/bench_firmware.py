@@ -1,6 +1,6 @@
 """The firmware's safety timing and its budget, measured in simavr by the harness.
 
-    python -m bench.bench_firmware [--trials 20]
+    python -m bench.bench_firmware [--trials 20] [--speed-seconds 10]
 
 1. Watchdog stop latency: SET_DUTY once, then only pings and echoed telemetry; the time from
    the SET_DUTY frame's last byte at the UART to both PWM outputs at zero, in simulated time
@@ -10,7 +10,9 @@
    interrupts plus the main loop's busy passes (GPIOR0), over total cycles.
 3. Flash, static RAM and the peak stack (the free RAM is painted at boot; the harness finds
    how deep the stack reached).
-All times are the firmware's own: simavr runs slower than real time on a small machine.
+4. The harness's own speed: simulated seconds per wall second unpaced (``--fast``), the
+   firmware idle and the wheels at rest; above 1 it can keep real time.
+All times are the firmware's own (simulated cycles or its micros()), never the wall clock.
 """
 
 import argparse
@@ -83,9 +85,20 @@ def profile(harness, port):
     return stats, len(telemetry) / span_s, seq / span_s
 
 
+def harness_speed(folder: Path, seconds: float) -> float:
+    """Measure the unpaced harness: simulated seconds per wall second over ``seconds``."""
+    harness = Harness(folder / 'fast-link', fast=True)
+    started = time.monotonic()
+    harness.start()
+    time.sleep(seconds)
+    harness.stop()
+    return float(harness.stats[-1]['sim_us']) * 1e-6 / (time.monotonic() - started)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--trials', type=int, default=20)
+    parser.add_argument('--speed-seconds', type=float, default=10.0)
     args = parser.parse_args()
     sizes = build()
     with tempfile.TemporaryDirectory() as folder:
@@ -122,6 +135,10 @@ def main():
     stack = int(stats['stack_peak'])
     print(f'\nflash {sizes["flash"]} bytes (of 32256); RAM {sizes["ram"]} bytes static + '
           f'{stack} bytes peak stack = {sizes["ram"] + stack} bytes (of 2048)')
+    with tempfile.TemporaryDirectory() as folder:
+        speed = harness_speed(Path(folder), args.speed_seconds)
+    print(f'\nharness unpaced, firmware idle, wheels at rest: {speed:.2f} simulated seconds '
+          f'per wall second ({args.speed_seconds:g} s)')
 
 
 if __name__ == '__main__':

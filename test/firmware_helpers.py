@@ -12,7 +12,7 @@ import signal
 import subprocess
 import threading
 import time
-from typing import Dict, List, NamedTuple, Optional
+from typing import Dict, Iterator, List, NamedTuple, Optional
 
 from wmr_control import protocol
 
@@ -65,19 +65,30 @@ class TruePose(NamedTuple):
 
 
 class Received(NamedTuple):
-    """One frame the host sent, at the time its delimiter reached the UART."""
+    """One frame the host sent: when it was on the wire, and when the firmware took it."""
 
-    sim_us: float
+    sim_us: float                       # its delimiter's stop bit ended on the wire
     wall_ns: int
     record: Optional[protocol.Record]   # None if it does not decode
+    taken_us: Optional[float] = None    # the firmware read the delimiter from UDR0 (None: never)
+
+
+class Lag(NamedTuple):
+    """A stretch in which simulated time fell behind the wall clock by more than 2 ms."""
+
+    sim_us: float      # where it began
+    wall_ns: int
+    peak_us: float     # how far behind at most
 
 
 class Harness:
     """One simulated robot on a pty whose link path is ours alone."""
 
     def __init__(self, link: Path, elf: Path = ELF, driver: str = 'pwm_dir',
-                 robot: Optional[Path] = None, eeprom: Optional[Path] = None):
+                 robot: Optional[Path] = None, eeprom: Optional[Path] = None,
+                 fast: bool = False):
         self.link = Path(link)
+        self.fast = fast           # unpaced: as fast as simavr runs, not real time
         self.eeprom = eeprom       # an image file that survives the run (a power cycle)
         self.elf = Path(elf)
         self.driver = driver
@@ -91,6 +102,7 @@ class Harness:
         self.pwm: List[Pwm] = []
         self.received: List[Received] = []
         self.stats: List[Dict[str, str]] = []
+        self.lags: List[Lag] = []
         # The outputs' writes in order: ('ocr', 'A'|'B', sim_us) and ('dir', 'R', sim_us,
         # in1, in2) (the right motor's inputs only, see harness.c).
         self.writes: List[tuple] = []
@@ -104,8 +116,14 @@ class Harness:
             command += ['--robot', str(self.robot)]
         if self.eeprom is not None:
             command += ['--eeprom', str(self.eeprom)]
-        self.process = subprocess.Popen(command, stdout=subprocess.PIPE,
-                                        stderr=subprocess.PIPE, text=True)
+        if self.fast:
+            command.append('--fast')
+        # Its events go to a file, not a pipe: a test process slow to read a pipe would stall
+        # the harness on a full one, and the simulated board with it.
+        self.events = self.link.with_name(self.link.name + '.events')
+        with open(self.events, 'w') as events:
+            self.process = subprocess.Popen(command, stdout=events,
+                                            stderr=subprocess.PIPE, text=True)
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
         deadline = time.monotonic() + 10
@@ -115,8 +133,25 @@ class Harness:
             time.sleep(0.01)
         return self
 
+    def _lines(self) -> Iterator[str]:
+        """Follow the events file to the harness's exit, a whole line at a time."""
+        with open(self.events) as events:
+            partial = ''
+            while True:
+                exited = self.process.poll() is not None
+                chunk = events.readline()
+                if not chunk:
+                    if exited:
+                        return
+                    time.sleep(0.005)
+                    continue
+                partial += chunk
+                if partial.endswith('\n'):
+                    yield partial
+                    partial = ''
+
     def _read(self) -> None:
-        for line in self.process.stdout:
+        for line in self._lines():
             kind, _, rest = line.strip().partition(' ')
             fields = rest.split()
             with self._lock:
@@ -138,15 +173,19 @@ class Harness:
                     self.poses.append(TruePose(*map(float, fields)))
                 elif kind == 'rx':
                     try:
-                        record = protocol.decode(bytes.fromhex(fields[2]))
+                        record = protocol.decode(bytes.fromhex(fields[3]))
                     except protocol.ProtocolError:
                         record = None
-                    self.received.append(Received(float(fields[0]), int(fields[1]), record))
+                    taken_us = None if fields[2] == '-' else float(fields[2])
+                    self.received.append(Received(float(fields[0]), int(fields[1]), record,
+                                                  taken_us))
                 elif kind == 'ocr':
                     self.writes.append(('ocr', fields[0], float(fields[1])))
                 elif kind == 'dir':
                     self.writes.append(('dir', fields[0], float(fields[1]), int(fields[2]),
                                         int(fields[3])))
+                elif kind == 'lag':
+                    self.lags.append(Lag(float(fields[0]), int(fields[1]), float(fields[2])))
                 elif kind == 'stats':
                     values = dict(item.split('=', 1) for item in fields[1:])
                     values['sim_us'] = fields[0]

@@ -18,7 +18,7 @@ TINY = {
     'bench_path': ['--paths', 'hidden', '--levels', '40'],
     'bench_closed_loop': ['--horizon', '0.02', '--repeats', '1', '--full', '0.05'],
     'bench_duty_latency': ['--count', '50'],
-    'bench_firmware': ['--trials', '1'],
+    'bench_firmware': ['--trials', '1', '--speed-seconds', '0.5'],
     'bench_fuzz': ['--count', '2000'],
     'bench_identification': ['--robots', '1', '--seconds', '8'],
     'bench_pipeline': ['--seconds', '1', '--jitter-seconds', '1'],

@@ -20,7 +20,8 @@ from wmr_control import protocol
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
 
-WIRE_BYTE_S = 10 / 115200
+# 115200 baud as the Uno makes it (HardwareSerial: U2X, UBRR 16): 117 647 baud, 10 bits a byte.
+WIRE_BYTE_S = 10 * 8 * (16 + 1) / 16e6
 
 
 @pytest.fixture(scope='module')
@@ -282,9 +283,14 @@ def test_a_line_rate_flood_neither_starves_the_telemetry_nor_resets_the_board(ro
     link.telemetry(0.3)
     boots, _, received = harness.snapshot()
     span_s = (telemetry[-1].micros - telemetry[0].micros) * 1e-6
-    # The flood really ran at line rate: the harness fed the UART a byte per byte time.
+    # The flood really ran at the wire's rate, and the firmware took each frame off the wire
+    # in time: the UART holds one byte while the next arrives, so within one byte time.
     if kind != 'garbage':
-        assert len(received) >= 0.9 * span_s / (WIRE_BYTE_S * len(frames[kind]))
+        start_us = harness.clock_starts[-1]
+        during = [frame for frame in received
+                  if telemetry[0].micros <= frame.sim_us - start_us <= telemetry[-1].micros]
+        assert len(during) * len(frames[kind]) * WIRE_BYTE_S >= 0.99 * span_s
+        assert max(frame.taken_us - frame.sim_us for frame in during) < WIRE_BYTE_S * 1e6
     assert len(telemetry) - 1 >= 0.95 * 100 * span_s
     assert all((b.seq - a.seq) & 0xFF == 1 for a, b in zip(telemetry, telemetry[1:]))
     assert len(boots) == 1, 'the hardware watchdog reset the board'

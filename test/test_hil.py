@@ -6,6 +6,7 @@ project's harness.
 
 import gc
 import json
+import os
 import subprocess
 import sys
 import time
@@ -333,6 +334,37 @@ def test_a_hidden_robot_is_identified_through_the_firmware_from_duty_and_counts(
         assert holds.sum() >= 4 and holds[0], (fit.theta / theta - 1, fit.theta_ci95 / theta)
 
 
+def _hidden_robot(folder):
+    """Give a harness whose robot is 43 % heavier than the model, its motors 15 % stronger."""
+    from firmware_helpers import write_robot
+    from wmr_control.core.motor import MotorParams
+    from wmr_control.core.robot import RobotParams
+    robot = RobotParams(mass_kg=14.3, inertia_kg_m2=3.1, com_offset_m=0.08,
+                        viscous_friction_N_m_s=0.02, coulomb_friction_N_m=0.05)
+    motor = MotorParams(torque_constant_N_m_per_A=0.01104 * 1.15)
+    return Harness(folder / 'link', robot=write_robot(folder / 'robot.txt', robot, motor))
+
+
+def _calibrate(harness, out, excitation_s):
+    result = subprocess.run(
+        [sys.executable, '-m', 'wmr_control.calibrate', '--out', str(out), '--mass', '14.3',
+         '--backend', 'serial', '--port', str(harness.link), '--excitation-duration',
+         str(excitation_s)], cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
+    return result
+
+
+@pytest.fixture
+def busy_host():
+    """Every core of the host kept busy by as many spinning processes, for one test."""
+    spinners = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+                for _ in range(os.cpu_count() or 1)]
+    yield
+    for spinner in spinners:
+        spinner.kill()
+        spinner.wait(timeout=10)
+
+
 def test_calibrate_through_the_firmware_then_c_beats_b_fivefold_within_2_mm(
         tmp_path, ros_domain):
     """Calibrate end to end on the firmware in simavr, on a hidden robot.
@@ -340,22 +372,10 @@ def test_calibrate_through_the_firmware_then_c_beats_b_fivefold_within_2_mm(
     Then the figure-eight with configuration c and the identified model, against
     configuration b.
     """
-    from firmware_helpers import write_robot
-    from wmr_control.core.motor import MotorParams
-    from wmr_control.core.robot import RobotParams
-    robot = RobotParams(mass_kg=14.3, inertia_kg_m2=3.1, com_offset_m=0.08,
-                        viscous_friction_N_m_s=0.02, coulomb_friction_N_m=0.05)
-    motor = MotorParams(torque_constant_N_m_per_A=0.01104 * 1.15)
-    harness = Harness(tmp_path / 'link',
-                      robot=write_robot(tmp_path / 'robot.txt', robot, motor)).start()
+    harness = _hidden_robot(tmp_path).start()
     out = tmp_path / 'calibration'
     try:
-        result = subprocess.run(
-            [sys.executable, '-m', 'wmr_control.calibrate', '--out', str(out), '--mass',
-             '14.3', '--backend', 'serial', '--port', str(harness.link),
-             '--excitation-duration', '40'], cwd=REPO, capture_output=True, text=True,
-            timeout=600)
-        assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
+        result = _calibrate(harness, out, excitation_s=40)
         report_b = tmp_path / 'b.json'
         result_b = subprocess.run(
             [sys.executable, '-m', 'wmr_control.tracker', '--ros-args', '-p', 'backend:=serial',
@@ -373,6 +393,29 @@ def test_calibrate_through_the_firmware_then_c_beats_b_fivefold_within_2_mm(
     assert after['rms_position_error_m'] <= 0.002
     assert b['rms_position_error_m'] >= 5 * after['rms_position_error_m']
     assert before['rms_position_error_m'] > after['rms_position_error_m']
+
+
+def test_calibrate_through_the_firmware_on_a_busy_host_keeps_the_board_on_time(
+        tmp_path, ros_domain, busy_host):
+    """A process spins on every core all along: issue 19's run failed at load 2 to 7.
+
+    simavr's clock stays with the wall clock, as a board's does on its own silicon, and
+    calibrate gets through: no reset, no refused bag, the identified model within 2 mm.
+    """
+    harness = _hidden_robot(tmp_path).start()
+    out = tmp_path / 'calibration'
+    try:
+        _calibrate(harness, out, excitation_s=20)
+    finally:
+        harness.stop()
+    before = json.loads((out / 'before.json').read_text())['metrics']
+    after = json.loads((out / 'after.json').read_text())['metrics']
+    assert after['rms_position_error_m'] <= 0.002
+    assert before['rms_position_error_m'] > after['rms_position_error_m']
+    assert len(harness.boots) == 1
+    # At most 13 ms behind here; on 04b6f99 the harness ran at 0.74 of real time while the
+    # wheels rested and stalled behind the kernel's tty worker: 0.2 to 9.5 s behind.
+    assert float(harness.stats[-1]['max_lag_us']) < 50_000
 
 
 def test_the_firmware_reports_the_battery_and_the_bridge_publishes_it_as_it_sags(tmp_path,

@@ -10,16 +10,23 @@
  *   boot SIM_US WALL_NS                    the AVR started (power-on or reset)
  *   clock SIM_US                           Timer0 started: the firmware's micros() is the
  *                                          simulated time since then (to its 4 us step)
- *   rx SIM_US WALL_NS HEX                  a frame the host sent, at its delimiter byte
+ *   rx SIM_US WALL_NS TAKEN_US HEX         a frame the host sent: SIM_US when its delimiter's
+ *                                          stop bit ended on the wire, TAKEN_US when the
+ *                                          firmware read that byte from UDR0 ("-" if it never
+ *                                          did: receiver off, overrun, or a reset first)
  *   tx SIM_US HEX                          a frame the firmware sent, at its delimiter byte
  *   pwm SIM_US WALL_NS L R LMODE RMODE HZ  the motor outputs changed: signed duty per wheel,
  *                                          drive/brake/coast, PWM frequency
  *   pose SIM_US X Y THETA V W              the robot's true state (of P), every 10 ms
  * The battery's terminal voltage (the plant's, sagging with the motors' current) goes to A2
  * through a 3:1 divider, as config.h's default.
+ *   lag SIM_US WALL_NS PEAK_US             simulated time fell behind the wall clock by more
+ *                                          than 2 ms from SIM_US on, PEAK_US at most (printed
+ *                                          when it has caught up)
  *   stats SIM_US key=value ...             on SIGUSR2 and at exit: cycles, loop busy cycles,
  *                                          per-vector interrupt counts and cycles, peak stack,
- *                                          each wheel's quadrature phase (x4 counts)
+ *                                          each wheel's quadrature phase (x4 counts), the
+ *                                          largest lag behind the wall clock (max_lag_us)
  * SIGUSR1 resets the AVR (an external reset, as DTR or the reset button does).
  *
  * The robot: the project's plant (sim/plant.c, held to wmr_sim/plant.py by a test): rigid
@@ -31,8 +38,9 @@
  * 1.6 does not drive the pins for every PWM mode, and the registers are exact anyway) and
  * the driver's direction pins, held over each 50 us step; a coasting channel carries no
  * current. Quadrature phases of the wheel angles go to the encoder pins, at most one phase
- * change per wheel per step. Received bytes are fed to the UART no
- * faster than the wire carries them (10 bits per byte at the firmware's baud rate).
+ * change per wheel per step. The host's bytes go onto the wire one frame time apart (start,
+ * data, parity and stop bits at the firmware's UBRR and UCSR0C: 10 bit times for 8N1), as
+ * long as the host has written them: see "The wire" below.
  * SIGINT/SIGTERM remove the link and exit.
  */
 #include <errno.h>
@@ -43,12 +51,15 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/ioctl.h>
+#include <sys/resource.h>
 #include <termios.h>
 #include <time.h>
 #include <unistd.h>
 
 #include "avr_adc.h"
 #include "avr_eeprom.h"
+#include "avr_extint.h"
 #include "avr_ioport.h"
 #include "avr_uart.h"
 #include "sim_avr.h"
@@ -73,6 +84,7 @@
 #define REG_UBRR0L 0xC4
 #define REG_UBRR0H 0xC5
 #define REG_UCSR0A 0xC0
+#define REG_UCSR0C 0xC2
 #define MCUSR_PORF 0x01
 #define MCUSR_EXTRF 0x02
 #define RAMEND 0x8FF
@@ -130,6 +142,28 @@ static output_t last_left = {0, -1}, last_right = {0, -1};
 static double last_hz = -1;
 static uint8_t rx_frame[256];
 static size_t rx_length = 0;
+
+/* The wire. A byte enters simavr's UART at its start bit and is in UDR0 at its stop bit
+ * (simavr's receive pump raises RXC one byte time after the first byte, then every byte
+ * time while its FIFO holds more). simavr 1.6 counts a parity bit in every frame (11 bit
+ * times for 8N1), so its pump drained slower than the wire fills it: the FIFO filled, the
+ * feed waited on XOFF (at most 10/11 of the line rate) and bytes sat in it for up to 64
+ * byte times. The harness holds the pump to the true frame time. Each frame the host sent
+ * is reported with both instants: its delimiter's stop bit on the wire, and the firmware's
+ * read of it from UDR0 (found by watching the FIFO's read cursor). */
+static avr_uart_t *uart;
+typedef struct {
+  double wire_us;
+  long long wall_ns;
+  unsigned long long index;  /* the delimiter's number among the bytes the UART accepted */
+  size_t length;
+  uint8_t bytes[sizeof(rx_frame)];
+} pending_frame_t;
+#define PENDING_FRAMES uart_fifo_fifo_size   /* at most one delimiter per FIFO byte */
+static pending_frame_t pending[PENDING_FRAMES];
+static unsigned pending_head = 0, pending_count = 0;
+static unsigned long long accepted_bytes = 0, taken_bytes = 0;
+static unsigned last_read_cursor = 0;
 /* Profiling: interrupt cycles per vector, and the loop's busy cycles (GPIOR0 = 1). */
 static unsigned long long vector_count[NVECTORS], vector_cycles[NVECTORS];
 static avr_cycle_count_t vector_started[NVECTORS];
@@ -339,10 +373,33 @@ static int stack_peak_bytes(void) {
   return RAMEND + 1 - address;
 }
 
+/* Simulated time behind the wall clock. A board keeps real time on its own silicon; the
+ * harness shares the host's CPU, so it runs at the highest CFS priority (nice -20, when
+ * allowed) and tells the host each time it fell behind by more than LAG_REPORT_S:
+ * "lag SIM_US WALL_NS PEAK_US" when the episode ends (SIM_US and WALL_NS at its start). */
+#define LAG_REPORT_S 0.002
+static double lag_peak_s = 0.0, lag_started_us = 0.0, max_lag_s = 0.0;
+static long long lag_started_ns = 0;
+
+static void note_lag(double behind_s) {
+  if (behind_s > max_lag_s) max_lag_s = behind_s;
+  if (behind_s > LAG_REPORT_S) {
+    if (lag_peak_s == 0.0) {
+      lag_started_us = sim_us();
+      lag_started_ns = wall_ns();
+    }
+    if (behind_s > lag_peak_s) lag_peak_s = behind_s;
+  } else if (lag_peak_s > 0.0 && behind_s < LAG_REPORT_S / 2) {
+    printf("lag %.1f %lld %.1f\n", lag_started_us, lag_started_ns, lag_peak_s * 1e6);
+    lag_peak_s = 0.0;
+  }
+}
+
 static void print_stats(void) {
-  printf("stats %.1f cycles=%llu loop_busy=%llu stack_peak=%d left_phase=%ld right_phase=%ld",
-         sim_us(), (unsigned long long)(avr->cycle - profile_from),
-         (unsigned long long)busy_cycles, stack_peak_bytes(), left.phase, right.phase);
+  printf("stats %.1f cycles=%llu loop_busy=%llu stack_peak=%d left_phase=%ld right_phase=%ld "
+         "max_lag_us=%.1f", sim_us(), (unsigned long long)(avr->cycle - profile_from),
+         (unsigned long long)busy_cycles, stack_peak_bytes(), left.phase, right.phase,
+         max_lag_s * 1e6);
   for (int vector = 1; vector < NVECTORS; ++vector) {
     if (vector_count[vector]) {
       printf(" vector%d=%llu:%llu", vector, vector_count[vector], vector_cycles[vector]);
@@ -359,9 +416,12 @@ static void reset_profile(void) {
   profile_from = avr->cycle;
 }
 
+static void forget_the_uart(void);
+
 static void boot(uint8_t cause) {
   timer0_running = 0;
   avr->data[REG_MCUSR] |= cause;
+  forget_the_uart();
   printf("boot %.1f %lld\n", sim_us(), wall_ns());
   fflush(stdout);
 }
@@ -433,10 +493,82 @@ static int load_robot(const char *path) {
 }
 
 /* One byte's time on the wire at the baud rate the firmware set (10 bits a byte). */
+/* One frame on the wire, in CPU cycles: a start bit, 5 to 8 data bits (UCSZ01:0), a parity
+ * bit if UPM01 is set, one or two stop bits (USBS0), each bit 16 (8 with U2X0) x (UBRR+1). */
 static avr_cycle_count_t byte_cycles(void) {
   unsigned ubrr = avr->data[REG_UBRR0L] | ((avr->data[REG_UBRR0H] & 0x0F) << 8);
   unsigned divisor = (avr->data[REG_UCSR0A] & 0x02) ? 8 : 16;  /* U2X0 */
-  return (avr_cycle_count_t)10 * divisor * (ubrr + 1);
+  uint8_t ucsr0c = avr->data[REG_UCSR0C];
+  unsigned bits = 1 + (5 + ((ucsr0c >> 1) & 3)) + ((ucsr0c >> 5) & 1) + 1 + ((ucsr0c >> 3) & 1);
+  return (avr_cycle_count_t)bits * divisor * (ubrr + 1);
+}
+
+static void print_received(const pending_frame_t *frame, double taken_us) {
+  printf("rx %.1f %lld ", frame->wire_us, frame->wall_ns);
+  if (taken_us < 0) printf("- ");
+  else printf("%.1f ", taken_us);
+  for (size_t i = 0; i < frame->length; ++i) printf("%02x", frame->bytes[i]);
+  printf("\n");
+}
+
+/* The firmware read bytes from UDR0: report the frames whose delimiter it has now taken. */
+static void note_taken_bytes(void) {
+  unsigned cursor = uart->input.read;
+  if (cursor == last_read_cursor) return;
+  taken_bytes += (cursor - last_read_cursor) & (uart_fifo_fifo_size - 1);
+  last_read_cursor = cursor;
+  while (pending_count && pending[pending_head].index <= taken_bytes) {
+    print_received(&pending[pending_head], sim_us());
+    pending_head = (pending_head + 1) % PENDING_FRAMES;
+    --pending_count;
+  }
+}
+
+/* A reset empties the UART: the frames it held were never taken. */
+static void forget_the_uart(void) {
+  for (; pending_count; --pending_count) {
+    print_received(&pending[pending_head], -1);
+    pending_head = (pending_head + 1) % PENDING_FRAMES;
+  }
+  taken_bytes = accepted_bytes;
+  last_read_cursor = uart->input.read;
+}
+
+/* Put one byte on the wire, starting now. */
+static void feed(avr_irq_t *uart_in, uint8_t byte) {
+  unsigned write_cursor = uart->input.write;
+  avr_raise_irq(uart_in, byte);
+  int accepted = uart->input.write != write_cursor;
+  if (accepted) ++accepted_bytes;
+  if (byte != 0) {
+    if (rx_length < sizeof(rx_frame)) rx_frame[rx_length++] = byte;
+    return;
+  }
+  if (!rx_length) return;
+  pending_frame_t frame = {sim_us() + byte_cycles() * 1e6 / avr->frequency, wall_ns(),
+                           accepted_bytes, rx_length, {0}};
+  memcpy(frame.bytes, rx_frame, rx_length);
+  rx_length = 0;
+  if (!accepted) {
+    print_received(&frame, -1);
+  } else if (pending_count < PENDING_FRAMES) {
+    pending[(pending_head + pending_count++) % PENDING_FRAMES] = frame;
+  }
+}
+
+/* Asked with FIONREAD, never by a read or poll that finds nothing: those wait for the
+ * kernel's tty worker to pass on what the host wrote (n_tty's flush_work), a worker of
+ * ordinary priority, so on a busy host the harness stalled behind it for up to 230 ms. */
+static int host_bytes_waiting(void) {
+  int count = 0;
+  return ioctl(master_fd, FIONREAD, &count) == 0 && count > 0;
+}
+
+static avr_uart_t *find_uart(void) {
+  for (avr_io_t *io = avr->io_port; io; io = io->next) {
+    if (strcmp(io->kind, "uart") == 0 && ((avr_uart_t *)io)->name == '0') return (avr_uart_t *)io;
+  }
+  return NULL;
 }
 
 /* --eeprom FILE: the EEPROM survives the run, as a board's does a power cycle. Read at the
@@ -501,6 +633,10 @@ int main(int argc, char **argv) {
   }
   if (load_robot(robot_file) != 0) return 2;
   setvbuf(stdout, NULL, _IOLBF, 0);
+  if (!fast && setpriority(PRIO_PROCESS, 0, -20) != 0) {
+    fprintf(stderr, "wmr_harness: cannot raise its priority (%s): on a busy host, simulated "
+            "time may fall behind (see the lag events)\n", strerror(errno));
+  }
   elf_firmware_t firmware;
   memset(&firmware, 0, sizeof(firmware));
   if (elf_read_firmware(argv[1], &firmware) != 0) {
@@ -524,6 +660,11 @@ int main(int argc, char **argv) {
   avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF),
                           uart_xoff, NULL);
   avr_irq_t *uart_in = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
+  uart = find_uart();
+  if (!uart) {
+    fprintf(stderr, "wmr_harness: simavr has no UART0 for the atmega328p\n");
+    return 2;
+  }
   /* Encoders: A on PD2 (INT0) and PD3 (INT1), B on PC0 and PC1. */
   left.irq_a = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 2);
   left.irq_b = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('C'), 0);
@@ -531,6 +672,13 @@ int main(int argc, char **argv) {
   right.irq_b = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('C'), 1);
   left.bit_a = 1 << 2; right.bit_a = 1 << 3; left.bit_b = 1 << 0; right.bit_b = 1 << 1;
   declare_encoder_levels();
+  /* simavr 1.6 polls a level-triggered INTn at every cycle while its pin is low ("strict"
+   * level triggering, its default), and its poll never looks at the sense mode again: one
+   * started at power-on, before the firmware sets INT0/INT1 to any change, runs for as long
+   * as the wheel rests with A low, at a cost of a third of the simulation's speed. The
+   * firmware never uses level triggering; without the poll a low level raises INTn once. */
+  avr_extint_set_strict_lvl_trig(avr, 0, 0);
+  avr_extint_set_strict_lvl_trig(avr, 1, 0);
   for (int vector = 1; vector < NVECTORS; ++vector) {
     avr_irq_t *irq = avr_get_interrupt_irq(avr, (uint8_t)vector);
     if (irq) avr_irq_register_notify(irq + AVR_INT_IRQ_RUNNING, vector_running,
@@ -582,27 +730,27 @@ int main(int argc, char **argv) {
       print_stats();
       reset_profile();
     }
+    note_taken_bytes();
     if (avr->cycle < next_poll) continue;
-    next_poll = avr->cycle + byte_cycles();  /* the wire carries one byte per byte time */
+    avr_cycle_count_t frame = byte_cycles();
+    uart->cycles_per_byte = frame;   /* simavr's own count has a parity bit too many */
     uint8_t byte;
-    if (uart_ready && read(master_fd, &byte, 1) == 1) {
-      avr_raise_irq(uart_in, byte);
-      if (byte != 0) {
-        if (rx_length < sizeof(rx_frame)) rx_frame[rx_length++] = byte;
-      } else if (rx_length) {
-        printf("rx %.1f %lld ", sim_us(), wall_ns());
-        for (size_t i = 0; i < rx_length; ++i) printf("%02x", rx_frame[i]);
-        printf("\n");
-        rx_length = 0;
-      }
+    if (uart_ready && host_bytes_waiting() && read(master_fd, &byte, 1) == 1) {
+      feed(uart_in, byte);
+      /* Back to back at the wire's rate: the next byte starts as this one's stop bit ends. */
+      next_poll = (next_poll && avr->cycle - next_poll < frame ? next_poll : avr->cycle) + frame;
+    } else {
+      next_poll = avr->cycle + frame;   /* an idle wire: look again a byte time later */
     }
     if (!fast) {
       double ahead = (avr->cycle - start_cycle) / (double)avr->frequency -
                      (wall_ns() - start_ns) * 1e-9;
       /* Never more than 0.2 ms ahead of the wall clock: bytes reach the host when they would. */
       if (ahead > 0.0002) usleep((useconds_t)(ahead * 1e6));
+      note_lag(-ahead);
     }
   }
+  note_lag(0.0);
   print_stats();
   save_eeprom();
   unlink(link_path);

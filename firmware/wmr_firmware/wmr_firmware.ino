@@ -516,11 +516,15 @@ void setup() {
   DDRC &= (uint8_t)~(_BV(PC0) | _BV(PC1));
   PORTD |= _BV(PD2) | _BV(PD3);
   PORTC |= _BV(PC0) | _BV(PC1);
+  /* Setting the sense mode can raise a flag (datasheet 13.2.1): cleared before enabling,
+   * or the first interrupt would count an edge that never happened. */
   EICRA = _BV(ISC00) | _BV(ISC10);
+  EIFR = _BV(INTF0) | _BV(INTF1);
   EIMSK = _BV(INT0) | _BV(INT1);
 #if WMR_ENCODER == WMR_ENCODER_X4
   last_pinc = PINC;
   PCMSK1 = _BV(PCINT8) | _BV(PCINT9);
+  PCIFR = _BV(PCIF1);
   PCICR |= _BV(PCIE1);
 #endif
   /* Timer2: CTC, clk/64, OCR2A = 249: a 1 kHz tick. */
