@@ -285,9 +285,13 @@ def test_tracker_writes_a_summary_figure_of_the_run(ros_domain, tmp_path):
         assert pixels[:, k * third:(k + 1) * third, :3].std() > 0.05
 
 
-def test_tracker_refuses_an_unwritable_plot_path_before_the_run(ros_domain):
-    code, _, err = _finish(_start('wmr_control.tracker', f'plot:={__file__}/run.png'))
+@pytest.mark.parametrize('where', ['under_a_file', 'proc'])
+def test_tracker_refuses_an_unwritable_plot_path_before_the_run(ros_domain, where):
+    # /proc: a folder that says it is writable (root) and takes no new file.
+    path = f'{__file__}/run.png' if where == 'under_a_file' else '/proc/run.png'
+    code, _, err = _finish(_start('wmr_control.tracker', f'plot:={path}'))
     assert code == 2 and 'plot' in err and 'cannot write there' in err
+    assert 'Traceback' not in err and len(err.strip().splitlines()) == 1
 
 
 def test_tracker_loads_a_params_file(ros_domain, tmp_path):

@@ -15,6 +15,7 @@ import pytest
 from std_msgs.msg import Float64MultiArray
 import yaml
 
+import layout_helpers
 from ros_helpers import Collector, RosHarness
 from wmr_control import analyze
 from wmr_control.bag import (BagWriter, read_summary, recover, ros2msg_definition,
@@ -149,16 +150,67 @@ def test_the_recorded_tf_is_the_odometry_pose_at_the_same_stamps(recorded):
 
 
 def test_mcap_ros2_decoder_reads_every_message_with_both_times(recorded):
+    """A simulated run is logged on the graph's (simulated) time: one time line.
+
+    Each message at its own stamp, so that plots by log time and by header stamp agree;
+    wheel_duty, which has no header, at the stamp of the wheel torques published with it.
+    """
     bag, _ = recorded
     counts = {}
+    torque_stamps, duty_times = set(), []
     with open(next(bag.glob('*.mcap')), 'rb') as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         for _, channel, message, decoded in reader.iter_decoded_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
-            assert message.log_time > 0 and 0 < message.publish_time <= message.log_time
+            assert message.publish_time == message.log_time
             assert type(decoded).__name__ == PIPELINE_TYPES[channel.topic].split('/')[-1]
+            stamp = getattr(decoded, 'header', None) or getattr(decoded, 'clock', None)
+            stamp = getattr(stamp, 'stamp', stamp)
+            if channel.topic == '/tf':
+                stamp = decoded.transforms[0].header.stamp
+            if stamp is not None:
+                assert message.log_time == stamp.sec * 10**9 + stamp.nanosec, channel.topic
+            if channel.topic == '/wheel_torque':
+                torque_stamps.add(message.log_time)
+            elif channel.topic == '/wheel_duty':
+                duty_times.append(message.log_time)
     assert counts == read_summary(bag)
     assert counts['/tracking_error'] >= 1001
+    assert duty_times == sorted(duty_times) and set(duty_times) <= torque_stamps
+
+
+def test_the_bag_carries_rosbag2s_metadata_record_equal_to_metadata_yaml(recorded):
+    bag, _ = recorded
+    with open(next(bag.glob('*.mcap')), 'rb') as stream:
+        records = [record for record in make_reader(stream).iter_metadata()
+                   if record.name == 'rosbag2']
+    assert len(records) == 1 and records[0].metadata['ROS_DISTRO'] == 'jazzy'
+    assert records[0].metadata['serialized_metadata'] == (bag / 'metadata.yaml').read_text()
+
+
+@pytest.mark.parametrize('where, named', [
+    ('existing', 'exists already'),      # a folder of that name is there
+    ('under_a_file', 'cannot create the bag'),   # its parent is a file: nothing goes there
+])
+def test_bag_recover_names_a_destination_it_cannot_write(tmp_path, where, named):
+    from rclpy.serialization import serialize_message
+    source = tmp_path / 'source'
+    writer = BagWriter(source)
+    topic = writer.add_topic('/wheel_duty', 'std_msgs/msg/Float64MultiArray', '', [])
+    writer.write(topic, serialize_message(Float64MultiArray(data=[0.1, 0.2])), 1, 1)
+    writer.close()
+    if where == 'existing':
+        destination = tmp_path / 'recovered'
+        destination.mkdir()
+    else:
+        (tmp_path / 'a_file').write_text('')
+        destination = tmp_path / 'a_file' / 'recovered'
+    result = subprocess.run([sys.executable, '-c', 'import sys; from wmr_control.bag import '
+                             'recover_main; sys.exit(recover_main())', str(source),
+                             str(destination)], cwd=REPO, capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 2
+    assert named in result.stderr and 'no message could be read' not in result.stderr
 
 
 def test_rosbags_anyreader_reads_it_with_types_checked(recorded):
@@ -318,7 +370,7 @@ def test_unknown_message_types_are_refused_by_name():
 
 
 def test_foxglove_layout_shows_only_what_the_pipeline_publishes():
-    layout = json.loads((REPO / 'config' / 'foxglove_layout.json').read_text())
+    layout = layout_helpers.load()
     panels = set()
 
     def walk(node):
@@ -329,6 +381,11 @@ def test_foxglove_layout_shows_only_what_the_pipeline_publishes():
             walk(node['second'])
     walk(layout['layout'])
     assert panels == set(layout['configById'])
+    # Every panel is of a type the app has (and the foxglove-sdk's layout model names).
+    import foxglove.layouts
+    for panel_id, kind in layout_helpers.panel_types(layout).items():
+        assert kind in layout_helpers.APP_PANEL_TYPES, f'{panel_id}: no such panel in the app'
+        assert hasattr(foxglove.layouts, layout_helpers.APP_PANEL_TYPES[kind])
     # What bags hold (the pipeline's topics, /tf, /robot_description) or the viewer serves.
     from wmr_control.viewer import VIEWER_TOPICS
     published = set(PIPELINE_TYPES) | set(VIEWER_TOPICS)
@@ -346,5 +403,25 @@ def test_foxglove_layout_shows_only_what_the_pipeline_publishes():
     assert {'/robot_description', '/robot', '/paths'} <= referenced
     # What the issue asks to see: path vs reference, errors, velocities, torques, duty.
     for topic in ('/reference_path', '/tracking_error', '/cmd_vel', '/odom', '/wheel_torque',
-                  '/wheel_duty'):
+                  '/wheel_telemetry', '/diagnostics'):
         assert topic in referenced
+
+
+def test_every_plot_of_the_layout_finds_its_field_and_its_stamp_in_a_bag(recorded):
+    """As the app plays the bag: each series' field is there, and the time it plots by."""
+    bag, _ = recorded
+    wanted = {topic for _, topic, _, _ in layout_helpers.series(layout_helpers.load())}
+    latest = {}
+    with open(next(bag.glob('*.mcap')), 'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for _, channel, message, decoded in reader.iter_decoded_messages(topics=wanted):
+            latest[channel.topic] = decoded
+    for panel_id, topic, fields, method in layout_helpers.series(layout_helpers.load()):
+        assert topic in latest, f'{panel_id}: the bag has no {topic}'
+        assert isinstance(layout_helpers.resolve(latest[topic], fields), float), \
+            f'{panel_id}: {topic} has no field {fields}'
+        assert method in layout_helpers.TIMESTAMP_METHODS
+        if method == 'headerStamp':
+            # The app decodes builtin_interfaces/Time into its {sec, nsec}.
+            stamp = latest[topic].header.stamp
+            assert stamp.sec > 0 or stamp.nanosec > 0, f'{panel_id}: {topic} is not stamped'

@@ -7,6 +7,8 @@ import asyncio
 import base64
 import json
 import math
+from pathlib import Path
+import signal
 import socket
 import struct
 import subprocess
@@ -19,8 +21,11 @@ from nav_msgs.msg import Odometry
 import pytest
 import websockets
 
+import layout_helpers
 from ros_helpers import Collector, RosHarness
 from wmr_control.viewer import VIEWER_TOPICS
+
+REPO = Path(__file__).resolve().parents[1]
 
 # The Foxglove app offers both; the SDK answers with the newer.
 SUBPROTOCOLS = ['foxglove.sdk.v1', 'foxglove.websocket.v1']
@@ -78,9 +83,12 @@ async def _watch(port: int, seconds: float, read: bool = True):
                 raise
             await asyncio.sleep(0.1)
     channels = {}
+    server = {}
     async with socket_:
         while set(VIEWER_TOPICS) - {c['topic'] for c in channels.values()}:
             text = await asyncio.wait_for(socket_.recv(), 10.0)
+            if isinstance(text, str) and json.loads(text).get('op') == 'serverInfo':
+                server.update(json.loads(text))
             if isinstance(text, str) and json.loads(text).get('op') == 'advertise':
                 for channel in json.loads(text)['channels']:
                     channels[channel['id']] = channel
@@ -88,6 +96,9 @@ async def _watch(port: int, seconds: float, read: bool = True):
             {'id': channel_id, 'channelId': channel_id} for channel_id in channels]}))
         decoders = {channel_id: _decoder(channel) for channel_id, channel in channels.items()}
         received = {channel['topic']: [] for channel in channels.values()}
+        received['_server'] = server
+        received['_channels'] = {channel['topic']: channel for channel in channels.values()}
+        received['_time'] = []      # the server's time messages
         end = time.monotonic() + seconds
         if not read:      # subscribed, and never reads a byte again
             await asyncio.sleep(seconds)
@@ -101,6 +112,8 @@ async def _watch(port: int, seconds: float, read: bool = True):
                 subscription, log_time = struct.unpack_from('<IQ', data, 1)
                 received[channels[subscription]['topic']].append(
                     (log_time, decoders[subscription](data[13:])))
+            elif isinstance(data, bytes) and data[0] == 2:   # time
+                received['_time'].append(struct.unpack_from('<Q', data, 1)[0])
     return received
 
 
@@ -127,9 +140,11 @@ def test_a_foxglove_client_sees_the_robot_move_with_the_odometry(ros_domain):
     assert tracker.returncode == 0, err[-2000:]
     for topic in VIEWER_TOPICS:
         assert received[topic], f'nothing on {topic}'
-    # The scene: the robot drawn to the model, the paths.
+    # The scene: the robot drawn to the model, locked to the frame /tf moves (an entity
+    # that is not keeps its frame's pose at its timestamp: the start), the paths.
     robot = received['/robot'][-1][1].entities[0]
-    assert robot.id == 'robot' and robot.frame_id == 'base_link'
+    assert robot.id == 'robot' and robot.frame_id == 'base_link' and robot.frame_locked
+    assert robot.frame_id == received['/tf'][-1][1].transforms[0].child_frame_id
     assert len(robot.cylinders) == 2 and len(robot.spheres) == 2 and len(robot.cubes) == 1
     assert {abs(c.pose.position.y) for c in robot.cylinders} == {0.5}      # half track
     assert robot.cylinders[0].size.x == pytest.approx(0.1)               # wheel diameter
@@ -151,7 +166,26 @@ def test_a_foxglove_client_sees_the_robot_move_with_the_odometry(ros_domain):
     assert matched > 20
     errors = [message['vector'] for _, message in received['/tracking_error']]
     assert all(math.isfinite(e['x']) and math.isfinite(e['y']) for e in errors)
-    assert 'commands' in received['/counters'][-1][1]
+    statuses = {status['name']: status for status in received['/diagnostics'][-1][1]['status']}
+    controller = next(status for name, status in statuses.items()
+                      if name.startswith('dynamic_controller'))
+    assert 'commands' in {value['key'] for value in controller['values']}
+    assert controller['level'] in (0, 1, 2, 3)
+    # Named as the ROS messages they mirror (the app picks panels by schema name).
+    for topic, channel in received['_channels'].items():
+        assert channel['schemaName'] == VIEWER_TOPICS[topic], topic
+    # One clock for the whole connection: the graph's, declared and broadcast.
+    assert 'time' in received['_server']['capabilities']
+    tf_times = [log_time for log_time, _ in received['/tf']]
+    assert received['_time'] and min(tf_times) <= max(received['_time']) <= max(tf_times)
+    for topic in ('/robot', '/paths'):
+        assert min(tf_times) <= received[topic][-1][0] <= max(tf_times), topic
+    # Every plot of the layout fills: its field is in the live message, with its stamp.
+    for panel_id, topic, fields, method in layout_helpers.series(layout_helpers.load()):
+        message = received[topic][-1][1]
+        assert isinstance(layout_helpers.resolve(message, fields), float), (panel_id, fields)
+        if method == 'headerStamp':
+            assert set(message['header']['stamp']) == {'sec', 'nsec'}, panel_id
 
 
 def test_a_client_that_never_reads_or_vanishes_does_not_hold_up_the_loop(
@@ -188,3 +222,34 @@ def test_a_client_that_never_reads_or_vanishes_does_not_hold_up_the_loop(
     reference.communicate(timeout=120)
     assert json.loads(with_viewer.read_text())['metrics'] == \
         json.loads(without.read_text())['metrics']
+
+
+def test_the_viewer_speaks_foxglove_sdk_v1_and_says_so_of_older_clients(ros_domain):
+    """foxglove-sdk 0.30.3 (the newest on PyPI) accepts only the foxglove.sdk.v1 subprotocol.
+
+    The protocol is the same under both names; a client that offers only the published
+    spec's foxglove.websocket.v1 (Lichtblick before its December 2025 releases,
+    @foxglove/ws-protocol clients) is answered HTTP 400, and docs/INTERFACES.md says which
+    apps connect. Should a later SDK accept the older name, this test says the docs are due.
+    """
+    port = _free_port()
+    viewer = subprocess.Popen([sys.executable, '-m', 'wmr_control.viewer', '--ros-args', '-p',
+                               f'port:={port}'], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True)
+
+    async def offer(subprotocol):
+        try:
+            async with websockets.connect(f'ws://127.0.0.1:{port}',
+                                          subprotocols=[subprotocol]) as socket_:
+                return socket_.subprotocol
+        except websockets.InvalidStatus as refusal:
+            return refusal.response.status_code
+    try:
+        _wait_for_server(port)
+        assert asyncio.run(offer('foxglove.sdk.v1')) == 'foxglove.sdk.v1'
+        assert asyncio.run(offer('foxglove.websocket.v1')) == 400
+    finally:
+        viewer.send_signal(signal.SIGINT)
+        viewer.communicate(timeout=30)
+    interfaces = (REPO / 'docs' / 'INTERFACES.md').read_text()
+    assert 'foxglove.sdk.v1' in interfaces and 'foxglove.websocket.v1' in interfaces

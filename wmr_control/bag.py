@@ -14,7 +14,7 @@ import os
 from pathlib import Path
 import re
 import sys
-from typing import Dict, Iterable, List, Optional
+from typing import Dict, Iterable, Iterator, List, Optional
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
@@ -29,6 +29,7 @@ SEPARATOR = '=' * 80
 PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
               'int32', 'uint32', 'int64', 'uint64', 'string', 'wstring'}
 RUN_METADATA = 'wmr_control.run'
+ROSBAG2_METADATA = 'rosbag2'   # the metadata record rosbag2's MCAP storage writes
 
 
 def interface_search_paths() -> List[Path]:
@@ -231,6 +232,12 @@ class BagWriter:
         if self.closed:
             return
         self.closed = True
+        # As rosbag2's MCAP storage does at close: the metadata inside the file too, so a
+        # lone .mcap still says what metadata.yaml says.
+        text = metadata_text(self.file_path.name, list(self.topics.values()), self.first_ns,
+                             self.last_ns)
+        self._guard(lambda: self._writer.add_metadata(ROSBAG2_METADATA, {
+            'serialized_metadata': text, 'ROS_DISTRO': 'jazzy'}))
         self._guard(self._writer.finish)
         self._guard(self._stream.close)
         self._guard(lambda: write_metadata(self.path, self.file_path.name,
@@ -240,7 +247,14 @@ class BagWriter:
 
 def write_metadata(folder: Path, file_name: str, topics: List[TopicRecord],
                    first_ns: Optional[int], last_ns: Optional[int]) -> None:
-    """metadata.yaml in rosbag2's version 9 form."""
+    """Write metadata.yaml in rosbag2's version 9 form."""
+    (Path(folder) / 'metadata.yaml').write_text(
+        metadata_text(file_name, topics, first_ns, last_ns), encoding='utf-8')
+
+
+def metadata_text(file_name: str, topics: List[TopicRecord], first_ns: Optional[int],
+                  last_ns: Optional[int]) -> str:
+    """Give the bag's metadata as rosbag2 writes it (metadata.yaml, and in the MCAP)."""
     start = first_ns or 0
     duration = max(0, (last_ns or start) - start)
     count = sum(topic.count for topic in topics)
@@ -264,8 +278,7 @@ def write_metadata(folder: Path, file_name: str, topics: List[TopicRecord],
         'custom_data': None,
         'ros_distro': 'jazzy',
     }
-    text = yaml.safe_dump({'rosbag2_bagfile_information': information}, sort_keys=False)
-    (Path(folder) / 'metadata.yaml').write_text(text, encoding='utf-8')
+    return yaml.safe_dump({'rosbag2_bagfile_information': information}, sort_keys=False)
 
 
 def mcap_file(bag: Path) -> Path:
@@ -279,12 +292,25 @@ def mcap_file(bag: Path) -> Path:
     return files[0]
 
 
+def _readable_records(stream) -> Iterator:
+    """Yield an MCAP stream's records up to the first that cannot be read.
+
+    Only reading is forgiven here: a failure to write the new bag is the caller's error.
+    """
+    try:
+        yield from StreamReader(stream, skip_magic=False).records
+    except Exception:  # noqa: B902 - a truncated file ends in any kind of error
+        return
+
+
 def recover(source: Path, destination: Path) -> Dict[str, int]:
     """Copy every readable message of a bag cut short (no summary) into a complete bag.
 
     Returns messages recovered per topic. Reading stops at the first damaged record.
     """
     source_file = mcap_file(source)
+    if Path(destination).exists():
+        raise RecordingError(f'{destination} exists already; choose a new bag folder')
     schemas: Dict[int, Schema] = {}
     channels: Dict[int, Channel] = {}
     writer: Optional[BagWriter] = None
@@ -292,30 +318,27 @@ def recover(source: Path, destination: Path) -> Dict[str, int]:
     counts: Dict[str, int] = {}
     try:
         with open(source_file, 'rb') as stream:
-            try:
-                for record in StreamReader(stream, skip_magic=False).records:
-                    if isinstance(record, Schema):
-                        schemas[record.id] = record
-                    elif isinstance(record, Channel):
-                        channels[record.id] = record
-                    elif isinstance(record, Message):
-                        if writer is None:
-                            writer = BagWriter(Path(destination))
-                        if record.channel_id not in topics:
-                            channel = channels[record.channel_id]
-                            schema = schemas[channel.schema_id]
-                            topics[record.channel_id] = writer.add_topic(
-                                channel.topic, schema.name,
-                                channel.metadata.get('topic_type_hash', ''),
-                                yaml.safe_load(channel.metadata.get('offered_qos_profiles',
-                                                                    '[]')) or [],
-                                definition=schema.data.decode('utf-8'))
-                        writer.write(topics[record.channel_id], record.data, record.log_time,
-                                     record.publish_time)
-                        counts[channels[record.channel_id].topic] = counts.get(
-                            channels[record.channel_id].topic, 0) + 1
-            except Exception:  # noqa: B902 - a truncated file ends in any kind of error
-                pass
+            for record in _readable_records(stream):
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message):
+                    if writer is None:
+                        writer = BagWriter(Path(destination))
+                    if record.channel_id not in topics:
+                        channel = channels[record.channel_id]
+                        schema = schemas[channel.schema_id]
+                        topics[record.channel_id] = writer.add_topic(
+                            channel.topic, schema.name,
+                            channel.metadata.get('topic_type_hash', ''),
+                            yaml.safe_load(channel.metadata.get('offered_qos_profiles',
+                                                                '[]')) or [],
+                            definition=schema.data.decode('utf-8'))
+                    writer.write(topics[record.channel_id], record.data, record.log_time,
+                                 record.publish_time)
+                    topic = channels[record.channel_id].topic
+                    counts[topic] = counts.get(topic, 0) + 1
     except OSError as error:
         raise RecordingError(f'cannot read {source_file}: {error.strerror}') from None
     if writer is None:

@@ -4,16 +4,20 @@
     recorder --ros-args -p bag:=out/run1 -p "topics:=['/odom', '/cmd_vel']"
 
 Messages are taken serialized (raw CDR, no decoding) and written with their receive time as
-log time and their source timestamp as publish time. Every ``flush_period`` seconds the
-current chunk is closed and written, so a recorder killed with SIGKILL loses at most that
-much (``bag_recover`` makes a complete bag of the rest). SIGINT or SIGTERM end the bag with
-its summary, indexes and metadata.yaml. A bag that cannot be written is an error at start,
-or as soon as it happens; the recorder then stops (and the tracker stops the robot).
+log time and their source timestamp as publish time; under ``use_sim_time`` the receive time
+is the graph's clock, as ``ros2 bag record --use-sim-time`` takes it, so that a simulated
+run's log times and header stamps are one time line (the layout's plots read either). Every
+``flush_period`` seconds the current chunk is closed and written, so a recorder killed with
+SIGKILL loses at most that much (``bag_recover`` makes a complete bag of the rest). SIGINT
+or SIGTERM end the bag with its summary, indexes and metadata.yaml. A bag that cannot be
+written is an error at start, or as soon as it happens; the recorder then stops (and the
+tracker stops the robot).
 """
 
 import importlib
+import struct
 import sys
-from typing import Callable, Dict, List, Optional
+from typing import Callable, Dict, List, Optional, Tuple
 
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
@@ -51,6 +55,7 @@ PIPELINE_TOPICS = {
     '/clock': 'rosgraph_msgs/msg/Clock',
 }
 TRANSIENT_LOCAL = {'reference', 'reference_accel', 'reference_path'}
+UNSTAMPED_TYPES = {'std_msgs/msg/Float64MultiArray'}   # no header: wheel_duty
 
 #: Written by the recorder itself: /tf from each odometry message (odom -> base_link), and
 #: the robot's description once, so that a bag opened in a 3D viewer shows the robot moving.
@@ -114,6 +119,8 @@ class Recorder(Node):
                                          else DurabilityPolicy.VOLATILE))
             self.subscriptions_by_topic[topic] = lean_subscription(
                 self, message_class(type_name), topic, self._callback_for(topic), qos, raw=True)
+        self._sim_time = bool(self.get_parameter('use_sim_time').value)
+        self._latest_ns = 0    # under sim time: the newest odom or wheel_torque stamp
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.flush_timer = self.create_timer(float(values['flush_period']),
                                              self.flush_callback, clock=self._steady)
@@ -165,11 +172,34 @@ class Recorder(Node):
             return
         try:
             record = self._records.get(topic) or self._register(topic)
-            self.bag.write(record, data, info['received_timestamp'], info['source_timestamp'])
+            self.bag.write(record, data, *self._times(topic, data, info))
             if self._want_tf and topic.lstrip('/') == 'odom':
                 self._write_tf(data, info)
         except RecordingError as error:
             self._fail(str(error))
+
+    def _times(self, topic: str, data: bytes, info) -> Tuple[int, int]:
+        """Give a message's (log, publish) times [ns].
+
+        Under simulated time, the message's own stamp (every pipeline type but wheel_duty
+        begins with a header or a time): the recorder's clock, or the newest /clock it took,
+        lags by up to 0.2 s when a run goes as fast as the CPU (each subscription keeps its
+        own queue), while a stamp is the graph's time of the message exactly. wheel_duty has
+        no header: it takes the newest wheel_torque stamp, published with it. The publisher's
+        clock is not known there: the publish time is the log time, as rosbag2's MCAP
+        storage writes it.
+        """
+        if not self._sim_time:
+            return info['received_timestamp'], info['source_timestamp']
+        if self._topics.get(topic) in UNSTAMPED_TYPES:
+            return self._latest_ns, self._latest_ns
+        # CDR: a 4-byte encapsulation (its second byte 1: little endian), then int32 sec,
+        # uint32 nanosec of the first field's time.
+        sec, nanosec = struct.unpack_from('<iI' if data[1] == 1 else '>iI', data, 4)
+        stamp = sec * 1_000_000_000 + nanosec
+        if topic.lstrip('/') in ('wheel_torque', 'odom'):
+            self._latest_ns = max(self._latest_ns, stamp)
+        return stamp, stamp
 
     def _write_tf(self, data: bytes, info) -> None:
         """Write the odometry's pose as /tf (and, the first time, /robot_description)."""
@@ -183,14 +213,13 @@ class Recorder(Node):
                                              [qos_dict('reliable', 'transient_local', 1)])
             urdf = robot_urdf(self._geometry, odometry.child_frame_id or 'base_link')
             self.bag.write(description, serialize_message(String(data=urdf)),
-                           info['received_timestamp'], info['source_timestamp'])
+                           *self._times('odom', data, info))
         record, encode = self._tf
         pose = odometry.pose.pose
         message = transform_message(stamp_to_ns(odometry.header.stamp),
                                     odometry.header.frame_id, odometry.child_frame_id,
                                     pose.position.x, pose.position.y, pose.orientation)
-        self.bag.write(record, encode(message), info['received_timestamp'],
-                       info['source_timestamp'])
+        self.bag.write(record, encode(message), *self._times('odom', data, info))
 
     def flush_callback(self) -> None:
         """Close and write the current chunk."""

@@ -15,6 +15,7 @@ import math
 import os
 from pathlib import Path
 import sys
+import tempfile
 from typing import Dict, List, Optional, Sequence, Tuple
 
 from wmr_control.core.motor import MotorParams
@@ -87,8 +88,16 @@ def check_writable(path, what: str) -> None:
     existing = folder
     while not existing.exists():
         existing = existing.parent
-    if not existing.is_dir() or not os.access(existing, os.W_OK) or (
-            what != '--out' and path.is_dir()):
+    refused = not existing.is_dir() or not os.access(existing, os.W_OK) or (
+        what != '--out' and path.is_dir())
+    if not refused:
+        # Permission bits are not the whole answer (root, /proc, a read-only mount): try.
+        try:
+            with tempfile.NamedTemporaryFile(dir=existing):
+                pass
+        except OSError:
+            refused = True
+    if refused:
         raise InvalidParameterError(f'{what} {path}: cannot write there; choose a file in a '
                                     'folder you can write to')
 

@@ -268,7 +268,8 @@ class Tracker(Node):
             # First, so that it listens before anything is published.
             # The bag's robot description is drawn to the controllers' model.
             self.recorder = Recorder(context=context, parameter_overrides=self._overrides(
-                'recorder', {'bag': values['record'], 'robot.com_offset': self._com_offset()}))
+                'recorder', dict(sim_time, bag=values['record'],
+                                 **{'robot.com_offset': self._com_offset()})))
         if config in ('b', 'c', 'd'):
             mode = {'b': 'inversion', 'c': 'computed_torque', 'd': 'adaptive'}[config]
             self.dynamic = DynamicController(

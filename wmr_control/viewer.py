@@ -6,16 +6,23 @@
 Serves the Foxglove WebSocket protocol (the ``foxglove-sdk`` package): open the Foxglove app,
 connect to ws://localhost:8765, import config/foxglove_layout.json. Channels:
   /tf            foxglove.FrameTransforms: odom -> base_link, from the odometry
-  /robot         foxglove.SceneUpdate in base_link: the body, the wheels, P (blue) and C
-                 (red), drawn to robot.wheel_radius, robot.half_track, robot.com_offset
+  /robot         foxglove.SceneUpdate: the body, the wheels, P (blue) and C (red), drawn to
+                 robot.wheel_radius, robot.half_track, robot.com_offset, locked to base_link
+                 (it moves with /tf)
   /paths         foxglove.SceneUpdate in odom: the reference path and the path driven so far
-  /odom, /reference, /cmd_vel, /tracking_error, /wheel_torque, /wheel_duty
-                 JSON with the ROS messages' field names (pose.pose.position.x, twist.linear.x,
-                 vector.x, effort[0], data[0], ...), so the same layout plots bags and live
-  /counters      JSON: the dynamic controller's counters (from /diagnostics)
-Each channel sends at most ``rate`` messages a second (by the messages' own stamps); the
-scene every second, for clients that join late. The SDK keeps a bounded backlog per client
-and drops a slow client's oldest messages, so no client can hold up the control loop.
+  /odom, /reference, /cmd_vel, /tracking_error, /wheel_torque, /wheel_duty,
+  /wheel_telemetry, /diagnostics
+                 JSON named and shaped as the ROS messages (nav_msgs/msg/Odometry, ...:
+                 pose.pose.position.x, twist.linear.x, vector.x, effort[0], data[0],
+                 status[0].level, ...), each with header.stamp as {sec, nsec}, the form the
+                 app's timestamp methods read, so the same layout plots bags and live
+The server declares the ``time`` capability and broadcasts the graph's time (the odometry's
+stamps: simulated time on sim_plant); every channel's log time is that time, the scene's
+too. Each channel sends at most ``rate`` messages a second (by the messages' own stamps);
+the scene every second of wall time, for clients that join late. The SDK keeps a bounded
+backlog per client and drops a slow client's oldest messages, so no client can hold up the
+control loop. The SDK accepts clients that offer the ``foxglove.sdk.v1`` subprotocol (the
+Foxglove app; Lichtblick from its December 2025 releases): docs/INTERFACES.md.
 """
 
 import json
@@ -58,10 +65,16 @@ SPECS = [
 #: What the viewer serves: topic -> schema name (JSON ones carry the ROS field names).
 VIEWER_TOPICS = {'/tf': 'foxglove.FrameTransforms', '/robot': 'foxglove.SceneUpdate',
                  '/paths': 'foxglove.SceneUpdate', '/odom': 'nav_msgs/msg/Odometry',
-                 '/reference': 'nav_msgs/msg/Odometry', '/cmd_vel': 'geometry_msgs/msg/Twist',
+                 '/reference': 'nav_msgs/msg/Odometry',
+                 '/cmd_vel': 'geometry_msgs/msg/TwistStamped',
                  '/tracking_error': 'geometry_msgs/msg/Vector3Stamped',
                  '/wheel_torque': 'sensor_msgs/msg/JointState',
-                 '/wheel_duty': 'std_msgs/msg/Float64MultiArray', '/counters': 'counters'}
+                 '/wheel_duty': 'std_msgs/msg/Float64MultiArray',
+                 '/wheel_telemetry': 'sensor_msgs/msg/JointState',
+                 '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
+
+#: The header every stamped JSON message carries (the app reads header.stamp.{sec,nsec}).
+HEADER_PATHS = ('header.stamp.sec', 'header.stamp.nsec')
 
 
 def _number_schema(*paths: str) -> Dict:
@@ -94,8 +107,12 @@ def _pose(x: float = 0.0, y: float = 0.0, z: float = 0.0, rotation=None) -> Pose
                 orientation=rotation or Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))
 
 
-def robot_entity(robot: RobotParams, frame: str) -> SceneEntity:
-    """Give the robot as a scene entity in its own frame (P on the ground at the origin)."""
+def robot_entity(robot: RobotParams, frame: str, stamp_ns: int = 0) -> SceneEntity:
+    """Give the robot as a scene entity locked to its own frame (P on the ground at 0).
+
+    Locked to ``frame``, it follows that frame's transform as it changes; an entity that is
+    not locked keeps the place its frame had at ``stamp_ns``.
+    """
     r, half_track, offset = robot.wheel_radius_m, robot.half_track_m, robot.com_offset_m
     length = max(2.0 * abs(offset) + 4.0 * r, 1.2 * half_track)
     # A cylinder's axis is its z: turned a quarter about x, it lies along y (the axle).
@@ -110,15 +127,27 @@ def robot_entity(robot: RobotParams, frame: str) -> SceneEntity:
     body = CubePrimitive(pose=_pose(offset / 2.0, 0.0, r),
                          size=Vector3(x=length, y=1.6 * half_track, z=r),
                          color=_color(0.55, 0.6, 0.7, 0.6))
-    return SceneEntity(frame_id=frame, id='robot', cubes=[body], cylinders=wheels,
-                       spheres=points)
+    return SceneEntity(timestamp=_stamp(stamp_ns), frame_id=frame, id='robot',
+                       frame_locked=True, cubes=[body], cylinders=wheels, spheres=points)
 
 
-def path_entity(name: str, frame: str, points: List[tuple], color: Color) -> SceneEntity:
+def path_entity(name: str, frame: str, points: List[tuple], color: Color,
+                stamp_ns: int = 0) -> SceneEntity:
     """Give a path as a line strip entity in ``frame``."""
     line = LinePrimitive(type=LinePrimitiveLineType.LineStrip, pose=_pose(), thickness=0.02,
                          points=[Point3(x=x, y=y, z=0.0) for x, y in points], color=color)
-    return SceneEntity(frame_id=frame, id=name, lines=[line])
+    return SceneEntity(timestamp=_stamp(stamp_ns), frame_id=frame, id=name, lines=[line])
+
+
+def header_json(stamp_ns: int, frame_id: str = '') -> Dict:
+    """Give a std_msgs/Header as the app reads it: the stamp as {sec, nsec}."""
+    return {'stamp': {'sec': stamp_ns // 1_000_000_000, 'nsec': stamp_ns % 1_000_000_000},
+            'frame_id': frame_id}
+
+
+def _json_schema(name: str, schema: Dict) -> foxglove.Schema:
+    """Name a JSON schema as the ROS message it mirrors (the app matches panels by name)."""
+    return foxglove.Schema(name=name, encoding='jsonschema', data=json.dumps(schema).encode())
 
 
 class Viewer(Node):
@@ -143,6 +172,7 @@ class Viewer(Node):
         try:
             self.server = foxglove.start_server(name='wmr_control', host=values['host'],
                                                 port=int(values['port']),
+                                                capabilities=[foxglove.Capability.Time],
                                                 context=self.context_foxglove)
         except Exception as error:  # noqa: B902 - the SDK raises its own for a taken port
             raise InvalidParameterError(f"viewer: cannot serve on {values['host']}:"
@@ -153,21 +183,30 @@ class Viewer(Node):
         self.tf_channel = FrameTransformsChannel('/tf', context=context)
         self.robot_channel = SceneUpdateChannel('/robot', context=context)
         self.paths_channel = SceneUpdateChannel('/paths', context=context)
-        odometry = _number_schema('header.stamp.sec', 'header.stamp.nanosec',
-                                  'pose.pose.position.x', 'pose.pose.position.y',
+        odometry = _number_schema(*HEADER_PATHS, 'pose.pose.position.x', 'pose.pose.position.y',
                                   'pose.pose.orientation.z', 'pose.pose.orientation.w',
                                   'twist.twist.linear.x', 'twist.twist.angular.z')
-        self.json_channels = {
+        diagnostics = _number_schema(*HEADER_PATHS)
+        diagnostics['properties']['status'] = {'type': 'array', 'items': {
+            'type': 'object', 'properties': {
+                'level': {'type': 'integer'}, 'name': {'type': 'string'},
+                'message': {'type': 'string'}, 'hardware_id': {'type': 'string'},
+                'values': {'type': 'array', 'items': {'type': 'object', 'properties': {
+                    'key': {'type': 'string'}, 'value': {'type': 'string'}}}}}}}
+        schemas = {
             '/odom': odometry, '/reference': odometry,
-            '/cmd_vel': _number_schema('twist.linear.x', 'twist.angular.z'),
-            '/tracking_error': _number_schema('vector.x', 'vector.y', 'vector.z'),
-            '/wheel_torque': _number_schema('effort[]'),
-            '/wheel_duty': _number_schema('data[]'),
-            '/counters': {'type': 'object', 'additionalProperties': {'type': 'number'}},
+            '/cmd_vel': _number_schema(*HEADER_PATHS, 'twist.linear.x', 'twist.angular.z'),
+            '/tracking_error': _number_schema(*HEADER_PATHS, 'vector.x', 'vector.y',
+                                              'vector.z'),
+            '/wheel_torque': _number_schema(*HEADER_PATHS, 'effort[]'),
+            '/wheel_duty': _number_schema(*HEADER_PATHS, 'data[]'),
+            '/wheel_telemetry': _number_schema(*HEADER_PATHS, 'position[]', 'effort[]'),
+            '/diagnostics': diagnostics,
         }
-        self.json_channels = {topic: foxglove.Channel(topic, schema=schema,
-                                                      message_encoding='json', context=context)
-                              for topic, schema in self.json_channels.items()}
+        self.json_channels = {
+            topic: foxglove.Channel(topic, schema=_json_schema(VIEWER_TOPICS[topic], schema),
+                                    message_encoding='json', context=context)
+            for topic, schema in schemas.items()}
 
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                              reliability=ReliabilityPolicy.RELIABLE)
@@ -181,6 +220,8 @@ class Viewer(Node):
                           100)
         lean_subscription(self, JointState, 'wheel_torque', self.wheel_torque_callback, 100)
         lean_subscription(self, Float64MultiArray, 'wheel_duty', self.wheel_duty_callback, 100)
+        lean_subscription(self, JointState, 'wheel_telemetry', self.wheel_telemetry_callback,
+                          100)
         lean_subscription(self, DiagnosticArray, '/diagnostics', self.diagnostics_callback, 10)
         self._latest_ns = 0
         # The scene again every second of wall time: a client that joins late gets it.
@@ -209,6 +250,7 @@ class Viewer(Node):
         del self.driven[:-self.path_points]
         if not self._due('/odom', stamp):
             return
+        self.server.broadcast_time(stamp)
         rotation = msg.pose.pose.orientation
         self.tf_channel.log(FrameTransforms(transforms=[FrameTransform(
             timestamp=_stamp(stamp), parent_frame_id=self.frames[0],
@@ -234,47 +276,69 @@ class Viewer(Node):
         """Forward the command."""
         stamp = stamp_to_ns(msg.header.stamp)
         if self._due('/cmd_vel', stamp):
-            self._send_json('/cmd_vel', {'twist': {'linear': {'x': msg.twist.linear.x},
-                                                   'angular': {'z': msg.twist.angular.z}}},
-                            stamp)
+            self._send_json('/cmd_vel', {
+                'header': header_json(stamp, msg.header.frame_id),
+                'twist': {'linear': {'x': msg.twist.linear.x},
+                          'angular': {'z': msg.twist.angular.z}}}, stamp)
 
     def tracking_error_callback(self, msg: Vector3Stamped) -> None:
         """Forward the tracking error."""
         stamp = stamp_to_ns(msg.header.stamp)
         if self._due('/tracking_error', stamp):
             vector = msg.vector
-            self._send_json('/tracking_error', {'vector': {'x': vector.x, 'y': vector.y,
-                                                           'z': vector.z}}, stamp)
+            self._send_json('/tracking_error', {
+                'header': header_json(stamp, msg.header.frame_id),
+                'vector': {'x': vector.x, 'y': vector.y, 'z': vector.z}}, stamp)
 
     def wheel_torque_callback(self, msg: JointState) -> None:
         """Forward the wheel torques (left, right)."""
         stamp = stamp_to_ns(msg.header.stamp)
         if self._due('/wheel_torque', stamp):
-            self._send_json('/wheel_torque', {'effort': [float(e) for e in msg.effort]}, stamp)
+            self._send_json('/wheel_torque', {'header': header_json(stamp),
+                                              'effort': [float(e) for e in msg.effort]}, stamp)
 
     def wheel_duty_callback(self, msg: Float64MultiArray) -> None:
-        """Forward the wheel duties (left, right), at the latest odometry's stamp."""
-        if self._due('/wheel_duty', self._latest_ns):
-            self._send_json('/wheel_duty', {'data': [float(d) for d in msg.data]},
-                            self._latest_ns)
+        """Forward the wheel duties (left, right), at the latest odometry's stamp.
+
+        The ROS message has no header; the live one is given the stamp it is logged at,
+        which is what the layout's receiveTime reads in a bag and live alike.
+        """
+        stamp = self._latest_ns
+        if self._due('/wheel_duty', stamp):
+            self._send_json('/wheel_duty', {'header': header_json(stamp),
+                                            'data': [float(d) for d in msg.data]}, stamp)
+
+    def wheel_telemetry_callback(self, msg: JointState) -> None:
+        """Forward what the wheels did: angles and the duty applied over the step."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        if self._due('/wheel_telemetry', stamp):
+            self._send_json('/wheel_telemetry', {
+                'header': header_json(stamp, msg.header.frame_id),
+                'position': [float(q) for q in msg.position],
+                'effort': [float(e) for e in msg.effort]}, stamp)
 
     def diagnostics_callback(self, msg: DiagnosticArray) -> None:
-        """Forward the dynamic controller's counters."""
-        for status in msg.status:
-            if status.name.startswith('dynamic_controller'):
-                counters = {kv.key: float(kv.value) for kv in status.values
-                            if _is_number(kv.value)}
-                self._send_json('/counters', counters, self._latest_ns)
+        """Forward /diagnostics as it is (the layout's diagnostics panel reads it)."""
+        stamp = stamp_to_ns(msg.header.stamp) or self._latest_ns
+        self._send_json('/diagnostics', {
+            'header': header_json(stamp, msg.header.frame_id),
+            'status': [{'level': _level(status.level), 'name': status.name,
+                        'message': status.message, 'hardware_id': status.hardware_id,
+                        'values': [{'key': kv.key, 'value': kv.value} for kv in status.values]}
+                       for status in msg.status]}, stamp)
 
     def scene_timer_callback(self) -> None:
         """Send the robot and the paths (again: a client that joined late gets them)."""
         odom, base = self.frames
-        self.robot_channel.log(SceneUpdate(entities=[robot_entity(self.robot, base)]))
-        entities = [path_entity('driven', odom, list(self.driven), _color(0.1, 0.4, 0.9))]
+        stamp = self._latest_ns
+        self.robot_channel.log(SceneUpdate(entities=[robot_entity(self.robot, base, stamp)]),
+                               log_time=stamp)
+        entities = [path_entity('driven', odom, list(self.driven), _color(0.1, 0.4, 0.9),
+                                stamp)]
         if self.reference_path:
             entities.append(path_entity('reference', odom, self.reference_path,
-                                        _color(0.2, 0.2, 0.2)))
-        self.paths_channel.log(SceneUpdate(entities=entities))
+                                        _color(0.2, 0.2, 0.2), stamp))
+        self.paths_channel.log(SceneUpdate(entities=entities), log_time=stamp)
         self.messages_sent += 2
 
     def stop(self) -> None:
@@ -284,8 +348,8 @@ class Viewer(Node):
 
 def _odometry_json(msg: Odometry) -> Dict:
     pose, twist = msg.pose.pose, msg.twist.twist
-    return {'header': {'stamp': {'sec': msg.header.stamp.sec,
-                                 'nanosec': msg.header.stamp.nanosec}},
+    return {'header': header_json(stamp_to_ns(msg.header.stamp), msg.header.frame_id),
+            'child_frame_id': msg.child_frame_id,
             'pose': {'pose': {'position': {'x': pose.position.x, 'y': pose.position.y},
                               'orientation': {'z': pose.orientation.z,
                                               'w': pose.orientation.w}}},
@@ -293,12 +357,9 @@ def _odometry_json(msg: Odometry) -> Dict:
                                 'angular': {'z': twist.angular.z}}}}
 
 
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
+def _level(level) -> int:
+    """Give a DiagnosticStatus level as a number (rclpy gives the byte field as bytes)."""
+    return level[0] if isinstance(level, (bytes, bytearray)) else int(level)
 
 
 def main(args=None) -> Optional[int]:
