@@ -536,6 +536,30 @@ def test_a_plan_becomes_a_timed_trajectory_and_a_new_plan_takes_over_without_a_j
     assert second[-1][1:] == pytest.approx((2.5, -0.8, 0.0), abs=1e-6)
 
 
+@pytest.mark.parametrize('rejoin, kept', [(0.1, 2), (1.0, 1)])
+def test_rejoin_drops_the_new_plans_poses_within_it_of_the_robot(ros, rejoin, kept):
+    """A pose 0.7 m ahead of the present reference: kept at the default, passed at 1 m.
+
+    The plan starts where the robot is, as a planner's does (that pose, the nearest, is
+    behind it); below the lead-in straight, 1.4 corner = 0.42 m, rejoin changes nothing.
+    """
+    from wmr_control.core.motor import MotorParams
+    from wmr_control.core.path_timing import timed_path
+    from wmr_control.core.robot import RobotParams
+    from wmr_control.path_to_trajectory import PathToTrajectory
+    timer = ros.add(PathToTrajectory(context=ros.context, parameter_overrides=[
+        Parameter('rejoin', value=rejoin)]))
+    timer.current = (0, timed_path([(0.0, 0.0), (3.0, 0.0)], RobotParams(), MotorParams(),
+                                   corner_m=0.3, margin=0.25))
+    present = timer.current[1].sample(1.0)
+    here = (present.x_m, present.y_m)
+    near, far = (present.x_m + 0.7, 0.1), (present.x_m + 2.0, 0.5)
+    points, speed = timer._waypoints(plan_message([here, near, far]), 10**9)
+    assert points[0] == pytest.approx((present.x_m, present.y_m))      # from where it is
+    assert speed == pytest.approx(present.v_m_s)
+    assert points[2:] == ([near, far] if kept == 2 else [far])
+
+
 @pytest.mark.parametrize('plan, message', [
     (plan_message([(0.0, 0.0), (1.0, 0.0)], frame='map'), "in frame 'map'"),
     (plan_message([]), 'no poses'),
