@@ -39,13 +39,25 @@ from wmr_control.ros_convert import stamp_to_ns
 
 
 def read_wheels(bag: Path):
-    """(stamps [s], speeds (N, 2) right/left, torques (N, 2), duty of each interval (N, 2))."""
+    """(stamps [s], speeds (N, 2) right/left, torques (N, 2), duty of each interval (N, 2)).
+
+    The duty of the interval after a joint_states sample is what the plant applied over it:
+    the effort of the wheel_telemetry stamped at the interval's end (sim_plant publishes it,
+    as the serial bridge does). A bag without wheel_telemetry falls back to the wheel_duty
+    that follows the sample in log-time order (right while log time was receive time).
+    """
     stamps, speeds, torques, duty_after = [], [], [], []
+    applied: Dict[int, Tuple[float, float]] = {}    # stamp -> duty over the step ending there
     last_duty = None
     with open(mcap_file(bag), 'rb') as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         for _, channel, _, msg in reader.iter_decoded_messages(
-                topics=['/joint_states', '/wheel_duty'], log_time_order=True):
+                topics=['/joint_states', '/wheel_duty', '/wheel_telemetry'],
+                log_time_order=True):
+            if channel.topic == '/wheel_telemetry':
+                if len(msg.effort) == 2:
+                    applied[stamp_to_ns(msg.header.stamp)] = (msg.effort[1], msg.effort[0])
+                continue
             if channel.topic == '/wheel_duty':
                 # The duty that follows a joint_states sample drives the interval after it.
                 if duty_after and duty_after[-1] is None and len(msg.data) == 2:
@@ -55,15 +67,17 @@ def read_wheels(bag: Path):
             if len(msg.velocity) != 2 or len(msg.effort) != 2:
                 raise IdentificationError(f'{bag}: joint_states without wheel torques (effort); '
                                           'only sim_plant records them, see docs/MODEL.md')
-            stamps.append(stamp_to_ns(msg.header.stamp) * 1e-9)
+            stamps.append(stamp_to_ns(msg.header.stamp))
             speeds.append((msg.velocity[1], msg.velocity[0]))
             torques.append((msg.effort[1], msg.effort[0]))
             duty_after.append(None)
-    if len(stamps) < 100 or last_duty is None:
+    if len(stamps) < 100 or (last_duty is None and not applied):
         raise IdentificationError(f'{bag}: {len(stamps)} joint_states and '
                                   f'{"no" if last_duty is None else "some"} wheel_duty: '
                                   'record a run of the pipeline with the dynamic model')
-    return (np.array(stamps), np.array(speeds), np.array(torques),
+    if applied:
+        duty_after = [applied.get(end) for end in stamps[1:]] + [None]
+    return (np.array(stamps) * 1e-9, np.array(speeds), np.array(torques),
             np.array([d if d is not None else (np.nan, np.nan) for d in duty_after]))
 
 
