@@ -4,9 +4,10 @@
     recorder --ros-args -p bag:=out/run1 -p "topics:=['/odom', '/cmd_vel']"
 
 Messages are taken serialized (raw CDR, no decoding) and written with their receive time as
-log time and their source timestamp as publish time; under ``use_sim_time`` the receive time
-is the graph's clock, as ``ros2 bag record --use-sim-time`` takes it, so that a simulated
-run's log times and header stamps are one time line (the layout's plots read either). Every
+log time and their source timestamp as publish time; under ``use_sim_time`` on the graph's
+time instead, as ``ros2 bag record --use-sim-time`` records (each message at its own stamp,
+see ``Recorder._times``), so that a simulated run's log times and header stamps are one time
+line (the layout's plots read either). Every
 ``flush_period`` seconds the current chunk is closed and written, so a recorder killed with
 SIGKILL loses at most that much (``bag_recover`` makes a complete bag of the rest). SIGINT
 or SIGTERM end the bag with its summary, indexes and metadata.yaml. A bag that cannot be
@@ -185,7 +186,8 @@ class Recorder(Node):
         begins with a header or a time): the recorder's clock, or the newest /clock it took,
         lags by up to 0.2 s when a run goes as fast as the CPU (each subscription keeps its
         own queue), while a stamp is the graph's time of the message exactly. wheel_duty has
-        no header: it takes the newest wheel_torque stamp, published with it. The publisher's
+        no header: it takes the newest odom or wheel_torque stamp recorded (the step it
+        answered, at most a step later). The publisher's
         clock is not known there: the publish time is the log time, as rosbag2's MCAP
         storage writes it.
         """
