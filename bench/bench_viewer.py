@@ -14,7 +14,6 @@ and max of that jitter.
 
 import argparse
 import asyncio
-import json
 import os
 import resource
 import subprocess
@@ -27,34 +26,19 @@ import numpy as np
 import rclpy
 import websockets
 
+from bench import foxglove_client
 from wmr_control.ros_convert import stamp_to_ns
 from wmr_control.ros_runtime import init_context, lean_subscription, make_executor
 
 PORT = 8797
-SUBPROTOCOLS = ['foxglove.sdk.v1', 'foxglove.websocket.v1']
 
 
 async def _client(seconds: float, read: bool) -> int:
     """Subscribe to every channel; read (or not) for ``seconds``; give the bytes read."""
-    deadline = time.monotonic() + 20.0
-    while True:
-        try:
-            socket_ = await websockets.connect(f'ws://127.0.0.1:{PORT}',
-                                               subprotocols=SUBPROTOCOLS, max_size=None)
-            break
-        except OSError:
-            if time.monotonic() > deadline:
-                raise
-            await asyncio.sleep(0.05)
+    socket_ = await foxglove_client.connect(PORT)
     total = 0
     async with socket_:
-        channels = []
-        while not channels:
-            text = await socket_.recv()
-            if isinstance(text, str) and json.loads(text).get('op') == 'advertise':
-                channels = json.loads(text)['channels']
-        await socket_.send(json.dumps({'op': 'subscribe', 'subscriptions': [
-            {'id': c['id'], 'channelId': c['id']} for c in channels]}))
+        await foxglove_client.subscribe_all(socket_)
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             if not read:

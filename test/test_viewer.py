@@ -21,14 +21,12 @@ from nav_msgs.msg import Odometry
 import pytest
 import websockets
 
+from bench import foxglove_client
 import layout_helpers
 from ros_helpers import Collector, RosHarness
 from wmr_control.viewer import VIEWER_TOPICS
 
 REPO = Path(__file__).resolve().parents[1]
-
-# The Foxglove app offers both; the SDK answers with the newer.
-SUBPROTOCOLS = ['foxglove.sdk.v1', 'foxglove.websocket.v1']
 
 
 def _free_port() -> int:
@@ -72,28 +70,9 @@ def _decoder(channel):
 
 async def _watch(port: int, seconds: float, read: bool = True):
     """Connect as Foxglove does, subscribe to every channel; give {topic: [decoded, ...]}."""
-    deadline = time.monotonic() + 20.0
-    while True:
-        try:
-            socket_ = await websockets.connect(f'ws://127.0.0.1:{port}',
-                                               subprotocols=SUBPROTOCOLS, max_size=None)
-            break
-        except OSError:
-            if time.monotonic() > deadline:
-                raise
-            await asyncio.sleep(0.1)
-    channels = {}
-    server = {}
+    socket_ = await foxglove_client.connect(port)
     async with socket_:
-        while set(VIEWER_TOPICS) - {c['topic'] for c in channels.values()}:
-            text = await asyncio.wait_for(socket_.recv(), 10.0)
-            if isinstance(text, str) and json.loads(text).get('op') == 'serverInfo':
-                server.update(json.loads(text))
-            if isinstance(text, str) and json.loads(text).get('op') == 'advertise':
-                for channel in json.loads(text)['channels']:
-                    channels[channel['id']] = channel
-        await socket_.send(json.dumps({'op': 'subscribe', 'subscriptions': [
-            {'id': channel_id, 'channelId': channel_id} for channel_id in channels]}))
+        channels, server = await foxglove_client.subscribe_all(socket_, VIEWER_TOPICS)
         decoders = {channel_id: _decoder(channel) for channel_id, channel in channels.items()}
         received = {channel['topic']: [] for channel in channels.values()}
         received['_server'] = server
@@ -199,7 +178,7 @@ def test_a_client_that_never_reads_or_vanishes_does_not_hold_up_the_loop(
     async def clients():
         stuck = asyncio.ensure_future(_watch(port, 40.0, read=False))
         vanished = await websockets.connect(f'ws://127.0.0.1:{port}',
-                                            subprotocols=SUBPROTOCOLS)
+                                            subprotocols=foxglove_client.SUBPROTOCOLS)
         vanished.transport.abort()          # gone without a close handshake
         await asyncio.sleep(1.0)
         return stuck
