@@ -155,10 +155,13 @@ def test_a_foxglove_client_sees_the_robot_move_with_the_odometry(ros_domain):
         assert channel['schemaName'] == VIEWER_TOPICS[topic], topic
     # One clock for the whole connection: the graph's, declared and broadcast.
     assert 'time' in received['_server']['capabilities']
+    # The time broadcast is the /tf stamps'; the scene is logged at the newest odometry's,
+    # at most one `rate` period (20 ms) after the last /tf the client read.
     tf_times = [log_time for log_time, _ in received['/tf']]
-    assert received['_time'] and min(tf_times) <= max(received['_time']) <= max(tf_times)
-    for topic in ('/robot', '/paths'):
-        assert min(tf_times) <= received[topic][-1][0] <= max(tf_times), topic
+    assert len(set(received['_time']) & set(tf_times)) > 10
+    for log_time in received['_time'] + [received[topic][-1][0] for topic in ('/robot',
+                                                                              '/paths')]:
+        assert min(tf_times) <= log_time <= max(tf_times) + 20_000_000
     # Every plot of the layout fills: its field is in the live message, with its stamp.
     for panel_id, topic, fields, method in layout_helpers.series(layout_helpers.load()):
         message = received[topic][-1][1]

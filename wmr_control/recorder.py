@@ -121,7 +121,7 @@ class Recorder(Node):
             self.subscriptions_by_topic[topic] = lean_subscription(
                 self, message_class(type_name), topic, self._callback_for(topic), qos, raw=True)
         self._sim_time = bool(self.get_parameter('use_sim_time').value)
-        self._latest_ns = 0    # under sim time: the newest odom or wheel_torque stamp
+        self._latest_ns = 0    # under sim time: the newest wheel_torque stamp
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.flush_timer = self.create_timer(float(values['flush_period']),
                                              self.flush_callback, clock=self._steady)
@@ -186,8 +186,8 @@ class Recorder(Node):
         begins with a header or a time): the recorder's clock, or the newest /clock it took,
         lags by up to 0.2 s when a run goes as fast as the CPU (each subscription keeps its
         own queue), while a stamp is the graph's time of the message exactly. wheel_duty has
-        no header: it takes the newest odom or wheel_torque stamp recorded (the step it
-        answered, at most a step later). The publisher's
+        no header: it takes the newest wheel_torque stamp recorded (its own step's, or at
+        most a step earlier). The publisher's
         clock is not known there: the publish time is the log time, as rosbag2's MCAP
         storage writes it.
         """
@@ -199,7 +199,7 @@ class Recorder(Node):
         # uint32 nanosec of the first field's time.
         sec, nanosec = struct.unpack_from('<iI' if data[1] == 1 else '>iI', data, 4)
         stamp = sec * 1_000_000_000 + nanosec
-        if topic.lstrip('/') in ('wheel_torque', 'odom'):
+        if topic.lstrip('/') == 'wheel_torque':
             self._latest_ns = max(self._latest_ns, stamp)
         return stamp, stamp
 
