@@ -31,7 +31,6 @@ from std_msgs.msg import String
 from wmr_control import ros_params
 from wmr_control.bag import (BagWriter, qos_dict, STRING_TYPE_HASH, tf_encoder, TF_TEXT,
                              TF_TYPE, TF_TYPE_HASH, TopicRecord, transform_message)
-from wmr_control.core.robot import RobotParams
 from wmr_control.errors import RecordingError, WmrError
 from wmr_control.ros_convert import robot_urdf, stamp_to_ns
 from wmr_control.ros_runtime import (BackgroundSpinner, init_context, lean_subscription,
@@ -69,8 +68,7 @@ SPECS = [
                     'SIGKILL can lose', 0.01, 60.0),
     ros_params.Spec('tf', True, 'also write /tf (odom -> base_link, from odom) and '
                     '/robot_description (a URDF drawn to robot.*) when odom is recorded'),
-] + [spec for spec in ros_params.ROBOT_SPECS
-     if spec.name in ('robot.wheel_radius', 'robot.half_track', 'robot.com_offset')]
+] + ros_params.GEOMETRY_SPECS
 
 
 def pipeline_type(topic: str) -> str:
@@ -101,9 +99,7 @@ class Recorder(Node):
 
     def __init__(self, **kwargs):
         super().__init__('recorder', **kwargs)
-        ros_params.declare(self, SPECS)
-        values = ros_params.values(self, SPECS)
-        self.add_on_set_parameters_callback(ros_params.start_only_callback(self, SPECS))
+        values = ros_params.declare_start_only(self, SPECS)
         if not values['bag']:
             raise RecordingError('recorder: set the bag folder, e.g. -p bag:=out/run1')
         self.on_failure: Callable[[str], None] = lambda reason: None
@@ -128,9 +124,7 @@ class Recorder(Node):
         self._tf = None      # (record, encoder) once odometry comes, if asked for
         self._want_tf = bool(values['tf']) and any(
             topic.lstrip('/') == 'odom' for topic in self._topics)
-        self._geometry = RobotParams(wheel_radius_m=float(values['robot.wheel_radius']),
-                                     half_track_m=float(values['robot.half_track']),
-                                     com_offset_m=float(values['robot.com_offset']))
+        self._geometry = ros_params.geometry(values)
         self.get_logger().info(f'recording {len(self._topics)} topics into {self.bag.path}')
 
     def _callback_for(self, topic: str):

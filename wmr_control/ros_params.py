@@ -119,6 +119,9 @@ def _motor_specs() -> List[Spec]:
 
 ROBOT_SPECS = _robot_specs()
 MOTOR_SPECS = _motor_specs()
+#: The robot's geometry alone: what draws the robot and turns wheel angles into a pose.
+GEOMETRY_SPECS = [spec for spec in ROBOT_SPECS
+                  if spec.name in ('robot.wheel_radius', 'robot.half_track', 'robot.com_offset')]
 
 
 def declare(node: Node, specs: Iterable[Spec]) -> None:
@@ -174,6 +177,11 @@ def robot_params(current: Dict[str, Any]) -> RobotParams:
     return RobotParams(**{spec.field: float(current[spec.name]) for spec in ROBOT_SPECS})
 
 
+def geometry(current: Dict[str, Any]) -> RobotParams:
+    """Build RobotParams from GEOMETRY_SPECS' values (the rest of the robot at defaults)."""
+    return RobotParams(**{spec.field: float(current[spec.name]) for spec in GEOMETRY_SPECS})
+
+
 def motor_params(current: Dict[str, Any]) -> MotorParams:
     """Build MotorParams from parameter values."""
     return MotorParams(**{spec.field: float(current[spec.name]) for spec in MOTOR_SPECS})
@@ -202,6 +210,14 @@ def validating_callback(node: Node, specs: Sequence[Spec],
         apply(configuration)
         return SetParametersResult(successful=True)
     return callback
+
+
+def declare_start_only(node: Node, specs: Sequence[Spec]) -> Dict[str, Any]:
+    """Declare ``specs``, refuse every live change to them, and give their values."""
+    declare(node, specs)
+    current = values(node, specs)
+    node.add_on_set_parameters_callback(start_only_callback(node, specs))
+    return current
 
 
 def start_only_callback(node: Node, specs: Sequence[Spec]):

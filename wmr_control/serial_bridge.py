@@ -40,7 +40,7 @@ from std_msgs.msg import Float64MultiArray
 
 from wmr_control import protocol, ros_params
 from wmr_control.core.odometry import encoder_covariances, EncoderOdometry
-from wmr_control.core.robot import body_to_wheels, RobotParams
+from wmr_control.core.robot import body_to_wheels
 from wmr_control.errors import InvalidCommandError
 from wmr_control.ros_convert import fill_odometry, ns_to_stamp, robot_urdf, WHEEL_JOINTS
 from wmr_control.ros_runtime import (lean_publisher, lean_subscription, OdometryOutputs,
@@ -74,8 +74,7 @@ SPECS = [
     ros_params.Spec('warn_hold', 10.0, '/diagnostics stays at WARN this long after a reset, a '
                     'refused command, a NACK or lost telemetry [s]', 0.0, 3600.0),
 ]
-SPECS += [spec for spec in ros_params.ROBOT_SPECS
-          if spec.name in ('robot.wheel_radius', 'robot.half_track', 'robot.com_offset')]
+SPECS += ros_params.GEOMETRY_SPECS
 
 
 @dataclass(frozen=True)
@@ -296,9 +295,7 @@ class SerialBridge(Node):
         values = ros_params.values(self, SPECS)
         ros_params.check_choices(SPECS, values)
         self.values = values
-        self.robot = RobotParams(wheel_radius_m=float(values['robot.wheel_radius']),
-                                 half_track_m=float(values['robot.half_track']),
-                                 com_offset_m=float(values['robot.com_offset']))
+        self.robot = ros_params.geometry(values)
         self.counts_per_rev = int(values['encoder.counts_per_rev'])
         self.odometry = EncoderOdometry(self.robot, self.counts_per_rev,
                                         ros_params.pose_param(values, 'start'))

@@ -59,8 +59,7 @@ SPECS = [
     ros_params.Spec('rate', 50.0, 'most messages a second on each channel [Hz]', 0.1, 1000.0),
     ros_params.Spec('path_points', 5000, 'points of the driven path kept (the oldest go)', 10,
                     1000000),
-] + [spec for spec in ros_params.ROBOT_SPECS
-     if spec.name in ('robot.wheel_radius', 'robot.half_track', 'robot.com_offset')]
+] + ros_params.GEOMETRY_SPECS
 
 #: What the viewer serves: topic -> schema name (JSON ones carry the ROS field names).
 VIEWER_TOPICS = {'/tf': 'foxglove.FrameTransforms', '/robot': 'foxglove.SceneUpdate',
@@ -155,12 +154,8 @@ class Viewer(Node):
 
     def __init__(self, **kwargs):
         super().__init__('viewer', **kwargs)
-        ros_params.declare(self, SPECS)
-        values = ros_params.values(self, SPECS)
-        self.add_on_set_parameters_callback(ros_params.start_only_callback(self, SPECS))
-        self.robot = RobotParams(wheel_radius_m=float(values['robot.wheel_radius']),
-                                 half_track_m=float(values['robot.half_track']),
-                                 com_offset_m=float(values['robot.com_offset']))
+        values = ros_params.declare_start_only(self, SPECS)
+        self.robot = ros_params.geometry(values)
         self.period_ns = int(1e9 / float(values['rate']))
         self.path_points = int(values['path_points'])
         self.frames = ('odom', 'base_link')
