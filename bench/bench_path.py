@@ -14,13 +14,14 @@ speed (what a naive parameterisation does) and at the speed the tightest corner 
 import argparse
 import math
 import sys
+import time
 from typing import Dict, List, Sequence, Tuple
 
 import numpy as np
 
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.path_timing import (constant_speed, SampledPath, SmoothPath,
-                                          time_optimal, TimedPath, TimingModel)
+                                          time_optimal, timed_path, TimedPath, TimingModel)
 from wmr_control.core.robot import RobotParams
 from wmr_sim.closed_loop import LoopConfig, simulate
 
@@ -156,6 +157,19 @@ def profile_figure(path_file: str) -> None:
     figure.savefig(path_file, dpi=110)
 
 
+def timing_cost(names: Sequence[str], repeats: int) -> Dict[str, float]:
+    """Give the fastest of ``repeats`` wall times [s] of timing each path (smoothing too)."""
+    costs = {}
+    for name in names:
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            timed_path(PATHS[name], ROBOT, MOTOR)
+            times.append(time.perf_counter() - start)
+        costs[name] = min(times)
+    return costs
+
+
 def main(argv=None) -> int:
     """Measure and print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -163,8 +177,14 @@ def main(argv=None) -> int:
     parser.add_argument('--levels', type=int, default=300,
                         help='speeds of the dynamic-programming grid')
     parser.add_argument('--figure', help='write the speed-profile figure here (PNG)')
+    parser.add_argument('--repeats', type=int, default=5,
+                        help='timings of each path for its cost (the fastest is shown)')
     args = parser.parse_args(argv)
     print(table(measure(args.paths, args.levels)))
+    costs = timing_cost(args.paths, args.repeats)
+    print('timing a path (timed_path: smoothing and profile, fastest of '
+          f'{args.repeats}): ' + ', '.join(f'{name} {cost * 1e3:.0f} ms'
+                                           for name, cost in costs.items()))
     if args.figure:
         profile_figure(args.figure)
     return 0

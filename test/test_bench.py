@@ -15,7 +15,7 @@ REPO = Path(__file__).resolve().parents[1]
 TINY = {
     'bench_base': ['--grid', 'tiny'],
     'bench_batch': ['--robots', '3', '--seconds', '0.2'],
-    'bench_path': ['--paths', 'hidden', '--levels', '40'],
+    'bench_path': ['--paths', 'hidden', '--levels', '40', '--repeats', '1'],
     'bench_closed_loop': ['--horizon', '0.02', '--repeats', '1', '--full', '0.05'],
     'bench_duty_latency': ['--count', '50'],
     'bench_firmware': ['--trials', '1', '--speed-seconds', '0.5'],

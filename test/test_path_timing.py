@@ -12,10 +12,12 @@ from numpy.testing import assert_allclose
 import pytest
 
 from bench.bench_path import optimal_time_by_dynamic_programming, PATHS, TEN_METRES
+from wmr_control.core.computed_torque import ComputedTorqueController, DynamicGains
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.path_timing import (constant_speed, read_waypoints, SmoothPath,
                                           time_optimal, timed_path, TimedPath, TimingModel)
 from wmr_control.core.robot import RobotParams
+from wmr_control.core.shaping import MotorEnvelope
 from wmr_control.core.trajectories import make_trajectory
 from wmr_control.errors import TrajectoryError
 from wmr_sim.closed_loop import LoopConfig, simulate
@@ -61,6 +63,92 @@ def test_the_profile_never_asks_more_than_the_motors_give(planned):
         for end in (k, k + 1):
             low, high = model.bounds(path.kappa_1_m[end], path.kappa_s_1_m2[end], v[end])
             assert low - 1e-6 <= a <= high + 1e-6, (k, end, a, low, high)
+
+
+@pytest.mark.parametrize('robot, motor, margin', [
+    (ROBOT, MOTOR, 0.25),
+    (RobotParams(mass_kg=14.0, coulomb_friction_N_m=0.05), MotorParams(battery_voltage_V=9.0),
+     0.1)])
+def test_the_acceleration_bounds_are_where_the_computed_torque_leaves_the_envelope(
+        robot, motor, margin):
+    # bounds() is the controller's model unrolled: at a_min and a_max the controller's own
+    # torques reach the edge of what the motors give (MotorEnvelope), within it between.
+    model = TimingModel(robot, motor, margin)
+    controller = ComputedTorqueController(robot, motor, DynamicGains())
+    envelope = MotorEnvelope(robot, motor, margin)
+    rng = np.random.default_rng(20261218)
+
+    def fits(kappa, kappa_s, v, a):
+        w = kappa * v
+        torques = controller.torques(v, w, a, kappa * a + kappa_s * v * v, v, w)
+        excess = -math.inf    # how far the worse wheel is outside (< 0: inside)
+        for torque, speed in zip(torques, model.wheel_speeds(v, kappa)):
+            low, high = envelope.torque_range_N_m(speed)
+            excess = max(excess, low - torque, torque - high)
+        return excess
+
+    feasible = 0
+    for _ in range(400):
+        kappa, kappa_s = rng.uniform(-4.0, 4.0), rng.uniform(-20.0, 20.0)
+        v = rng.uniform(0.0, 1.0)
+        low, high = model.bounds(kappa, kappa_s, v)
+        if low > high:
+            continue
+        feasible += 1
+        assert abs(fits(kappa, kappa_s, v, low)) < 1e-9
+        assert abs(fits(kappa, kappa_s, v, high)) < 1e-9
+        assert fits(kappa, kappa_s, v, 0.5 * (low + high)) < 0.0
+        assert fits(kappa, kappa_s, v, low - 1e-3) > 0.0 < fits(kappa, kappa_s, v, high + 1e-3)
+    assert feasible > 100
+
+
+def whole_passes(path, model, v_start=0.0, max_v=0.0):
+    """time_optimal as first written: both passes over the whole path at every repair."""
+    cap = max_v or 10.0
+    kappa, kappa_s, step = path.kappa_1_m, path.kappa_s_1_m2, np.diff(path.s_m)
+    limit = np.array([min(model.max_speed(k, ks, cap), cap) for k, ks in zip(kappa, kappa_s)])
+    for _ in range(200):
+        forward = [min(v_start, limit[0])]
+        for k in range(len(step)):
+            a_start = model.bounds(kappa[k], kappa_s[k], forward[k])[1]
+            predicted = math.sqrt(forward[k] ** 2 + 2 * max(a_start, 0) * step[k])
+            a_end = model.bounds(kappa[k + 1], kappa_s[k + 1], min(predicted, limit[k + 1]))[1]
+            reach = forward[k] ** 2 + 2 * max(min(a_start, a_end), 0) * step[k]
+            forward.append(min(math.sqrt(reach), limit[k + 1]))
+        v = [0.0] * len(forward)
+        for k in range(len(step) - 1, -1, -1):
+            a_end = model.bounds(kappa[k + 1], kappa_s[k + 1], v[k + 1])[0]
+            predicted = math.sqrt(v[k + 1] ** 2 - 2 * min(a_end, 0) * step[k])
+            a_start = model.bounds(kappa[k], kappa_s[k], min(predicted, forward[k]))[0]
+            reach = v[k + 1] ** 2 - 2 * min(max(a_start, a_end), 0) * step[k]
+            v[k] = min(math.sqrt(reach), forward[k])
+        v = np.array(v)
+        accel = (v[1:] ** 2 - v[:-1] ** 2) / (2 * step)
+        failing = set()
+        for k, a in enumerate(accel):
+            for end in (k, k + 1):
+                low, high = model.bounds(kappa[end], kappa_s[end], v[end])
+                if not low - 1e-6 <= a <= high + 1e-6:
+                    failing.update((k, k + 1))
+        if not failing:
+            return v
+        failing = sorted(failing)
+        limit[failing] = 0.98 * np.minimum(limit[failing], v[failing])
+    raise AssertionError('no profile')
+
+
+@pytest.mark.parametrize('waypoints, v_start, max_v', [
+    (PATHS['hidden'], 0.0, 0.0),
+    ([(0, 0), (1, 0.3), (2, -0.3), (3, 0.3), (3.5, 1.5)], 0.4, 0.0),
+    ([(0, 0), (1.5, 0), (1.5, 1.0), (0.5, 1.6)], 0.3, 0.6),
+    ([(0, 0), (0.6, 0.0), (0.6, 0.5)], 0.0, 0.0)])
+def test_repairs_redone_where_they_change_give_the_profile_of_whole_passes(waypoints, v_start,
+                                                                           max_v):
+    path = SmoothPath.from_waypoints(waypoints, corner_m=0.3)
+    model = TimingModel(RobotParams(mass_kg=12.0), MOTOR, 0.15)
+    profile = time_optimal(path, model, v_start, max_v)
+    assert_allclose(profile.v_m_s, whole_passes(path, model, v_start, max_v), rtol=0,
+                    atol=1e-12)
 
 
 def test_the_profile_is_within_10_percent_of_the_optimum_found_independently(planned):

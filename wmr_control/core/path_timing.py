@@ -37,7 +37,6 @@ from typing import List, Sequence, Tuple
 
 import numpy as np
 
-from wmr_control.core.computed_torque import ComputedTorqueController, DynamicGains
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.shaping import MotorEnvelope
@@ -162,8 +161,27 @@ class TimingModel:
         check_range('TimingModel', 'margin', margin, 0.0, 1.0, high_open=True)
         self.robot = robot
         self.envelope = MotorEnvelope(robot, motor, margin)
-        self._model = ComputedTorqueController(robot, motor, DynamicGains())
         self.max_wheel_speed_rad_s = self.envelope.max_wheel_speed_rad_s
+        # The computed torque's model (computed_torque.py) at zero velocity error, written
+        # affine in the path acceleration a: tau = base(kappa, kappa_s, v) + slope(kappa) a.
+        # Unrolled to plain floats: bounds() runs some 10^5 times per path (the passes
+        # and their repairs), and the controller's call costs ten times as much.
+        # test_path_timing holds the two equal.
+        r, half_track = robot.wheel_radius_m, robot.half_track_m
+        self._r, self._half_track = r, half_track
+        self._half_r = 0.5 * r
+        self._m = robot.mass_kg
+        self._m_a = robot.mass_kg * robot.com_offset_m
+        self._inertia = robot.inertia_about_p_kg_m2
+        self._viscous = robot.viscous_friction_N_m_s
+        self._coulomb = robot.coulomb_friction_N_m
+        self._coulomb_speed = robot.coulomb_speed_rad_s
+        envelope = self.envelope
+        self._gain = motor.torque_per_volt_N_m_per_V
+        self._emf = motor.wheel_back_emf_V_s_per_rad
+        self._volts = envelope.share * motor.max_duty * envelope.battery_V
+        self._cap = envelope.share * motor.max_torque_N_m
+        self._speed_limit = self.max_wheel_speed_rad_s * (1 + 1e-12)
 
     def wheel_speeds(self, v: float, kappa: float) -> Tuple[float, float]:
         """Right and left wheel speeds [rad/s] at path speed ``v`` and curvature ``kappa``."""
@@ -174,21 +192,34 @@ class TimingModel:
     def bounds(self, kappa: float, kappa_s: float, v: float) -> Tuple[float, float]:
         """(a_min, a_max) [m/s^2] at this point and speed; a_min > a_max: infeasible."""
         w = kappa * v
-        turn = kappa_s * v * v
-        base = self._model.torques(v, w, 0.0, turn, v, w)
-        unit = self._model.torques(v, w, 1.0, turn + kappa, v, w)
+        force = -self._m_a * w * w                                  # at a = 0
+        turn = (self._inertia * kappa_s * v * v + self._m_a * v * w) / self._half_track
+        slope_force = self._m                                       # per unit of a
+        slope_turn = self._inertia * kappa / self._half_track
         low_a, high_a = -math.inf, math.inf
-        for speed, tau0, tau1 in zip(self.wheel_speeds(v, kappa), base, unit):
-            if abs(speed) > self.max_wheel_speed_rad_s * (1 + 1e-12):
+        for sense in (1.0, -1.0):                                   # right, then left
+            speed = (v + sense * self._half_track * w) / self._r
+            if abs(speed) > self._speed_limit:
                 return math.inf, -math.inf
-            low, high = self.envelope.torque_range_N_m(speed)
-            slope = tau1 - tau0
+            friction = self._viscous * speed
+            if self._coulomb:
+                friction += self._coulomb * math.tanh(speed / self._coulomb_speed)
+            tau0 = self._half_r * (force + sense * turn) + friction
+            slope = self._half_r * (slope_force + sense * slope_turn)
+            back_emf = self._emf * speed
+            low = max(self._gain * (-self._volts - back_emf), -self._cap)
+            high = min(self._gain * (self._volts - back_emf), self._cap)
             if slope == 0.0:
                 if not low <= tau0 <= high:
                     return math.inf, -math.inf
                 continue
             a1, a2 = (low - tau0) / slope, (high - tau0) / slope
-            low_a, high_a = max(low_a, min(a1, a2)), min(high_a, max(a1, a2))
+            if a1 > a2:
+                a1, a2 = a2, a1
+            if a1 > low_a:
+                low_a = a1
+            if a2 < high_a:
+                high_a = a2
         return low_a, high_a
 
     def max_speed(self, kappa: float, kappa_s: float, cap_m_s: float = 10.0) -> float:
@@ -257,56 +288,122 @@ def time_optimal(path: SampledPath, model: TimingModel, v_start_m_s: float = 0.0
     cap = max_v_m_s or 10.0
     limit = np.array([min(model.max_speed(path.kappa_1_m[k], path.kappa_s_1_m2[k], cap), cap)
                       for k in range(count)])
+    passes = _Passes(path, model, limit, min(v_start_m_s, limit[0]))
     for _ in range(max_repairs):
-        speeds = _passes(path, model, limit, min(v_start_m_s, limit[0]))
-        failing = _violations(path, model, speeds)
+        failing = passes.violations()
         if not failing.size:
+            speeds = np.array(passes.backward)
             return SpeedProfile(speeds, times_of(path.s_m, speeds))
-        limit[failing] = REPAIR * np.minimum(limit[failing], speeds[failing])
+        passes.lower(failing, REPAIR)
     raise TrajectoryError(f'the speed profile still asks more than the motors give after '
                           f'{max_repairs} repairs at s = {path.s_m[failing[0]]:.3f} m: '
                           'round the corners more (a larger corner) or lower the speed')
 
 
-def _passes(path: SampledPath, model: TimingModel, limit: np.ndarray,
-            v_start: float) -> np.ndarray:
-    """Forward at a_max from ``v_start``, backward at a_min from rest, under ``limit``."""
-    count = len(path.s_m)
-    step = np.diff(path.s_m)
-    forward = np.empty(count)
-    forward[0] = v_start
-    kappa, kappa_s = path.kappa_1_m, path.kappa_s_1_m2
-    # Each step's acceleration holds at both of its ends (predicted, then the smaller of
-    # the two bounds): the bounds change with the speed (back-EMF), so a step taken at its
-    # start's bound alone would ask more than the motors give at its end.
-    for k in range(count - 1):
-        _, a_start = model.bounds(kappa[k], kappa_s[k], forward[k])
-        predicted = math.sqrt(forward[k] ** 2 + 2.0 * max(a_start, 0.0) * step[k])
-        _, a_end = model.bounds(kappa[k + 1], kappa_s[k + 1], min(predicted, limit[k + 1]))
-        reach = forward[k] ** 2 + 2.0 * max(min(a_start, a_end), 0.0) * step[k]
-        forward[k + 1] = min(math.sqrt(reach), limit[k + 1])
-    backward = np.empty(count)
-    backward[-1] = 0.0
-    for k in range(count - 2, -1, -1):
-        a_end, _ = model.bounds(kappa[k + 1], kappa_s[k + 1], backward[k + 1])
-        predicted = math.sqrt(backward[k + 1] ** 2 - 2.0 * min(a_end, 0.0) * step[k])
-        a_start, _ = model.bounds(kappa[k], kappa_s[k], min(predicted, forward[k]))
-        reach = backward[k + 1] ** 2 - 2.0 * min(max(a_start, a_end), 0.0) * step[k]
-        backward[k] = min(math.sqrt(reach), forward[k])
-    return backward
+class _Passes:
+    """The forward and backward passes under a limit curve, redone only where it is lowered.
 
+    Forward at a_max from the start speed, backward at a_min from rest, under ``limit``.
+    Each speed depends only on its neighbour's and, there, the limit (forward) or the
+    forward speed (backward): after a repair each pass is redone from the changed samples
+    only until it meets its earlier values, which gives the same profile as whole passes
+    (a path's repairs are at its corners: this is what makes timing fast). Plain floats
+    throughout: numpy scalars are slower in these loops.
+    """
 
-def _violations(path: SampledPath, model: TimingModel, speeds: np.ndarray,
-                tolerance_m_s2: float = 1e-6) -> np.ndarray:
-    """Give the samples at either end of an interval whose acceleration the motors cannot give."""
-    accel = (speeds[1:] ** 2 - speeds[:-1] ** 2) / (2.0 * np.diff(path.s_m))
-    failing = set()
-    for k, a in enumerate(accel):
-        for end in (k, k + 1):
-            low, high = model.bounds(path.kappa_1_m[end], path.kappa_s_1_m2[end], speeds[end])
-            if not low - tolerance_m_s2 <= a <= high + tolerance_m_s2:
-                failing.update((k, k + 1))
-    return np.array(sorted(failing), dtype=int)
+    def __init__(self, path: SampledPath, model: TimingModel, limit: np.ndarray,
+                 v_start: float):
+        self.bounds = model.bounds
+        self.kappa, self.kappa_s = path.kappa_1_m.tolist(), path.kappa_s_1_m2.tolist()
+        self.two_step = (2.0 * np.diff(path.s_m)).tolist()
+        self.limit = limit.tolist()
+        count = len(self.limit)
+        self.forward = [float(v_start)] * count
+        self.backward = [0.0] * count
+        everything = list(range(count))
+        self._backward_pass(self._forward_pass(everything, force=True), force=True)
+        self.intervals = [self.bounds(k, k_s, v) for k, k_s, v in
+                          zip(self.kappa, self.kappa_s, self.backward)]
+
+    def lower(self, indices: np.ndarray, factor: float) -> None:
+        """Lower the limit at ``indices`` (ascending) below the speed there; redo the passes."""
+        indices = indices.tolist()
+        for index in indices:
+            self.limit[index] = factor * min(self.limit[index], self.backward[index])
+        for k in self._backward_pass(self._forward_pass(indices)):
+            self.intervals[k] = self.bounds(self.kappa[k], self.kappa_s[k], self.backward[k])
+
+    def _forward_pass(self, lowered: List[int], force: bool = False) -> List[int]:
+        """Redo the forward speeds from the ``lowered`` limits on; give those that changed."""
+        bounds, forward, limit = self.bounds, self.forward, self.limit
+        kappa, kappa_s, two_step = self.kappa, self.kappa_s, self.two_step
+        changed = []
+        pending = iter(lowered)
+        target = next(pending, None)
+        if target == 0 and limit[0] < forward[0]:     # the start speed is capped too
+            forward[0] = limit[0]
+            changed.append(0)
+        k = max(target - 1, 0)
+        while k < len(forward) - 1:
+            # Each step's acceleration holds at both of its ends (predicted, then the
+            # smaller of the two bounds): the bounds change with the speed (back-EMF), so
+            # a step taken at its start's bound alone would ask more than the motors give
+            # at its end.
+            _, a_start = bounds(kappa[k], kappa_s[k], forward[k])
+            predicted = math.sqrt(forward[k] ** 2 + max(a_start, 0.0) * two_step[k])
+            _, a_end = bounds(kappa[k + 1], kappa_s[k + 1], min(predicted, limit[k + 1]))
+            reach = forward[k] ** 2 + max(min(a_start, a_end), 0.0) * two_step[k]
+            speed = min(math.sqrt(reach), limit[k + 1])
+            while target is not None and target <= k + 1:
+                target = next(pending, None)
+            if speed == forward[k + 1] and not force:
+                if target is None:
+                    break
+                k = max(target - 1, k + 1)     # unchanged up to the next lowered limit
+                continue
+            forward[k + 1] = speed
+            changed.append(k + 1)
+            k += 1
+        return changed
+
+    def _backward_pass(self, changed_forward: List[int], force: bool = False) -> List[int]:
+        """Redo the backward speeds down from the changed forward ones; give those changed."""
+        bounds, forward, backward = self.bounds, self.forward, self.backward
+        kappa, kappa_s, two_step = self.kappa, self.kappa_s, self.two_step
+        changed = []
+        pending = iter(reversed(changed_forward))
+        target = next(pending, None)
+        if target is None:
+            return changed
+        k = min(target, len(backward) - 2)
+        while k >= 0:
+            a_end, _ = bounds(kappa[k + 1], kappa_s[k + 1], backward[k + 1])
+            predicted = math.sqrt(backward[k + 1] ** 2 - min(a_end, 0.0) * two_step[k])
+            a_start, _ = bounds(kappa[k], kappa_s[k], min(predicted, forward[k]))
+            reach = backward[k + 1] ** 2 - min(max(a_start, a_end), 0.0) * two_step[k]
+            speed = min(math.sqrt(reach), forward[k])
+            while target is not None and target >= k:
+                target = next(pending, None)
+            if speed == backward[k] and not force:
+                if target is None:
+                    break
+                k = min(target, k - 1)         # unchanged down to the next changed forward
+                continue
+            backward[k] = speed
+            changed.append(k)
+            k -= 1
+        return changed
+
+    def violations(self, tolerance_m_s2: float = 1e-6) -> np.ndarray:
+        """Give the samples at either end of an interval whose acceleration fails a bound."""
+        backward, intervals, two_step = self.backward, self.intervals, self.two_step
+        failing = set()
+        for k in range(len(backward) - 1):
+            a = (backward[k + 1] ** 2 - backward[k] ** 2) / two_step[k]
+            for low, high in (intervals[k], intervals[k + 1]):
+                if not low - tolerance_m_s2 <= a <= high + tolerance_m_s2:
+                    failing.update((k, k + 1))
+        return np.array(sorted(failing), dtype=int)
 
 
 def constant_speed(path: SampledPath, speed_m_s: float) -> SpeedProfile:
