@@ -146,11 +146,11 @@ def profile_figure(path_file: str) -> None:
     curve = [model.max_speed(k, ks) for k, ks in zip(path.kappa_1_m, path.kappa_s_1_m2)]
     figure, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     top.plot(path.s_m, curve, color='0.6', label='limit: wheel speed and torque at 75 % '
-             'of the battery')
+             f'of the battery, grip {model.max_accel_m_s2:g} m/s$^2$ across the path')
     top.plot(path.s_m, profile.v_m_s, label=f'time-optimal profile ({profile.duration_s:.1f} s)')
-    top.set(ylabel='v [m/s]', ylim=(0, 1.0),
+    top.set(ylabel='v [m/s]', ylim=(0, 1.25),
             title='The ten-metre path: speed along it, and its limit')
-    top.legend(loc='lower right')
+    top.legend(loc='upper center', fontsize='small', ncol=1)
     bottom.plot(path.s_m, path.kappa_1_m)
     bottom.set(xlabel='s [m]', ylabel='curvature [1/m]')
     figure.tight_layout()

@@ -54,6 +54,36 @@ def test_tracker_drives_the_firmware_along_a_trajectory_and_converges(tmp_path, 
     assert json.loads(report.read_text())['config']['samples'] > 1000  # 100 Hz telemetry
 
 
+def test_a_path_timed_to_the_motors_is_tracked_through_the_firmware_within_3_mm(
+        tmp_path, ros_domain):
+    """Issue 18's target through the link: the hidden path, the whole run, never saturating.
+
+    The hidden path (bench/bench_path.py's, which the timing is not tuned to) as a user
+    gives it: a file of waypoints, timed by the tracker to the default model, driven over
+    the serial link with the speeds from encoder counts.
+    """
+    from bench.bench_path import PATHS
+    waypoints = tmp_path / 'hidden.csv'
+    waypoints.write_text('x,y\n' + ''.join(f'{x!r},{y!r}\n' for x, y in PATHS['hidden']))
+    harness = Harness(tmp_path / 'link').start()
+    report = tmp_path / 'path.json'
+    try:
+        result = subprocess.run(
+            [sys.executable, '-m', 'wmr_control.tracker', '--ros-args', '-p', 'backend:=serial',
+             '-p', f'port:={harness.link}', '-p', f'trajectory:=path:{waypoints}', '-p',
+             'settle_time:=0.0', '-p', f'json:={report}'], cwd=REPO, capture_output=True,
+            text=True, timeout=180)
+    finally:
+        harness.stop()
+    assert result.returncode == 0, result.stderr[-3000:]
+    record = json.loads(report.read_text())
+    metrics = record['metrics']
+    duration = record['config']['duration_s']
+    assert duration > 15.0 and record['config']['samples'] >= 0.99 * 100 * duration
+    assert metrics['rms_position_error_m'] <= 0.003
+    assert metrics['saturation_fraction'] == 0.0
+
+
 def _bridge(ros, link, *extra):
     return ros.add(SerialBridge(context=ros.context, parameter_overrides=[
         Parameter('port', value=str(link)), Parameter('reconnect_period', value=0.2),

@@ -411,3 +411,38 @@ def test_a_measured_battery_voltage_is_used_in_the_duty_map(ros, dynamic_setup):
     assert ros.spin_until(lambda: len(duty) > count, 5.0)
     # The same torque asks 12/9 as much duty of a battery that has sagged to 9 V.
     assert duty.last.data[0] == pytest.approx(nominal * 12.0 / 9.0, rel=1e-9)
+
+
+def test_a_robots_trajectory_starts_its_delay_after_the_pipeline_is_built(ros, monkeypatch):
+    # Building takes a while (a long path's timing took seconds): on a robot's clock that
+    # must not eat the start delay, or the robot starts behind its reference and races it
+    # (the hidden path through the firmware: 360 mm RMS, 20 % of the time saturated).
+    import time
+    from wmr_control import trajectory_publisher
+    from wmr_control.tracker import Tracker
+    make_trajectory = trajectory_publisher.make_trajectory
+
+    def slow_planner(*args, **kwargs):
+        time.sleep(1.0)
+        return make_trajectory(*args, **kwargs)
+    monkeypatch.setattr(trajectory_publisher, 'make_trajectory', slow_planner)
+    tracker = ros.add(Tracker(context=ros.context, parameter_overrides=[
+        Parameter('backend', value='serial'), Parameter('port', value='/nonexistent/tty'),
+        Parameter('trajectory', value='circle'), Parameter('start_delay', value=1.5)]))
+    for node in tracker.build_pipeline():
+        ros.add(node)
+    built_ns = tracker.get_clock().now().nanoseconds
+    publisher = next(node for node in tracker.pipeline if isinstance(node, TrajectoryPublisher))
+    # One build: the tracker reports against the trajectory the publisher publishes.
+    assert tracker.trajectory is publisher.trajectory
+    assert tracker.t0_ns == publisher.start_ns
+    # What follows the publisher's start (the other nodes) is quick.
+    assert 1.5 - 0.5 <= (tracker.t0_ns - built_ns) * 1e-9 <= 1.5
+
+
+def test_trajectory_publisher_starts_its_delay_after_it_has_started(ros):
+    before_ns = ros.node('test_clock').get_clock().now().nanoseconds
+    publisher = ros.add(TrajectoryPublisher(context=ros.context, parameter_overrides=[
+        Parameter('trajectory', value='circle'), Parameter('start_delay', value=2.5)]))
+    after_ns = publisher.get_clock().now().nanoseconds
+    assert before_ns + 2.5e9 <= publisher.start_ns <= after_ns + 2.5e9

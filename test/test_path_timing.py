@@ -5,6 +5,7 @@ speed, the global minimum-time search under the same limits: bench/bench_path.py
 its paths), and in the closed loop.
 """
 
+import itertools
 import math
 
 import numpy as np
@@ -14,8 +15,9 @@ import pytest
 from bench.bench_path import optimal_time_by_dynamic_programming, PATHS, TEN_METRES
 from wmr_control.core.computed_torque import ComputedTorqueController, DynamicGains
 from wmr_control.core.motor import MotorParams
-from wmr_control.core.path_timing import (constant_speed, read_waypoints, SmoothPath,
-                                          time_optimal, timed_path, TimedPath, TimingModel)
+from wmr_control.core.path_timing import (constant_speed, MAX_ACCEL_M_S2, read_waypoints,
+                                          SmoothPath, time_optimal, timed_path, TimedPath,
+                                          TimingModel)
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.shaping import MotorEnvelope
 from wmr_control.core.trajectories import make_trajectory
@@ -72,8 +74,9 @@ def test_the_profile_never_asks_more_than_the_motors_give(planned):
 def test_the_acceleration_bounds_are_where_the_computed_torque_leaves_the_envelope(
         robot, motor, margin):
     # bounds() is the controller's model unrolled: at a_min and a_max the controller's own
-    # torques reach the edge of what the motors give (MotorEnvelope), within it between.
-    model = TimingModel(robot, motor, margin)
+    # torques reach the edge of what the motors give (MotorEnvelope), within it between
+    # (the motors alone: no grip limit).
+    model = TimingModel(robot, motor, margin, max_accel_m_s2=0.0)
     controller = ComputedTorqueController(robot, motor, DynamicGains())
     envelope = MotorEnvelope(robot, motor, margin)
     rng = np.random.default_rng(20261218)
@@ -100,6 +103,26 @@ def test_the_acceleration_bounds_are_where_the_computed_torque_leaves_the_envelo
         assert fits(kappa, kappa_s, v, 0.5 * (low + high)) < 0.0
         assert fits(kappa, kappa_s, v, low - 1e-3) > 0.0 < fits(kappa, kappa_s, v, high + 1e-3)
     assert feasible > 100
+
+
+@pytest.mark.parametrize('grip', [MAX_ACCEL_M_S2, 1.0])
+def test_no_wheel_contact_accelerates_beyond_the_grip(grip):
+    # Along the path and across it, each wheel's ground contact, sampled as the
+    # controllers read the reference (a wheel's speed v +- L w, its rate and v w).
+    trajectory = timed_path(PATHS['hidden'], ROBOT, MOTOR, max_accel_m_s2=grip)
+    samples = [trajectory.sample(t) for t in np.arange(0.0, trajectory.duration_s, 0.002)]
+    half_track = ROBOT.half_track_m
+    for sense in (1.0, -1.0):
+        along = [s.v_dot_m_s2 + sense * half_track * s.w_dot_rad_s2 for s in samples]
+        across = [s.w_rad_s * (s.v_m_s + sense * half_track * s.w_rad_s) for s in samples]
+        # Held at the path's samples (2 cm apart); between them kappa and dkappa/ds are
+        # interpolated under one acceleration, which may pass it by a hair.
+        assert max(np.abs(along)) <= grip * 1.001
+        assert max(np.abs(across)) <= grip * 1.001
+    # It binds (a looser grip would make the robot faster), at the cost of a few percent.
+    free = timed_path(PATHS['hidden'], ROBOT, MOTOR, max_accel_m_s2=0.0)
+    assert max(abs(s.v_dot_m_s2) for s in samples) == pytest.approx(grip, rel=1e-3)
+    assert free.duration_s < trajectory.duration_s
 
 
 def whole_passes(path, model, v_start=0.0, max_v=0.0):
@@ -233,5 +256,7 @@ def test_the_benchmarks_path_table_is_what_its_command_gives():
     from conftest import REPO
     text = (REPO / 'docs' / 'BENCHMARKS.md').read_text()
     section = text.split('## Paths timed to the motors', 1)[1].split('\n## ', 1)[0]
-    documented = [line for line in section.splitlines() if line.startswith('|')]
+    lines = section.splitlines()
+    first = next(k for k, line in enumerate(lines) if line.startswith('|'))
+    documented = list(itertools.takewhile(lambda line: line.startswith('|'), lines[first:]))
     assert documented == bench_path.table(bench_path.measure(sorted(PATHS), 300)).splitlines()

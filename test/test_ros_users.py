@@ -615,7 +615,8 @@ def test_path_to_trajectory_takes_its_parameters(ros):
     timer = ros.add(PathToTrajectory(context=ros.context, parameter_overrides=[
         Parameter('corner', value=0.2), Parameter('margin', value=0.4),
         Parameter('max_v', value=0.3), Parameter('rate', value=50.0),
-        Parameter('frame_id', value='map'), Parameter('robot.mass', value=14.0)]))
+        Parameter('frame_id', value='map'), Parameter('robot.mass', value=14.0),
+        Parameter('max_accel', value=0.5)]))
     planner = ros.node('planner_server')
     plan_pub = planner.create_publisher(PathMessage, 'plan', 10)
     trajectories = Collector(planner, MultiDOFJointTrajectory, 'trajectory', 10)
@@ -627,8 +628,9 @@ def test_path_to_trajectory_takes_its_parameters(ros):
     message = trajectories.last
     assert message.header.frame_id == 'map'
     expected = timed_path(points, RobotParams(mass_kg=14.0), MotorParams(), corner_m=0.2,
-                          margin=0.4, max_v_m_s=0.3)
+                          margin=0.4, max_v_m_s=0.3, max_accel_m_s2=0.5)
     assert timer.current[1].duration_s == pytest.approx(expected.duration_s, rel=1e-12)
+    assert max(abs(a) for a in timer.current[1]._accel) == pytest.approx(0.5)   # max_accel
     times = [point.time_from_start.sec + point.time_from_start.nanosec * 1e-9
              for point in message.points]
     assert times[1] - times[0] == pytest.approx(0.02)                  # rate 50 Hz

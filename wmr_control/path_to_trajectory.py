@@ -4,7 +4,8 @@ Subscribes ``plan`` (nav_msgs/Path: poses only, any spacing, e.g. Nav2's planner
 and publishes ``trajectory`` (trajectory_msgs/MultiDOFJointTrajectory, what
 kinematic_controller reads) timed to be the fastest the robot follows (core/path_timing.py:
 corners rounded within ``corner``, the model's wheel speeds and torques at (1 - ``margin``)
-of the battery voltage), and the timed path as ``reference_path`` (nav_msgs/Path, latched).
+of the battery voltage, no wheel's ground contact accelerating by more than ``max_accel``),
+and the timed path as ``reference_path`` (nav_msgs/Path, latched).
 
 A new plan replaces the trajectory from where the reference is now, at its speed: the new
 one starts at the present reference point with a straight along its heading (1.4
@@ -24,7 +25,7 @@ from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_control import ros_params
-from wmr_control.core.path_timing import timed_path, TimedPath
+from wmr_control.core.path_timing import MAX_ACCEL_M_S2, timed_path, TimedPath
 from wmr_control.core.trajectories import ReferenceSample
 from wmr_control.errors import TrajectoryError
 from wmr_control.ros_convert import path_message, trajectory_message
@@ -38,6 +39,9 @@ SPECS = [
     ros_params.Spec('margin', 0.25, 'share of the battery voltage left to the feedback', 0.0,
                     0.95),
     ros_params.Spec('max_v', 0.0, 'speed limit [m/s]; 0: what the motors sustain', 0.0, 100.0),
+    ros_params.Spec('max_accel', MAX_ACCEL_M_S2, "grip: no wheel's ground contact accelerates "
+                    'more than this along or across the path [m/s^2]; 0: the motors alone',
+                    0.0, 100.0),
     ros_params.Spec('rate', 100.0, 'trajectory points per second [Hz]', 1.0, 1000.0),
     ros_params.Spec('rejoin', 0.1, "a new plan's poses this close to the present reference "
                     'point are dropped [m]', 0.0, 10.0),
@@ -79,7 +83,8 @@ class PathToTrajectory(Node):
             waypoints, v_start = self._waypoints(msg, now)
             trajectory = timed_path(waypoints, self.robot, self.motor,
                                     float(self.values['corner']), float(self.values['margin']),
-                                    float(self.values['max_v']), v_start, source='plan')
+                                    float(self.values['max_v']), v_start, source='plan',
+                                    max_accel_m_s2=float(self.values['max_accel']))
         except TrajectoryError as error:
             self.refused += 1
             self.get_logger().error(f'plan refused: {error}')

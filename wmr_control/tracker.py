@@ -37,6 +37,7 @@ from wmr_control import ros_params
 from wmr_control.core.kanayama import tracking_error
 from wmr_control.core.metrics import tracking_metrics, true_pose_metrics
 from wmr_control.core.robot import offset_pose, TRACKED_POINTS
+from wmr_control.core.trajectories import Trajectory
 from wmr_control.dynamic_controller import DynamicController
 from wmr_control.errors import InvalidParameterError, WmrError
 from wmr_control.kinematic_controller import KinematicController
@@ -48,7 +49,7 @@ from wmr_control.ros_runtime import (init_context, lean_subscription, spin_nodes
                                      start_error_message, StopRequest)
 from wmr_control.serial_bridge import SerialBridge
 from wmr_control.study import check_writable, print_metrics
-from wmr_control.trajectory_publisher import build_trajectory, TrajectoryPublisher
+from wmr_control.trajectory_publisher import TrajectoryPublisher
 from wmr_sim.closed_loop import MEASUREMENTS
 from wmr_sim.sim_plant import SimPlant
 
@@ -68,8 +69,8 @@ SPECS = [
     ros_params.Spec('backend', 'sim', 'sim: sim_plant; serial: the Arduino robot through '
                     'serial_bridge', choices=BACKENDS),
     ros_params.Spec('port', '/dev/ttyACM0', "backend serial: the Arduino's serial port"),
-    ros_params.Spec('start_delay', 3.0, 'backend serial: seconds from start to the '
-                    "trajectory's t = 0 (time to connect)", 0.0, 600.0),
+    ros_params.Spec('start_delay', 3.0, "backend serial: seconds from the trajectory's build "
+                    'to its t = 0 (time to connect)', 0.0, 600.0),
     ros_params.Spec('json', '', 'write {config, metrics} to this file; empty: do not'),
     ros_params.Spec('viewer', 0, 'serve a live view for Foxglove on this port '
                     '(ws://localhost:PORT, with config/foxglove_layout.json); 0: none', 0, 65535),
@@ -152,14 +153,11 @@ class Tracker(Node):
         ros_params.check_choices(SPECS, self.values)
         self.file_params = (load_params_file(self.values['params_file'])
                             if self.values['params_file'] else {})
-        # The trajectory_publisher's: the same model times a path:FILE (params file).
-        given = {p.name: p.value for p in self._overrides('trajectory_publisher', {})}
-        given.update(trajectory=self.values['trajectory'], time_scale=self.values['time_scale'],
-                     duration=self.values['duration'])
-        self.trajectory = build_trajectory(given)
-        self.duration_s = self.trajectory.duration_s
+        # The trajectory_publisher's, once it is built (build_pipeline): one build, from
+        # the parameters it has (timing a path:FILE takes seconds).
+        self.trajectory: Optional[Trajectory] = None
         self.dt_ns = int(round(1e9 / float(self.values['rate'])))
-        self.end_ns = int(round(self.duration_s * 1e9 / self.dt_ns)) * self.dt_ns
+        self.end_ns = 0
         self.done = False
         self.timed_out = False
         self._latest_ns = -1
@@ -198,9 +196,9 @@ class Tracker(Node):
         self.sim: Optional[SimPlant] = None
         self.bridge: Optional[SerialBridge] = None
         self.serial = self.values['backend'] == 'serial'
-        # Clock time of the trajectory's t = 0: sim time 0, or a moment after start.
-        self.t0_ns = (self.get_clock().now().nanoseconds
-                      + int(float(self.values['start_delay']) * 1e9)) if self.serial else 0
+        # Clock time of the trajectory's t = 0: sim time 0, or start_delay after the
+        # trajectory_publisher is built (build_pipeline).
+        self.t0_ns = 0
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._started_ns = self._steady.now().nanoseconds
         self.start_timer = self.create_timer(0.02, self.start_callback, clock=self._steady)
@@ -255,12 +253,18 @@ class Tracker(Node):
         config = values['config']
         context = self.context
         sim_time = {} if self.serial else {'use_sim_time': True}
+        # On a robot, t = 0 is start_delay after the trajectory is built, not after this
+        # node started: timing a path:FILE takes seconds.
+        start = ({'start_time': -1.0, 'start_delay': float(values['start_delay'])}
+                 if self.serial else {'start_time': 0.0})
         trajectory = TrajectoryPublisher(context=context, parameter_overrides=self._overrides(
             'trajectory_publisher', dict(sim_time, trajectory=values['trajectory'],
                                          time_scale=float(values['time_scale']),
                                          duration=float(values['duration']),
-                                         rate=float(values['rate']),
-                                         start_time=self.t0_ns * 1e-9)))
+                                         rate=float(values['rate']), **start)))
+        self.trajectory = trajectory.trajectory
+        self.t0_ns = trajectory.start_ns
+        self.end_ns = int(round(self.trajectory.duration_s * 1e9 / self.dt_ns)) * self.dt_ns
         kinematic = KinematicController(context=context, parameter_overrides=self._overrides(
             'kinematic_controller', dict(sim_time, tracked_point=values['tracked_point'])))
         self.pipeline = [trajectory, kinematic]

@@ -35,8 +35,10 @@ SPECS = [
     ros_params.Spec('lookahead', 0.1, 'publish each sample this long before its stamp [s]',
                     0.0, 10.0),
     ros_params.Spec('start_time', -1.0,
-                    "clock time of the trajectory's t = 0 [s]; negative: when the node starts",
-                    -1.0, 1e10),
+                    "clock time of the trajectory's t = 0 [s]; negative: when the node starts "
+                    '(start_delay after it)', -1.0, 1e10),
+    ros_params.Spec('start_delay', 0.0, "start_time negative: the trajectory's t = 0 this long "
+                    'after the node has started (its trajectory built) [s]', 0.0, 600.0),
     ros_params.Spec('frame_id', 'odom', 'frame of the reference poses', read_only=True),
     ros_params.FRAME_PREFIX,
     ros_params.Spec('path_spacing', 0.5, 'time between poses of reference_path [s]', 1e-3,
@@ -77,7 +79,10 @@ class TrajectoryPublisher(Node):
         self._lookahead_ns = int(round(float(current['lookahead']) * 1e9))
         self._frame_id = current['frame_prefix'] + current['frame_id']
         start = float(current['start_time'])
-        self._start_ns = (self.get_clock().now().nanoseconds if start < 0
+        # Taken after the build: timing a path:FILE takes seconds, which a fixed start on
+        # a real robot's clock would lose.
+        self._start_ns = (self.get_clock().now().nanoseconds
+                          + int(round(float(current['start_delay']) * 1e9)) if start < 0
                           else int(round(start * 1e9)))
         self._next_index = 0
         self.add_on_set_parameters_callback(ros_params.validating_callback(

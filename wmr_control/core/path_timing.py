@@ -22,8 +22,13 @@ Two steps:
    v, w_dot = kappa a + dkappa/ds v^2, friction and the Coriolis terms included); each must
    lie within what its motor gives at that wheel speed at (1 - margin) of the battery
    voltage (and of the current limit): ``MotorEnvelope``, the same budget as the cmd_vel
-   shaping. That gives a_min(s, v) <= a <= a_max(s, v) and, where the interval closes or a
-   wheel would spin beyond what the budget sustains, the maximum velocity curve. Forward
+   shaping. Then grip: no wheel's ground contact accelerates by more than
+   ``max_accel_m_s2`` along the path (a (1 +- L kappa) +- L dkappa/ds v^2) or across it
+   (its speed times w). That gives a_min(s, v) <= a <= a_max(s, v) and, where the interval
+   closes or a wheel would spin beyond what the budget sustains, the maximum velocity
+   curve. (The motors alone would brake from full speed at over 1 g, back-EMF helping: no
+   wheel grips that, and through the serial link, a step late, the feedback could not
+   follow such a jump in acceleration without saturating.) Forward
    from the start speed at a_max, backward from rest at the end at a_min, the smaller of
    the two and the curve: continuous speed, bounded acceleration, the rest of the budget
    (the margin) left to the feedback.
@@ -154,12 +159,22 @@ def _resample(pieces: List[np.ndarray], spacing_m: float) -> SampledPath:
                        np.interp(grid, s, kappa_s))
 
 
+#: The default grip [m/s^2]: no wheel's ground contact accelerates more than this, along or
+#: across the path (Nav2's velocity smoother limits the body to the same by default).
+MAX_ACCEL_M_S2 = 2.5
+
+
 class TimingModel:
     """The acceleration bounds a_min(s, v), a_max(s, v) and the wheel-speed limit."""
 
-    def __init__(self, robot: RobotParams, motor: MotorParams, margin: float = 0.25):
+    def __init__(self, robot: RobotParams, motor: MotorParams, margin: float = 0.25,
+                 max_accel_m_s2: float = MAX_ACCEL_M_S2):
         check_range('TimingModel', 'margin', margin, 0.0, 1.0, high_open=True)
+        check_non_negative('TimingModel', 'max_accel_m_s2', max_accel_m_s2)
         self.robot = robot
+        # Grip: no wheel's ground contact accelerates more than this, along the path or
+        # across it (0: no limit but the motors').
+        self.max_accel_m_s2 = max_accel_m_s2 or math.inf
         self.envelope = MotorEnvelope(robot, motor, margin)
         self.max_wheel_speed_rad_s = self.envelope.max_wheel_speed_rad_s
         # The computed torque's model (computed_torque.py) at zero velocity error, written
@@ -197,10 +212,25 @@ class TimingModel:
         slope_force = self._m                                       # per unit of a
         slope_turn = self._inertia * kappa / self._half_track
         low_a, high_a = -math.inf, math.inf
+        grip = self.max_accel_m_s2
         for sense in (1.0, -1.0):                                   # right, then left
-            speed = (v + sense * self._half_track * w) / self._r
-            if abs(speed) > self._speed_limit:
+            ground = v + sense * self._half_track * w               # the contact's speed
+            speed = ground / self._r
+            if abs(speed) > self._speed_limit or abs(w * ground) > grip:   # across the path
                 return math.inf, -math.inf
+            if grip < math.inf:
+                # Along the path the contact accelerates by a (1 +- L kappa) +- L dkappa/ds
+                # v^2: within +-grip.
+                along0 = sense * self._half_track * kappa_s * v * v
+                along1 = 1.0 + sense * self._half_track * kappa
+                if along1 == 0.0:
+                    if abs(along0) > grip:
+                        return math.inf, -math.inf
+                else:
+                    a1, a2 = (-grip - along0) / along1, (grip - along0) / along1
+                    if a1 > a2:
+                        a1, a2 = a2, a1
+                    low_a, high_a = max(low_a, a1), min(high_a, a2)
             friction = self._viscous * speed
             if self._coulomb:
                 friction += self._coulomb * math.tanh(speed / self._coulomb_speed)
@@ -466,8 +496,8 @@ def read_waypoints(path: str) -> List[Tuple[float, float]]:
 def timed_path(waypoints: Sequence[Tuple[float, float]], robot: RobotParams,
                motor: MotorParams, corner_m: float = 0.3, margin: float = 0.25,
                max_v_m_s: float = 0.0, v_start_m_s: float = 0.0,
-               source: str = 'path') -> TimedPath:
+               source: str = 'path', max_accel_m_s2: float = MAX_ACCEL_M_S2) -> TimedPath:
     """Give the fastest trajectory the model's motors follow along the waypoints."""
     sampled = SmoothPath.from_waypoints(waypoints, corner_m, source=source)
-    return TimedPath(sampled, time_optimal(sampled, TimingModel(robot, motor, margin),
-                                           v_start_m_s, max_v_m_s))
+    model = TimingModel(robot, motor, margin, max_accel_m_s2)
+    return TimedPath(sampled, time_optimal(sampled, model, v_start_m_s, max_v_m_s))
