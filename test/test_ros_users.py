@@ -387,8 +387,44 @@ def test_a_cmd_accel_that_never_matches_makes_only_the_first_command_wait(teleop
         assert teleop.spin_until(lambda: len(duty) > count, 2.0)
         waits.append(time.monotonic() - sent)
         teleop.spin_for(0.1)
-    # The first waits out feedforward_wait (0.1 s); none after it does.
+    # None waits out feedforward_wait (0.1 s) for the stray cmd_accel (the first may wait
+    # for the first odometry to arrive at all).
     assert max(waits[1:]) < 0.05, waits
+
+
+def test_a_20_hz_stamped_driver_is_answered_at_once_and_at_every_odometry(teleop):
+    # Nav2's controller server in Jazzy: TwistStamped at 20 Hz, stamped on its own clock.
+    # Each command had waited for a cmd_accel until the next one came: the loop ran at 20 Hz,
+    # each command 50 ms late.
+    controller, driver, cmd_pub, odom_pub, duty = teleop_setup(teleop, TwistStamped)
+    answers = {}    # wheel_torque stamp -> when it came (an answer to a command has its stamp)
+    driver.create_subscription(JointState, 'wheel_torque', lambda msg: answers.setdefault(
+        stamp_to_ns(msg.header.stamp), time.monotonic()), 100)
+    assert teleop.spin_until(lambda: cmd_pub.get_subscription_count() > 0
+                             and controller.duty_publisher.get_subscription_count() > 0, 10.0)
+    driver.create_timer(0.01, lambda: odom_pub.publish(fill_odometry(
+        Odometry(), driver.get_clock().now().nanoseconds, 'odom', 'base_link', (0.0, 0.0, 0.0),
+        0.1, 0.0)))
+    sent = {}
+
+    def command_callback():
+        command = TwistStamped()
+        now = driver.get_clock().now().nanoseconds
+        command.header.stamp = ns_to_stamp(now)
+        command.twist.linear.x = 0.3
+        sent[now] = time.monotonic()
+        cmd_pub.publish(command)
+    driver.create_timer(0.05, command_callback)
+    teleop.spin_for(0.5)
+    count, started = len(duty), time.monotonic()
+    teleop.spin_for(1.0)
+    rate = (len(duty) - count) / (time.monotonic() - started)
+    assert rate >= 85.0, rate                   # the odometry's 100 Hz, not the driver's 20
+    assert controller.counters['missing_feedforward'] == 0
+    # Each command is answered by the first odometry after it (10 ms apart), not when the
+    # next command comes (50 ms).
+    waits = [answers[stamp] - at for stamp, at in sent.items() if stamp in answers]
+    assert len(waits) >= 20 and max(waits) < 0.03, waits
 
 
 def test_a_held_command_answers_each_odometry_until_cmd_timeout_then_stops_once(teleop):

@@ -100,8 +100,8 @@ SPECS = [
     ros_params.Spec('odom_rate', 100.0, 'odometry messages per second: the period encoder '
                     'speeds are counted over (for that dead zone) [Hz]', 0.1, 10000.0),
     ros_params.Spec('feedforward_wait', 0.1,
-                    'how long a command waits for its cmd_accel (while cmd_accel is being '
-                    'published at all) before going without [s]', 0.0, 1.0),
+                    'how long a command waits for its cmd_accel (one stamped at an odometry, '
+                    'or any while they come in pairs) before going without [s]', 0.0, 1.0),
 ] + ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS
 
 STARTUP_SPECS = [ros_params.Spec('use_stamped', True, 'read cmd_vel as TwistStamped (false: '
@@ -170,6 +170,7 @@ class DynamicController(Node):
         self._pending: Optional[Tuple[int, float, float, bool]] = None
         self._last_cmd_ns: Optional[int] = None
         self._accel_stream: Optional[bool] = None  # None: not known yet
+        self._answered_stamp: Optional[int] = None   # the last cmd_vel answered
         self._last_applied_stamp: Optional[int] = None
         self._held: Optional[Tuple[float, float]] = None   # (v, w) answering each odometry
         self._matched_ns: Optional[int] = None  # when a command last matched an odometry
@@ -241,9 +242,10 @@ class DynamicController(Node):
         """Keep the feedforward by stamp."""
         stamp = stamp_to_ns(msg.header.stamp)
         self._accels[stamp] = (msg.accel.linear.x, msg.accel.angular.z)
-        if self._pending is not None and self._pending[0] == stamp:
+        if stamp in (self._answered_stamp, self._pending and self._pending[0]):
             # Only a cmd_accel that belongs to a command shows that they come in pairs (one
-            # from a publisher of its own, stamped otherwise, must not make each command wait).
+            # from a publisher of its own, stamped otherwise, must not make each command wait);
+            # one that comes after its command was answered shows it as well.
             self._accel_stream = True
         if len(self._accels) > 200:
             for old in sorted(self._accels)[:100]:
@@ -271,10 +273,14 @@ class DynamicController(Node):
             return
         self._last_cmd_ns = self.get_clock().now().nanoseconds
         if self._pending is not None:
+            if self._pending[0] not in self._accels and self._accel_stream:
+                # A newer command came before this one's cmd_accel: they do not come in
+                # pairs (any more). Until a pair shows again, none waits.
+                self._accel_stream = False
             self._answer(force=True)
         self._pending = (stamp, v_c, w_c, stamped)
         self._try_pending()
-        if self._pending is not None and self._feedforward_expected():
+        if self._pending is not None and self._feedforward_expected(stamp):
             self.feedforward_timer.reset()
 
     def feedforward_timer_callback(self) -> None:
@@ -286,9 +292,19 @@ class DynamicController(Node):
             self._accel_stream = False
             self._answer(force=True)
 
-    def _feedforward_expected(self) -> bool:
-        # Until shown otherwise (a timeout), each command's cmd_accel is on its way.
-        return self.settings.mode != 'inversion' and self._accel_stream is not False
+    def _feedforward_expected(self, stamp: int) -> bool:
+        """Whether the command stamped ``stamp`` waits for its cmd_accel.
+
+        Once a cmd_accel has come with its command, every command waits (kinematic_controller's
+        pairs, a planner's) until one's does not come in time. Before either is known, a
+        command stamped at an odometry (a controller answering it) waits; a driver's, on its
+        own clock (teleop, Nav2), does not: it is held and answers each odometry at once.
+        (Waiting, a 20 Hz driver's command was answered only when the next one came: the
+        loop ran at the driver's rate, each command 50 ms late.)
+        """
+        if self.settings.mode == 'inversion' or self._accel_stream is False:
+            return False
+        return self._accel_stream is True or stamp in self._odom
 
     # Control ----------------------------------------------------------------------------
 
@@ -299,7 +315,8 @@ class DynamicController(Node):
         stamp = self._pending[0]
         if stamp not in self._odom and not self._odom_newer_than(stamp):
             return False  # its measurement is still on the way
-        if stamp not in self._accels and self._pending[3] and self._feedforward_expected():
+        if (stamp not in self._accels and self._pending[3]
+                and self._feedforward_expected(stamp)):
             return False  # its feedforward is still on the way (the timer gives up on it)
         self._answer()
         return True
@@ -310,6 +327,7 @@ class DynamicController(Node):
     def _answer(self, force: bool = False) -> None:
         stamp, v_c, w_c, stamped = self._pending
         self._pending = None
+        self._answered_stamp = stamp
         self.feedforward_timer.cancel()
         if self.shutting_down:
             return
