@@ -35,7 +35,7 @@ from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import body_to_wheels, RobotParams
 from wmr_control.core.shaping import CmdVelShaper, ShapingParams
 from wmr_control.identify import simulator
-from wmr_sim.base_loop import (BaseRun, commands_ending_saturated, ModelBase,
+from wmr_sim.base_loop import (BaseRun, commands_ending_saturated, ENCODER_LAG_S, ModelBase,
                                pure_pursuit_driver, reversals_against, run_base,
                                shaped_rise_time, step_driver, step_response, teleop_driver,
                                velocity_rms)
@@ -205,7 +205,7 @@ def model_row(plant: PlantParams, mass_scale: float, model, label: str, name: st
               spec: dict) -> dict:
     """One row of ``model``'s (RobotParams, MotorParams, ShapingParams) on one scenario."""
     robot, motor, shaping = model
-    controller = ModelBase(robot, motor, shaping=shaping)
+    controller = ModelBase(robot, motor, shaping=shaping, measurement_lag_s=ENCODER_LAG_S)
     row = dict(robot=f'mass x{mass_scale:g}', scenario=name, controller=label,
                **score(name, spec, run(plant, controller, name, spec)),
                limited=controller.limited)
@@ -311,9 +311,10 @@ def step_figure(path: str, grid_name: str) -> None:
     import matplotlib.pyplot as plt
     plant = unknown_robot(1.25)
     name, spec = 'step v 0.3 m/s', scenarios(False)['step v 0.3 m/s']
-    runs = {'model (identified)': run(plant, ModelBase(*identified_model(plant)), name, spec),
-            'model (default, uncalibrated)': run(plant, ModelBase(MODEL_ROBOT, MODEL_MOTOR),
-                                                 name, spec)}
+    runs = {'model (identified)': run(plant, ModelBase(
+                *identified_model(plant), measurement_lag_s=ENCODER_LAG_S), name, spec),
+            'model (default, uncalibrated)': run(plant, ModelBase(
+                MODEL_ROBOT, MODEL_MOTOR, measurement_lag_s=ENCODER_LAG_S), name, spec)}
     gains, runs['wheel PID, tuned'] = tune_pid(plant, name, spec, GRIDS[grid_name])
     figure, axis = plt.subplots(figsize=(7, 4))
     for label, result in runs.items():

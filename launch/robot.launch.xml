@@ -3,7 +3,10 @@
      Everything runs on wall time (no use_sim_time); the trajectory starts when
      trajectory_publisher does, and the robot is assumed placed at the trajectory's start
      pose (serial_bridge's start.*; the tracked point P). The odometry is counted from the
-     encoders, so its twist is each period's mean (odom_speeds period_mean).
+     encoders, so its twist is each period's mean (odom_speeds period_mean), and a wheel
+     command acts about one telemetry period (10 ms) after the odometry it answers: a
+     driver's command (teleop, Nav2) compares the odometry with its profile that long ago
+     (cmd_vel.link_delay).
      Every node is named in full (name and namespace): launch_ros then writes the arguments
      below under the node's own name, after params_file, so they win over any section of it. -->
 <launch>
@@ -45,5 +48,6 @@
     <param from="$(var params_file)"/>
     <param name="mode" value="$(var mode)"/>
     <param name="odom_speeds" value="period_mean"/>
+    <param name="cmd_vel.link_delay" value="0.01"/>
   </node>
 </launch>

@@ -86,8 +86,9 @@ class Harness:
 
     def __init__(self, link: Path, elf: Path = ELF, driver: str = 'pwm_dir',
                  robot: Optional[Path] = None, eeprom: Optional[Path] = None,
-                 fast: bool = False):
+                 fast: bool = False, pose_period_us: Optional[int] = None):
         self.link = Path(link)
+        self.pose_period_us = pose_period_us     # the true state this often (10 ms if None)
         self.fast = fast           # unpaced: as fast as simavr runs, not real time
         self.eeprom = eeprom       # an image file that survives the run (a power cycle)
         self.elf = Path(elf)
@@ -118,6 +119,8 @@ class Harness:
             command += ['--eeprom', str(self.eeprom)]
         if self.fast:
             command.append('--fast')
+        if self.pose_period_us is not None:
+            command += ['--pose-period-us', str(self.pose_period_us)]
         # Its events go to a file, not a pipe: a test process slow to read a pipe would stall
         # the harness on a full one, and the simulated board with it.
         self.events = self.link.with_name(self.link.name + '.events')

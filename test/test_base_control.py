@@ -21,9 +21,9 @@ from wmr_control.core.robot import body_to_wheels, RobotParams
 from wmr_control.core.shaping import (CmdVelReference, CmdVelShaper, MotorEnvelope,
                                       ShapingParams, VelocityIntegral)
 from wmr_control.errors import InvalidParameterError
-from wmr_sim.base_loop import (commands_ending_saturated, ModelBase, reversals_against,
-                               run_base, shaped_rise_time, step_driver, step_response,
-                               teleop_driver)
+from wmr_sim.base_loop import (commands_ending_saturated, ENCODER_LAG_S, ModelBase,
+                               reversals_against, run_base, shaped_rise_time, step_driver,
+                               step_response, teleop_driver)
 from wmr_sim.plant import EncoderParams
 
 ENCODER = EncoderParams(counts_per_rev=3200)
@@ -123,6 +123,31 @@ def test_the_reference_starts_at_the_measured_velocity():
     assert (first.v_m_s, first.w_rad_s, first.v_dot_m_s2) == (0.12, 0.05, 0.0)
 
 
+@pytest.mark.parametrize('lag_s', [0.005, 0.015, 0.04])
+def test_the_velocity_error_compares_the_measurement_with_the_profile_it_lags(lag_s):
+    # The odometry's speed is that long behind: the law and the integral compare it with the
+    # profile then (interpolated, at rest before the start), the feedforward is now's.
+    dt = 0.01
+    profile = CmdVelShaper(MODEL_ROBOT, MODEL_MOTOR)
+    lagged = CmdVelReference(CmdVelShaper(MODEL_ROBOT, MODEL_MOTOR), measurement_lag_s=lag_s)
+    times, speeds, rows = [], [], []
+    for k in range(40):
+        step = 0.0 if k == 0 else dt
+        profile_point = profile.step(0.3, 0.5, step)
+        times.append(k * dt)
+        speeds.append((profile_point.v_m_s, profile_point.w_rad_s))
+        rows.append((profile_point, lagged.step(0.3, 0.5, 0.0, 0.0, step, False)))
+    speeds = np.array(speeds)
+    for k, (profile_point, point) in enumerate(rows):
+        then = max(times[k] - lag_s, 0.0)
+        assert point.v_m_s == pytest.approx(np.interp(then, times, speeds[:, 0]), abs=1e-12)
+        assert point.w_rad_s == pytest.approx(np.interp(then, times, speeds[:, 1]), abs=1e-12)
+        assert point.v_dot_m_s2 == pytest.approx(profile_point.v_dot_m_s2, abs=1e-12)
+    assert any(point.v_m_s < now.v_m_s - 1e-3 for now, point in rows)   # behind in the rise
+    with pytest.raises(InvalidParameterError, match='measurement_lag_s'):
+        CmdVelReference(CmdVelShaper(MODEL_ROBOT, MODEL_MOTOR), measurement_lag_s=-0.01)
+
+
 # --- The closed loop on a robot the model does not know ----------------------------------
 
 @pytest.fixture(scope='module', params=[0.75, 1.25], ids=['lighter', 'heavier'])
@@ -133,7 +158,8 @@ def robot(request):
 
 
 def _step(plant, model, command, seconds=2.5, **base):
-    run = run_base(plant, ModelBase(*model, **base), step_driver(*command), seconds,
+    run = run_base(plant, ModelBase(*model, measurement_lag_s=ENCODER_LAG_S, **base),
+                   step_driver(*command), seconds,
                    encoder=ENCODER, nominal_robot=MODEL_ROBOT)
     axis, target = ('v', command[0]) if command[0] else ('w', command[1])
     return run, step_response(run.column('t'), run.column(axis), target)
@@ -166,7 +192,8 @@ def test_uncalibrated_the_integral_settles_within_3_percent(robot, command):
 @pytest.mark.parametrize('calibrated', [True, False], ids=['calibrated', 'uncalibrated'])
 def test_a_teleop_sequence_ends_no_command_saturated_and_reverses_no_wheel(robot, calibrated):
     plant, model = robot
-    run = run_base(plant, ModelBase(*(model if calibrated else (MODEL_ROBOT, MODEL_MOTOR))),
+    run = run_base(plant, ModelBase(*(model if calibrated else (MODEL_ROBOT, MODEL_MOTOR)),
+                                    measurement_lag_s=ENCODER_LAG_S),
                    teleop_driver(TELEOP_KEYS), sum(key[0] for key in TELEOP_KEYS) + 1.0,
                    encoder=ENCODER, nominal_robot=MODEL_ROBOT)
     assert commands_ending_saturated(run) == 0
@@ -207,6 +234,7 @@ def test_every_row_of_the_benchmarks_base_table_is_what_its_command_gives():
     from conftest import REPO
     text = (REPO / 'docs' / 'BENCHMARKS.md').read_text()
     section = text.split('## The base under a driver', 1)[1].split('\n## ', 1)[0]
+    section = section.split('\n### ', 1)[0]      # the simulation's table, not the firmware's
     lines = [line for line in section.splitlines() if line.startswith('| mass x')]
     assert len(lines) == 32
     specs = bench_base.scenarios(tiny=False)

@@ -14,6 +14,8 @@ REPO = Path(__file__).resolve().parents[1]
 # Each bench/ script with arguments that make it quick; what its output must show.
 TINY = {
     'bench_base': ['--grid', 'tiny'],
+    'bench_base_firmware': ['--robots', '1.25', '--models', 'default', '--scenarios',
+                            'step_v', '--short'],
     'bench_batch': ['--robots', '3', '--seconds', '0.2'],
     'bench_path': ['--paths', 'hidden', '--levels', '40', '--repeats', '1'],
     'bench_closed_loop': ['--horizon', '0.02', '--repeats', '1', '--full', '0.05'],

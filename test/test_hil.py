@@ -84,6 +84,31 @@ def test_a_path_timed_to_the_motors_is_tracked_through_the_firmware_within_3_mm(
     assert metrics['saturation_fraction'] == 0.0
 
 
+def test_a_drivers_steps_and_teleop_through_the_firmware_on_a_robot_the_model_does_not_know(
+        ros_domain):
+    """Issue 18's base targets through the link (bench/bench_base_firmware.py, one robot).
+
+    The heavier unknown robot (mass and inertia +25 %, friction, a 4 % dead band), with the
+    default model and with the identified one: cmd_vel from a driver node, dynamic_controller
+    as robot.launch.xml runs it, serial_bridge, the firmware; scored on the true velocity.
+    """
+    from bench import bench_base_firmware
+    rows = bench_base_firmware.measure([1.25], ['default', 'identified'],
+                                       ['step_v', 'step_w', 'teleop'], domain_id=ros_domain)
+    assert len(rows) == 6
+    for row in rows:
+        identified = 'identified' in row['controller']
+        if 'step' in row['scenario']:
+            assert row['overshoot'] <= 0.05, row
+            # Uncalibrated, the integral settles within 3 %; calibrated, it rises as the
+            # limits allow (the shaped profile) within 20 %.
+            assert abs(row['final_error']) <= (0.01 if identified else 0.03), row
+            if identified:
+                assert row['rise_s'] <= 1.2 * row['profile_rise_s'], row
+        else:
+            assert row['ended_saturated'] == 0 and row['reversals_against'] == 0, row
+
+
 def _bridge(ros, link, *extra):
     return ros.add(SerialBridge(context=ros.context, parameter_overrides=[
         Parameter('port', value=str(link)), Parameter('reconnect_period', value=0.2),

@@ -183,8 +183,8 @@ RUN_LINES = documented_ros2_run_lines()
 # Another value of each parameter the documented lines set, of the same type.
 OTHER_VALUE = {'use_sim_time': 'false', 'trajectory': 'circle', 'start_time': '5.0',
                'mode': 'inversion', 'real_time_factor': '2.0', 'start.x': '0.5',
-               'start.y': '-1.0', 'start.theta': '0.5', 'odom_speeds': 'period_mean',
-               'port': '/dev/ttyUSB1', 'k_x': '12.0'}
+               'start.y': '-1.0', 'start.theta': '0.5', 'odom_speeds': 'instant',
+               'port': '/dev/ttyUSB1', 'k_x': '12.0', 'cmd_vel.link_delay': '0.02'}
 
 
 @pytest.mark.parametrize('executable,arguments', RUN_LINES, ids=[line[0] for line in RUN_LINES])

@@ -446,3 +446,10 @@ def test_trajectory_publisher_starts_its_delay_after_it_has_started(ros):
         Parameter('trajectory', value='circle'), Parameter('start_delay', value=2.5)]))
     after_ns = publisher.get_clock().now().nanoseconds
     assert before_ns + 2.5e9 <= publisher.start_ns <= after_ns + 2.5e9
+
+
+def test_odometry_counted_over_its_period_lags_half_of_it_behind_a_drivers_profile(ros):
+    controller = ros.add(DynamicController(context=ros.context, parameter_overrides=[
+        Parameter('odom_speeds', value='period_mean'), Parameter('odom_rate', value=50.0),
+        Parameter('cmd_vel.link_delay', value=0.01)]))
+    assert controller.settings.reference.measurement_lag_s == pytest.approx(0.01 + 0.5 / 50.0)

@@ -694,9 +694,12 @@ def test_the_cmd_vel_parameters_reach_the_shaping_and_the_driver_gains(teleop):
     """cmd_vel.* with values other than their defaults: the duties are the core's for them."""
     chosen = [Parameter('cmd_vel.margin', value=0.5), Parameter('cmd_vel.jerk_time', value=0.0),
               Parameter('cmd_vel.k_p_v', value=15.0), Parameter('cmd_vel.k_p_w', value=12.0),
-              Parameter('cmd_vel.k_i_v', value=0.0), Parameter('cmd_vel.k_i_w', value=40.0)]
+              Parameter('cmd_vel.k_i_v', value=0.0), Parameter('cmd_vel.k_i_w', value=40.0),
+              Parameter('cmd_vel.link_delay', value=0.02)]
     controller = teleop.ros.add(DynamicController(context=teleop.ros.context,
                                                   parameter_overrides=chosen))
+    # The link's delay (and no half period: these speeds are instants) behind the profile.
+    assert controller.settings.reference.measurement_lag_s == 0.02
     driver = teleop.driver_ros.node('teleop_twist_keyboard')
     cmd_pub = driver.create_publisher(Twist, 'cmd_vel', 10)
     odom_pub = driver.create_publisher(Odometry, 'odom', 10)

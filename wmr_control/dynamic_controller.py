@@ -92,6 +92,11 @@ SPECS = [
     ros_params.Spec('cmd_vel.jerk_time', ShapingParams.jerk_time_s, "a driver's step reaches "
                     'its acceleration limit in this long (bounded jerk) [s]; 0: no jerk limit',
                     0.0, 10.0),
+    ros_params.Spec('cmd_vel.link_delay', 0.0, "under a driver's command: how long after its "
+                    'odometry a wheel command acts (the serial link: about one telemetry '
+                    'period) [s]; the velocity error compares the odometry with the profile '
+                    'that long ago (and half a period more with odom_speeds period_mean)',
+                    0.0, 1.0),
     ros_params.Spec('encoder.counts_per_rev', 0, 'encoder counts per wheel turn behind the '
                     'odometry (0: its speeds are not counted: no dead zone); mode adaptive '
                     'ignores a prediction error the counts cannot resolve', 0, 10_000_000),
@@ -142,9 +147,13 @@ class Settings:
         shaper = CmdVelShaper(robot, motor, ShapingParams(float(values['cmd_vel.margin']),
                                                           float(values['cmd_vel.jerk_time'])),
                               self.limits)
+        # The odometry's speed lags the profile: half its period when counted over it, and
+        # the link's latency before a wheel command acts.
+        lag = float(values['cmd_vel.link_delay']) + (
+            0.5 / float(values['odom_rate']) if values['odom_speeds'] == 'period_mean' else 0.0)
         self.reference = CmdVelReference(shaper, VelocityIntegral(
             float(values['cmd_vel.k_i_v']), float(values['cmd_vel.k_i_w']),
-            shaper.standstill_accelerations()))
+            shaper.standstill_accelerations()), measurement_lag_s=lag)
         self.cmd_timeout_ns = int(float(values['cmd_timeout']) * 1e9)
         self.odom_timeout_ns = int(float(values['odom_timeout']) * 1e9)
         self.feedforward_wait_ns = int(float(values['feedforward_wait']) * 1e9)

@@ -35,21 +35,30 @@ from wmr_sim.plant import EncoderParams, Plant, PlantParams
 Driver = Callable[[float, Pose], Tuple[float, float]]
 BaseController = Callable[[float, float, float, float, float], Tuple[float, float, bool]]
 
+#: The lag of encoder speeds counted over a 100 Hz period: half of it [s].
+ENCODER_LAG_S = 0.005
+
 #: Columns of BaseRun.samples (one row per plant sample).
 COLUMNS = ('t', 'v_cmd', 'w_cmd', 'v', 'w', 'right_speed', 'left_speed', 'duty_right',
            'duty_left', 'saturated', 'x', 'y', 'theta')
 
 
 class ModelBase:
-    """The package's base controller: shaped reference + integral + computed torque."""
+    """The package's base controller: shaped reference + integral + computed torque.
+
+    ``measurement_lag_s``: how far the measured velocity lags (CmdVelReference): half the
+    control period for encoder speeds (``ENCODER_LAG_S`` at 100 Hz), as dynamic_controller
+    takes it with ``odom_speeds: period_mean``.
+    """
 
     def __init__(self, robot: RobotParams, motor: MotorParams,
                  gains: DynamicGains = BASE_GAINS, k_i: Tuple[float, float] = BASE_K_I,
                  shaping: ShapingParams = ShapingParams(),
-                 limits: CommandLimits = CommandLimits()):
+                 limits: CommandLimits = CommandLimits(), measurement_lag_s: float = 0.0):
         shaper = CmdVelShaper(robot, motor, shaping, limits)
         self.reference = CmdVelReference(
-            shaper, VelocityIntegral(k_i[0], k_i[1], shaper.standstill_accelerations()))
+            shaper, VelocityIntegral(k_i[0], k_i[1], shaper.standstill_accelerations()),
+            measurement_lag_s)
         self.law = ComputedTorqueController(robot, motor, gains)
         self.saturated = False
         self.limited = 0

@@ -2,7 +2,7 @@
  * simulated DC motors with quadrature encoders, in real time.
  *
  *   wmr_harness FIRMWARE.elf LINK_PATH [--fast] [--driver pwm_dir|tb6612|l298n] [--robot FILE]
- *               [--eeprom FILE]
+ *               [--eeprom FILE] [--pose-period-us N]
  *
  * The link path (a symlink to the pty's slave side) is an argument, so tests can run side by
  * side. What the harness sees is printed on stdout, one event a line, times in simulated
@@ -17,7 +17,8 @@
  *   tx SIM_US HEX                          a frame the firmware sent, at its delimiter byte
  *   pwm SIM_US WALL_NS L R LMODE RMODE HZ  the motor outputs changed: signed duty per wheel,
  *                                          drive/brake/coast, PWM frequency
- *   pose SIM_US X Y THETA V W              the robot's true state (of P), every 10 ms
+ *   pose SIM_US X Y THETA V W              the robot's true state (of P), every 10 ms (or
+ *                                          --pose-period-us, a multiple of the 50 us step)
  * The battery's terminal voltage (the plant's, sagging with the motors' current) goes to A2
  * through a 3:1 divider, as config.h's default.
  *   lag SIM_US WALL_NS PEAK_US             simulated time fell behind the wall clock by more
@@ -91,7 +92,7 @@
 #define STACK_PAINT 0xC5
 
 #define STEP_US 50
-#define POSE_EVERY_STEPS 200  /* 10 ms */
+static long pose_every_steps = 200;  /* 10 ms; --pose-period-us */
 #define NVECTORS 26
 
 enum driver_kind { DRIVER_PWM_DIR, DRIVER_TB6612, DRIVER_L298N };
@@ -352,7 +353,7 @@ static avr_cycle_count_t motors(struct avr_t *a, avr_cycle_count_t when, void *p
   }
   feed_encoder(&left);
   feed_encoder(&right);
-  if (++steps % POSE_EVERY_STEPS == 0) {
+  if (++steps % pose_every_steps == 0) {
     printf("pose %.1f %.9f %.9f %.9f %.9f %.9f\n", sim_us(), plant.x[0], plant.x[1],
            plant.x[2], plant.x[3], plant.x[4]);
   }
@@ -606,7 +607,7 @@ static void save_eeprom(void) {
 int main(int argc, char **argv) {
   if (argc < 3) {
     fprintf(stderr, "usage: %s FIRMWARE.elf LINK_PATH [--fast] [--driver pwm_dir|tb6612|"
-            "l298n]\n", argv[0]);
+            "l298n] [--robot FILE] [--eeprom FILE] [--pose-period-us N]\n", argv[0]);
     return 2;
   }
   link_path = argv[2];
@@ -626,6 +627,15 @@ int main(int argc, char **argv) {
       robot_file = argv[++i];
     } else if (strcmp(argv[i], "--eeprom") == 0 && i + 1 < argc) {
       eeprom_file = argv[++i];
+    } else if (strcmp(argv[i], "--pose-period-us") == 0 && i + 1 < argc) {
+      char *end = NULL;
+      long period = strtol(argv[++i], &end, 10);
+      if (*end != '\0' || period < STEP_US || period % STEP_US != 0) {
+        fprintf(stderr, "wmr_harness: --pose-period-us must be a multiple of %d, got %s\n",
+                STEP_US, argv[i]);
+        return 2;
+      }
+      pose_every_steps = period / STEP_US;
     } else {
       fprintf(stderr, "wmr_harness: unknown argument %s\n", argv[i]);
       return 2;

@@ -25,9 +25,10 @@ bounded by the standstill acceleration budget.
 Pure: time enters as ``dt_s``.
 """
 
+from collections import deque
 from dataclasses import dataclass
 import math
-from typing import NamedTuple, Optional, Tuple
+from typing import Deque, NamedTuple, Optional, Tuple
 
 from wmr_control.core.computed_torque import ComputedTorqueController, DynamicGains
 from wmr_control.core.limits import CommandLimits
@@ -274,18 +275,31 @@ class CmdVelReference:
     ``step`` takes the newest command, the measured velocity and whether the previous wheel
     command saturated; it gives (v, w, v_dot, w_dot, limited) for the control law, the rates
     with the integral's correction added.
+
+    ``measurement_lag_s``: how far behind the profile the measured velocity is [s]: half a
+    period for speeds counted over the odometry's period, plus the link's latency before a
+    wheel command acts. The velocity error (the law's and the integral's) compares the
+    measurement with the profile that long ago, so that neither pushes against a lag that
+    is only the measurement's: through the firmware (a serial step of latency, counts over
+    10 ms) a 0.3 m/s step overshot by 7 to 12 %, the integral winding up during the rise.
+    The rate (the feedforward) is the profile's now.
     """
 
-    def __init__(self, shaper: CmdVelShaper, integral: Optional[VelocityIntegral] = None):
+    def __init__(self, shaper: CmdVelShaper, integral: Optional[VelocityIntegral] = None,
+                 measurement_lag_s: float = 0.0):
+        check_non_negative('CmdVelReference', 'measurement_lag_s', measurement_lag_s)
         self.shaper = shaper
         self.integral = integral or VelocityIntegral(0.0, 0.0)
+        self.measurement_lag_s = measurement_lag_s
         self.active = False
+        self._history: Deque[Tuple[float, float, float]] = deque()   # (t, v, w) of the profile
 
     def reset(self, v_m_s: float = 0.0, w_rad_s: float = 0.0) -> None:
         """Start again from the measured velocity (after a stop or a hand-over)."""
         self.shaper.reset(v_m_s, w_rad_s)
         self.integral.reset()
         self.active = False
+        self._history.clear()
 
     def step(self, v_command: float, w_command: float, v_m_s: float, w_rad_s: float,
              dt_s: float, saturated: bool) -> ShapedCommand:
@@ -294,7 +308,25 @@ class CmdVelReference:
             self.reset(v_m_s, w_rad_s)
             self.active = True
         shaped = self.shaper.step(v_command, w_command, dt_s)
-        correction = self.integral.update(shaped.v_m_s - v_m_s, shaped.w_rad_s - w_rad_s,
-                                          dt_s, saturated)
-        return shaped._replace(v_dot_m_s2=shaped.v_dot_m_s2 + correction[0],
+        v_ref, w_ref = self._lagged(shaped.v_m_s, shaped.w_rad_s, dt_s)
+        correction = self.integral.update(v_ref - v_m_s, w_ref - w_rad_s, dt_s, saturated)
+        return shaped._replace(v_m_s=v_ref, w_rad_s=w_ref,
+                               v_dot_m_s2=shaped.v_dot_m_s2 + correction[0],
                                w_dot_rad_s2=shaped.w_dot_rad_s2 + correction[1])
+
+    def _lagged(self, v_m_s: float, w_rad_s: float, dt_s: float) -> Tuple[float, float]:
+        """Give the profile's (v, w) ``measurement_lag_s`` ago (interpolated; at rest before)."""
+        lag = self.measurement_lag_s
+        if lag == 0.0:
+            return v_m_s, w_rad_s
+        history = self._history
+        now = history[-1][0] + dt_s if history else 0.0
+        history.append((now, v_m_s, w_rad_s))
+        wanted = now - lag
+        while len(history) > 2 and history[1][0] <= wanted:
+            history.popleft()
+        (t0, v0, w0), (t1, v1, w1) = history[0], history[min(1, len(history) - 1)]
+        if wanted <= t0 or t1 <= t0:
+            return v0, w0
+        share = min((wanted - t0) / (t1 - t0), 1.0)
+        return v0 + share * (v1 - v0), w0 + share * (w1 - w0)
