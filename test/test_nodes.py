@@ -4,6 +4,9 @@ Each test has its own context and ROS domain; every wait is bounded.
 """
 
 import math
+import subprocess
+import sys
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3Stamped
@@ -417,7 +420,6 @@ def test_a_robots_trajectory_starts_its_delay_after_the_pipeline_is_built(ros, m
     # Building takes a while (a long path's timing took seconds): on a robot's clock that
     # must not eat the start delay, or the robot starts behind its reference and races it
     # (the hidden path through the firmware: 360 mm RMS, 20 % of the time saturated).
-    import time
     from wmr_control import trajectory_publisher
     from wmr_control.tracker import Tracker
     make_trajectory = trajectory_publisher.make_trajectory
@@ -453,3 +455,27 @@ def test_odometry_counted_over_its_period_lags_half_of_it_behind_a_drivers_profi
         Parameter('odom_speeds', value='period_mean'), Parameter('odom_rate', value=50.0),
         Parameter('cmd_vel.link_delay', value=0.01)]))
     assert controller.settings.reference.measurement_lag_s == pytest.approx(0.01 + 0.5 / 50.0)
+
+
+@pytest.mark.parametrize('hangs', [True, False], ids=['hanging', 'clean'])
+def test_a_shutdown_that_hangs_ends_the_process_with_every_threads_traceback(hangs, ros_domain):
+    script = '\n'.join([
+        'import sys, time',
+        'from rclpy.node import Node',
+        'from wmr_control import ros_runtime',
+        'ros_runtime.SHUTDOWN_TIMEOUT_S = 1.0',
+        'class Stuck(Node):',
+        '    def stop(self):',
+        f'        time.sleep(60.0 if {hangs} else 0.0)',
+        'context = ros_runtime.init_context([])',
+        "ros_runtime.spin_nodes(context, [Stuck('stuck', context=context)], until=lambda: True)",
+        'time.sleep(2.0)    # the watchdog is off once the shutdown is over',
+        "print('exited cleanly')"])
+    started = time.monotonic()
+    result = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                            timeout=60)
+    if hangs:
+        assert result.returncode == 1 and time.monotonic() - started < 30
+        assert 'in stop' in result.stderr and 'exited cleanly' not in result.stdout
+    else:
+        assert result.returncode == 0 and 'exited cleanly' in result.stdout, result.stderr

@@ -6,6 +6,7 @@ the loop to stop; the loop then calls each node's ``stop()`` (zero commands), gi
 messages a moment to leave, and only then destroys the nodes and shuts the context down.
 """
 
+import faulthandler
 import os
 import signal
 import sys
@@ -203,10 +204,22 @@ class StopRequest:
         return self.event.is_set()
 
 
+#: From a stop request to the end of the shutdown at most [s]; then every thread's traceback
+#: goes to stderr and the process exits 1. (A node process was once seen not to exit
+#: within 20 s of SIGINT, in a suite run, not again in its reruns: the next one says where.)
+SHUTDOWN_TIMEOUT_S = 15.0
+
+
+def _arm_shutdown_watchdog() -> None:
+    faulthandler.dump_traceback_later(SHUTDOWN_TIMEOUT_S, exit=True)
+
+
 def _install_signal_handlers(stop: StopRequest):
     previous = {}
 
     def handler(signum, _frame):
+        if not stop:
+            _arm_shutdown_watchdog()     # also if the loop itself never comes back
         stop.set(signal.Signals(signum).name)
     for signum in (signal.SIGINT, signal.SIGTERM):
         previous[signum] = signal.signal(signum, handler)
@@ -238,6 +251,7 @@ def spin_nodes(context: Context, nodes: Iterable[Node], stop: Optional[StopReque
     except (KeyboardInterrupt, ExternalShutdownException):
         stop.set('interrupted')
     finally:
+        _arm_shutdown_watchdog()
         for node in node_list:
             stopper = getattr(node, 'stop', None)
             if stopper is not None and context.ok():
@@ -259,6 +273,7 @@ def spin_nodes(context: Context, nodes: Iterable[Node], stop: Optional[StopReque
             node.destroy_node()
         if context.ok():
             rclpy.shutdown(context=context)
+        faulthandler.cancel_dump_traceback_later()
     return stop
 
 
