@@ -4,6 +4,7 @@ import os
 from pathlib import Path
 import subprocess
 import sys
+import time
 
 import pytest
 import yaml
@@ -165,3 +166,72 @@ def test_a_restart_is_what_the_boot_count_says(tmp_path):
     _telemetry_bag(tmp_path / 'bag', _frames(300, boot=3) + _frames(300, boot=4)[1:])
     with pytest.raises(identify.IdentificationError, match='boot 3 then 4'):
         identify.read_telemetry(tmp_path / 'bag')
+
+
+def _run_identify(*arguments):
+    return subprocess.run([sys.executable, '-m', 'wmr_control.identify', *map(str, arguments)],
+                          cwd=REPO, capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize('damage', ['cut', 'scrambled'])
+def test_a_damaged_bag_is_refused_in_one_line_that_says_how_to_recover_it(tmp_path, damage):
+    import random
+    _telemetry_bag(tmp_path / 'bag', _frames())
+    mcap = next((tmp_path / 'bag').glob('*.mcap'))
+    data = bytearray(mcap.read_bytes())
+    if damage == 'cut':
+        data = data[:len(data) // 2] + b'\x01\x02\x03'
+    else:
+        scramble = random.Random(1)
+        for _ in range(2000):
+            data[scramble.randrange(100, len(data))] = scramble.randrange(256)
+    mcap.write_bytes(bytes(data))
+    result = _run_identify(tmp_path / 'bag')
+    assert result.returncode == 2 and 'Traceback' not in result.stderr, result.stderr[-2000:]
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert 'cannot be read' in result.stderr and 'bag_recover' in result.stderr
+
+
+def test_an_output_identify_cannot_write_is_refused_before_the_fit(tmp_path):
+    _telemetry_bag(tmp_path / 'bag', _frames())
+    result = _run_identify(tmp_path / 'bag', '--out', '/proc/wmr/robot.yaml')
+    assert result.returncode == 2 and result.stdout == ''           # no fit was made
+    assert result.stderr.strip() == ('identify: error: the params file (--out) '
+                                     '/proc/wmr/robot.yaml: cannot write there; choose a file '
+                                     'in a folder you can write to')
+
+
+@pytest.mark.parametrize('arguments, named', [
+    (['--mass', '-1'], '--mass must be a positive number, got -1.0'),
+    (['--excitation-duration', 'nan'], '--excitation-duration must be a positive number'),
+    (['--check-duration', '0'], '--check-duration must be a positive number'),
+    (['--half-track', '0'], '--half-track must be a positive number'),
+    (['--check-trajectory', 'eight'], "unknown trajectory 'eight'"),
+    (['--backend', 'serial', '--plant-params', 'robot.yaml'], 'it needs --backend sim'),
+    (['--plant-params', '/nonexistent/robot.yaml'], '--plant-params /nonexistent/robot.yaml'),
+])
+def test_calibrate_refuses_a_bad_argument_before_anything_moves(tmp_path, arguments, named):
+    out = tmp_path / 'calibration'
+    started = time.monotonic()
+    result = subprocess.run([sys.executable, '-m', 'wmr_control.calibrate', '--out', str(out),
+                             *arguments], cwd=REPO, capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 2 and named in result.stderr, result.stderr[-2000:]
+    assert result.stderr.startswith('calibrate: error: ')
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert not out.exists()                        # a rerun can use the same folder
+    assert 'excitation' not in result.stdout and time.monotonic() - started < 30
+
+
+def test_calibrate_reads_the_simulated_robot_as_rcl_gives_it_to_sim_plant(tmp_path):
+    from wmr_control.calibrate import simulated_robot
+    from wmr_control.errors import InvalidParameterError
+    params = tmp_path / 'robot.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    robot:\n      mass: 14.3\n'
+                      '      inertia: 3.1\n    k_x: 5.0\n'
+                      'sim_plant:\n  ros__parameters:\n    robot:\n      inertia: 2.9\n')
+    # The layout config/wmr_control.yaml uses: the robot under /**, a node section winning.
+    assert simulated_robot(str(params)) == {'robot.mass': 14.3, 'robot.inertia': 2.9}
+    params.write_text('sim_plant:\n  ros__parameters:\n    robot:\n      mas: 14.3\n')
+    with pytest.raises(InvalidParameterError, match='sim_plant declares no robot.mas'):
+        simulated_robot(str(params))

@@ -16,12 +16,11 @@ from pathlib import Path
 import sys
 from typing import Dict, List, Optional, Sequence
 
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 
-from wmr_control.bag import mcap_file, RUN_METADATA
+from wmr_control.bag import mcap_file, reading, RUN_METADATA
 from wmr_control.core.kanayama import tracking_error
 from wmr_control.core.metrics import tracking_metrics, true_pose_metrics
 from wmr_control.core.robot import offset_pose
@@ -61,7 +60,7 @@ def read_run(bag: Path) -> Run:
     path = mcap_file(bag)
     run = Run(Path(bag).name)
     try:
-        with open(path, 'rb') as stream:
+        with reading(bag) as stream:
             reader = make_reader(stream, decoder_factories=[DecoderFactory()])
             for record in reader.iter_metadata():
                 if record.name == RUN_METADATA:
@@ -91,9 +90,6 @@ def read_run(bag: Path) -> Run:
                     run.torques.setdefault(stamp, (msg.effort[1], msg.effort[0]))
                 elif topic == '/joint_states' and len(msg.effort) == 2:
                     run.joint_efforts.setdefault(stamp, (msg.effort[1], msg.effort[0]))
-    except (McapError, ValueError, KeyError, EOFError) as error:
-        raise RecordingError(f'{path}: cannot be read ({error}); if the recording was killed, '
-                             f'recover it first: bag_recover {bag} {bag}_recovered') from None
     except OSError as error:
         raise RecordingError(f'cannot open {path}: {error.strerror}') from None
     if not run.errors:

@@ -9,12 +9,14 @@ loses only what came after its last flush, and ``recover()`` rewrites what is le
 complete, indexed bag.
 """
 
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 import os
 from pathlib import Path
 import re
+import struct
 import sys
-from typing import Dict, Iterable, Iterator, List, Optional
+from typing import BinaryIO, Dict, Iterable, Iterator, List, Optional
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
@@ -23,7 +25,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 import yaml
 
-from wmr_control.errors import RecordingError
+from wmr_control.errors import RecordingError, WmrError
 
 SEPARATOR = '=' * 80
 PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
@@ -290,6 +292,28 @@ def mcap_file(bag: Path) -> Path:
     if not files:
         raise RecordingError(f'{bag}: no .mcap file in it; is it a bag folder?')
     return files[0]
+
+
+#: What a damaged MCAP file raises while it is read: the mcap library's errors, struct's on
+#: a cut record, and the CDR decoder's (bad text, an index out of range).
+UNREADABLE_ERRORS = (McapError, struct.error, EOFError, ValueError, KeyError, IndexError)
+
+
+@contextmanager
+def reading(bag: Path) -> Iterator[BinaryIO]:
+    """Open a bag's MCAP file; a damaged one raises RecordingError that says what to do.
+
+    Errors the package raises on purpose inside the block pass unchanged.
+    """
+    path = mcap_file(bag)
+    try:
+        with open(path, 'rb') as stream:
+            yield stream
+    except WmrError:
+        raise
+    except UNREADABLE_ERRORS as error:
+        raise RecordingError(f'{path}: cannot be read ({error}); if the recording was killed, '
+                             f'recover it first: bag_recover {bag} {bag}_recovered') from None
 
 
 def _readable_records(stream) -> Iterator:

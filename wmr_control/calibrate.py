@@ -12,12 +12,15 @@
    identified one, and prints both (OUT/before.json, OUT/after.json, OUT/report.txt).
 
 The same command runs on the real robot (``--backend serial``) and on the simulated one
-(``--backend sim``, whose robot comes from ``--plant-params``: a params file with a
-``sim_plant`` section, the robot the calibration must find).
+(``--backend sim``, whose robot comes from ``--plant-params``: a params file, read as rcl
+reads it for sim_plant: its ``/**`` robot.*, motor.* and encoder.* keys and its ``sim_plant``
+section, the robot the calibration must find). Every argument and the output folder are
+checked before anything moves (exit 2, one line).
 """
 
 import argparse
 import json
+import math
 import os
 from pathlib import Path
 import subprocess
@@ -27,7 +30,10 @@ from typing import List, Optional, Sequence
 import yaml
 
 from wmr_control import identify
+from wmr_control.core.trajectories import make_trajectory
+from wmr_control.errors import InvalidParameterError, WmrError
 from wmr_control.ros_params import MOTOR_SPECS, ROBOT_SPECS
+from wmr_control.study import check_writable
 from wmr_control.tracker import load_params_file
 
 TRACKER = [sys.executable, '-m', 'wmr_control.tracker', '--ros-args']
@@ -46,6 +52,48 @@ def _params_file(path: Path, sections: dict) -> Path:
     return path
 
 
+def simulated_robot(path: str) -> dict:
+    """Give sim_plant's robot from a params file as rcl would: ``/**``, then ``sim_plant``.
+
+    From ``/**`` (the layout config/wmr_control.yaml uses) the robot.*, motor.* and encoder.*
+    keys; the ``sim_plant`` section wins, and a key there that sim_plant does not declare is
+    refused (it would be ignored: a typo).
+    """
+    from wmr_sim.sim_plant import SPECS    # rclpy only when a simulated robot is asked for
+    declared = {spec.name for spec in SPECS}
+    try:
+        sections = load_params_file(path)
+    except InvalidParameterError as error:
+        raise InvalidParameterError(str(error).replace('params_file', '--plant-params', 1)) \
+            from None
+    robot = {name: value for name, value in sections.get('**', {}).items()
+             if name in declared and name.split('.', 1)[0] in ('robot', 'motor', 'encoder')}
+    own = sections.get('sim_plant', {})
+    unknown = sorted(set(own) - declared)
+    if unknown:
+        raise InvalidParameterError(f'--plant-params {path}: sim_plant declares no '
+                                    f'{", ".join(unknown)}')
+    robot.update(own)
+    return robot
+
+
+def _check(args) -> None:
+    """Refuse what would fail later, before the robot moves or anything is written."""
+    for name in ('mass', 'excitation_duration', 'check_duration', 'wheel_radius', 'half_track'):
+        value = getattr(args, name)
+        if value is not None and not (math.isfinite(value) and value > 0.0):
+            raise InvalidParameterError(f'--{name.replace("_", "-")} must be a positive '
+                                        f'number, got {value}')
+    if args.plant_params and args.backend != 'sim':
+        raise InvalidParameterError('--plant-params is the simulated robot: it needs '
+                                    '--backend sim')
+    make_trajectory(args.check_trajectory, duration_s=args.check_duration)
+    out = Path(args.out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise InvalidParameterError(f'{out} exists and is not an empty folder: give a new one')
+    check_writable(out, '--out')
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of `calibrate`."""
     parser = argparse.ArgumentParser(prog='calibrate', description=__doc__.split('\n\n')[0])
@@ -61,25 +109,26 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument('--wheel-radius', type=float, default=None)
     parser.add_argument('--half-track', type=float, default=None)
     args = parser.parse_args(argv)
+    try:
+        _check(args)
+        given = simulated_robot(args.plant_params) if args.plant_params else {}
+    except WmrError as error:
+        parser.exit(2, f'calibrate: error: {error}\n')
     out = Path(args.out)
-    if out.exists() and any(out.iterdir()):
-        parser.exit(2, f'calibrate: error: {out} exists and is not empty: give a new folder\n')
     out.mkdir(parents=True, exist_ok=True)
     if args.backend == 'sim':
         backend = ['-p', 'backend:=sim', '-p', 'real_time_factor:=0.0']
         # The simulated robot is pinned in full (every robot and motor parameter), so that
         # the identified model, which the "after" run gives every node, cannot reach it.
-        given = load_params_file(args.plant_params).get('sim_plant', {}) \
-            if args.plant_params else {}
         plant = {'sim_plant': {'ros__parameters': {
             **{spec.name: spec.default for spec in ROBOT_SPECS + MOTOR_SPECS}, **given}}}
     else:
         backend = ['-p', 'backend:=serial', '-p', f'port:={args.port}']
         plant = {}
     geometry = []
-    if args.wheel_radius:
+    if args.wheel_radius is not None:
         geometry += ['--wheel-radius', str(args.wheel_radius)]
-    if args.half_track:
+    if args.half_track is not None:
         geometry += ['--half-track', str(args.half_track)]
     try:
         before_params = _params_file(out / 'before_params.yaml',

@@ -29,13 +29,14 @@ from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 import yaml
 
-from wmr_control.bag import mcap_file
+from wmr_control.bag import reading
 from wmr_control.core.identification import (DutyFit, fit_from_counts, fit_motor,
                                              fit_rigid_body, to_params, to_params_from_duty)
 from wmr_control.core.motor import DcMotor, MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.errors import IdentificationError, WmrError
 from wmr_control.ros_convert import stamp_to_ns
+from wmr_control.study import check_writable
 
 
 def read_wheels(bag: Path):
@@ -49,7 +50,7 @@ def read_wheels(bag: Path):
     stamps, speeds, torques, duty_after = [], [], [], []
     applied: Dict[int, Tuple[float, float]] = {}    # stamp -> duty over the step ending there
     last_duty = None
-    with open(mcap_file(bag), 'rb') as stream:
+    with reading(bag) as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         for _, channel, _, msg in reader.iter_decoded_messages(
                 topics=['/joint_states', '/wheel_duty', '/wheel_telemetry'],
@@ -124,7 +125,7 @@ def read_telemetry(bag: Path):
     early: Dict[int, List[Tuple[int, str]]] = {}  # stamp -> times waiting for their frame
     ratios = []
     last_angles = None
-    with open(mcap_file(bag), 'rb') as stream:
+    with reading(bag) as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         for _, channel, _, msg in reader.iter_decoded_messages(
                 topics=['/joint_states', '/wheel_telemetry', '/firmware_time'],
@@ -344,6 +345,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.mass is not None and not args.mass > 0.0:
         parser.exit(2, f'identify: error: --mass must be a positive number of kg, got '
                        f'{args.mass}\n')
+    try:
+        # Before the fit, not after it (the fit would be lost).
+        for path, what in ((args.out, 'the params file (--out)'),
+                           (args.figure, 'the figure (--figure)')):
+            if path:
+                check_writable(path, what)
+    except WmrError as error:
+        parser.exit(2, f'identify: error: {error}\n')
     motor_guess = MotorParams(battery_voltage_V=args.battery_voltage)
     try:
         if args.torque:
@@ -379,7 +388,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         parser.exit(2, f'identify: error: {error}\n')
     sys.stdout.write('\n'.join(lines) + '\n')
     if args.out:
-        Path(args.out).write_text(params_yaml(robot, motor, '\n'.join(lines)), encoding='utf-8')
+        out = Path(args.out)
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(params_yaml(robot, motor, '\n'.join(lines)), encoding='utf-8')
+        except OSError as error:
+            parser.exit(2, f'identify: error: cannot write {out}: {error.strerror} (the fit '
+                           'is above)\n')
     if args.figure and args.torque:
         plot_fit(Path(args.bag), robot, Path(args.figure))
     return 0
