@@ -4,6 +4,7 @@ Each test has its own context and ROS domain; every wait is bounded.
 """
 
 import math
+import signal
 import subprocess
 import sys
 import time
@@ -479,3 +480,39 @@ def test_a_shutdown_that_hangs_ends_the_process_with_every_threads_traceback(han
         assert 'in stop' in result.stderr and 'exited cleanly' not in result.stdout
     else:
         assert result.returncode == 0 and 'exited cleanly' in result.stdout, result.stderr
+
+
+def test_a_signal_while_a_node_starts_stops_it_cleanly(ros_domain):
+    # The viewer's port opens in its __init__: a test that signalled it then had its
+    # KeyboardInterrupt swallowed inside an rclpy call, and the process never ended.
+    script = '\n'.join([
+        'import sys, time',
+        'from rclpy.node import Node',
+        'from wmr_control import ros_runtime',
+        'class Slow(Node):',
+        '    def __init__(self, **kwargs):',
+        "        super().__init__('slow', **kwargs)",
+        "        print('starting', flush=True)",
+        '        time.sleep(3.0)',
+        '    def stop(self):',
+        "        print('stopped', flush=True)",
+        'sys.exit(ros_runtime.run_node(Slow, []))'])
+    process = subprocess.Popen([sys.executable, '-c', script], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    assert process.stdout.readline().strip() == 'starting'
+    process.send_signal(signal.SIGINT)
+    out, err = process.communicate(timeout=30)
+    assert process.returncode == 0 and 'Traceback' not in err, err
+    assert 'stopped' in out                     # the stop path: zero commands first
+
+
+def test_a_simulation_that_passes_its_end_without_its_last_step_ends_and_says_so(ros):
+    from wmr_control.tracker import Tracker
+    tracker = ros.add(Tracker(context=ros.context, parameter_overrides=[
+        Parameter('duration', value=1.0)]))
+    tracker.build_pipeline()
+    assert not tracker.finished()
+    tracker._latest_ns = tracker.end_ns + 1_000_000_000       # the last step may be on its way
+    assert not tracker.finished()
+    tracker._latest_ns = tracker.end_ns + 2_100_000_000       # it was lost
+    assert tracker.finished() and tracker.timed_out

@@ -12,7 +12,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Callable, Iterable, List, Optional, Sequence
+from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence
 
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
@@ -214,7 +214,13 @@ def _arm_shutdown_watchdog() -> None:
     faulthandler.dump_traceback_later(SHUTDOWN_TIMEOUT_S, exit=True)
 
 
-def _install_signal_handlers(stop: StopRequest):
+def install_signal_handlers(stop: StopRequest) -> Dict[int, Any]:
+    """Make SIGINT and SIGTERM set ``stop``; give the handlers they replace.
+
+    Installed before the nodes are built, so that a signal during their start is a stop
+    request too: Python's KeyboardInterrupt, raised inside an rclpy call there, can be
+    swallowed and the process never ends (seen: a viewer signalled as its port opened).
+    """
     previous = {}
 
     def handler(signum, _frame):
@@ -224,6 +230,12 @@ def _install_signal_handlers(stop: StopRequest):
     for signum in (signal.SIGINT, signal.SIGTERM):
         previous[signum] = signal.signal(signum, handler)
     return previous
+
+
+def restore_signal_handlers(previous: Dict[int, Any]) -> None:
+    """Put back the handlers install_signal_handlers replaced."""
+    for signum, handler in previous.items():
+        signal.signal(signum, handler)
 
 
 def spin_nodes(context: Context, nodes: Iterable[Node], stop: Optional[StopRequest] = None,
@@ -242,7 +254,7 @@ def spin_nodes(context: Context, nodes: Iterable[Node], stop: Optional[StopReque
     executor = make_executor(context) if executor is None else executor
     for node in node_list:
         executor.add_node(node)
-    previous = _install_signal_handlers(stop)
+    previous = install_signal_handlers(stop)
     try:
         while not stop and context.ok():
             executor.spin_once(timeout_sec=0.05)
@@ -266,8 +278,7 @@ def spin_nodes(context: Context, nodes: Iterable[Node], stop: Optional[StopReque
             finalizer = getattr(node, 'finalize', None)
             if finalizer is not None:
                 finalizer()
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
+        restore_signal_handlers(previous)
         executor.shutdown(timeout_sec=1.0)
         for node in node_list + [spinner.node for spinner in background]:
             node.destroy_node()
@@ -337,6 +348,8 @@ def run_node(node_class, args: Optional[Sequence[str]] = None) -> int:
     except WmrError as error:
         sys.stderr.write(f'{node_class.__name__}: error: {error}\n')
         return 2
+    stop = StopRequest()
+    previous = install_signal_handlers(stop)     # a signal while the node starts stops it
     try:
         node = node_class(context=context)
     except (WmrError, ParameterException) as error:
@@ -344,10 +357,13 @@ def run_node(node_class, args: Optional[Sequence[str]] = None) -> int:
         # type): say which and why in one line, and exit non-zero.
         sys.stderr.write(f'{node_class.__name__}: error: {start_error_message(error)}\n')
         rclpy.shutdown(context=context)
+        restore_signal_handlers(previous)
         return 2
     except Exception:
         rclpy.shutdown(context=context)
+        restore_signal_handlers(previous)
         raise
     ros_params.warn_about_typos(node)
-    spin_nodes(context, [node])
+    spin_nodes(context, [node], stop=stop)
+    restore_signal_handlers(previous)
     return 0

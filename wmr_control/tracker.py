@@ -45,8 +45,9 @@ from wmr_control.progress import Progress
 from wmr_control.recorder import Recorder, recording_spinner
 from wmr_control.report import plot_summary
 from wmr_control.ros_convert import odometry_pose, stamp_to_ns
-from wmr_control.ros_runtime import (init_context, lean_subscription, spin_nodes,
-                                     start_error_message, StopRequest)
+from wmr_control.ros_runtime import (init_context, install_signal_handlers, lean_subscription,
+                                     restore_signal_handlers, spin_nodes, start_error_message,
+                                     StopRequest)
 from wmr_control.serial_bridge import SerialBridge
 from wmr_control.study import check_writable, print_metrics
 from wmr_control.trajectory_publisher import TrajectoryPublisher
@@ -458,6 +459,11 @@ class Tracker(Node):
                 self.t0_ns + self.end_ns + 2_000_000_000:
             self.timed_out = True  # real time ran out without the robot's last step
             return True
+        if not self.serial and not self.done and self._latest_ns > self.end_ns + 2_000_000_000:
+            # Simulated time went on 2 s past the end without the last step's error, torque
+            # or delivered torque (one lost on the way): end, and say so, not run for ever.
+            self.timed_out = True
+            return True
         if not self.done:
             # Simulation: the step at the end stamp. Real time: the first one past the end.
             if self.serial:
@@ -566,6 +572,9 @@ def main(args=None) -> int:
         return 2
     nodes: List[Node] = []
     tracker = None
+    # A stop request from here on, also while the pipeline is built (ros_runtime.run_node).
+    stop = StopRequest()
+    previous_handlers = install_signal_handlers(stop)
     try:
         tracker = Tracker(context=context)
         nodes = [tracker] + tracker.build_pipeline()
@@ -578,16 +587,17 @@ def main(args=None) -> int:
         for node in nodes:
             node.destroy_node()
         context.try_shutdown()
+        restore_signal_handlers(previous_handlers)
         return 2
     # Stop the producers of commands before the consumers, so the last command is zero.
     order = [node for node in nodes if node is not tracker] + [tracker]
-    stop = StopRequest()
     if tracker.recorder is not None:
         # A recording that fails stops the robot: no driving on while data is lost.
         tracker.recorder.on_failure = lambda reason: stop.set('a recording failure')
     background = ([recording_spinner(context, tracker.recorder)]
                   if tracker.recorder is not None else [])
     spin_nodes(context, order, stop=stop, until=tracker.finished, background=background)
+    restore_signal_handlers(previous_handlers)
     record = tracker.record()
     if stop.reason != 'done':
         sys.stderr.write(f'\ntracker: stopped by {stop.reason} after '
@@ -601,6 +611,12 @@ def main(args=None) -> int:
         tracker.plot(tracker.values['plot'])
     if tracker.recorder is not None and tracker.recorder.failed:
         sys.stderr.write(f'tracker: error: {tracker.recorder.failed}\n')
+        return 1
+    if tracker.timed_out and not tracker.serial:
+        sys.stderr.write('tracker: error: the simulation went 2 s past the end of the run '
+                         "without the last step's tracking error, torque and delivered torque "
+                         f'all heard ({len(tracker.errors)} control steps heard): a message '
+                         'lost on the way (a loaded machine?)\n')
         return 1
     if tracker.timed_out:
         link = tracker.bridge.link
