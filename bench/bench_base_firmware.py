@@ -20,8 +20,8 @@ the same functions).
 """
 
 import argparse
+import math
 from pathlib import Path
-import statistics
 import sys
 import tempfile
 import time
@@ -119,13 +119,17 @@ class FirmwareBase:
             self.commands.append((time.monotonic_ns(), float(v), float(w)))
             self.cmd_publisher.publish(msg)
             k += 1
+        # The last command holds to the end, as the driver's next would have come then.
+        end = start + seconds
+        self.ros.spin_until(lambda: time.monotonic() >= end, period + 1.0)
 
     def scenario(self, name: str, spec: dict) -> BaseRun:
         """Rest, the scenario, rest; give what the robot did, every millisecond."""
         stop = step_driver(0.0, 0.0)
         self.drive(stop, 20.0, REST_S)
         first = len(self.harness.poses)
-        self.drive(self._driver(name, spec), spec['rate'], spec['seconds'])
+        self.drive(_from_here(self._driver(name, spec), self.pose), spec['rate'],
+                   spec['seconds'])
         self.drive(stop, 20.0, REST_S)
         return _scenario_only(self._samples(first), spec['seconds'])
 
@@ -139,10 +143,14 @@ class FirmwareBase:
         """Give the robot's run since pose ``first`` as bench_base's samples (harness clock)."""
         poses = list(self.harness.poses[first:])
         _, pwm, received = self.harness.snapshot()
-        # Simulated time runs with the wall clock: one offset, from the frames received.
-        offset_us = statistics.median(frame.sim_us - frame.wall_ns * 1e-3
-                                      for frame in received[-500:])
-        command_us = np.array([ns * 1e-3 + offset_us for ns, _, _ in self.commands])
+        # Simulated time runs with the wall clock, a little behind at times (the harness's
+        # lag): each command at the offset of the frames the harness received about then.
+        frames_wall_us = np.array([frame.wall_ns * 1e-3 for frame in received])
+        offsets_us = np.array([frame.sim_us - frame.wall_ns * 1e-3 for frame in received])
+        order = np.argsort(frames_wall_us)
+        command_wall_us = np.array([ns * 1e-3 for ns, _, _ in self.commands])
+        command_us = command_wall_us + np.interp(command_wall_us, frames_wall_us[order],
+                                                 offsets_us[order])
         pwm_us = np.array([change.sim_us for change in pwm])
         robot = self.plant.robot
         rows = []
@@ -164,6 +172,22 @@ class FirmwareBase:
         """Stop the nodes, then the simulated robot."""
         self.ros.close()
         self.harness.stop()
+
+
+def _from_here(driver, start: Tuple[float, float, float]):
+    """Give the driver the pose relative to ``start``: its path begins where the robot is.
+
+    The scenarios run one after the other on one robot; a Nav2-like path laid from the
+    origin would start wherever the steps before left it (the RMS error had doubled).
+    """
+    x0, y0, theta0 = start
+    cos0, sin0 = math.cos(theta0), math.sin(theta0)
+
+    def drive(t: float, pose):
+        x, y, theta = pose
+        dx, dy = x - x0, y - y0
+        return driver(t, (cos0 * dx + sin0 * dy, -sin0 * dx + cos0 * dy, theta - theta0))
+    return drive
 
 
 def measure(mass_scales: Sequence[float], models: Sequence[str], scenario_keys: Sequence[str],
