@@ -21,6 +21,7 @@ the same functions).
 
 import argparse
 import math
+import os
 from pathlib import Path
 import sys
 import tempfile
@@ -242,10 +243,12 @@ def main(argv=None) -> int:
     parser.add_argument('--models', nargs='+', choices=MODELS, default=list(MODELS))
     parser.add_argument('--scenarios', nargs='+', choices=sorted(SCENARIOS),
                         default=['step_v', 'step_w', 'nav2', 'teleop'])
+    parser.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', 77)),
+                        help='ROS domain of the run (default: ROS_DOMAIN_ID, else 77)')
     parser.add_argument('--short', action='store_true',
                         help="bench_base's tiny scenarios (shorter holds): a smoke test")
     args = parser.parse_args(argv)
-    rows = measure(args.robots, args.models, args.scenarios, args.short)
+    rows = measure(args.robots, args.models, args.scenarios, args.short, args.domain)
     print(bench_base.table(rows))
     return 0
 
