@@ -37,6 +37,19 @@ def ros(ros_domain):
     harness.close()
 
 
+def publish_odometry(ros, node, publisher, stamps_ns=None, count=1, pose=(0.0, -0.25, 0.0),
+                     spin_s=0.0):
+    """Publish odometry at rest at ``pose``, one per stamp, spinning ``spin_s`` after each.
+
+    Without ``stamps_ns``: ``count`` messages stamped by the node's clock as each is sent.
+    """
+    for k in range(count if stamps_ns is None else len(stamps_ns)):
+        stamp = node.get_clock().now().nanoseconds if stamps_ns is None else stamps_ns[k]
+        publisher.publish(fill_odometry(Odometry(), stamp, 'odom', 'base_link', pose, 0.0, 0.0))
+        if spin_s:
+            ros.spin_for(spin_s)
+
+
 def _publish_measurement_and_command(node, odom_pub, accel_pub, cmd_pub, v_c=0.2, w_c=0.1,
                                      v_c_dot=0.0):
     stamp = node.get_clock().now().nanoseconds
@@ -190,10 +203,7 @@ def test_odometry_on_another_clock_than_the_reference_is_told_at_once(ros, capfd
     commands = Collector(driver, TwistStamped, 'cmd_vel')
     assert ros.spin_until(lambda: odom_pub.get_subscription_count() > 0
                           and len(controller.references) > 0)
-    for k in range(3):
-        odom_pub.publish(fill_odometry(Odometry(), 10_000_000 * k, 'odom', 'base_link',
-                                       (0.0, -0.25, 0.0), 0.0, 0.0))
-        ros.spin_for(0.05)
+    publish_odometry(ros, driver, odom_pub, [10_000_000 * k for k in range(3)], spin_s=0.05)
     assert ros.spin_until(lambda: controller.clock_mismatch and len(commands) >= 1)
     assert all(command.twist.linear.x == 0.0 for command in commands.messages)
     assert 'use_sim_time' in capfd.readouterr().err
@@ -210,10 +220,7 @@ def test_stale_odometry_stops_the_kinematic_controller_once(ros):
     assert ros.spin_until(lambda: odom_pub.get_subscription_count() > 0 and
                           controller.cmd_publisher.get_subscription_count() > 0 and
                           len(controller.references) > 0)
-    for _ in range(5):
-        odom_pub.publish(fill_odometry(Odometry(), driver.get_clock().now().nanoseconds, 'odom',
-                                       'base_link', (0.0, -0.25, 0.0), 0.0, 0.0))
-        ros.spin_for(0.02)
+    publish_odometry(ros, driver, odom_pub, count=5, spin_s=0.02)
     assert ros.spin_until(lambda: len(commands) >= 5)
     assert all(command.twist.linear.x != 0.0 for command in commands.messages[:5])
     assert ros.spin_until(lambda: commands.last.twist.linear.x == 0.0, timeout_s=2.0)
@@ -304,10 +311,7 @@ def test_a_re_sent_odometry_is_answered_once(ros):
     assert ros.spin_until(lambda: odom_pub.get_subscription_count() > 0 and
                           controller.cmd_publisher.get_subscription_count() > 0 and
                           len(controller.references) > 0)
-    stamp = driver.get_clock().now().nanoseconds
-    for _ in range(3):
-        odom_pub.publish(fill_odometry(Odometry(), stamp, 'odom', 'base_link',
-                                       (0.0, -0.25, 0.0), 0.0, 0.0))
+    publish_odometry(ros, driver, odom_pub, [driver.get_clock().now().nanoseconds] * 3)
     assert ros.spin_until(lambda: len(commands) >= 1)
     ros.spin_for(0.2)
     assert len(commands) == 1
