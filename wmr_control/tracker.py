@@ -155,7 +155,7 @@ class Tracker(Node):
         self.file_params = (load_params_file(self.values['params_file'])
                             if self.values['params_file'] else {})
         # The trajectory_publisher's, once it is built (build_pipeline): one build, from
-        # the parameters it has (timing a path:FILE takes seconds).
+        # the parameters it has (timing a long path:FILE takes a while).
         self.trajectory: Optional[Trajectory] = None
         self.dt_ns = int(round(1e9 / float(self.values['rate'])))
         self.end_ns = 0
@@ -255,7 +255,7 @@ class Tracker(Node):
         context = self.context
         sim_time = {} if self.serial else {'use_sim_time': True}
         # On a robot, t = 0 is start_delay after the trajectory is built, not after this
-        # node started: timing a path:FILE takes seconds.
+        # node started: timing a long path:FILE takes a while.
         start = ({'start_time': -1.0, 'start_delay': float(values['start_delay'])}
                  if self.serial else {'start_time': 0.0})
         trajectory = TrajectoryPublisher(context=context, parameter_overrides=self._overrides(

@@ -79,7 +79,7 @@ class TrajectoryPublisher(Node):
         self._lookahead_ns = int(round(float(current['lookahead']) * 1e9))
         self._frame_id = current['frame_prefix'] + current['frame_id']
         start = float(current['start_time'])
-        # Taken after the build: timing a path:FILE takes seconds, which a fixed start on
+        # Taken after the build: timing a long path:FILE takes a while, which a fixed start on
         # a real robot's clock would lose.
         self._start_ns = (self.get_clock().now().nanoseconds
                           + int(round(float(current['start_delay']) * 1e9)) if start < 0
