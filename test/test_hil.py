@@ -112,64 +112,68 @@ def test_a_drivers_steps_and_teleop_through_the_firmware_on_a_robot_the_model_do
             assert row['ended_saturated'] == 0 and row['reversals_against'] == 0, row
 
 
+@pytest.fixture
+def board(tmp_path, ros_domain):
+    """Give (harness, ros): the default robot's firmware in simavr, a ROS harness of its own."""
+    harness = Harness(tmp_path / 'link').start()
+    ros = RosHarness(ros_domain)
+    try:
+        yield harness, ros
+    finally:
+        try:
+            ros.close()
+        finally:
+            harness.stop()
+
+
 def _bridge(ros, link, *extra):
     return ros.add(SerialBridge(context=ros.context, parameter_overrides=[
         Parameter('port', value=str(link)), Parameter('reconnect_period', value=0.2),
         Parameter('link_timeout', value=0.3), *extra]))
 
 
-def test_bridge_reconnects_after_the_board_goes_away_and_comes_back(tmp_path, ros_domain):
-    harness = Harness(tmp_path / 'link').start()
-    ros = RosHarness(ros_domain)
-    try:
-        bridge = _bridge(ros, harness.link)
-        odometry = Collector(ros.node('watch'), Odometry, 'odom', 1000)
-        assert ros.spin_until(lambda: bridge.link.connected and len(odometry) > 20, 20.0)
-        harness.kill()
-        assert ros.spin_until(lambda: not bridge.link.connected, 5.0)
-        count = len(odometry)
-        ros.spin_for(0.3)
-        assert len(odometry) == count          # the graph is alive, no stale odometry
-        harness.start()
-        assert ros.spin_until(lambda: bridge.link.connected and len(odometry) > count + 20,
-                              20.0)
-        assert bridge.link.connections == 2
-        assert bridge.link.decoder.errors >= 0
-    finally:
-        ros.close()
-        harness.stop()
+def test_bridge_reconnects_after_the_board_goes_away_and_comes_back(board):
+    harness, ros = board
+    bridge = _bridge(ros, harness.link)
+    odometry = Collector(ros.node('watch'), Odometry, 'odom', 1000)
+    assert ros.spin_until(lambda: bridge.link.connected and len(odometry) > 20, 20.0)
+    harness.kill()
+    assert ros.spin_until(lambda: not bridge.link.connected, 5.0)
+    count = len(odometry)
+    ros.spin_for(0.3)
+    assert len(odometry) == count          # the graph is alive, no stale odometry
+    harness.start()
+    assert ros.spin_until(lambda: bridge.link.connected and len(odometry) > count + 20,
+                          20.0)
+    assert bridge.link.connections == 2
+    assert bridge.link.decoder.errors >= 0
 
 
-def test_bridge_drives_the_wheels_and_stops_them_on_shutdown(tmp_path, ros_domain):
-    harness = Harness(tmp_path / 'link').start()
-    ros = RosHarness(ros_domain)
-    try:
-        bridge = _bridge(ros, harness.link)
-        driver = ros.node('driver')
-        duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
-        odometry = Collector(driver, Odometry, 'odom', 1000)
-        assert ros.spin_until(lambda: bridge.link.connected and len(odometry) > 5, 20.0)
-        deadline = time.monotonic() + 1.0
-        while time.monotonic() < deadline:      # forward, under the firmware's watchdog
-            duty.publish(Float64MultiArray(data=[0.5, 0.5]))
-            ros.spin_for(0.02)
-        duty.publish(Float64MultiArray(data=[float('nan'), 0.5]))  # refused, not sent
-        ros.spin_for(0.05)
-        assert odometry.last.twist.twist.linear.x > 0.2
-        assert odometry.last.pose.pose.position.x > 0.1
-        bridge.stop()
-        port = serial.Serial(str(harness.link), 115200, timeout=0.01)
-        decoder = protocol.FrameDecoder()
-        records = []
-        deadline = time.monotonic() + 0.1
-        while time.monotonic() < deadline:
-            records += [r for r in decoder.feed(port.read(256))
-                        if isinstance(r, protocol.Telemetry)]
-        port.close()
-        assert records and (records[-1].left_duty, records[-1].right_duty) == (0, 0)
-    finally:
-        ros.close()
-        harness.stop()
+def test_bridge_drives_the_wheels_and_stops_them_on_shutdown(board):
+    harness, ros = board
+    bridge = _bridge(ros, harness.link)
+    driver = ros.node('driver')
+    duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+    odometry = Collector(driver, Odometry, 'odom', 1000)
+    assert ros.spin_until(lambda: bridge.link.connected and len(odometry) > 5, 20.0)
+    deadline = time.monotonic() + 1.0
+    while time.monotonic() < deadline:      # forward, under the firmware's watchdog
+        duty.publish(Float64MultiArray(data=[0.5, 0.5]))
+        ros.spin_for(0.02)
+    duty.publish(Float64MultiArray(data=[float('nan'), 0.5]))  # refused, not sent
+    ros.spin_for(0.05)
+    assert odometry.last.twist.twist.linear.x > 0.2
+    assert odometry.last.pose.pose.position.x > 0.1
+    bridge.stop()
+    port = serial.Serial(str(harness.link), 115200, timeout=0.01)
+    decoder = protocol.FrameDecoder()
+    records = []
+    deadline = time.monotonic() + 0.1
+    while time.monotonic() < deadline:
+        records += [r for r in decoder.feed(port.read(256))
+                    if isinstance(r, protocol.Telemetry)]
+    port.close()
+    assert records and (records[-1].left_duty, records[-1].right_duty) == (0, 0)
 
 
 def _drive(ros, publisher, seconds, duty=(0.5, 0.5)):
@@ -180,75 +184,65 @@ def _drive(ros, publisher, seconds, duty=(0.5, 0.5)):
 
 
 def test_a_firmware_reset_is_seen_at_once_settings_come_back_and_the_pose_does_not_jump(
-        tmp_path, ros_domain):
-    harness = Harness(tmp_path / 'link').start()
-    ros = RosHarness(ros_domain)
-    try:
-        bridge = _bridge(ros, harness.link, Parameter('telemetry_rate', value=50),
-                         Parameter('watchdog_ms', value=300))
-        driver = ros.node('driver')
-        duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
-        odometry = Collector(driver, Odometry, 'odom', 1000)
-        diagnostics = Collector(driver, DiagnosticArray, '/diagnostics', 100)
-        assert ros.spin_until(lambda: bridge.link.connected and len(odometry) > 10, 20.0)
-        _drive(ros, duty, 1.5)
-        before = odometry.last.pose.pose.position.x
-        assert before > 0.05
-        harness.reset()
-        assert ros.spin_until(lambda: bridge.stats['firmware_resets'] == 1, 10.0)
-        # Seen in the new boot's HELLO (0) or its first telemetry frame (1): within one period.
-        assert bridge.stats['reset_seen_after_frames'] in (0, 1)
-        count = len(odometry)
-        ros.spin_until(lambda: len(odometry) > count, 5.0)
-        after = odometry.messages[count].pose.pose.position.x
-        assert abs(after - before) < 0.02, 'the pose jumped at the reset'
-        # The settings reach the new boot again: 50 Hz telemetry (not the firmware's default
-        # 100 Hz) and the 300 ms watchdog.
+        board):
+    harness, ros = board
+    bridge = _bridge(ros, harness.link, Parameter('telemetry_rate', value=50),
+                     Parameter('watchdog_ms', value=300))
+    driver = ros.node('driver')
+    duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+    odometry = Collector(driver, Odometry, 'odom', 1000)
+    diagnostics = Collector(driver, DiagnosticArray, '/diagnostics', 100)
+    assert ros.spin_until(lambda: bridge.link.connected and len(odometry) > 10, 20.0)
+    _drive(ros, duty, 1.5)
+    before = odometry.last.pose.pose.position.x
+    assert before > 0.05
+    harness.reset()
+    assert ros.spin_until(lambda: bridge.stats['firmware_resets'] == 1, 10.0)
+    # Seen in the new boot's HELLO (0) or its first telemetry frame (1): within one period.
+    assert bridge.stats['reset_seen_after_frames'] in (0, 1)
+    count = len(odometry)
+    ros.spin_until(lambda: len(odometry) > count, 5.0)
+    after = odometry.messages[count].pose.pose.position.x
+    assert abs(after - before) < 0.02, 'the pose jumped at the reset'
+    # The settings reach the new boot again: 50 Hz telemetry (not the firmware's default
+    # 100 Hz) and the 300 ms watchdog.
 
-        def settings_after_reset():
-            boots, _, received = harness.snapshot()
-            after = [frame.record for frame in received if frame.sim_us > boots[-1]]
-            return (any(isinstance(r, protocol.SetTelemetryRate) and r.rate_hz == 50
-                        for r in after)
-                    and any(isinstance(r, protocol.SetWatchdog) and r.timeout_ms == 300
-                            for r in after))
-        assert ros.spin_until(settings_after_reset, 5.0)
-        assert ros.spin_until(lambda: any(
-            status.level == DiagnosticStatus.WARN and 'firmware_resets' in status.message
-            for message in diagnostics.messages for status in message.status), 5.0)
-        _drive(ros, duty, 1.0)                      # and it drives on from where it was
-        assert odometry.last.pose.pose.position.x > after + 0.02
-    finally:
-        ros.close()
-        harness.stop()
+    def settings_after_reset():
+        boots, _, received = harness.snapshot()
+        after = [frame.record for frame in received if frame.sim_us > boots[-1]]
+        return (any(isinstance(r, protocol.SetTelemetryRate) and r.rate_hz == 50
+                    for r in after)
+                and any(isinstance(r, protocol.SetWatchdog) and r.timeout_ms == 300
+                        for r in after))
+    assert ros.spin_until(settings_after_reset, 5.0)
+    assert ros.spin_until(lambda: any(
+        status.level == DiagnosticStatus.WARN and 'firmware_resets' in status.message
+        for message in diagnostics.messages for status in message.status), 5.0)
+    _drive(ros, duty, 1.0)                      # and it drives on from where it was
+    assert odometry.last.pose.pose.position.x > after + 0.02
 
 
-def test_bad_wheel_duty_is_counted_and_never_reaches_the_firmware(tmp_path, ros_domain):
-    harness = Harness(tmp_path / 'link').start()
-    ros = RosHarness(ros_domain)
-    try:
-        bridge = _bridge(ros, harness.link)
-        driver = ros.node('driver')
-        duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
-        diagnostics = Collector(driver, DiagnosticArray, '/diagnostics', 100)
-        assert ros.spin_until(lambda: bridge.link.connected, 20.0)
-        _drive(ros, duty, 0.2, (0.1, 0.1))
-        ros.spin_for(0.3)
-        sent_before = len([f for f in harness.snapshot()[2]
-                           if isinstance(f.record, protocol.SetDuty)])
-        for data in ([float('nan'), 0.2], [0.2, float('inf')], [5.0, 0.0], [0.1, 0.1, 0.1]):
-            duty.publish(Float64MultiArray(data=data))
-        assert ros.spin_until(lambda: bridge.stats['rejected_commands'] == 4, 5.0)
-        ros.spin_for(0.5)
-        sent_after = len([f for f in harness.snapshot()[2]
-                          if isinstance(f.record, protocol.SetDuty)])
-        assert sent_after == sent_before
-        assert ros.spin_until(lambda: any(
-            status.level == DiagnosticStatus.WARN and 'rejected_commands' in status.message
-            for message in diagnostics.messages for status in message.status), 5.0)
-    finally:
-        ros.close()
-        harness.stop()
+def test_bad_wheel_duty_is_counted_and_never_reaches_the_firmware(board):
+    harness, ros = board
+    bridge = _bridge(ros, harness.link)
+    driver = ros.node('driver')
+    duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+    diagnostics = Collector(driver, DiagnosticArray, '/diagnostics', 100)
+    assert ros.spin_until(lambda: bridge.link.connected, 20.0)
+    _drive(ros, duty, 0.2, (0.1, 0.1))
+    ros.spin_for(0.3)
+    sent_before = len([f for f in harness.snapshot()[2]
+                       if isinstance(f.record, protocol.SetDuty)])
+    for data in ([float('nan'), 0.2], [0.2, float('inf')], [5.0, 0.0], [0.1, 0.1, 0.1]):
+        duty.publish(Float64MultiArray(data=data))
+    assert ros.spin_until(lambda: bridge.stats['rejected_commands'] == 4, 5.0)
+    ros.spin_for(0.5)
+    sent_after = len([f for f in harness.snapshot()[2]
+                      if isinstance(f.record, protocol.SetDuty)])
+    assert sent_after == sent_before
+    assert ros.spin_until(lambda: any(
+        status.level == DiagnosticStatus.WARN and 'rejected_commands' in status.message
+        for message in diagnostics.messages for status in message.status), 5.0)
 
 
 def test_kill_9_of_the_bridge_while_driving_stops_the_motors_within_200_ms(tmp_path, ros_domain):
@@ -298,59 +292,54 @@ def test_a_bridge_setting_out_of_range_is_refused_in_one_line(setting, named, ro
 
 
 def test_stamps_follow_the_firmware_clock_and_wheel_telemetry_has_counts_and_duty(
-        tmp_path, ros_domain):
+        board):
     from sensor_msgs.msg import JointState, TimeReference
     from tf2_msgs.msg import TFMessage
-    harness = Harness(tmp_path / 'link').start()
-    ros = RosHarness(ros_domain)
-    try:
-        bridge = _bridge(ros, harness.link)
-        driver = ros.node('driver')
-        duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
-        odometry = Collector(driver, Odometry, 'odom', 1000)
-        raw = Collector(driver, JointState, 'wheel_telemetry', 1000)
-        transforms = Collector(driver, TFMessage, '/tf', 1000)
-        firmware_time = Collector(driver, TimeReference, 'firmware_time', 1000)
-        assert ros.spin_until(lambda: bridge.link.connected, 20.0)
-        gc.collect()      # a collection of this test process's heap would stall the host side
-        _drive(ros, duty, 4.0, (0.4, -0.3))
-        # The firmware's own time of each frame, as the firmware sent it (its micros since
-        # boot, what firmware_time's time_ref is), beside the stamp the bridge gave it.
-        sent_micros = {r.micros for r in list(harness.sent) if isinstance(r, protocol.Telemetry)}
-        pairs = [(m.header.stamp.sec * 1e9 + m.header.stamp.nanosec,
-                  (m.time_ref.sec * 10**9 + m.time_ref.nanosec) // 1000)
-                 for m in firmware_time.messages]
-        assert {micros for _, micros in pairs} <= sent_micros      # time_ref is the firmware's
-        assert len(pairs) >= len(raw.messages) - 1
-        # After the first pings (a second): every step between stamps is the firmware's
-        # own step to 0.5 ms, whatever the host's receipt jitter.
-        settled = pairs[len(pairs) // 3:]
-        errors_ms = [abs((b[0] - a[0]) * 1e-6 - (b[1] - a[1]) * 1e-3)
-                     for a, b in zip(settled, settled[1:])]
-        assert len(errors_ms) > 150
-        assert max(errors_ms) <= 0.5, max(errors_ms)
-        assert bridge.stats['clock_reanchors'] <= 1
-        last = raw.last
-        assert last.name == ['left_wheel_joint', 'right_wheel_joint']
-        assert list(last.effort) == [pytest.approx(0.4), pytest.approx(-0.3)]  # applied
-        assert last.position[0] > 100 and last.position[1] < -100          # raw counts
-        assert float(last.position[0]).is_integer()
-        assert last.header.stamp in [message.header.stamp for message in odometry.messages]
-        # The bridge's odometry is on /tf too, at the same stamps, for RViz and Nav2.
-        ros.spin_for(0.2)        # the newest transforms may still be on their way
-        by_stamp = {(t.header.stamp.sec, t.header.stamp.nanosec): t
-                    for message in transforms.messages for t in message.transforms}
-        for message in odometry.messages[-100:-5]:
-            transform = by_stamp[(message.header.stamp.sec, message.header.stamp.nanosec)]
-            assert (transform.header.frame_id, transform.child_frame_id) == ('odom', 'base_link')
-            assert transform.transform.translation.x == message.pose.pose.position.x
-            assert transform.transform.rotation == message.pose.pose.orientation
-        # Stamps published on a topic never go back (a correction is slewed in).
-        stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in odometry.messages]
-        assert all(later > earlier for earlier, later in zip(stamps, stamps[1:]))
-    finally:
-        ros.close()
-        harness.stop()
+    harness, ros = board
+    bridge = _bridge(ros, harness.link)
+    driver = ros.node('driver')
+    duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+    odometry = Collector(driver, Odometry, 'odom', 1000)
+    raw = Collector(driver, JointState, 'wheel_telemetry', 1000)
+    transforms = Collector(driver, TFMessage, '/tf', 1000)
+    firmware_time = Collector(driver, TimeReference, 'firmware_time', 1000)
+    assert ros.spin_until(lambda: bridge.link.connected, 20.0)
+    gc.collect()      # a collection of this test process's heap would stall the host side
+    _drive(ros, duty, 4.0, (0.4, -0.3))
+    # The firmware's own time of each frame, as the firmware sent it (its micros since
+    # boot, what firmware_time's time_ref is), beside the stamp the bridge gave it.
+    sent_micros = {r.micros for r in list(harness.sent) if isinstance(r, protocol.Telemetry)}
+    pairs = [(m.header.stamp.sec * 1e9 + m.header.stamp.nanosec,
+              (m.time_ref.sec * 10**9 + m.time_ref.nanosec) // 1000)
+             for m in firmware_time.messages]
+    assert {micros for _, micros in pairs} <= sent_micros      # time_ref is the firmware's
+    assert len(pairs) >= len(raw.messages) - 1
+    # After the first pings (a second): every step between stamps is the firmware's
+    # own step to 0.5 ms, whatever the host's receipt jitter.
+    settled = pairs[len(pairs) // 3:]
+    errors_ms = [abs((b[0] - a[0]) * 1e-6 - (b[1] - a[1]) * 1e-3)
+                 for a, b in zip(settled, settled[1:])]
+    assert len(errors_ms) > 150
+    assert max(errors_ms) <= 0.5, max(errors_ms)
+    assert bridge.stats['clock_reanchors'] <= 1
+    last = raw.last
+    assert last.name == ['left_wheel_joint', 'right_wheel_joint']
+    assert list(last.effort) == [pytest.approx(0.4), pytest.approx(-0.3)]  # applied
+    assert last.position[0] > 100 and last.position[1] < -100          # raw counts
+    assert float(last.position[0]).is_integer()
+    assert last.header.stamp in [message.header.stamp for message in odometry.messages]
+    # The bridge's odometry is on /tf too, at the same stamps, for RViz and Nav2.
+    ros.spin_for(0.2)        # the newest transforms may still be on their way
+    by_stamp = {(t.header.stamp.sec, t.header.stamp.nanosec): t
+                for message in transforms.messages for t in message.transforms}
+    for message in odometry.messages[-100:-5]:
+        transform = by_stamp[(message.header.stamp.sec, message.header.stamp.nanosec)]
+        assert (transform.header.frame_id, transform.child_frame_id) == ('odom', 'base_link')
+        assert transform.transform.translation.x == message.pose.pose.position.x
+        assert transform.transform.rotation == message.pose.pose.orientation
+    # Stamps published on a topic never go back (a correction is slewed in).
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in odometry.messages]
+    assert all(later > earlier for earlier, later in zip(stamps, stamps[1:]))
 
 
 @pytest.mark.parametrize('noise_rad, tolerance', [(0.0, 0.05), (0.005, 0.10)])
