@@ -126,6 +126,12 @@ def board(tmp_path, ros_domain):
             harness.stop()
 
 
+def _duty_driver(ros):
+    """Give (node, publisher): wheel_duty as dynamic_controller publishes it."""
+    driver = ros.node('driver')
+    return driver, driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+
+
 def _bridge(ros, link, *extra):
     return ros.add(SerialBridge(context=ros.context, parameter_overrides=[
         Parameter('port', value=str(link)), Parameter('reconnect_period', value=0.2),
@@ -152,8 +158,7 @@ def test_bridge_reconnects_after_the_board_goes_away_and_comes_back(board):
 def test_bridge_drives_the_wheels_and_stops_them_on_shutdown(board):
     harness, ros = board
     bridge = _bridge(ros, harness.link)
-    driver = ros.node('driver')
-    duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+    driver, duty = _duty_driver(ros)
     odometry = Collector(driver, Odometry, 'odom', 1000)
     assert ros.spin_until(lambda: bridge.link.connected and len(odometry) > 5, 20.0)
     deadline = time.monotonic() + 1.0
@@ -188,8 +193,7 @@ def test_a_firmware_reset_is_seen_at_once_settings_come_back_and_the_pose_does_n
     harness, ros = board
     bridge = _bridge(ros, harness.link, Parameter('telemetry_rate', value=50),
                      Parameter('watchdog_ms', value=300))
-    driver = ros.node('driver')
-    duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+    driver, duty = _duty_driver(ros)
     odometry = Collector(driver, Odometry, 'odom', 1000)
     diagnostics = Collector(driver, DiagnosticArray, '/diagnostics', 100)
     assert ros.spin_until(lambda: bridge.link.connected and len(odometry) > 10, 20.0)
@@ -225,8 +229,7 @@ def test_a_firmware_reset_is_seen_at_once_settings_come_back_and_the_pose_does_n
 def test_bad_wheel_duty_is_counted_and_never_reaches_the_firmware(board):
     harness, ros = board
     bridge = _bridge(ros, harness.link)
-    driver = ros.node('driver')
-    duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+    driver, duty = _duty_driver(ros)
     diagnostics = Collector(driver, DiagnosticArray, '/diagnostics', 100)
     assert ros.spin_until(lambda: bridge.link.connected, 20.0)
     _drive(ros, duty, 0.2, (0.1, 0.1))
@@ -252,8 +255,7 @@ def test_kill_9_of_the_bridge_while_driving_stops_the_motors_within_200_ms(tmp_p
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ros = RosHarness(ros_domain)
     try:
-        driver = ros.node('driver')
-        duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+        driver, duty = _duty_driver(ros)
         deadline = time.monotonic() + 30.0
         while not any(change.left > 0.3 for change in harness.snapshot()[1]):
             assert time.monotonic() < deadline, 'the bridge never drove the motors'
@@ -297,8 +299,7 @@ def test_stamps_follow_the_firmware_clock_and_wheel_telemetry_has_counts_and_dut
     from tf2_msgs.msg import TFMessage
     harness, ros = board
     bridge = _bridge(ros, harness.link)
-    driver = ros.node('driver')
-    duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+    driver, duty = _duty_driver(ros)
     odometry = Collector(driver, Odometry, 'odom', 1000)
     raw = Collector(driver, JointState, 'wheel_telemetry', 1000)
     transforms = Collector(driver, TFMessage, '/tf', 1000)
@@ -308,11 +309,18 @@ def test_stamps_follow_the_firmware_clock_and_wheel_telemetry_has_counts_and_dut
     _drive(ros, duty, 4.0, (0.4, -0.3))
     # The firmware's own time of each frame, as the firmware sent it (its micros since
     # boot, what firmware_time's time_ref is), beside the stamp the bridge gave it.
-    sent_micros = {r.micros for r in list(harness.sent) if isinstance(r, protocol.Telemetry)}
     pairs = [(m.header.stamp.sec * 1e9 + m.header.stamp.nanosec,
               (m.time_ref.sec * 10**9 + m.time_ref.nanosec) // 1000)
-             for m in firmware_time.messages]
-    assert {micros for _, micros in pairs} <= sent_micros      # time_ref is the firmware's
+             for m in list(firmware_time.messages)]
+
+    def sent_micros():
+        return {r.micros for r in list(harness.sent) if isinstance(r, protocol.Telemetry)}
+    # The harness's events are read by a thread of this process from a file: the last
+    # frames can reach the bridge (and come back as firmware_time) before they are read.
+    deadline = time.monotonic() + 2.0
+    while not {micros for _, micros in pairs} <= sent_micros() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert {micros for _, micros in pairs} <= sent_micros()    # time_ref is the firmware's
     assert len(pairs) >= len(raw.messages) - 1
     # After the first pings (a second): every step between stamps is the firmware's
     # own step to 0.5 ms, whatever the host's receipt jitter.
@@ -486,8 +494,7 @@ def test_the_firmware_reports_the_battery_and_the_bridge_publishes_it_as_it_sags
     ros = RosHarness(ros_domain)
     try:
         bridge = _bridge(ros, harness.link)
-        driver = ros.node('driver')
-        duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+        driver, duty = _duty_driver(ros)
         battery = Collector(driver, BatteryState, 'battery', 1000)
         assert ros.spin_until(lambda: bridge.link.connected and len(battery) > 20, 20.0)
         at_rest = battery.last.voltage
@@ -511,8 +518,7 @@ def test_kill_9_of_the_bridge_under_a_1_khz_publisher_stops_the_motors_within_th
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ros = RosHarness(ros_domain)
     try:
-        driver = ros.node('driver')
-        duty = driver.create_publisher(Float64MultiArray, 'wheel_duty', 10)
+        driver, duty = _duty_driver(ros)
 
         def publish_at_1_khz(seconds):
             start = time.monotonic()
