@@ -33,9 +33,8 @@ from wmr_control.bag import (BagWriter, qos_dict, STRING_TYPE_HASH, tf_encoder, 
                              TF_TYPE, TF_TYPE_HASH, TopicRecord, transform_message)
 from wmr_control.errors import RecordingError, WmrError
 from wmr_control.ros_convert import robot_urdf, stamp_to_ns
-from wmr_control.ros_runtime import (BackgroundSpinner, init_context, install_signal_handlers,
-                                     lean_subscription, restore_signal_handlers, spin_nodes,
-                                     start_error_message, StopRequest)
+from wmr_control.ros_runtime import (BackgroundSpinner, init_context, lean_subscription,
+                                     signals_stop, spin_nodes, start_error_message, StopRequest)
 
 #: What the pipeline publishes: topic -> type. Transient-local ones are marked.
 PIPELINE_TOPICS = {
@@ -266,19 +265,16 @@ def main(args=None) -> int:
     except WmrError as error:
         sys.stderr.write(f'recorder: error: {error}\n')
         return 2
-    stop = StopRequest()
-    previous = install_signal_handlers(stop)     # a signal while it starts stops it
-    try:
-        recorder = Recorder(context=context)
-    except (WmrError, ParameterException) as error:
-        sys.stderr.write(f'recorder: error: {start_error_message(error)}\n')
-        context.try_shutdown()
-        restore_signal_handlers(previous)
-        return 2
-    recorder.on_failure = lambda reason: stop.set('recording failed')
-    # Its own SingleThreadedExecutor (MessageInfo callbacks need it), in batches.
-    spin_nodes(context, [], stop=stop, background=[recording_spinner(context, recorder)])
-    restore_signal_handlers(previous)
+    with signals_stop(StopRequest()) as stop:    # a signal while it starts stops it
+        try:
+            recorder = Recorder(context=context)
+        except (WmrError, ParameterException) as error:
+            sys.stderr.write(f'recorder: error: {start_error_message(error)}\n')
+            context.try_shutdown()
+            return 2
+        recorder.on_failure = lambda reason: stop.set('recording failed')
+        # Its own SingleThreadedExecutor (MessageInfo callbacks need it), in batches.
+        spin_nodes(context, [], stop=stop, background=[recording_spinner(context, recorder)])
     if recorder.failed:
         sys.stderr.write(f'recorder: error: {recorder.failed}\n')
         return 1

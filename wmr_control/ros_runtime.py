@@ -6,13 +6,14 @@ the loop to stop; the loop then calls each node's ``stop()`` (zero commands), gi
 messages a moment to leave, and only then destroys the nodes and shuts the context down.
 """
 
+from contextlib import contextmanager
 import faulthandler
 import os
 import signal
 import sys
 import threading
 import time
-from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence
+from typing import Callable, Iterable, Iterator, List, Optional, Sequence
 
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
@@ -214,28 +215,25 @@ def _arm_shutdown_watchdog() -> None:
     faulthandler.dump_traceback_later(SHUTDOWN_TIMEOUT_S, exit=True)
 
 
-def install_signal_handlers(stop: StopRequest) -> Dict[int, Any]:
-    """Make SIGINT and SIGTERM set ``stop``; give the handlers they replace.
+@contextmanager
+def signals_stop(stop: StopRequest) -> Iterator[StopRequest]:
+    """Within the block, SIGINT and SIGTERM set ``stop``; the earlier handlers come back after.
 
-    Installed before the nodes are built, so that a signal during their start is a stop
+    Entered before the nodes are built, so that a signal during their start is a stop
     request too: Python's KeyboardInterrupt, raised inside an rclpy call there, can be
     swallowed and the process never ends (seen: a viewer signalled as its port opened).
     """
-    previous = {}
-
     def handler(signum, _frame):
         if not stop:
             _arm_shutdown_watchdog()     # also if the loop itself never comes back
         stop.set(signal.Signals(signum).name)
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        previous[signum] = signal.signal(signum, handler)
-    return previous
-
-
-def restore_signal_handlers(previous: Dict[int, Any]) -> None:
-    """Put back the handlers install_signal_handlers replaced."""
-    for signum, handler in previous.items():
-        signal.signal(signum, handler)
+    previous = {signum: signal.signal(signum, handler)
+                for signum in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for signum, earlier in previous.items():
+            signal.signal(signum, earlier)
 
 
 def spin_nodes(context: Context, nodes: Iterable[Node], stop: Optional[StopRequest] = None,
@@ -243,18 +241,21 @@ def spin_nodes(context: Context, nodes: Iterable[Node], stop: Optional[StopReque
                executor=None, background: Sequence['BackgroundSpinner'] = ()) -> StopRequest:
     """Spin ``nodes`` on one executor (make_executor) until a signal, ``stop`` or ``until()``.
 
+    A caller that gives its own ``stop`` has the signals set it already (``signals_stop``,
+    entered before its nodes were built); without one, spin_nodes makes one and does so.
     Then each node with a ``stop()`` method is stopped (it publishes its zero command), the
     executor runs ``flush_s`` seconds more so those messages are delivered, and everything
     is destroyed. Returns the StopRequest (its ``reason`` says why it ended). Nodes spun by
     ``background`` spinners (their own executor and thread) are stopped after the flush, then
     finalized like the others.
     """
-    stop = StopRequest() if stop is None else stop
+    if stop is None:
+        with signals_stop(StopRequest()) as own:
+            return spin_nodes(context, nodes, own, until, flush_s, executor, background)
     node_list: List[Node] = list(nodes)
     executor = make_executor(context) if executor is None else executor
     for node in node_list:
         executor.add_node(node)
-    previous = install_signal_handlers(stop)
     try:
         while not stop and context.ok():
             executor.spin_once(timeout_sec=0.05)
@@ -278,7 +279,6 @@ def spin_nodes(context: Context, nodes: Iterable[Node], stop: Optional[StopReque
             finalizer = getattr(node, 'finalize', None)
             if finalizer is not None:
                 finalizer()
-        restore_signal_handlers(previous)
         executor.shutdown(timeout_sec=1.0)
         for node in node_list + [spinner.node for spinner in background]:
             node.destroy_node()
@@ -348,22 +348,18 @@ def run_node(node_class, args: Optional[Sequence[str]] = None) -> int:
     except WmrError as error:
         sys.stderr.write(f'{node_class.__name__}: error: {error}\n')
         return 2
-    stop = StopRequest()
-    previous = install_signal_handlers(stop)     # a signal while the node starts stops it
-    try:
-        node = node_class(context=context)
-    except (WmrError, ParameterException) as error:
-        # A bad parameter at start (ours, or one rclpy refused against its declared range or
-        # type): say which and why in one line, and exit non-zero.
-        sys.stderr.write(f'{node_class.__name__}: error: {start_error_message(error)}\n')
-        rclpy.shutdown(context=context)
-        restore_signal_handlers(previous)
-        return 2
-    except Exception:
-        rclpy.shutdown(context=context)
-        restore_signal_handlers(previous)
-        raise
-    ros_params.warn_about_typos(node)
-    spin_nodes(context, [node], stop=stop)
-    restore_signal_handlers(previous)
+    with signals_stop(StopRequest()) as stop:    # a signal while the node starts stops it
+        try:
+            node = node_class(context=context)
+        except (WmrError, ParameterException) as error:
+            # A bad parameter at start (ours, or one rclpy refused against its declared
+            # range or type): say which and why in one line, and exit non-zero.
+            sys.stderr.write(f'{node_class.__name__}: error: {start_error_message(error)}\n')
+            rclpy.shutdown(context=context)
+            return 2
+        except Exception:
+            rclpy.shutdown(context=context)
+            raise
+        ros_params.warn_about_typos(node)
+        spin_nodes(context, [node], stop=stop)
     return 0

@@ -45,9 +45,8 @@ from wmr_control.progress import Progress
 from wmr_control.recorder import Recorder, recording_spinner
 from wmr_control.report import plot_summary
 from wmr_control.ros_convert import odometry_pose, stamp_to_ns
-from wmr_control.ros_runtime import (init_context, install_signal_handlers, lean_subscription,
-                                     restore_signal_handlers, spin_nodes, start_error_message,
-                                     StopRequest)
+from wmr_control.ros_runtime import (init_context, lean_subscription, signals_stop, spin_nodes,
+                                     start_error_message, StopRequest)
 from wmr_control.serial_bridge import SerialBridge
 from wmr_control.study import check_writable, print_metrics
 from wmr_control.trajectory_publisher import TrajectoryPublisher
@@ -573,31 +572,28 @@ def main(args=None) -> int:
     nodes: List[Node] = []
     tracker = None
     # A stop request from here on, also while the pipeline is built (ros_runtime.run_node).
-    stop = StopRequest()
-    previous_handlers = install_signal_handlers(stop)
-    try:
-        tracker = Tracker(context=context)
-        nodes = [tracker] + tracker.build_pipeline()
-    except (WmrError, ParameterException) as error:
-        sys.stderr.write(f'tracker: error: {start_error_message(error)}\n')
-        if tracker is not None:   # whatever was built before the error
-            nodes = [tracker] + [node for node in tracker.pipeline if node is not tracker]
-        if getattr(tracker, 'recorder', None) is not None and tracker.recorder not in nodes:
-            nodes.append(tracker.recorder)
-        for node in nodes:
-            node.destroy_node()
-        context.try_shutdown()
-        restore_signal_handlers(previous_handlers)
-        return 2
-    # Stop the producers of commands before the consumers, so the last command is zero.
-    order = [node for node in nodes if node is not tracker] + [tracker]
-    if tracker.recorder is not None:
-        # A recording that fails stops the robot: no driving on while data is lost.
-        tracker.recorder.on_failure = lambda reason: stop.set('a recording failure')
-    background = ([recording_spinner(context, tracker.recorder)]
-                  if tracker.recorder is not None else [])
-    spin_nodes(context, order, stop=stop, until=tracker.finished, background=background)
-    restore_signal_handlers(previous_handlers)
+    with signals_stop(StopRequest()) as stop:
+        try:
+            tracker = Tracker(context=context)
+            nodes = [tracker] + tracker.build_pipeline()
+        except (WmrError, ParameterException) as error:
+            sys.stderr.write(f'tracker: error: {start_error_message(error)}\n')
+            if tracker is not None:   # whatever was built before the error
+                nodes = [tracker] + [node for node in tracker.pipeline if node is not tracker]
+            if getattr(tracker, 'recorder', None) is not None and tracker.recorder not in nodes:
+                nodes.append(tracker.recorder)
+            for node in nodes:
+                node.destroy_node()
+            context.try_shutdown()
+            return 2
+        # Stop the producers of commands before the consumers, so the last command is zero.
+        order = [node for node in nodes if node is not tracker] + [tracker]
+        if tracker.recorder is not None:
+            # A recording that fails stops the robot: no driving on while data is lost.
+            tracker.recorder.on_failure = lambda reason: stop.set('a recording failure')
+        background = ([recording_spinner(context, tracker.recorder)]
+                      if tracker.recorder is not None else [])
+        spin_nodes(context, order, stop=stop, until=tracker.finished, background=background)
     record = tracker.record()
     if stop.reason != 'done':
         sys.stderr.write(f'\ntracker: stopped by {stop.reason} after '
