@@ -46,7 +46,8 @@ from wmr_control.core.computed_torque import (ComputedTorqueController, DynamicG
                                               SteadyStateInversion, WheelCommand, ZERO_COMMAND)
 from wmr_control.core.limits import CommandLimits, SpeedLimiter
 from wmr_control.core.shaping import (BASE_GAINS, BASE_K_I, CmdVelReference, CmdVelShaper,
-                                      ShapedCommand, ShapingParams, VelocityIntegral)
+                                      counted_speed_lag_s, ShapedCommand, ShapingParams,
+                                      VelocityIntegral)
 from wmr_control.errors import InvalidCommandError
 from wmr_control.ros_convert import ns_to_stamp, odometry_velocity, stamp_to_ns, WHEEL_JOINTS
 from wmr_control.ros_runtime import (lean_publisher, lean_subscription, run_node,
@@ -150,7 +151,8 @@ class Settings:
         # The odometry's speed lags the profile: half its period when counted over it, and
         # the link's latency before a wheel command acts.
         lag = float(values['cmd_vel.link_delay']) + (
-            0.5 / float(values['odom_rate']) if values['odom_speeds'] == 'period_mean' else 0.0)
+            counted_speed_lag_s(float(values['odom_rate']))
+            if values['odom_speeds'] == 'period_mean' else 0.0)
         self.reference = CmdVelReference(shaper, VelocityIntegral(
             float(values['cmd_vel.k_i_v']), float(values['cmd_vel.k_i_w']),
             shaper.standstill_accelerations()), measurement_lag_s=lag)

@@ -26,7 +26,7 @@ from wmr_control.core.motor import MotorParams
 from wmr_control.core.odometry import EncoderOdometry
 from wmr_control.core.robot import Pose, RobotParams, wrap_angle
 from wmr_control.core.shaping import (BASE_GAINS, BASE_K_I, CmdVelReference, CmdVelShaper,
-                                      ShapingParams, VelocityIntegral)
+                                      counted_speed_lag_s, ShapingParams, VelocityIntegral)
 from wmr_control.core.validation import check_positive
 from wmr_control.errors import InvalidParameterError
 from wmr_sim.plant import EncoderParams, Plant, PlantParams
@@ -35,8 +35,8 @@ from wmr_sim.plant import EncoderParams, Plant, PlantParams
 Driver = Callable[[float, Pose], Tuple[float, float]]
 BaseController = Callable[[float, float, float, float, float], Tuple[float, float, bool]]
 
-#: The lag of encoder speeds counted over a 100 Hz period: half of it [s].
-ENCODER_LAG_S = 0.005
+#: The lag of encoder speeds counted over a 100 Hz period [s].
+ENCODER_LAG_S = counted_speed_lag_s(100.0)
 
 #: Columns of BaseRun.samples (one row per plant sample).
 COLUMNS = ('t', 'v_cmd', 'w_cmd', 'v', 'w', 'right_speed', 'left_speed', 'duty_right',

@@ -34,7 +34,7 @@ from wmr_control.core.computed_torque import ComputedTorqueController, DynamicGa
 from wmr_control.core.limits import CommandLimits
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import body_to_wheels, RobotParams
-from wmr_control.core.validation import check_non_negative, check_range
+from wmr_control.core.validation import check_non_negative, check_positive, check_range
 
 #: Gains for drivers' commands (dynamic_controller's defaults): k_p [1/s] per axis, three
 #: times the paper's (a driver's command has no outer loop to correct what the velocity
@@ -267,6 +267,12 @@ class VelocityIntegral:
                 for old, gain, error, bound in zip(self.correction, self.gains,
                                                    (error_v, error_w), self.bound))
         return self.correction
+
+
+def counted_speed_lag_s(rate_hz: float) -> float:
+    """Give how far a speed counted over one period of ``rate_hz`` lags the speed [s]: half it."""
+    check_positive('counted_speed_lag_s', 'rate_hz', rate_hz)
+    return 0.5 / rate_hz
 
 
 class CmdVelReference:
