@@ -62,10 +62,8 @@ FULL_DUTY = 0.999
 
 def model_parameters(robot: RobotParams, motor: MotorParams) -> List[Parameter]:
     """dynamic_controller's robot.* and motor.* for this model."""
-    return ([Parameter(spec.name, value=float(getattr(robot, spec.field)))
-             for spec in ros_params.ROBOT_SPECS]
-            + [Parameter(spec.name, value=float(getattr(motor, spec.field)))
-               for spec in ros_params.MOTOR_SPECS])
+    return [Parameter(name, value=value)
+            for name, value in ros_params.model_values(robot, motor).items()]
 
 
 class FirmwareBase:

@@ -244,9 +244,8 @@ def first_stop_after(pwm: List[Pwm], sim_us: float) -> Optional[Pwm]:
 def write_robot(path: Path, robot, motor, start=(0.0, 0.0, 0.0), counts_per_rev: int = 3200,
                 noise_rad: float = 0.0, seed: int = 0):
     """Write a robot for the harness (--robot): RobotParams and MotorParams by ROS name."""
-    from wmr_control.ros_params import MOTOR_SPECS, ROBOT_SPECS
-    lines = [f'{spec.name} {float(getattr(robot, spec.field))!r}' for spec in ROBOT_SPECS]
-    lines += [f'{spec.name} {float(getattr(motor, spec.field))!r}' for spec in MOTOR_SPECS]
+    from wmr_control.ros_params import model_values
+    lines = [f'{name} {value!r}' for name, value in model_values(robot, motor).items()]
     lines += [f'robot.coulomb_speed {robot.coulomb_speed_rad_s!r}',
               'start {!r} {!r} {!r}'.format(*map(float, start)),
               f'encoder.counts_per_rev {counts_per_rev}', f'encoder.noise {noise_rad!r}',

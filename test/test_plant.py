@@ -96,7 +96,7 @@ def test_the_harness_plant_in_c_equals_this_plant(tmp_path, rng):
     from firmware_helpers import build, FIRMWARE
     from wmr_control.core.motor import MotorParams
     from wmr_control.core.robot import RobotParams
-    from wmr_control.ros_params import MOTOR_SPECS, ROBOT_SPECS
+    from wmr_control.ros_params import model_values
     build()
     robot = RobotParams(mass_kg=14.3, inertia_kg_m2=3.1, wheel_radius_m=0.048,
                         half_track_m=0.21, com_offset_m=0.08, viscous_friction_N_m_s=0.02,
@@ -104,8 +104,7 @@ def test_the_harness_plant_in_c_equals_this_plant(tmp_path, rng):
     motor = MotorParams(armature_resistance_ohm=2.4, torque_constant_N_m_per_A=0.0127,
                         deadband_duty=0.06, battery_voltage_V=11.1, max_current_A=3.0,
                         battery_resistance_ohm=0.15)
-    lines = [f'{spec.name} {getattr(robot, spec.field)!r}' for spec in ROBOT_SPECS]
-    lines += [f'{spec.name} {getattr(motor, spec.field)!r}' for spec in MOTOR_SPECS]
+    lines = [f'{name} {value!r}' for name, value in model_values(robot, motor).items()]
     lines += ['robot.coulomb_speed 0.05', 'start 0.3 -1.0 0.7', 'max_substep 0.001']
     params_file = tmp_path / 'robot.txt'
     params_file.write_text('\n'.join(lines) + '\n')

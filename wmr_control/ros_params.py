@@ -187,6 +187,12 @@ def motor_params(current: Dict[str, Any]) -> MotorParams:
     return MotorParams(**{spec.field: float(current[spec.name]) for spec in MOTOR_SPECS})
 
 
+def model_values(robot: RobotParams, motor: MotorParams) -> Dict[str, float]:
+    """Give every robot.* and motor.* parameter's value (robot_params and motor_params back)."""
+    return ({spec.name: float(getattr(robot, spec.field)) for spec in ROBOT_SPECS}
+            | {spec.name: float(getattr(motor, spec.field)) for spec in MOTOR_SPECS})
+
+
 def validating_callback(node: Node, specs: Sequence[Spec],
                         build: Callable[[Dict[str, Any]], Any],
                         apply: Callable[[Any], None]):
