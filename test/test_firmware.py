@@ -477,3 +477,26 @@ def test_leaving_the_brake_on_the_l298n_sets_the_compare_a_period_before_the_inp
             braking = inputs == (0, 0)
             compares = []
     assert exits == 2
+
+
+@pytest.mark.parametrize('period', ['75', '0', '1ms'])
+def test_a_pose_period_that_is_no_multiple_of_the_step_is_refused(sizes, tmp_path, period):
+    result = subprocess.run([str(HARNESS), str(ELF), str(tmp_path / 'link'),
+                             '--pose-period-us', period], capture_output=True, text=True,
+                            timeout=30)
+    assert result.returncode == 2
+    assert f'--pose-period-us must be a multiple of 50, got {period}' in result.stderr
+    assert not (tmp_path / 'link').exists()
+
+
+def test_the_true_state_comes_at_the_pose_period_asked_for(tmp_path):
+    harness = Harness(tmp_path / 'link', pose_period_us=1000).start()
+    try:
+        deadline = time.monotonic() + 10.0
+        while len(harness.poses) < 200 and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        harness.stop()
+    steps = [b.sim_us - a.sim_us for a, b in zip(harness.poses, harness.poses[1:])]
+    assert len(steps) >= 199
+    assert steps == pytest.approx([1000.0] * len(steps), abs=0.5)   # 1 ms, not the default 10
