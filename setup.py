@@ -8,26 +8,27 @@ package_name = 'wmr_control'
 
 # Every executable: `ros2 run wmr_control <name>` after colcon build.
 console_scripts = [
-    'study = wmr_control.study:main',
-    'tracker = wmr_control.tracker:main',
-    'trajectory_publisher = wmr_control.trajectory_publisher:main',
-    'path_to_trajectory = wmr_control.path_to_trajectory:main',
-    'kinematic_controller = wmr_control.kinematic_controller:main',
-    'dynamic_controller = wmr_control.dynamic_controller:main',
+    'study = wmr_control.cli.study:main',
+    'tracker = wmr_control.cli.tracker:main',
+    'trajectory_publisher = wmr_control.nodes.trajectory_publisher:main',
+    'path_to_trajectory = wmr_control.nodes.path_to_trajectory:main',
+    'kinematic_controller = wmr_control.nodes.kinematic_controller:main',
+    'dynamic_controller = wmr_control.nodes.dynamic_controller:main',
     'sim_plant = wmr_sim.sim_plant:main',
-    'recorder = wmr_control.recorder:main',
-    'analyze = wmr_control.analyze:main',
-    'bag_recover = wmr_control.bag:recover_main',
-    'serial_bridge = wmr_control.serial_bridge:main',
-    'identify = wmr_control.identify:main',
-    'calibrate = wmr_control.calibrate:main',
-    'viewer = wmr_control.viewer:main',
+    'recorder = wmr_control.nodes.recorder:main',
+    'analyze = wmr_control.cli.analyze:main',
+    'bag_recover = wmr_control.io.bag:recover_main',
+    'serial_bridge = wmr_control.nodes.serial_bridge:main',
+    'identify = wmr_control.cli.identify:main',
+    'calibrate = wmr_control.cli.calibrate:main',
+    'viewer = wmr_control.nodes.viewer:main',
 ]
 
 setup(
     name=package_name,
     version='0.1.0',
-    packages=['wmr_control', 'wmr_control.core', 'wmr_sim'],
+    packages=['wmr_control', 'wmr_control.cli', 'wmr_control.core', 'wmr_control.io',
+              'wmr_control.nodes', 'wmr_control.ros', 'wmr_sim'],
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),

@@ -30,11 +30,11 @@ from typing import Dict, List, Sequence, Tuple
 
 import numpy as np
 
+from wmr_control.cli.identify import simulator
 from wmr_control.core.identification import fit_from_counts, to_params_from_duty
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import body_to_wheels, RobotParams
 from wmr_control.core.shaping import CmdVelShaper, ShapingParams
-from wmr_control.identify import simulator
 from wmr_sim.base_loop import (BaseRun, commands_ending_saturated, ENCODER_LAG_S, ModelBase,
                                pure_pursuit_driver, reversals_against, run_base,
                                shaped_rise_time, step_driver, step_response, teleop_driver,

@@ -34,13 +34,13 @@ import numpy as np
 from rclpy.parameter import Parameter
 
 from bench import bench_base
-from wmr_control import ros_params
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.shaping import CmdVelShaper, ShapingParams
-from wmr_control.dynamic_controller import DynamicController
-from wmr_control.ros_convert import odometry_pose
-from wmr_control.serial_bridge import SerialBridge
+from wmr_control.nodes.dynamic_controller import DynamicController
+from wmr_control.nodes.serial_bridge import SerialBridge
+from wmr_control.ros import params as ros_params
+from wmr_control.ros.convert import odometry_pose
 from wmr_sim.base_loop import BaseRun, shaped_rise_time, step_driver, teleop_driver
 from wmr_sim.plant import PlantParams
 

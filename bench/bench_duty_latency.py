@@ -20,9 +20,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray
 
-from wmr_control import protocol
-from wmr_control.ros_runtime import init_context, make_executor
-from wmr_control.serial_bridge import SerialBridge
+from wmr_control.io import protocol
+from wmr_control.nodes.serial_bridge import SerialBridge
+from wmr_control.ros.runtime import init_context, make_executor
 
 
 class FakeFirmware:

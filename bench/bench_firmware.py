@@ -24,7 +24,7 @@ import time
 
 import serial
 
-from wmr_control import protocol
+from wmr_control.io import protocol
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
 from firmware_helpers import build, first_stop_after, Harness  # noqa: E402,I100

@@ -4,7 +4,7 @@
 
 The C driver (firmware/test/fuzz_decoder.c) makes random valid frames, mutates each once
 (1 to 8 bit flips, byte substitutions, insertions, deletions, splices), decodes them with the
-firmware's decoder and writes every trial out; here the host's decoder (wmr_control.protocol)
+firmware's decoder and writes every trial out; here the host's decoder (wmr_control.io.protocol)
 decodes the same bytes. A false accept is a decoded payload that is not one of the trial's
 sources. The suite runs 1 million trials (test/test_protocol.py), this benchmark 10 million.
 """
@@ -16,7 +16,7 @@ import subprocess
 import time
 from typing import Dict
 
-from wmr_control import protocol
+from wmr_control.io import protocol
 
 REPO = Path(__file__).resolve().parents[1]
 DRIVER = REPO / 'firmware' / 'build' / 'host' / 'fuzz_decoder'

@@ -23,10 +23,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
 from firmware_helpers import build, drive_and_record  # noqa: E402,I100
 
+from wmr_control.cli.identify import simulator    # noqa: E402
 from wmr_control.core.identification import fit_from_counts  # noqa: E402
 from wmr_control.core.motor import MotorParams  # noqa: E402
 from wmr_control.core.robot import RobotParams  # noqa: E402
-from wmr_control.identify import simulator  # noqa: E402
 
 
 def hidden_robot(rng):

@@ -31,12 +31,11 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from wmr_control.core.trajectories import Circle
-from wmr_control.dynamic_controller import DynamicController
-from wmr_control.kinematic_controller import KinematicController
-from wmr_control.ros_convert import fill_odometry, stamp_to_ns
-from wmr_control.ros_runtime import (init_context, lean_publisher, lean_subscription,
-                                     make_executor)
-from wmr_control.trajectory_publisher import TrajectoryPublisher
+from wmr_control.nodes.dynamic_controller import DynamicController
+from wmr_control.nodes.kinematic_controller import KinematicController
+from wmr_control.nodes.trajectory_publisher import TrajectoryPublisher
+from wmr_control.ros.convert import fill_odometry, stamp_to_ns
+from wmr_control.ros.runtime import init_context, lean_publisher, lean_subscription, make_executor
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -103,10 +102,10 @@ def latency_in_process(rate_hz, seconds, domain):
 def latency_across_processes(rate_hz, seconds, domain):
     environment = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     commands = [
-        ['wmr_control.trajectory_publisher', 'trajectory:=circle', 'duration:=100000.0',
+        ['wmr_control.nodes.trajectory_publisher', 'trajectory:=circle', 'duration:=100000.0',
          f'rate:={float(rate_hz)}'],
-        ['wmr_control.kinematic_controller'],
-        ['wmr_control.dynamic_controller'],
+        ['wmr_control.nodes.kinematic_controller'],
+        ['wmr_control.nodes.dynamic_controller'],
     ]
     processes = []
     for module, *params in commands:
@@ -141,8 +140,8 @@ def latency_across_processes(rate_hz, seconds, domain):
 
 
 def jitter_and_cpu(seconds, domain):
-    from wmr_control import tracker as tracker_module
-    from wmr_control.ros_runtime import spin_nodes
+    from wmr_control.cli import tracker as tracker_module
+    from wmr_control.ros.runtime import spin_nodes
     from wmr_sim.sim_plant import SimPlant
     ticks = []
     original = SimPlant.step_timer_callback

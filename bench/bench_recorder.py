@@ -22,7 +22,7 @@ import textwrap
 import threading
 import time
 
-from wmr_control.bag import read_summary
+from wmr_control.io.bag import read_summary
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -30,7 +30,7 @@ PUBLISHER = textwrap.dedent("""
     import sys, time
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from wmr_control.ros_runtime import init_context, make_executor
+    from wmr_control.ros.runtime import init_context, make_executor
     kind, rate, seconds = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
     if kind == 'twist':
         from geometry_msgs.msg import TwistStamped as T
@@ -72,7 +72,7 @@ def throughput(kind, rate, seconds, domain):
     bag = os.path.join(folder, 'bag')
     topic = 'cmd_vel' if kind == 'twist' else 'odom'
     recorder = subprocess.Popen(
-        [sys.executable, '-m', 'wmr_control.recorder', '--ros-args', '-p', f'bag:={bag}',
+        [sys.executable, '-m', 'wmr_control.nodes.recorder', '--ros-args', '-p', f'bag:={bag}',
          '-p', f'topics:=[{topic}]'], cwd=REPO, env=environment, stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL)
     time.sleep(2.0)
@@ -88,9 +88,9 @@ def throughput(kind, rate, seconds, domain):
 
 
 def tracker_cpu_and_size(seconds, domain):
-    from wmr_control import tracker as tracker_module
-    from wmr_control.recorder import BATCH_S
-    from wmr_control.ros_runtime import BackgroundSpinner, init_context, spin_nodes
+    from wmr_control.cli import tracker as tracker_module
+    from wmr_control.nodes.recorder import BATCH_S
+    from wmr_control.ros.runtime import BackgroundSpinner, init_context, spin_nodes
     folder = tempfile.mkdtemp()
     bag = os.path.join(folder, 'run')
     context = init_context(['tracker', '--ros-args', '-p', 'real_time_factor:=1.0', '-p',
@@ -125,7 +125,7 @@ def main():
                         default=[1000, 5000, 10000, 20000, 50000], help='msg/s to try')
     parser.add_argument('--tracker-seconds', type=float, default=30.0)
     args = parser.parse_args()
-    from wmr_control.recorder import BATCH_S
+    from wmr_control.nodes.recorder import BATCH_S
     print(f'recorder: its own SingleThreadedExecutor and thread, taking messages every '
           f'{BATCH_S * 1000:g} ms; {args.seconds:g} s per rate')
     print('| message | rate [msg/s] | sent | recorded | dropped |')

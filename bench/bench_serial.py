@@ -19,7 +19,7 @@ import time
 
 import serial
 
-from wmr_control import protocol
+from wmr_control.io import protocol
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
 from firmware_helpers import build, Harness  # noqa: E402,I100 (the tests' build and harness)

@@ -27,8 +27,8 @@ import rclpy
 import websockets
 
 from bench import foxglove_client
-from wmr_control.ros_convert import stamp_to_ns
-from wmr_control.ros_runtime import init_context, lean_subscription, make_executor
+from wmr_control.ros.convert import stamp_to_ns
+from wmr_control.ros.runtime import init_context, lean_subscription, make_executor
 
 PORT = 8797
 
@@ -70,7 +70,7 @@ def run(seconds: float, viewer: bool, client: str, domain: int):
             executor.spin_once(timeout_sec=0.05)
     spinner = threading.Thread(target=spin)
     spinner.start()
-    arguments = [sys.executable, '-m', 'wmr_control.tracker', '--ros-args', '-p',
+    arguments = [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args', '-p',
                  'trajectory:=figure8', '-p', f'duration:={seconds}', '-p',
                  'real_time_factor:=1.0']
     if viewer:

@@ -14,7 +14,7 @@ import threading
 import time
 from typing import Dict, Iterator, List, NamedTuple, Optional
 
-from wmr_control import protocol
+from wmr_control.io import protocol
 
 REPO = Path(__file__).resolve().parents[1]
 FIRMWARE = REPO / 'firmware'
@@ -244,7 +244,7 @@ def first_stop_after(pwm: List[Pwm], sim_us: float) -> Optional[Pwm]:
 def write_robot(path: Path, robot, motor, start=(0.0, 0.0, 0.0), counts_per_rev: int = 3200,
                 noise_rad: float = 0.0, seed: int = 0):
     """Write a robot for the harness (--robot): RobotParams and MotorParams by ROS name."""
-    from wmr_control.ros_params import model_values
+    from wmr_control.ros.params import model_values
     lines = [f'{name} {value!r}' for name, value in model_values(robot, motor).items()]
     lines += [f'robot.coulomb_speed {robot.coulomb_speed_rad_s!r}',
               'start {!r} {!r} {!r}'.format(*map(float, start)),

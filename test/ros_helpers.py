@@ -7,7 +7,7 @@ from typing import Callable, List
 import rclpy
 from rclpy.node import Node
 
-from wmr_control.ros_runtime import init_context, make_executor
+from wmr_control.ros.runtime import init_context, make_executor
 
 
 class RosHarness:

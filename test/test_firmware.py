@@ -16,9 +16,9 @@ import serial
 
 from firmware_helpers import (build, ELF, FIRMWARE, first_stop_after, HARNESS, Harness,
                               write_robot)
-from wmr_control import protocol
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
+from wmr_control.io import protocol
 
 # 115200 baud as the Uno makes it (HardwareSerial: U2X, UBRR 16): 117 647 baud, 10 bits a byte.
 WIRE_BYTE_S = 10 * 8 * (16 + 1) / 16e6

@@ -23,8 +23,8 @@ import yaml
 
 from firmware_helpers import build, first_stop_after, Harness, REPO
 from ros_helpers import Collector, RosHarness
-from wmr_control import protocol
-from wmr_control.serial_bridge import SerialBridge
+from wmr_control.io import protocol
+from wmr_control.nodes.serial_bridge import SerialBridge
 
 # simavr paces itself against the host's clock: a second test on the other core makes it
 # fall behind (issue 19), so these run alone (tools/test.sh).
@@ -41,10 +41,10 @@ def test_tracker_drives_the_firmware_along_a_trajectory_and_converges(tmp_path, 
     report = tmp_path / 'hil.json'
     try:
         result = subprocess.run(
-            [sys.executable, '-m', 'wmr_control.tracker', '--ros-args', '-p', 'backend:=serial',
-             '-p', f'port:={harness.link}', '-p', 'trajectory:=figure8', '-p', 'duration:=12.0',
-             '-p', 'settle_time:=4.0', '-p', f'json:={report}'], cwd=REPO, capture_output=True,
-            text=True, timeout=120)
+            [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args',
+             '-p', 'backend:=serial', '-p', f'port:={harness.link}', '-p', 'trajectory:=figure8',
+             '-p', 'duration:=12.0', '-p', 'settle_time:=4.0', '-p', f'json:={report}'], cwd=REPO,
+            capture_output=True, text=True, timeout=120)
     finally:
         harness.stop()
     assert result.returncode == 0, result.stderr[-3000:]
@@ -69,10 +69,10 @@ def test_a_path_timed_to_the_motors_is_tracked_through_the_firmware_within_3_mm(
     report = tmp_path / 'path.json'
     try:
         result = subprocess.run(
-            [sys.executable, '-m', 'wmr_control.tracker', '--ros-args', '-p', 'backend:=serial',
-             '-p', f'port:={harness.link}', '-p', f'trajectory:=path:{waypoints}', '-p',
-             'settle_time:=0.0', '-p', f'json:={report}'], cwd=REPO, capture_output=True,
-            text=True, timeout=180)
+            [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args',
+             '-p', 'backend:=serial', '-p', f'port:={harness.link}',
+             '-p', f'trajectory:=path:{waypoints}', '-p', 'settle_time:=0.0',
+             '-p', f'json:={report}'], cwd=REPO, capture_output=True, text=True, timeout=180)
     finally:
         harness.stop()
     assert result.returncode == 0, result.stderr[-3000:]
@@ -250,8 +250,8 @@ def test_bad_wheel_duty_is_counted_and_never_reaches_the_firmware(board):
 
 def test_kill_9_of_the_bridge_while_driving_stops_the_motors_within_200_ms(tmp_path, ros_domain):
     harness = Harness(tmp_path / 'link').start()
-    bridge = subprocess.Popen([sys.executable, '-m', 'wmr_control.serial_bridge', '--ros-args',
-                               '-p', f'port:={harness.link}'], cwd=REPO,
+    bridge = subprocess.Popen([sys.executable, '-m', 'wmr_control.nodes.serial_bridge',
+                               '--ros-args', '-p', f'port:={harness.link}'], cwd=REPO,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ros = RosHarness(ros_domain)
     try:
@@ -285,7 +285,7 @@ def test_kill_9_of_the_bridge_while_driving_stops_the_motors_within_200_ms(tmp_p
                                             ('watchdog_ms:=19', 'Min: 20, Max: 1000'),
                                             ('stop_mode:=float', 'stop_mode must be one of')])
 def test_a_bridge_setting_out_of_range_is_refused_in_one_line(setting, named, ros_domain):
-    result = subprocess.run([sys.executable, '-m', 'wmr_control.serial_bridge', '--ros-args',
+    result = subprocess.run([sys.executable, '-m', 'wmr_control.nodes.serial_bridge', '--ros-args',
                              '-p', setting, '-p', 'port:=/nonexistent'], cwd=REPO,
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
@@ -358,10 +358,10 @@ def test_a_hidden_robot_is_identified_through_the_firmware_from_duty_and_counts(
     With 0.005 rad of encoder noise: within 10 %.
     """
     from firmware_helpers import drive_and_record
+    from wmr_control.cli.identify import simulator
     from wmr_control.core.identification import fit_from_counts
     from wmr_control.core.motor import MotorParams
     from wmr_control.core.robot import RobotParams
-    from wmr_control.identify import simulator
     robot = RobotParams(mass_kg=14.3, inertia_kg_m2=3.1, com_offset_m=0.08,
                         viscous_friction_N_m_s=0.02, coulomb_friction_N_m=0.05)
     motor = MotorParams(torque_constant_N_m_per_A=0.01104 * 1.15)
@@ -404,7 +404,7 @@ def _hidden_robot(folder):
 
 def _calibrate(harness, out, excitation_s):
     result = subprocess.run(
-        [sys.executable, '-m', 'wmr_control.calibrate', '--out', str(out), '--mass', '14.3',
+        [sys.executable, '-m', 'wmr_control.cli.calibrate', '--out', str(out), '--mass', '14.3',
          '--backend', 'serial', '--port', str(harness.link), '--excitation-duration',
          str(excitation_s)], cwd=REPO, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
@@ -435,10 +435,10 @@ def test_calibrate_through_the_firmware_then_c_beats_b_fivefold_within_2_mm(
         result = _calibrate(harness, out, excitation_s=40)
         report_b = tmp_path / 'b.json'
         result_b = subprocess.run(
-            [sys.executable, '-m', 'wmr_control.tracker', '--ros-args', '-p', 'backend:=serial',
-             '-p', f'port:={harness.link}', '-p', 'trajectory:=figure8', '-p', 'duration:=20.0',
-             '-p', 'config:=b', '-p', f'params_file:={out / "robot.yaml"}', '-p',
-             'settle_time:=5.0', '-p', f'json:={report_b}'], cwd=REPO, capture_output=True,
+            [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args',
+             '-p', 'backend:=serial', '-p', f'port:={harness.link}', '-p', 'trajectory:=figure8',
+             '-p', 'duration:=20.0', '-p', 'config:=b', '-p', f'params_file:={out / "robot.yaml"}',
+             '-p', 'settle_time:=5.0', '-p', f'json:={report_b}'], cwd=REPO, capture_output=True,
             text=True, timeout=300)
         assert result_b.returncode == 0, result_b.stderr[-3000:]
     finally:
@@ -513,8 +513,8 @@ def test_kill_9_of_the_bridge_under_a_1_khz_publisher_stops_the_motors_within_th
         tmp_path, ros_domain):
     """A publisher faster than the link builds no queue: nothing stale outlives the bridge."""
     harness = Harness(tmp_path / 'link').start()
-    bridge = subprocess.Popen([sys.executable, '-m', 'wmr_control.serial_bridge', '--ros-args',
-                               '-p', f'port:={harness.link}'], cwd=REPO,
+    bridge = subprocess.Popen([sys.executable, '-m', 'wmr_control.nodes.serial_bridge',
+                               '--ros-args', '-p', f'port:={harness.link}'], cwd=REPO,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ros = RosHarness(ros_domain)
     try:

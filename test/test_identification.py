@@ -111,7 +111,7 @@ def _hidden_run(rng, robot, motor, counts_per_rev=1600, noise_rad=0.0, n=6000, d
 
 
 def _fit_hidden(rng, robot, motor, **run):
-    from wmr_control.identify import simulator
+    from wmr_control.cli.identify import simulator
     t, right, left, duty_right, duty_left = _hidden_run(rng, robot, motor, **run)
     guess = RobotParams(wheel_radius_m=robot.wheel_radius_m, half_track_m=robot.half_track_m)
     cpr = run.get('counts_per_rev', 1600)

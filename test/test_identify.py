@@ -9,9 +9,9 @@ import time
 import pytest
 import yaml
 
-from wmr_control import identify
+from wmr_control.cli import identify
 from wmr_control.core.motor import MotorParams
-from wmr_control.ros_params import motor_params
+from wmr_control.ros.params import motor_params
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -25,7 +25,7 @@ def _track(tmp_path, trajectory, bag, *extra, counts_per_rev=3200):
     params = tmp_path / 'true_robot.yaml'
     params.write_text(yaml.safe_dump({'sim_plant': {'ros__parameters': {
         **TRUE, 'encoder': {'counts_per_rev': counts_per_rev}}}}))
-    arguments = [sys.executable, '-m', 'wmr_control.tracker', '--ros-args', '-p',
+    arguments = [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args', '-p',
                  f'trajectory:={trajectory}', '-p', 'real_time_factor:=0.0', '-p',
                  f'params_file:={params}', '-p', f'record:={bag}', '-p', 'settle_time:=5.0']
     for param in extra:
@@ -47,7 +47,7 @@ def test_identify_recovers_the_robot_and_the_tracker_loads_the_result(tmp_path, 
             assert found[group][name] == pytest.approx(value, rel=0.05), f'{group}.{name}'
     assert figure.read_bytes()[:4] == b'\x89PNG'
     result = subprocess.run(
-        [sys.executable, '-m', 'wmr_control.tracker', '--ros-args', '-p', 'duration:=3.0',
+        [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args', '-p', 'duration:=3.0',
          '-p', 'real_time_factor:=0.0', '-p', f'params_file:={out}'], cwd=REPO,
         capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr[-2000:]
@@ -89,7 +89,7 @@ def test_identify_from_duty_and_counts_recovers_what_they_can_tell(tmp_path, ros
     assert found['robot']['coulomb_friction'] == pytest.approx(
         TRUE['robot']['coulomb_friction'], rel=0.10)
     result = subprocess.run(
-        [sys.executable, '-m', 'wmr_control.tracker', '--ros-args', '-p', 'duration:=3.0',
+        [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args', '-p', 'duration:=3.0',
          '-p', 'real_time_factor:=0.0', '-p', f'params_file:={out}'], cwd=REPO,
         capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr[-2000:]
@@ -114,8 +114,8 @@ def _telemetry_bag(path, frames):
     import math
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState, TimeReference
-    from wmr_control.bag import BagWriter, qos_dict
-    from wmr_control.ros_convert import ns_to_stamp
+    from wmr_control.io.bag import BagWriter, qos_dict
+    from wmr_control.ros.convert import ns_to_stamp
     writer = BagWriter(path)
     qos = [qos_dict('reliable', 'volatile', 10)]
     joints = writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState', '', qos)
@@ -169,7 +169,7 @@ def test_a_restart_is_what_the_boot_count_says(tmp_path):
 
 
 def _run_identify(*arguments):
-    return subprocess.run([sys.executable, '-m', 'wmr_control.identify', *map(str, arguments)],
+    return subprocess.run([sys.executable, '-m', 'wmr_control.cli.identify', *map(str, arguments)],
                           cwd=REPO, capture_output=True, text=True, timeout=120)
 
 
@@ -213,7 +213,7 @@ def test_an_output_identify_cannot_write_is_refused_before_the_fit(tmp_path):
 def test_calibrate_refuses_a_bad_argument_before_anything_moves(tmp_path, arguments, named):
     out = tmp_path / 'calibration'
     started = time.monotonic()
-    result = subprocess.run([sys.executable, '-m', 'wmr_control.calibrate', '--out', str(out),
+    result = subprocess.run([sys.executable, '-m', 'wmr_control.cli.calibrate', '--out', str(out),
                              *arguments], cwd=REPO, capture_output=True, text=True,
                             timeout=60)
     assert result.returncode == 2 and named in result.stderr, result.stderr[-2000:]
@@ -224,7 +224,7 @@ def test_calibrate_refuses_a_bad_argument_before_anything_moves(tmp_path, argume
 
 
 def test_calibrate_reads_the_simulated_robot_as_rcl_gives_it_to_sim_plant(tmp_path):
-    from wmr_control.calibrate import simulated_robot
+    from wmr_control.cli.calibrate import simulated_robot
     from wmr_control.errors import InvalidParameterError
     params = tmp_path / 'robot.yaml'
     params.write_text('/**:\n  ros__parameters:\n    robot:\n      mass: 14.3\n'

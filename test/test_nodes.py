@@ -22,11 +22,11 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from ros_helpers import Collector, RosHarness
-from wmr_control.dynamic_controller import DynamicController
 from wmr_control.errors import InvalidParameterError
-from wmr_control.kinematic_controller import KinematicController
-from wmr_control.ros_convert import fill_odometry, ns_to_stamp, trajectory_message
-from wmr_control.trajectory_publisher import TrajectoryPublisher
+from wmr_control.nodes.dynamic_controller import DynamicController
+from wmr_control.nodes.kinematic_controller import KinematicController
+from wmr_control.nodes.trajectory_publisher import TrajectoryPublisher
+from wmr_control.ros.convert import fill_odometry, ns_to_stamp, trajectory_message
 from wmr_sim.sim_plant import SimPlant
 
 
@@ -176,7 +176,7 @@ def test_a_start_only_parameter_refuses_a_live_change(ros, node_class, name, val
 
 
 def test_the_recorder_refuses_live_changes_it_would_ignore(ros, tmp_path):
-    from wmr_control.recorder import Recorder
+    from wmr_control.nodes.recorder import Recorder
     recorder = ros.add(Recorder(context=ros.context, parameter_overrides=[
         Parameter('bag', value=str(tmp_path / 'bag'))]))
     result = recorder.set_parameters([Parameter('flush_period', value=2.0)])[0]
@@ -425,8 +425,8 @@ def test_a_robots_trajectory_starts_its_delay_after_the_pipeline_is_built(ros, m
     # Building takes a while (a long path's timing took seconds): on a robot's clock that
     # must not eat the start delay, or the robot starts behind its reference and races it
     # (the hidden path through the firmware: 360 mm RMS, 20 % of the time saturated).
-    from wmr_control import trajectory_publisher
-    from wmr_control.tracker import Tracker
+    from wmr_control.cli.tracker import Tracker
+    from wmr_control.nodes import trajectory_publisher
     make_trajectory = trajectory_publisher.make_trajectory
 
     def slow_planner(*args, **kwargs):
@@ -467,7 +467,7 @@ def test_a_shutdown_that_hangs_ends_the_process_with_every_threads_traceback(han
     script = '\n'.join([
         'import sys, time',
         'from rclpy.node import Node',
-        'from wmr_control import ros_runtime',
+        'from wmr_control.ros import runtime as ros_runtime',
         'ros_runtime.SHUTDOWN_TIMEOUT_S = 1.0',
         'class Stuck(Node):',
         '    def stop(self):',
@@ -492,7 +492,7 @@ def test_a_signal_while_a_node_starts_stops_it_cleanly(ros_domain):
     script = '\n'.join([
         'import sys, time',
         'from rclpy.node import Node',
-        'from wmr_control import ros_runtime',
+        'from wmr_control.ros import runtime as ros_runtime',
         'class Slow(Node):',
         '    def __init__(self, **kwargs):',
         "        super().__init__('slow', **kwargs)",
@@ -511,7 +511,7 @@ def test_a_signal_while_a_node_starts_stops_it_cleanly(ros_domain):
 
 
 def test_a_simulation_that_passes_its_end_without_its_last_step_ends_and_says_so(ros):
-    from wmr_control.tracker import Tracker
+    from wmr_control.cli.tracker import Tracker
     tracker = ros.add(Tracker(context=ros.context, parameter_overrides=[
         Parameter('duration', value=1.0)]))
     tracker.build_pipeline()

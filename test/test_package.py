@@ -134,10 +134,10 @@ def test_code_follows_ament_flake8_settings():
     assert result.returncode == 0, result.stdout + result.stderr
 
 
-NODE_MODULES = ('wmr_control.dynamic_controller', 'wmr_control.kinematic_controller',
-                'wmr_control.trajectory_publisher', 'wmr_sim.sim_plant',
-                'wmr_control.serial_bridge', 'wmr_control.recorder', 'wmr_control.viewer',
-                'wmr_control.tracker')
+NODE_MODULES = ('wmr_control.nodes.dynamic_controller', 'wmr_control.nodes.kinematic_controller',
+                'wmr_control.nodes.trajectory_publisher', 'wmr_sim.sim_plant',
+                'wmr_control.nodes.serial_bridge', 'wmr_control.nodes.recorder',
+                'wmr_control.nodes.viewer', 'wmr_control.cli.tracker')
 
 
 @pytest.mark.parametrize('module', NODE_MODULES)

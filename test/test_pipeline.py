@@ -10,8 +10,8 @@ import pytest
 from std_msgs.msg import Float64MultiArray
 
 from ros_helpers import Collector, RosHarness
-from wmr_control import study
-from wmr_control.bag import read_summary
+from wmr_control.cli import study
+from wmr_control.io.bag import read_summary
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -38,7 +38,7 @@ def _finish(process, timeout_s=20.0):
 def test_tracker_agrees_with_study_run(ros_domain, tmp_path, config):
     """The ROS plumbing adds sampling and nothing else: same metrics to 1e-9 relative."""
     tracker_json, study_json = tmp_path / 'tracker.json', tmp_path / 'study.json'
-    tracker = _start('wmr_control.tracker', 'trajectory:=figure8', f'config:={config}',
+    tracker = _start('wmr_control.cli.tracker', 'trajectory:=figure8', f'config:={config}',
                      'duration:=20.0', 'real_time_factor:=0.0', 'settle_time:=5.0',
                      f'json:={tracker_json}')
     code, out, err = _finish(tracker, 120.0)
@@ -70,7 +70,7 @@ def test_adaptive_on_encoder_odometry_agrees_with_the_study(ros_domain, tmp_path
     params.write_text('sim_plant:\n  ros__parameters:\n    encoder:\n'
                       f'      noise: {noise_rad!r}\n')
     tracker_json, study_json = tmp_path / 'tracker.json', tmp_path / 'study.json'
-    code, _, err = _finish(_start('wmr_control.tracker', 'trajectory:=figure8', 'config:=d',
+    code, _, err = _finish(_start('wmr_control.cli.tracker', 'trajectory:=figure8', 'config:=d',
                                   'measurement:=encoders', 'seed:=3', 'duration:=20.0',
                                   'settle_time:=5.0', 'real_time_factor:=0.0',
                                   f'params_file:={params}', f'json:={tracker_json}'), 120.0)
@@ -127,7 +127,7 @@ def test_tracker_agrees_with_the_study_when_the_model_is_not_the_robot(
                       + section(model) + 'kinematic_controller:\n  ros__parameters:\n'
                       f'    robot:\n      com_offset: {model.com_offset_m!r}\n')
     out = tmp_path / 'tracker.json'
-    code, _, err = _finish(_start('wmr_control.tracker', 'trajectory:=figure8', 'config:=c',
+    code, _, err = _finish(_start('wmr_control.cli.tracker', 'trajectory:=figure8', 'config:=c',
                                   'tracked_point:=C', 'duration:=20.0', 'settle_time:=5.0',
                                   'real_time_factor:=0.0', f'params_file:={params}',
                                   f'json:={out}'), 120.0)
@@ -150,7 +150,7 @@ def test_a_signal_during_a_run_commands_zero_and_exits_0(ros_domain, signum, tmp
     ros = RosHarness(ros_domain)
     duty = Collector(ros.node('motor_watch'), Float64MultiArray, 'wheel_duty', 1000)
     bag = tmp_path / 'interrupted'
-    tracker = _start('wmr_control.tracker', 'trajectory:=square', 'real_time_factor:=1.0',
+    tracker = _start('wmr_control.cli.tracker', 'trajectory:=square', 'real_time_factor:=1.0',
                      f'record:={bag}')
     try:
         assert ros.spin_until(lambda: len(duty) > 100, timeout_s=60.0)
@@ -188,13 +188,14 @@ def test_a_signal_during_a_run_commands_zero_and_exits_0(ros_domain, signum, tmp
     (['robot.mass:=.nan'], 'Parameter robot.mass out of range'),
 ])
 def test_tracker_refuses_bad_parameters_with_a_reason(ros_domain, params, message):
-    code, _, err = _finish(_start('wmr_control.tracker', *params))
+    code, _, err = _finish(_start('wmr_control.cli.tracker', *params))
     assert code == 2 and message in err, err[-2000:]
     assert 'Traceback' not in err
 
 
-@pytest.mark.parametrize('module', ['wmr_control.tracker', 'wmr_control.kinematic_controller',
-                                    'wmr_control.recorder'])
+@pytest.mark.parametrize('module', ['wmr_control.cli.tracker',
+                                    'wmr_control.nodes.kinematic_controller',
+                                    'wmr_control.nodes.recorder'])
 def test_an_unreadable_params_file_is_one_line_and_exit_2(ros_domain, module):
     process = subprocess.Popen([sys.executable, '-m', module, '--ros-args', '--params-file',
                                 '/nonexistent.yaml'], cwd=REPO, stdout=subprocess.PIPE,
@@ -213,7 +214,7 @@ def test_a_typo_in_the_tracker_params_file_is_an_error_naming_the_closest(
         ros_domain, tmp_path, section, key, hint):
     params = tmp_path / 'typo.yaml'
     params.write_text(f'{section}:\n  ros__parameters:\n    {key}: 1.0\n')
-    code, _, err = _finish(_start('wmr_control.tracker', f'params_file:={params}'))
+    code, _, err = _finish(_start('wmr_control.cli.tracker', f'params_file:={params}'))
     assert code == 2 and f"'{key}'" in err and hint in err, err[-2000:]
 
 
@@ -232,7 +233,7 @@ def test_a_typo_on_the_tracker_command_line_is_an_error_naming_the_closest(
         params = tmp_path / 'typo.yaml'
         params.write_text(f'{section}:\n  ros__parameters:\n    {key}: 1.0\n')
         arguments = ['--params-file', str(params)]
-    process = subprocess.Popen([sys.executable, '-m', 'wmr_control.tracker', '--ros-args',
+    process = subprocess.Popen([sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args',
                                 '-p', 'duration:=1.0', '-p', 'real_time_factor:=0.0']
                                + arguments, cwd=REPO, stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, text=True)
@@ -243,7 +244,7 @@ def test_a_typo_on_the_tracker_command_line_is_an_error_naming_the_closest(
 
 def test_a_namespace_proof_section_of_the_tracker_params_file_takes_effect(ros_domain,
                                                                            tmp_path):
-    from wmr_control.tracker import load_params_file
+    from wmr_control.cli.tracker import load_params_file
     params = tmp_path / 'sections.yaml'
     params.write_text('/**/kinematic_controller:\n  ros__parameters:\n    k_x: 5.0\n'
                       '/sim_plant:\n  ros__parameters:\n    seed: 3\n'
@@ -256,8 +257,8 @@ def test_a_namespace_proof_section_of_the_tracker_params_file_takes_effect(ros_d
 def test_a_typo_reaching_a_single_node_is_warned_with_the_closest_name(ros_domain):
     import rclpy
     from rclpy.parameter import Parameter
-    from wmr_control import ros_params
-    from wmr_control.kinematic_controller import KinematicController
+    from wmr_control.nodes.kinematic_controller import KinematicController
+    from wmr_control.ros import params as ros_params
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
@@ -273,7 +274,7 @@ def test_a_typo_reaching_a_single_node_is_warned_with_the_closest_name(ros_domai
 def test_tracker_writes_a_summary_figure_of_the_run(ros_domain, tmp_path):
     from matplotlib.image import imread
     figure = tmp_path / 'figures' / 'run.png'
-    code, _, err = _finish(_start('wmr_control.tracker', 'duration:=5.0', 'config:=c',
+    code, _, err = _finish(_start('wmr_control.cli.tracker', 'duration:=5.0', 'config:=c',
                                   'real_time_factor:=0.0', 'settle_time:=1.0',
                                   f'plot:={figure}'), 60.0)
     assert code == 0, err[-2000:]
@@ -289,7 +290,7 @@ def test_tracker_writes_a_summary_figure_of_the_run(ros_domain, tmp_path):
 def test_tracker_refuses_an_unwritable_plot_path_before_the_run(ros_domain, where):
     # /proc: a folder that says it is writable (root) and takes no new file.
     path = f'{__file__}/run.png' if where == 'under_a_file' else '/proc/run.png'
-    code, _, err = _finish(_start('wmr_control.tracker', f'plot:={path}'))
+    code, _, err = _finish(_start('wmr_control.cli.tracker', f'plot:={path}'))
     assert code == 2 and 'plot' in err and 'cannot write there' in err
     assert 'Traceback' not in err and len(err.strip().splitlines()) == 1
 
@@ -299,12 +300,12 @@ def test_tracker_loads_a_params_file(ros_domain, tmp_path):
     params.write_text('/**:\n  ros__parameters:\n    robot:\n      mass: 40.0\n'
                       'kinematic_controller:\n  ros__parameters:\n    k_x: 5.0\n')
     out_json = tmp_path / 'heavy.json'
-    code, _, err = _finish(_start('wmr_control.tracker', 'duration:=5.0',
+    code, _, err = _finish(_start('wmr_control.cli.tracker', 'duration:=5.0',
                                   'real_time_factor:=0.0', f'params_file:={params}',
                                   'settle_time:=1.0', f'json:={out_json}'), 60.0)
     assert code == 0, err[-2000:]
     default_json = tmp_path / 'default.json'
-    _finish(_start('wmr_control.tracker', 'duration:=5.0', 'real_time_factor:=0.0',
+    _finish(_start('wmr_control.cli.tracker', 'duration:=5.0', 'real_time_factor:=0.0',
                    'settle_time:=1.0', f'json:={default_json}'), 60.0)
     heavy = json.loads(out_json.read_text())['metrics']
     default = json.loads(default_json.read_text())['metrics']
@@ -313,7 +314,7 @@ def test_tracker_loads_a_params_file(ros_domain, tmp_path):
 
 
 def test_a_robot_that_never_answers_ends_the_run_with_a_reason(ros_domain):
-    code, _, err = _finish(_start('wmr_control.tracker', 'backend:=serial',
+    code, _, err = _finish(_start('wmr_control.cli.tracker', 'backend:=serial',
                                   'port:=/nonexistent/tty', 'duration:=1.0',
                                   'start_delay:=0.5'), 30.0)
     assert code == 1
@@ -324,7 +325,7 @@ def test_two_namespaced_simulated_robots_on_one_domain_run_as_each_would_alone(
         ros_domain, tmp_path):
     """Each tracker's sim_plant is its robot's clock: `clock` in its namespace, not /clock."""
     def tracker(name, namespace=None):
-        arguments = [sys.executable, '-m', 'wmr_control.tracker', '--ros-args',
+        arguments = [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args',
                      '-p', 'duration:=6.0', '-p', 'real_time_factor:=0.0', '-p',
                      'settle_time:=2.0', '-p', f'json:={tmp_path / name}.json']
         if namespace:

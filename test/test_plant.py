@@ -96,7 +96,7 @@ def test_the_harness_plant_in_c_equals_this_plant(tmp_path, rng):
     from firmware_helpers import build, FIRMWARE
     from wmr_control.core.motor import MotorParams
     from wmr_control.core.robot import RobotParams
-    from wmr_control.ros_params import model_values
+    from wmr_control.ros.params import model_values
     build()
     robot = RobotParams(mass_kg=14.3, inertia_kg_m2=3.1, wheel_radius_m=0.048,
                         half_track_m=0.21, com_offset_m=0.08, viscous_friction_N_m_s=0.02,

@@ -9,11 +9,11 @@ import pytest
 
 from bench.bench_fuzz import fuzz
 from conftest import REPO
-from wmr_control import protocol
 from wmr_control.errors import InvalidCommandError
-from wmr_control.protocol import (decode, decode_stream, encode, FrameDecoder, Hello,
-                                  LinkMonitor, ProtocolError, SetDuty, Telemetry,
-                                  wrapped_difference)
+from wmr_control.io import protocol
+from wmr_control.io.protocol import (decode, decode_stream, encode, FrameDecoder, Hello,
+                                     LinkMonitor, ProtocolError, SetDuty, Telemetry,
+                                     wrapped_difference)
 
 VECTORS = list(protocol.vectors(REPO / 'firmware' / 'protocol_vectors.txt'))
 

@@ -17,11 +17,12 @@ import yaml
 
 import layout_helpers
 from ros_helpers import Collector, RosHarness
-from wmr_control import analyze
-from wmr_control.bag import (BagWriter, read_summary, recover, ros2msg_definition,
-                             STRING_TYPE_HASH, TF_TEXT, TF_TYPE, TF_TYPE_HASH)
+from wmr_control.cli import analyze
 from wmr_control.errors import RecordingError
-from wmr_control.recorder import DERIVED_TOPICS, message_class, PIPELINE_TOPICS, type_hash_text
+from wmr_control.io.bag import (BagWriter, read_summary, recover, ros2msg_definition,
+                                STRING_TYPE_HASH, TF_TEXT, TF_TYPE, TF_TYPE_HASH)
+from wmr_control.nodes.recorder import (DERIVED_TOPICS, message_class, PIPELINE_TOPICS,
+                                        type_hash_text)
 
 REPO = Path(__file__).resolve().parents[1]
 PIPELINE_TYPES = {'/' + name.lstrip('/'): kind for name, kind in PIPELINE_TOPICS.items()}
@@ -42,7 +43,7 @@ def recorded(tmp_path_factory):
     folder = tmp_path_factory.mktemp('recorded')
     bag, report = folder / 'run', folder / 'run.json'
     domain = str(1 + (os.getpid() * 37 + 150) % 200)
-    result = _run('wmr_control.tracker', 'duration:=10.0', 'real_time_factor:=0.0',
+    result = _run('wmr_control.cli.tracker', 'duration:=10.0', 'real_time_factor:=0.0',
                   'settle_time:=5.0', f'record:={bag}', f'json:={report}',
                   env=dict(os.environ, ROS_DOMAIN_ID=domain))
     assert result.returncode == 0, result.stderr[-3000:]
@@ -111,7 +112,7 @@ def test_the_recorded_tf_is_the_odometry_pose_at_the_same_stamps(recorded):
     """/tf (tf2_msgs/TFMessage, odom -> base_link) decodes, with mcap_ros2 and rosbags alike."""
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import get_typestore, Stores
-    from wmr_control.ros_convert import quaternion_to_yaw
+    from wmr_control.ros.convert import quaternion_to_yaw
     bag, _ = recorded
     odometry, transforms = {}, {}
     with open(next(bag.glob('*.mcap')), 'rb') as stream:
@@ -205,7 +206,7 @@ def test_bag_recover_names_a_destination_it_cannot_write(tmp_path, where, named)
     else:
         (tmp_path / 'a_file').write_text('')
         destination = tmp_path / 'a_file' / 'recovered'
-    result = subprocess.run([sys.executable, '-c', 'import sys; from wmr_control.bag import '
+    result = subprocess.run([sys.executable, '-c', 'import sys; from wmr_control.io.bag import '
                              'recover_main; sys.exit(recover_main())', str(source),
                              str(destination)], cwd=REPO, capture_output=True, text=True,
                             timeout=60)
@@ -258,10 +259,10 @@ def test_analyze_compares_several_bags_side_by_side(recorded, capsys):
 def test_killed_recorder_loses_at_most_a_second_and_can_be_recovered(tmp_path, ros_domain):
     bag = tmp_path / 'killed'
     recorder = subprocess.Popen(
-        [sys.executable, '-m', 'wmr_control.recorder', '--ros-args', '-p', f'bag:={bag}'],
+        [sys.executable, '-m', 'wmr_control.nodes.recorder', '--ros-args', '-p', f'bag:={bag}'],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     tracker = subprocess.Popen(
-        [sys.executable, '-m', 'wmr_control.tracker', '--ros-args', '-p',
+        [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args', '-p',
          'trajectory:=square', '-p', 'real_time_factor:=1.0'], cwd=REPO,
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -301,7 +302,7 @@ def test_killed_recorder_loses_at_most_a_second_and_can_be_recovered(tmp_path, r
 def test_sigint_ends_a_standalone_recording_with_a_complete_file(tmp_path, ros_domain):
     bag = tmp_path / 'interrupted'
     recorder = subprocess.Popen(
-        [sys.executable, '-m', 'wmr_control.recorder', '--ros-args', '-p', f'bag:={bag}',
+        [sys.executable, '-m', 'wmr_control.nodes.recorder', '--ros-args', '-p', f'bag:={bag}',
          '-p', 'topics:=[wheel_duty]'], cwd=REPO, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True)
     harness = RosHarness(ros_domain)
@@ -325,10 +326,10 @@ def test_sigint_ends_a_standalone_recording_with_a_complete_file(tmp_path, ros_d
     (lambda tmp: str(tmp), 'exists already'),
 ])
 def test_an_unwritable_bag_is_an_error_at_start(tmp_path, ros_domain, setup, message):
-    result = _run('wmr_control.tracker', 'duration:=2.0', 'real_time_factor:=0.0',
+    result = _run('wmr_control.cli.tracker', 'duration:=2.0', 'real_time_factor:=0.0',
                   f'record:={setup(tmp_path)}')
     assert result.returncode == 2 and message in result.stderr
-    result = _run('wmr_control.recorder', f'bag:={setup(tmp_path)}')
+    result = _run('wmr_control.nodes.recorder', f'bag:={setup(tmp_path)}')
     assert result.returncode == 2 and message in result.stderr
 
 
@@ -339,7 +340,7 @@ def test_a_full_disk_stops_the_robot_and_says_so(tmp_path, ros_domain):
     harness = RosHarness(ros_domain)
     duty = Collector(harness.node('watch'), Float64MultiArray, 'wheel_duty', 1000)
     tracker = subprocess.Popen(
-        [sys.executable, '-m', 'wmr_control.tracker', '--ros-args', '-p', 'duration:=120.0',
+        [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args', '-p', 'duration:=120.0',
          '-p', 'real_time_factor:=1.0', '-p', f'record:={tmp_path / "full"}'], cwd=REPO,
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=limit_file_size,
         env=dict(os.environ, ROS_LOG_DIR=str(tmp_path / 'log')))
@@ -387,7 +388,7 @@ def test_foxglove_layout_shows_only_what_the_pipeline_publishes():
         assert kind in layout_helpers.APP_PANEL_TYPES, f'{panel_id}: no such panel in the app'
         assert hasattr(foxglove.layouts, layout_helpers.APP_PANEL_TYPES[kind])
     # What bags hold (the pipeline's topics, /tf, /robot_description) or the viewer serves.
-    from wmr_control.viewer import VIEWER_TOPICS
+    from wmr_control.nodes.viewer import VIEWER_TOPICS
     published = set(PIPELINE_TYPES) | set(VIEWER_TOPICS)
     referenced = set()
     for config in layout['configById'].values():

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from wmr_control import study
-from wmr_control.robustness import bootstrap_interval, FACTORS, sweep_values
+from wmr_control.cli import study
+from wmr_control.cli.robustness import bootstrap_interval, FACTORS, sweep_values
 
 
 def test_robustness_sweeps_write_tables_and_figures(tmp_path):

@@ -25,12 +25,12 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from conftest import REPO
 from ros_helpers import Collector, interrupt, RosHarness
-from wmr_control import ros_params
 from wmr_control.core.trajectories import ReferenceSample
-from wmr_control.dynamic_controller import (DynamicController, MAX_SHAPING_STEP_S, Settings,
-                                            SPECS)
-from wmr_control.kinematic_controller import KinematicController
-from wmr_control.ros_convert import fill_odometry, ns_to_stamp, stamp_to_ns, trajectory_message
+from wmr_control.nodes.dynamic_controller import (DynamicController, MAX_SHAPING_STEP_S, Settings,
+                                                  SPECS)
+from wmr_control.nodes.kinematic_controller import KinematicController
+from wmr_control.ros import params as ros_params
+from wmr_control.ros.convert import fill_odometry, ns_to_stamp, stamp_to_ns, trajectory_message
 from wmr_sim.sim_plant import SimPlant
 
 
@@ -312,7 +312,7 @@ def readme_base_commands():
 def test_teleop_drives_the_simulated_base_started_as_the_readme_says(ros_domain):
     """The README's processes, and a teleop's Twist at 10 Hz from another participant."""
     scripts = {'sim_plant': 'wmr_sim.sim_plant',
-               'dynamic_controller': 'wmr_control.dynamic_controller'}
+               'dynamic_controller': 'wmr_control.nodes.dynamic_controller'}
     commands = readme_base_commands()
     assert [Path(words[0]).name for words in commands] == list(scripts)
     processes = [subprocess.Popen([sys.executable, '-m', scripts[Path(words[0]).name]]
@@ -457,7 +457,7 @@ def test_teleop_runs_a_lockstep_simulation_at_its_real_time_factor(ros_domain):
                                   cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                   text=True)
                  for module, arguments in (('wmr_sim.sim_plant', []),
-                                           ('wmr_control.dynamic_controller',
+                                           ('wmr_control.nodes.dynamic_controller',
                                             ['-p', 'use_sim_time:=true']))]
     ros = RosHarness(ros_domain)
     try:
@@ -540,7 +540,7 @@ def _trajectory_points(msg):
 
 def test_a_plan_becomes_a_timed_trajectory_and_a_new_plan_takes_over_without_a_jump(ros):
     from nav_msgs.msg import Path as PathMessage
-    from wmr_control.path_to_trajectory import PathToTrajectory
+    from wmr_control.nodes.path_to_trajectory import PathToTrajectory
     timer = ros.add(PathToTrajectory(context=ros.context, parameter_overrides=[
         Parameter('max_v', value=0.4)]))
     planner = ros.node('planner_server')
@@ -582,7 +582,7 @@ def test_rejoin_drops_the_new_plans_poses_within_it_of_the_robot(ros, rejoin, ke
     from wmr_control.core.motor import MotorParams
     from wmr_control.core.path_timing import timed_path
     from wmr_control.core.robot import RobotParams
-    from wmr_control.path_to_trajectory import PathToTrajectory
+    from wmr_control.nodes.path_to_trajectory import PathToTrajectory
     timer = ros.add(PathToTrajectory(context=ros.context, parameter_overrides=[
         Parameter('rejoin', value=rejoin)]))
     timer.current = (0, timed_path([(0.0, 0.0), (3.0, 0.0)], RobotParams(), MotorParams(),
@@ -603,7 +603,7 @@ def test_rejoin_drops_the_new_plans_poses_within_it_of_the_robot(ros, rejoin, ke
 ])
 def test_a_plan_it_cannot_time_is_refused_and_said(ros, capfd, plan, message):
     from nav_msgs.msg import Path as PathMessage
-    from wmr_control.path_to_trajectory import PathToTrajectory
+    from wmr_control.nodes.path_to_trajectory import PathToTrajectory
     timer = ros.add(PathToTrajectory(context=ros.context))
     planner = ros.node('planner_server')
     plan_pub = planner.create_publisher(PathMessage, 'plan', 10)
@@ -616,7 +616,7 @@ def test_a_plan_it_cannot_time_is_refused_and_said(ros, capfd, plan, message):
 def test_a_planners_path_drives_the_simulated_robot_within_a_millimetre(ros):
     """Drive plan -> path_to_trajectory -> kinematic and dynamic controllers -> sim_plant."""
     from nav_msgs.msg import Path as PathMessage
-    from wmr_control.path_to_trajectory import PathToTrajectory
+    from wmr_control.nodes.path_to_trajectory import PathToTrajectory
     sim_time = [Parameter('use_sim_time', value=True)]
     # Lockstep with its default timeout: a loaded machine slows the run, never the loop.
     ros.add(SimPlant(context=ros.context, parameter_overrides=[
@@ -647,7 +647,7 @@ def test_path_to_trajectory_takes_its_parameters(ros):
     from wmr_control.core.motor import MotorParams
     from wmr_control.core.path_timing import timed_path
     from wmr_control.core.robot import RobotParams
-    from wmr_control.path_to_trajectory import PathToTrajectory
+    from wmr_control.nodes.path_to_trajectory import PathToTrajectory
     timer = ros.add(PathToTrajectory(context=ros.context, parameter_overrides=[
         Parameter('corner', value=0.2), Parameter('margin', value=0.4),
         Parameter('max_v', value=0.3), Parameter('rate', value=50.0),
@@ -678,7 +678,7 @@ def test_path_to_trajectory_takes_its_parameters(ros):
 def test_trajectory_publisher_times_a_path_file_to_its_robot_parameters(ros, tmp_path):
     from wmr_control.core.robot import RobotParams
     from wmr_control.core.trajectories import make_trajectory
-    from wmr_control.trajectory_publisher import TrajectoryPublisher
+    from wmr_control.nodes.trajectory_publisher import TrajectoryPublisher
     file = tmp_path / 'plan.csv'
     file.write_text('x,y\n0,0\n2,0\n2,2\n')
     publisher = ros.add(TrajectoryPublisher(context=ros.context, parameter_overrides=[

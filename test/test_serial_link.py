@@ -16,8 +16,8 @@ import pytest
 from rclpy.parameter import Parameter
 
 from ros_helpers import RosHarness
-from wmr_control import protocol
-from wmr_control.serial_bridge import Connected, SerialBridge, SerialLink
+from wmr_control.io import protocol
+from wmr_control.nodes.serial_bridge import Connected, SerialBridge, SerialLink
 
 
 class FakePort:

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from wmr_control import study
+from wmr_control.cli import study
 
 
 def test_run_writes_config_and_metrics(tmp_path, capsys):
@@ -41,7 +41,7 @@ def test_rerunning_from_the_recorded_config_gives_the_same_metrics(tmp_path):
 def test_compare_writes_metrics_report_and_figures(tmp_path):
     out = tmp_path / 'cmp'
     result = subprocess.run(
-        [sys.executable, '-m', 'wmr_control.study', 'compare', '--trajectory', 'figure8',
+        [sys.executable, '-m', 'wmr_control.cli.study', 'compare', '--trajectory', 'figure8',
          '--duration', '25', '--settle-time', '10', '--out', str(out)],
         capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr

@@ -24,7 +24,7 @@ import websockets
 from bench import foxglove_client
 import layout_helpers
 from ros_helpers import Collector, RosHarness
-from wmr_control.viewer import VIEWER_TOPICS
+from wmr_control.nodes.viewer import VIEWER_TOPICS
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -36,7 +36,7 @@ def _free_port() -> int:
 
 
 def _tracker(*params):
-    arguments = [sys.executable, '-m', 'wmr_control.tracker', '--ros-args']
+    arguments = [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args']
     for param in params:
         arguments += ['-p', param]
     return subprocess.Popen(arguments, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -215,9 +215,9 @@ def test_the_viewer_speaks_foxglove_sdk_v1_and_says_so_of_older_clients(ros_doma
     apps connect. Should a later SDK accept the older name, this test says the docs are due.
     """
     port = _free_port()
-    viewer = subprocess.Popen([sys.executable, '-m', 'wmr_control.viewer', '--ros-args', '-p',
-                               f'port:={port}'], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True)
+    viewer = subprocess.Popen([sys.executable, '-m', 'wmr_control.nodes.viewer', '--ros-args',
+                               '-p', f'port:={port}'], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
 
     async def offer(subprotocol):
         try:

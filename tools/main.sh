@@ -8,5 +8,5 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 bash "$root/tools/setup.sh"
 mkdir -p "$root/out"
-exec "${WMR_VENV:-$root/.venv}/bin/python" -m wmr_control.tracker --ros-args \
+exec "${WMR_VENV:-$root/.venv}/bin/python" -m wmr_control.cli.tracker --ros-args \
   -p trajectory:=figure8 -p real_time_factor:=0.0 -p json:="$root/out/tracker.json" "$@"

@@ -32,12 +32,12 @@ from rosgraph_msgs.msg import Clock as ClockMessage
 from sensor_msgs.msg import JointState, TimeReference
 from std_msgs.msg import Float64MultiArray
 
-from wmr_control import ros_params
 from wmr_control.core.odometry import encoder_covariances, EncoderOdometry
 from wmr_control.errors import InvalidParameterError
-from wmr_control.ros_convert import fill_odometry, ns_to_stamp, robot_urdf, WHEEL_JOINTS
-from wmr_control.ros_runtime import (lean_publisher, lean_subscription, OdometryOutputs,
-                                     run_node, TwistSubscription)
+from wmr_control.ros import params as ros_params
+from wmr_control.ros.convert import fill_odometry, ns_to_stamp, robot_urdf, WHEEL_JOINTS
+from wmr_control.ros.runtime import (lean_publisher, lean_subscription, OdometryOutputs, run_node,
+                                     TwistSubscription)
 from wmr_sim.closed_loop import IdealVelocityPlant, MEASUREMENTS
 from wmr_sim.plant import EncoderParams, Plant, PlantParams
 

@@ -1,4 +1,4 @@
-/* The serial protocol, firmware side (docs/PROTOCOL.md; Python twin: wmr_control/protocol.py).
+/* The serial protocol, firmware side (docs/PROTOCOL.md; Python twin: wmr_control/io/protocol.py).
  *
  * On the wire a frame is 0x00, COBS(payload + CRC-32 little-endian), 0x00, where the payload
  * is version, type, seq, length, body. The leading 0x00 ends whatever half frame came before

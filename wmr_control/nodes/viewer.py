@@ -45,11 +45,11 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from wmr_control import ros_params
 from wmr_control.core.robot import RobotParams
 from wmr_control.errors import InvalidParameterError
-from wmr_control.ros_convert import stamp_to_ns
-from wmr_control.ros_runtime import lean_subscription, run_node
+from wmr_control.ros import params as ros_params
+from wmr_control.ros.convert import stamp_to_ns
+from wmr_control.ros.runtime import lean_subscription, run_node
 
 SPECS = [
     ros_params.Spec('port', 8765, 'WebSocket port: Foxglove connects to ws://HOST:PORT', 1,

@@ -18,13 +18,13 @@ import sys
 import tempfile
 from typing import Dict, List, Optional, Sequence, Tuple
 
+from wmr_control.cli.progress import Progress
+from wmr_control.cli.report import (condition_table, metrics_table, plot_estimates,
+                                    signals_from_columns, write_figures, write_report)
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams, TRACKED_POINTS
 from wmr_control.core.trajectories import make_trajectory, Trajectory, TRAJECTORY_NAMES
 from wmr_control.errors import InvalidParameterError, WmrError
-from wmr_control.progress import Progress
-from wmr_control.report import (condition_table, metrics_table, plot_estimates,
-                                signals_from_columns, write_figures, write_report)
 from wmr_sim.closed_loop import CONFIGS, LOG_COLUMNS, LoopConfig, MEASUREMENTS, simulate
 from wmr_sim.plant import EncoderParams
 
@@ -299,7 +299,7 @@ def report_blocks(quiet: bool = True) -> Dict[str, str]:
               + ', '.join(f'{name} {value:.4g}' for name, value in zip(PARAMETERS, needed))
               + '.']
     blocks['hidden'] = '\n'.join(lines)
-    from wmr_control.robustness import FACTORS, run_study, tables
+    from wmr_control.cli.robustness import FACTORS, run_study, tables
     robustness = run_study(ROBUSTNESS_REPORT['trajectories'], list(FACTORS),
                            ROBUSTNESS_REPORT['samples'], ROBUSTNESS_REPORT['duration_s'], None,
                            ROBUSTNESS_REPORT['draws'], 0, quiet=quiet)
@@ -357,7 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument('--doc', default='docs/STUDY.md', help='the document to update')
     report.add_argument('--quiet', action='store_true', help='no progress bar')
     report.set_defaults(handler=command_report)
-    from wmr_control.robustness import command_robustness, FACTORS
+    from wmr_control.cli.robustness import command_robustness, FACTORS
     robustness = commands.add_parser('robustness', help='how tracking holds up when the model '
                                      'is wrong or the sensing poor')
     robustness.add_argument('--out', required=True, help='folder for the report')

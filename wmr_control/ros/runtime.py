@@ -32,9 +32,9 @@ from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
-from wmr_control import ros_params
 from wmr_control.errors import InvalidParameterError, WmrError
-from wmr_control.ros_convert import odometry_transform
+from wmr_control.ros import params as ros_params
+from wmr_control.ros.convert import odometry_transform
 
 
 def lean_publisher(node: Node, msg_type, topic: str, qos):

@@ -39,7 +39,6 @@ from rclpy.node import Node
 from sensor_msgs.msg import BatteryState, JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from wmr_control import ros_params
 from wmr_control.core.adaptive import (AdaptiveComputedTorque, PARAMETERS as ADAPTED,
                                        SpeedResolution)
 from wmr_control.core.computed_torque import (ComputedTorqueController, DynamicGains,
@@ -49,9 +48,9 @@ from wmr_control.core.shaping import (BASE_GAINS, BASE_K_I, CmdVelReference, Cmd
                                       counted_speed_lag_s, ShapedCommand, ShapingParams,
                                       VelocityIntegral)
 from wmr_control.errors import InvalidCommandError
-from wmr_control.ros_convert import ns_to_stamp, odometry_velocity, stamp_to_ns, WHEEL_JOINTS
-from wmr_control.ros_runtime import (lean_publisher, lean_subscription, run_node,
-                                     TwistSubscription)
+from wmr_control.ros import params as ros_params
+from wmr_control.ros.convert import ns_to_stamp, odometry_velocity, stamp_to_ns, WHEEL_JOINTS
+from wmr_control.ros.runtime import lean_publisher, lean_subscription, run_node, TwistSubscription
 
 MODES = ('computed_torque', 'inversion', 'adaptive')
 #: The longest step the shaped profile takes between two odometry messages [s].

@@ -20,14 +20,14 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 
-from wmr_control.bag import mcap_file, reading, RUN_METADATA
+from wmr_control.cli.report import metrics_table, Signals, write_figures, write_report
+from wmr_control.cli.study import print_metrics
 from wmr_control.core.kanayama import tracking_error
 from wmr_control.core.metrics import tracking_metrics, true_pose_metrics
 from wmr_control.core.robot import offset_pose
 from wmr_control.errors import RecordingError, WmrError
-from wmr_control.report import metrics_table, Signals, write_figures, write_report
-from wmr_control.ros_convert import quaternion_to_yaw, stamp_to_ns
-from wmr_control.study import print_metrics
+from wmr_control.io.bag import mcap_file, reading, RUN_METADATA
+from wmr_control.ros.convert import quaternion_to_yaw, stamp_to_ns
 
 TOPICS = ['/tracking_error', '/reference', '/odom', '/cmd_vel', '/wheel_torque', '/joint_states',
           '/diagnostics', '/ground_truth']

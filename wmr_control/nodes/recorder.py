@@ -28,12 +28,12 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import String
 
-from wmr_control import ros_params
-from wmr_control.bag import (BagWriter, qos_dict, STRING_TYPE_HASH, tf_encoder, TF_TEXT,
-                             TF_TYPE, TF_TYPE_HASH, TopicRecord, transform_message)
 from wmr_control.errors import RecordingError, WmrError
-from wmr_control.ros_convert import robot_urdf, stamp_to_ns
-from wmr_control.ros_runtime import (BackgroundSpinner, init_context, lean_subscription,
+from wmr_control.io.bag import (BagWriter, qos_dict, STRING_TYPE_HASH, tf_encoder, TF_TEXT,
+                                TF_TYPE, TF_TYPE_HASH, TopicRecord, transform_message)
+from wmr_control.ros import params as ros_params
+from wmr_control.ros.convert import robot_urdf, stamp_to_ns
+from wmr_control.ros.runtime import (BackgroundSpinner, init_context, lean_subscription,
                                      signals_stop, spin_nodes, start_error_message, StopRequest)
 
 #: What the pipeline publishes: topic -> type. Transient-local ones are marked.

@@ -25,15 +25,15 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, qos_policy_name_from_kind, QoSProfile, ReliabilityPolicy
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from wmr_control import ros_params
 from wmr_control.core.kanayama import KanayamaController, KanayamaGains, tracking_error
 from wmr_control.core.reference_buffer import ReferenceBuffer
 from wmr_control.core.robot import offset_pose, TRACKED_POINTS
 from wmr_control.core.trajectories import ReferenceSample
 from wmr_control.errors import InvalidCommandError, InvalidParameterError
-from wmr_control.ros_convert import (ns_to_stamp, odometry_pose, odometry_velocity,
-                                     stamp_to_ns, trajectory_samples)
-from wmr_control.ros_runtime import lean_publisher, lean_subscription, run_node
+from wmr_control.ros import params as ros_params
+from wmr_control.ros.convert import (ns_to_stamp, odometry_pose, odometry_velocity, stamp_to_ns,
+                                     trajectory_samples)
+from wmr_control.ros.runtime import lean_publisher, lean_subscription, run_node
 
 SPECS = [
     ros_params.Spec('k_x', 10.0, 'Kanayama gain on the along-track error [1/s]', 1e-6, 1e4),

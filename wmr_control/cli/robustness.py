@@ -21,12 +21,12 @@ from typing import Callable, Dict, List, Sequence, Tuple
 
 import numpy as np
 
+from wmr_control.cli.progress import Progress
+from wmr_control.cli.report import plt
 from wmr_control.core.identification import fit_from_counts, to_params_from_duty
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.trajectories import make_trajectory
-from wmr_control.progress import Progress
-from wmr_control.report import plt
 from wmr_sim.closed_loop import LoopConfig, simulate
 from wmr_sim.plant import counts_for_duties, EncoderParams, PlantParams
 

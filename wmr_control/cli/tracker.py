@@ -33,23 +33,23 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 import yaml
 
-from wmr_control import ros_params
+from wmr_control.cli.progress import Progress
+from wmr_control.cli.report import plot_summary
+from wmr_control.cli.study import check_writable, print_metrics
 from wmr_control.core.kanayama import tracking_error
 from wmr_control.core.metrics import tracking_metrics, true_pose_metrics
 from wmr_control.core.robot import offset_pose, TRACKED_POINTS
 from wmr_control.core.trajectories import Trajectory
-from wmr_control.dynamic_controller import DynamicController
 from wmr_control.errors import InvalidParameterError, WmrError
-from wmr_control.kinematic_controller import KinematicController
-from wmr_control.progress import Progress
-from wmr_control.recorder import Recorder, recording_spinner
-from wmr_control.report import plot_summary
-from wmr_control.ros_convert import odometry_pose, stamp_to_ns
-from wmr_control.ros_runtime import (init_context, lean_subscription, signals_stop, spin_nodes,
+from wmr_control.nodes.dynamic_controller import DynamicController
+from wmr_control.nodes.kinematic_controller import KinematicController
+from wmr_control.nodes.recorder import Recorder, recording_spinner
+from wmr_control.nodes.serial_bridge import SerialBridge
+from wmr_control.nodes.trajectory_publisher import TrajectoryPublisher
+from wmr_control.ros import params as ros_params
+from wmr_control.ros.convert import odometry_pose, stamp_to_ns
+from wmr_control.ros.runtime import (init_context, lean_subscription, signals_stop, spin_nodes,
                                      start_error_message, StopRequest)
-from wmr_control.serial_bridge import SerialBridge
-from wmr_control.study import check_writable, print_metrics
-from wmr_control.trajectory_publisher import TrajectoryPublisher
 from wmr_sim.closed_loop import MEASUREMENTS
 from wmr_sim.sim_plant import SimPlant
 
@@ -285,7 +285,7 @@ class Tracker(Node):
             self._tell_the_measurement()
         self._check_sections(self.pipeline)
         if values['viewer']:
-            from wmr_control.viewer import Viewer    # foxglove-sdk only when asked for
+            from wmr_control.nodes.viewer import Viewer    # foxglove-sdk only when asked for
             # Drawn to the controllers' model, like the bag's robot description.
             given = {p.name: p.value for p in self._overrides('viewer', {})}
             settings = {name: given[name] for name in ('robot.wheel_radius', 'robot.half_track')

@@ -19,10 +19,10 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from wmr_control import ros_params
 from wmr_control.core.trajectories import make_trajectory, Trajectory
-from wmr_control.ros_convert import path_message, reference_messages, trajectory_message
-from wmr_control.ros_runtime import lean_publisher, run_node
+from wmr_control.ros import params as ros_params
+from wmr_control.ros.convert import path_message, reference_messages, trajectory_message
+from wmr_control.ros.runtime import lean_publisher, run_node
 
 SPECS = [
     ros_params.Spec('trajectory', 'figure8', 'reference: square, figure8, circle, excitation '

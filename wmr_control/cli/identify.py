@@ -29,14 +29,14 @@ from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 import yaml
 
-from wmr_control.bag import reading
+from wmr_control.cli.study import check_writable
 from wmr_control.core.identification import (DutyFit, fit_from_counts, fit_motor,
                                              fit_rigid_body, to_params, to_params_from_duty)
 from wmr_control.core.motor import DcMotor, MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.errors import IdentificationError, WmrError
-from wmr_control.ros_convert import stamp_to_ns
-from wmr_control.study import check_writable
+from wmr_control.io.bag import reading
+from wmr_control.ros.convert import stamp_to_ns
 
 
 def read_wheels(bag: Path):
@@ -287,7 +287,7 @@ def params_yaml(robot: RobotParams, motor: MotorParams, comment: str) -> str:
 
 def plot_fit(bag: Path, robot: RobotParams, path: Path) -> None:
     """Measured against predicted wheel torque sum and difference (fit quality)."""
-    from wmr_control.report import plt
+    from wmr_control.cli.report import plt
     stamps, speeds, torques, _ = read_wheels(bag)
     dt = float(np.median(np.diff(stamps)))
     r, half_track = robot.wheel_radius_m, robot.half_track_m

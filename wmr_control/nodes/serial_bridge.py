@@ -38,13 +38,13 @@ from rclpy.node import Node
 from sensor_msgs.msg import BatteryState, JointState, TimeReference
 from std_msgs.msg import Float64MultiArray
 
-from wmr_control import protocol, ros_params
 from wmr_control.core.odometry import encoder_covariances, EncoderOdometry
 from wmr_control.core.robot import body_to_wheels
 from wmr_control.errors import InvalidCommandError
-from wmr_control.ros_convert import fill_odometry, ns_to_stamp, robot_urdf, WHEEL_JOINTS
-from wmr_control.ros_runtime import (lean_publisher, lean_subscription, OdometryOutputs,
-                                     run_node)
+from wmr_control.io import protocol
+from wmr_control.ros import params as ros_params
+from wmr_control.ros.convert import fill_odometry, ns_to_stamp, robot_urdf, WHEEL_JOINTS
+from wmr_control.ros.runtime import lean_publisher, lean_subscription, OdometryOutputs, run_node
 
 SPECS = [
     ros_params.Spec('port', '/dev/ttyACM0', 'serial port of the Arduino'),

@@ -29,14 +29,14 @@ from typing import List, Optional, Sequence
 
 import yaml
 
-from wmr_control import identify
+from wmr_control.cli import identify
+from wmr_control.cli.study import check_writable
+from wmr_control.cli.tracker import load_params_file
 from wmr_control.core.trajectories import make_trajectory
 from wmr_control.errors import InvalidParameterError, WmrError
-from wmr_control.ros_params import MOTOR_SPECS, ROBOT_SPECS
-from wmr_control.study import check_writable
-from wmr_control.tracker import load_params_file
+from wmr_control.ros.params import MOTOR_SPECS, ROBOT_SPECS
 
-TRACKER = [sys.executable, '-m', 'wmr_control.tracker', '--ros-args']
+TRACKER = [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args']
 
 
 def _run_tracker(arguments: List[str], what: str) -> None:

@@ -24,12 +24,12 @@ from nav_msgs.msg import Path
 from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from wmr_control import ros_params
 from wmr_control.core.path_timing import MAX_ACCEL_M_S2, timed_path, TimedPath
 from wmr_control.core.trajectories import ReferenceSample
 from wmr_control.errors import TrajectoryError
-from wmr_control.ros_convert import path_message, trajectory_message
-from wmr_control.ros_runtime import LATCHED_QOS, lean_publisher, lean_subscription, run_node
+from wmr_control.ros import params as ros_params
+from wmr_control.ros.convert import path_message, trajectory_message
+from wmr_control.ros.runtime import LATCHED_QOS, lean_publisher, lean_subscription, run_node
 
 #: How long the trajectory holds the goal at rest after its end [s].
 REST_TAIL_S = 1.0

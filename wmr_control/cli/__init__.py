@@ -1,0 +1,1 @@
+"""The command-line tools: tracker (the main job), study, analyze, identify, calibrate."""

@@ -1,0 +1,1 @@
+"""The ROS 2 nodes: one Node subclass per module, thin (messages <-> core calls)."""

@@ -1,0 +1,1 @@
+"""What the nodes share with rclpy: parameters, message conversions, running and stopping."""
