@@ -159,8 +159,12 @@ def test_a_foxglove_client_sees_the_robot_move_with_the_odometry(ros_domain):
     # at most one `rate` period (20 ms) after the last /tf the client read.
     tf_times = [log_time for log_time, _ in received['/tf']]
     assert len(set(received['_time']) & set(tf_times)) > 10
-    for log_time in received['_time'] + [received[topic][-1][0] for topic in ('/robot',
-                                                                              '/paths')]:
+    # A client that connects as the run starts can hear the first time broadcast before its
+    # /tf subscription is in place (time goes to every client): two periods of it at most.
+    early = [log_time for log_time in received['_time'] if log_time < min(tf_times)]
+    assert len(early) <= 2, early
+    for log_time in [t for t in received['_time'] if t not in early] + [
+            received[topic][-1][0] for topic in ('/robot', '/paths')]:
         assert min(tf_times) <= log_time <= max(tf_times) + 20_000_000
     # Every plot of the layout fills: its field is in the live message, with its stamp.
     for panel_id, topic, fields, method in layout_helpers.series(layout_helpers.load()):
