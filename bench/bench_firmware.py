@@ -42,6 +42,17 @@ def _read(port, decoder, seconds):
     return records
 
 
+def wait_until_up(port, seconds=10.0):
+    """Wait (bounded) for the firmware's HELLO: bytes sent while it boots are lost."""
+    decoder = protocol.FrameDecoder()
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        port.write(protocol.encode(protocol.HelloRequest(0)))
+        if any(isinstance(record, protocol.Hello) for record in _read(port, decoder, 0.05)):
+            return
+    raise RuntimeError(f'the firmware in simavr did not answer HELLO within {seconds:g} s')
+
+
 def watchdog_latency(harness, port, watchdog_ms, trials):
     """Stop latencies [ms] of ``trials`` runs at one watchdog setting."""
     decoder = protocol.FrameDecoder()
@@ -60,6 +71,9 @@ def watchdog_latency(harness, port, watchdog_ms, trials):
             stop = first_stop_after(pwm, sent)
             if stop is not None or time.monotonic() - start > 30:
                 break
+        if stop is None:
+            raise RuntimeError(f'watchdog {watchdog_ms} ms: the motors did not stop within 30 s '
+                               'of wall time after the last SET_DUTY')
         latencies.append((stop.sim_us - sent) / 1000)
         _read(port, decoder, 0.02)
     return latencies
@@ -105,6 +119,7 @@ def main():
         harness = Harness(Path(folder) / 'link').start()
         try:
             port = serial.Serial(str(harness.link), 115200, timeout=0.002)
+            wait_until_up(port)
             print('| watchdog_ms | stop after the last SET_DUTY: min / median / max [ms] |')
             print('|---|---|')
             for watchdog_ms in (50, 200, 1000):
