@@ -97,7 +97,7 @@ def tracker_cpu_and_size(seconds, domain):
                             f'duration:={seconds}', '-p', f'record:={bag}'], domain_id=domain)
     tracker = tracker_module.Tracker(context=context)
     nodes = tracker.build_pipeline()
-    spinner = BackgroundSpinner(context, tracker.recorder, batch_s=BATCH_S)
+    spinner = BackgroundSpinner(context, tracker.pipeline.recorder, batch_s=BATCH_S)
     cpu = {}
     run = spinner._run
 

@@ -22,7 +22,7 @@ import yaml
 
 from launch_helpers import full_namespace, launch_arguments, launch_nodes, ros_arguments
 from ros_helpers import Collector, interrupt, RosHarness
-from wmr_control.cli.tracker import load_params_file
+from wmr_control.cli.pipeline import load_params_file
 from wmr_control.nodes import dynamic_controller, kinematic_controller, path_to_trajectory
 from wmr_control.nodes import serial_bridge
 from wmr_control.nodes import trajectory_publisher

@@ -439,7 +439,8 @@ def test_a_robots_trajectory_starts_its_delay_after_the_pipeline_is_built(ros, m
     for node in tracker.build_pipeline():
         ros.add(node)
     built_ns = tracker.get_clock().now().nanoseconds
-    publisher = next(node for node in tracker.pipeline if isinstance(node, TrajectoryPublisher))
+    publisher = next(node for node in tracker.pipeline.nodes
+                     if isinstance(node, TrajectoryPublisher))
     # One build: the tracker reports against the trajectory the publisher publishes.
     assert tracker.trajectory is publisher.trajectory
     assert tracker.t0_ns == publisher.start_ns

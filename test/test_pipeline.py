@@ -244,7 +244,7 @@ def test_a_typo_on_the_tracker_command_line_is_an_error_naming_the_closest(
 
 def test_a_namespace_proof_section_of_the_tracker_params_file_takes_effect(ros_domain,
                                                                            tmp_path):
-    from wmr_control.cli.tracker import load_params_file
+    from wmr_control.cli.pipeline import load_params_file
     params = tmp_path / 'sections.yaml'
     params.write_text('/**/kinematic_controller:\n  ros__parameters:\n    k_x: 5.0\n'
                       '/sim_plant:\n  ros__parameters:\n    seed: 3\n'

@@ -30,8 +30,8 @@ from typing import List, Optional, Sequence
 import yaml
 
 from wmr_control.cli import identify
+from wmr_control.cli.pipeline import load_params_file
 from wmr_control.cli.study import check_writable
-from wmr_control.cli.tracker import load_params_file
 from wmr_control.core.trajectories import make_trajectory
 from wmr_control.errors import InvalidParameterError, WmrError
 from wmr_control.ros.params import MOTOR_SPECS, ROBOT_SPECS

@@ -12,9 +12,10 @@ zero torque is commanded first, and it exits 0.
 Parameters of the pipeline's nodes come from ``params_file`` (or ``--ros-args --params-file``)
 in the usual ``/**`` or ``node_name: ros__parameters:`` form; the tracker's own parameters win.
 A key that no node of the run declares is refused on every path (exit 2, closest name given).
+The pipeline's assembly and those checks are cli/pipeline.py's; this module runs it and
+reports on it.
 """
 
-import difflib
 import json
 import math
 from pathlib import Path
@@ -27,12 +28,11 @@ import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
-import yaml
 
+from wmr_control.cli.pipeline import check_overrides, load_params_file, Pipeline
 from wmr_control.cli.progress import Progress
 from wmr_control.cli.report import plot_summary
 from wmr_control.cli.study import check_writable, print_metrics
@@ -40,18 +40,13 @@ from wmr_control.core.kanayama import tracking_error
 from wmr_control.core.metrics import tracking_metrics, true_pose_metrics
 from wmr_control.core.robot import offset_pose, TRACKED_POINTS
 from wmr_control.core.trajectories import Trajectory
-from wmr_control.errors import InvalidParameterError, WmrError
-from wmr_control.nodes.dynamic_controller import DynamicController
-from wmr_control.nodes.kinematic_controller import KinematicController
-from wmr_control.nodes.recorder import Recorder, recording_spinner
-from wmr_control.nodes.serial_bridge import SerialBridge
-from wmr_control.nodes.trajectory_publisher import TrajectoryPublisher
+from wmr_control.errors import WmrError
+from wmr_control.nodes.recorder import recording_spinner
 from wmr_control.ros import params as ros_params
 from wmr_control.ros.convert import odometry_pose, stamp_to_ns
 from wmr_control.ros.runtime import (init_context, lean_subscription, signals_stop, spin_nodes,
                                      start_error_message, StopRequest)
 from wmr_sim.closed_loop import MEASUREMENTS
-from wmr_sim.sim_plant import SimPlant
 
 BACKENDS = ('sim', 'serial')
 
@@ -93,54 +88,6 @@ SPECS = [
     ros_params.Spec('discovery_timeout', 10.0, 'wall seconds to wait for the nodes to see each '
                     'other before starting anyway', 0.1, 600.0),
 ]
-
-
-def load_params_file(path: str) -> Dict[str, Dict[str, Any]]:
-    """Node name -> {dotted parameter name: value} from a ros__parameters YAML file."""
-    try:
-        document = yaml.safe_load(Path(path).read_text(encoding='utf-8'))
-    except OSError as error:
-        raise InvalidParameterError(f'params_file {path}: {error.strerror}') from None
-    except yaml.YAMLError as error:
-        raise InvalidParameterError(f'params_file {path} is not valid YAML: {error}') from None
-    if not isinstance(document, dict):
-        raise InvalidParameterError(f'params_file {path}: expected a mapping of node names to '
-                                    '{ros__parameters: ...}')
-    result = {}
-    for node_name, section in document.items():
-        if not isinstance(section, dict) or 'ros__parameters' not in section:
-            raise InvalidParameterError(f'params_file {path}: section {node_name!r} has no '
-                                        'ros__parameters')
-        result[section_name(str(node_name))] = _flatten(section['ros__parameters'])
-    return result
-
-
-def section_name(key: str) -> str:
-    """Give the node a params-file section is for: '**' for /**, else the node's name.
-
-    rcl reads ``name``, ``/name`` and the namespace-proof ``/**/name`` alike for a node of
-    that name in the root namespace.
-    """
-    key = key.lstrip('/')
-    return key if key == '**' else key[3:] if key.startswith('**/') else key
-
-
-def _flatten(tree: Dict[str, Any], prefix: str = '') -> Dict[str, Any]:
-    flat = {}
-    for key, value in (tree or {}).items():
-        name = f'{prefix}{key}'
-        if isinstance(value, dict):
-            flat.update(_flatten(value, name + '.'))
-        else:
-            flat[name] = value
-    return flat
-
-
-def _not_declared(name: str, known: List[str], where: str) -> str:
-    """Say that ``name`` is no parameter of ``where``, with the closest known one."""
-    close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
-    hint = f"; did you mean '{close[0]}'?" if close else ''
-    return f"'{name}' is not a parameter of {where}{hint}"
 
 
 class Tracker(Node):
@@ -189,13 +136,8 @@ class Tracker(Node):
                 reliability=ReliabilityPolicy.RELIABLE))
             lean_subscription(self, Float64MultiArray, 'wheel_duty', self.wheel_duty_callback,
                               1000)
-        self.pipeline: List[Node] = []
-        self.dynamic: Optional[DynamicController] = None
-        self.recorder: Optional[Recorder] = None
-        self.viewer: Optional[Node] = None
-        self.sim: Optional[SimPlant] = None
-        self.bridge: Optional[SerialBridge] = None
-        self.serial = self.values['backend'] == 'serial'
+        self.pipeline = Pipeline(self.context, self.values, self.file_params)
+        self.serial = self.pipeline.serial
         # Clock time of the trajectory's t = 0: sim time 0, or start_delay after the
         # trajectory_publisher is built (build_pipeline).
         self.t0_ns = 0
@@ -205,190 +147,32 @@ class Tracker(Node):
 
     # Building ---------------------------------------------------------------------------
 
-    def _overrides(self, node_name: str, own: Dict[str, Any]) -> List[Parameter]:
-        merged = dict(self.file_params.get('**', {}))
-        merged.update(self.file_params.get(node_name, {}))
-        merged.update(own)
-        return [Parameter(name, value=value) for name, value in merged.items()]
-
-    def start_pose_p(self, com_offset_m: float):
-        """Start pose of P: the tracked point's start pose moved back to the axle."""
-        given = [float(value) for value in self.values['start_pose']]
-        if given in ([], [0.0]):
-            start = self.trajectory.default_start_pose
-        elif len(given) == 3 and all(math.isfinite(value) for value in given):
-            start = tuple(given)
-        else:
-            raise InvalidParameterError(f'start_pose must be [x, y, theta], got {given!r}')
-        offset = com_offset_m if self.values['tracked_point'] == 'C' else 0.0
-        return offset_pose(start, -offset)
-
-    def _tell_the_measurement(self) -> None:
-        """Give dynamic_controller what the odometry's speeds are, from the back end.
-
-        Encoder odometry (the serial robot's, sim_plant's with measurement encoders) gives
-        each period's mean speed, at a resolution of one count over the period (mode adaptive
-        learns accordingly, and ignores what the counts cannot resolve); the truth gives the
-        speed at the stamp.
-        """
-        if self.serial:
-            counts, noise = self.bridge.counts_per_rev, 0.0
-            rate = float(self.bridge.values['telemetry_rate'])
-        elif self.values['measurement'] == 'encoders':
-            counts, noise = self.sim.encoder.counts_per_rev, self.sim.encoder.angle_noise_std_rad
-            rate = float(self.values['rate'])
-        else:
-            counts, noise, rate = 0, 0.0, float(self.values['rate'])
-        result = self.dynamic.set_parameters_atomically([
-            Parameter('odom_speeds', value='period_mean' if counts else 'instant'),
-            Parameter('encoder.counts_per_rev', value=int(counts)),
-            Parameter('encoder.noise', value=float(noise)), Parameter('odom_rate', value=rate)])
-        if not result.successful:
-            raise InvalidParameterError(f"dynamic_controller refused the back end's "
-                                        f'measurement: {result.reason}')
-
     def build_pipeline(self) -> List[Node]:
-        """Create the pipeline's nodes in this node's context."""
-        values = self.values
-        config = values['config']
-        context = self.context
-        sim_time = {} if self.serial else {'use_sim_time': True}
-        # On a robot, t = 0 is start_delay after the trajectory is built, not after this
-        # node started: timing a long path:FILE takes a while.
-        start = ({'start_time': -1.0, 'start_delay': float(values['start_delay'])}
-                 if self.serial else {'start_time': 0.0})
-        trajectory = TrajectoryPublisher(context=context, parameter_overrides=self._overrides(
-            'trajectory_publisher', dict(sim_time, trajectory=values['trajectory'],
-                                         time_scale=float(values['time_scale']),
-                                         duration=float(values['duration']),
-                                         rate=float(values['rate']), **start)))
-        self.trajectory = trajectory.trajectory
-        self.t0_ns = trajectory.start_ns
+        """Create the pipeline's nodes in this node's context (cli/pipeline.py)."""
+        nodes = self.pipeline.build()
+        self.trajectory = self.pipeline.trajectory
+        self.t0_ns = self.pipeline.t0_ns
         self.end_ns = int(round(self.trajectory.duration_s * 1e9 / self.dt_ns)) * self.dt_ns
-        kinematic = KinematicController(context=context, parameter_overrides=self._overrides(
-            'kinematic_controller', dict(sim_time, tracked_point=values['tracked_point'])))
-        self.pipeline = [trajectory, kinematic]
-        if values['record']:
-            # First, so that it listens before anything is published.
-            # The bag's robot description is drawn to the controllers' model.
-            self.recorder = Recorder(context=context, parameter_overrides=self._overrides(
-                'recorder', dict(sim_time, bag=values['record'],
-                                 **{'robot.com_offset': self._com_offset()})))
-        if config in ('b', 'c', 'd'):
-            mode = {'b': 'inversion', 'c': 'computed_torque', 'd': 'adaptive'}[config]
-            self.dynamic = DynamicController(
-                context=context, parameter_overrides=self._overrides(
-                    'dynamic_controller', dict(sim_time, mode=mode)))
-            self.pipeline.append(self.dynamic)
-        self.pipeline += self._backend(config)
-        if self.dynamic is not None:
-            self._tell_the_measurement()
-        self._check_sections(self.pipeline)
-        if values['viewer']:
-            from wmr_control.nodes.viewer import Viewer    # foxglove-sdk only when asked for
-            # Drawn to the controllers' model, like the bag's robot description.
-            given = {p.name: p.value for p in self._overrides('viewer', {})}
-            settings = {name: given[name] for name in ('robot.wheel_radius', 'robot.half_track')
-                        if name in given}
-            settings.update(sim_time, port=int(values['viewer']))
-            settings['robot.com_offset'] = self._com_offset()
-            self.viewer = Viewer(context=context, parameter_overrides=[
-                Parameter(name, value=value) for name, value in settings.items()])
-            self.pipeline.append(self.viewer)
-        self._check_overrides([self] + self.pipeline)
-        return self.pipeline
-
-    def _check_overrides(self, nodes: List[Node]) -> None:
-        """Refuse overrides that no node of the run declares: typos in -p or --params-file.
-
-        ``--ros-args -p NAME:=VALUE`` and ``--ros-args --params-file FILE`` reach every node
-        of this process (the /** keys) or the node their section names; rclpy ignores an
-        undeclared one silently, so a typo would change nothing.
-        """
-        everyone = sorted({name for node in nodes for name in node.get_parameters_by_prefix('')})
-        problems = []
-        for name in sorted({name for node in nodes
-                            for name, _ in ros_params.unknown_overrides(node)}):
-            if name not in everyone:
-                problems.append(_not_declared(name, everyone,
-                                              'the tracker or of any node of its pipeline'))
-        if problems:
-            raise InvalidParameterError('; '.join(problems))
-
-    def _check_sections(self, nodes: List[Node]) -> None:
-        """Refuse params-file keys that no node of the pipeline declares (typos).
-
-        A key in a node's own section must be that node's; a key under /** must be some
-        node's (each node takes the ones it has). rclpy would ignore either silently.
-        """
-        by_name = {node.get_name(): node for node in nodes}
-        everyone = sorted({name for node in nodes for name in node.get_parameters_by_prefix('')})
-        problems = []
-        for section, keys in self.file_params.items():
-            if section == '**':
-                known, where = everyone, 'any node of the pipeline'
-            elif section in by_name:
-                known, where = sorted(by_name[section].get_parameters_by_prefix('')), section
-            else:
-                continue   # a node this run does not start (another backend, say)
-            for key in sorted(keys):
-                if key not in known:
-                    problems.append(f"under {section or '/**'}: "
-                                    + _not_declared(key, known, where))
-        if problems:
-            raise InvalidParameterError(f"params_file {self.values['params_file']}: "
-                                        + '; '.join(problems))
-
-    def _backend(self, config: str) -> List[Node]:
-        start = self.start_pose_p(self._com_offset())
-        if self.serial:
-            if config == 'a':
-                raise InvalidParameterError('config a is the ideal velocity plant: it exists '
-                                            'only in simulation; use config b or c with '
-                                            'backend serial')
-            # The robot is assumed placed at the trajectory's start pose.
-            self.bridge = SerialBridge(context=self.context, parameter_overrides=self._overrides(
-                'serial_bridge', {'port': self.values['port'], 'start.x': start[0],
-                                  'start.y': start[1], 'start.theta': start[2]}))
-            return [self.bridge]
-        self.sim = SimPlant(context=self.context, parameter_overrides=self._overrides(
-            'sim_plant', {'model': 'kinematic' if config == 'a' else 'dynamic',
-                          'rate': float(self.values['rate']),
-                          'real_time_factor': float(self.values['real_time_factor']),
-                          'start.x': start[0], 'start.y': start[1], 'start.theta': start[2],
-                          'measurement': self.values['measurement'],
-                          'seed': int(self.values['seed']), 'autostart': False}))
-        return [self.sim]
+        check_overrides([self] + nodes)
+        return nodes
 
     # Running ----------------------------------------------------------------------------
-
-    def _connected(self) -> bool:
-        backend = self.bridge if self.serial else self.sim
-        checks = [backend.odom_publisher, self.pipeline[0].trajectory_publisher,
-                  self.pipeline[1].cmd_publisher, self.pipeline[1].error_publisher]
-        if self.dynamic is not None:
-            checks += [self.dynamic.duty_publisher, self.dynamic.torque_publisher]
-        recorded = ['reference', 'odom', 'cmd_vel', 'tracking_error'] + (
-            ['wheel_torque', 'wheel_duty'] if self.dynamic is not None else []) + (
-            [] if self.serial else ['ground_truth'])
-        return (all(publisher.get_subscription_count() > 0 for publisher in checks)
-                and (self.recorder is None or self.recorder.ready(recorded)))
 
     def start_callback(self) -> None:
         """Start the simulation once every node hears the others (bounded wait)."""
         if self.serial:
             self.start_timer.cancel()
             return  # real time: the trajectory starts at t0 whatever happens
-        if self.sim is None or self.sim.started:
+        if self.pipeline.sim is None or self.pipeline.sim.started:
             self.start_timer.cancel()
             return
         waited = (self._steady.now().nanoseconds - self._started_ns) * 1e-9
-        if self._connected() or waited > float(self.values['discovery_timeout']):
+        if self.pipeline.connected() or waited > float(self.values['discovery_timeout']):
             if waited > float(self.values['discovery_timeout']):
                 self.get_logger().warning(f'nodes still not all connected after {waited:.1f} s; '
                                           'starting anyway')
             self.start_timer.cancel()
-            self.sim.start()
+            self.pipeline.sim.start()
 
     def tracking_error_callback(self, msg: Vector3Stamped) -> None:
         """Keep one error sample per control step."""
@@ -429,7 +213,7 @@ class Tracker(Node):
         """Write the summary figure of what was heard: path, |e| (log scale), duties."""
         stamps = sorted(self.errors)
         errors = np.array([self.errors[stamp] for stamp in stamps]).reshape(-1, 3)
-        offset = self._com_offset() if self.values['tracked_point'] == 'C' else 0.0
+        offset = self.pipeline.com_offset_m() if self.values['tracked_point'] == 'C' else 0.0
         robot = np.array([offset_pose(self.poses[stamp], offset)[:2]
                           for stamp in sorted(self.poses) if 0 <= stamp <= self.end_ns])
         reference = np.array([self.reference_poses[stamp][:2]
@@ -471,9 +255,9 @@ class Tracker(Node):
                 last = self.end_ns
             reached = self.end_ns in self.errors or (self.serial and
                                                      self._latest_ns >= self.end_ns)
-            delivering = self.sim is not None and not self.sim.kinematic
+            delivering = self.pipeline.sim is not None and not self.pipeline.sim.kinematic
             self.done = reached and last is not None and (
-                self.dynamic is None or last in self.torques) and (
+                self.pipeline.dynamic is None or last in self.torques) and (
                 not delivering or last in self.delivered)
         return self.done
 
@@ -485,21 +269,21 @@ class Tracker(Node):
         t = np.array(stamps) * 1e-9
         errors = np.array([self.errors[stamp] for stamp in stamps])
         commanded = delivered = saturated = None
-        if self.dynamic is not None:
+        if self.pipeline.dynamic is not None:
             commanded = np.array([self.torques.get(stamp, (math.nan, math.nan))
                                   for stamp in stamps])
-        if self.sim is not None and not self.sim.kinematic:
+        if self.pipeline.sim is not None and not self.pipeline.sim.kinematic:
             delivered = np.array([self.delivered.get(stamp, (math.nan, math.nan))
                                   for stamp in stamps])
         settle = min(float(self.values['settle_time']), t[-1])
         metrics = tracking_metrics(t, np.hypot(errors[:, 0], errors[:, 1]), errors[:, 2],
                                    delivered, saturated, settle,
                                    commanded_torques_N_m=commanded,
-                                   resolution_m=self.resolution_m())
+                                   resolution_m=self.pipeline.resolution_m())
         true_errors = self.true_errors(stamps)
         if true_errors is not None:
-            metrics.update(true_pose_metrics(t, true_errors, settle, self.resolution_m()))
-        counters = self.dynamic.counters if self.dynamic is not None else None
+            metrics.update(true_pose_metrics(t, true_errors, settle, self.pipeline.resolution_m()))
+        counters = self.pipeline.dynamic.counters if self.pipeline.dynamic is not None else None
         metrics['saturation_fraction'] = (
             counters['saturated'] / counters['commands'] if counters and counters['commands']
             else 0.0)
@@ -509,7 +293,7 @@ class Tracker(Node):
         """Give the true pose's tracking errors (N, 3) at ``stamps`` (None without truth)."""
         if not stamps or any(stamp not in self.true_poses for stamp in stamps):
             return None
-        offset = self._com_offset() if self.values['tracked_point'] == 'C' else 0.0
+        offset = self.pipeline.com_offset_m() if self.values['tracked_point'] == 'C' else 0.0
         rows = []
         for stamp in stamps:
             pose = self.true_poses[stamp]
@@ -517,30 +301,15 @@ class Tracker(Node):
             rows.append(tracking_error(tracked, self.trajectory.sample(stamp * 1e-9).pose))
         return np.array(rows)
 
-    def resolution_m(self) -> Optional[float]:
-        """Give one encoder count of wheel travel [m] (None on the ideal plant)."""
-        if self.bridge is not None:
-            robot, counts = self.bridge.odometry.robot, self.bridge.counts_per_rev
-        elif self.sim is not None and not self.sim.kinematic:
-            robot, counts = self.sim.robot, self.sim.encoder.counts_per_rev
-        else:
-            return None
-        return 2.0 * math.pi * robot.wheel_radius_m / counts
-
     def stop(self) -> None:
         """At the end of the run: say in the bag what the run was."""
-        if self.recorder is not None:
+        if self.pipeline.recorder is not None:
             config = self.record()['config']
             config['complete'] = self.done
-            config['com_offset_m'] = self._com_offset()
-            config['resolution_m'] = self.resolution_m()
-            self.recorder.add_run_metadata({key: json.dumps(value)
-                                            for key, value in config.items()})
-
-    def _com_offset(self) -> float:
-        # The kinematic controller's model places the tracked point C: so does the start.
-        return float(self.file_params.get('kinematic_controller', {}).get(
-            'robot.com_offset', self.file_params.get('**', {}).get('robot.com_offset', 0.05)))
+            config['com_offset_m'] = self.pipeline.com_offset_m()
+            config['resolution_m'] = self.pipeline.resolution_m()
+            self.pipeline.recorder.add_run_metadata({key: json.dumps(value)
+                                                     for key, value in config.items()})
 
     def record(self) -> Dict[str, Any]:
         """{config, metrics} in the form `study run --json` writes."""
@@ -579,20 +348,21 @@ def main(args=None) -> int:
         except (WmrError, ParameterException) as error:
             sys.stderr.write(f'tracker: error: {start_error_message(error)}\n')
             if tracker is not None:   # whatever was built before the error
-                nodes = [tracker] + [node for node in tracker.pipeline if node is not tracker]
-            if getattr(tracker, 'recorder', None) is not None and tracker.recorder not in nodes:
-                nodes.append(tracker.recorder)
+                nodes = [tracker] + tracker.pipeline.nodes
+                if tracker.pipeline.recorder is not None:
+                    nodes.append(tracker.pipeline.recorder)
             for node in nodes:
                 node.destroy_node()
             context.try_shutdown()
             return 2
         # Stop the producers of commands before the consumers, so the last command is zero.
         order = [node for node in nodes if node is not tracker] + [tracker]
-        if tracker.recorder is not None:
+        recorder = tracker.pipeline.recorder
+        if recorder is not None:
             # A recording that fails stops the robot: no driving on while data is lost.
-            tracker.recorder.on_failure = lambda reason: stop.set('a recording failure')
-        background = ([recording_spinner(context, tracker.recorder)]
-                      if tracker.recorder is not None else [])
+            recorder.on_failure = lambda reason: stop.set('a recording failure')
+        background = ([recording_spinner(context, recorder)]
+                      if recorder is not None else [])
         spin_nodes(context, order, stop=stop, until=tracker.finished, background=background)
     record = tracker.record()
     if stop.reason != 'done':
@@ -605,8 +375,8 @@ def main(args=None) -> int:
                                                 encoding='utf-8')
     if tracker.values['plot']:
         tracker.plot(tracker.values['plot'])
-    if tracker.recorder is not None and tracker.recorder.failed:
-        sys.stderr.write(f'tracker: error: {tracker.recorder.failed}\n')
+    if recorder is not None and recorder.failed:
+        sys.stderr.write(f'tracker: error: {recorder.failed}\n')
         return 1
     if tracker.timed_out and not tracker.serial:
         sys.stderr.write('tracker: error: the simulation went 2 s past the end of the run '
@@ -615,7 +385,7 @@ def main(args=None) -> int:
                          'lost on the way (a loaded machine?)\n')
         return 1
     if tracker.timed_out:
-        link = tracker.bridge.link
+        link = tracker.pipeline.bridge.link
         sys.stderr.write(f'tracker: error: the robot on {link.port} did not follow the run to '
                          f'its end ({len(tracker.errors)} control steps heard); link: '
                          f'{"up" if link.connected else "down: " + (link.last_error or "?")}\n')
