@@ -242,14 +242,21 @@ def first_stop_after(pwm: List[Pwm], sim_us: float) -> Optional[Pwm]:
 
 
 def write_robot(path: Path, robot, motor, start=(0.0, 0.0, 0.0), counts_per_rev: int = 3200,
-                noise_rad: float = 0.0, seed: int = 0):
-    """Write a robot for the harness (--robot): RobotParams and MotorParams by ROS name."""
+                noise_rad: float = 0.0, seed: int = 0, truth=None):
+    """Write a robot for the harness (--robot): RobotParams and MotorParams by ROS name.
+
+    ``truth``: its true wheels (wmr_sim.plant.TrueGeometry), where they are not the nominal.
+    """
     from wmr_control.ros.params import model_values
     lines = [f'{name} {value!r}' for name, value in model_values(robot, motor).items()]
     lines += [f'robot.coulomb_speed {robot.coulomb_speed_rad_s!r}',
               'start {!r} {!r} {!r}'.format(*map(float, start)),
               f'encoder.counts_per_rev {counts_per_rev}', f'encoder.noise {noise_rad!r}',
               f'encoder.seed {seed}']
+    if truth is not None:
+        lines += [f'truth.right_wheel_radius {truth.right_wheel_radius_m!r}',
+                  f'truth.left_wheel_radius {truth.left_wheel_radius_m!r}',
+                  f'truth.half_track {truth.half_track_m!r}']
     Path(path).write_text('\n'.join(lines) + '\n')
     return Path(path)
 

@@ -181,6 +181,41 @@ def test_bridge_drives_the_wheels_and_stops_them_on_shutdown(board):
     assert records and (records[-1].left_duty, records[-1].right_duty) == (0, 0)
 
 
+def test_on_hidden_wheels_the_bridges_odometry_drifts_from_the_harnesss_true_pose(
+        tmp_path, ros_domain):
+    """The harness's robot moves on its true wheels (truth.*), the bridge counts nominal ones.
+
+    Turning in place on a 2 % wider effective track, the odometry (r dphi / 2L with the
+    nominal L) turns 2 % further than the robot, as a real robot's does.
+    """
+    from firmware_helpers import write_robot
+    from wmr_control.core.motor import MotorParams
+    from wmr_control.core.robot import RobotParams
+    from wmr_sim.plant import TrueGeometry
+    truth = TrueGeometry(right_wheel_radius_m=0.05 * 1.0025, left_wheel_radius_m=0.05 * 0.9975,
+                         half_track_m=0.5 * 1.02)
+    harness = Harness(tmp_path / 'link', robot=write_robot(
+        tmp_path / 'robot.txt', RobotParams(), MotorParams(), truth=truth)).start()
+    ros = RosHarness(ros_domain)
+    try:
+        bridge = _bridge(ros, harness.link)
+        driver, duty = _duty_driver(ros)
+        odometry = Collector(driver, Odometry, 'odom', 1000)
+        assert ros.spin_until(lambda: bridge.link.connected and len(odometry) > 5, 20.0)
+        _drive(ros, duty, 2.0, duty=(-0.4, 0.4))      # [left, right]: counter-clockwise
+        ros.spin_for(1.0)                             # the watchdog stops it; at rest
+        rotation = odometry.last.pose.pose.orientation
+        believed = 2.0 * math.atan2(rotation.z, rotation.w)
+        true_theta = harness.poses[-1].theta
+    finally:
+        try:
+            ros.close()
+        finally:
+            harness.stop()
+    assert 0.5 < true_theta < 3.0
+    assert believed / true_theta == pytest.approx(1.02, abs=0.004)
+
+
 def _drive(ros, publisher, seconds, duty=(0.5, 0.5)):
     deadline = time.monotonic() + seconds
     while time.monotonic() < deadline:

@@ -60,6 +60,29 @@ def test_tracker_agrees_with_study_run(ros_domain, tmp_path, config):
                 f'{key}: {context}'
 
 
+def test_on_hidden_wheels_the_tracker_reports_the_true_error_beside_the_odometrys(
+        ros_domain, tmp_path):
+    """sim_plant's truth.* wheels move the robot; its encoder odometry counts nominal ones.
+
+    The controller follows the odometry to a fraction of a millimetre; the true pose, which
+    the tracker reports beside it as true_*, is centimetres off (issue 21's hidden robot:
+    0.5 % wheel diameter mismatch, 2 % track error).
+    """
+    params = tmp_path / 'hidden.yaml'
+    params.write_text('sim_plant:\n  ros__parameters:\n    truth:\n'
+                      '      right_wheel_radius: 0.050125\n      left_wheel_radius: 0.049875\n'
+                      '      half_track: 0.51\n')
+    report = tmp_path / 'tracker.json'
+    code, _, err = _finish(_start('wmr_control.cli.tracker', 'trajectory:=figure8',
+                                  'measurement:=encoders', 'duration:=30.0', 'settle_time:=5.0',
+                                  'real_time_factor:=0.0', f'params_file:={params}',
+                                  f'json:={report}'), 120.0)
+    assert code == 0, err[-3000:]
+    metrics = json.loads(report.read_text())['metrics']
+    assert metrics['rms_position_error_m'] < 0.001
+    assert metrics['true_rms_position_error_m'] > 0.02
+
+
 @pytest.mark.parametrize('noise_rad', [0.0, 0.005])
 def test_adaptive_on_encoder_odometry_agrees_with_the_study(ros_domain, tmp_path, noise_rad):
     """Run config d on encoder odometry (and noisy encoders) as the study does.

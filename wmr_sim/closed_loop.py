@@ -31,7 +31,7 @@ from wmr_control.core.robot import offset_pose, point_offset_m, Pose, RobotParam
 from wmr_control.core.trajectories import Trajectory
 from wmr_control.core.validation import check_positive
 from wmr_control.errors import InvalidParameterError
-from wmr_sim.plant import EncoderParams, Plant, PlantParams
+from wmr_sim.plant import EncoderParams, Plant, PlantParams, TrueGeometry
 
 CONFIGS = ('a', 'b', 'c', 'd')
 MEASUREMENTS = ('truth', 'encoders')
@@ -67,6 +67,9 @@ class LoopConfig:
     seed: int = 0
     max_substep_s: float = 1e-3
     settle_time_s: Optional[float] = None     # None: derived from convergence (metrics)
+    # The plant's true wheels where they differ from ``robot`` (the nominal ones the encoder
+    # odometry counts with): its odometry drifts as a robot's.
+    truth: TrueGeometry = field(default_factory=TrueGeometry)
     # The model the controllers use, when it differs from the plant's (model mismatch).
     controller_robot: Optional[RobotParams] = None
     controller_motor: Optional[MotorParams] = None
@@ -187,9 +190,9 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
     if ideal:
         plant = IdealVelocityPlant(start_p)
     elif plant_factory is not None:
-        plant = plant_factory(PlantParams(robot, loop.motor), start_p)
+        plant = plant_factory(PlantParams(robot, loop.motor, truth=loop.truth), start_p)
     else:
-        plant = Plant(PlantParams(robot, loop.motor), start_p, loop.encoder,
+        plant = Plant(PlantParams(robot, loop.motor, truth=loop.truth), start_p, loop.encoder,
                       loop.max_substep_s, seed=loop.seed)
     computed_torque = ComputedTorqueController(model_robot, model_motor, loop.dynamic,
                                                loop.torque_limit_N_m)

@@ -13,6 +13,11 @@ classical RK4 in sub-steps of at most ``max_substep_s``.
 
 ``derivative(t, x, u, params)`` is the model in python-control's f(t, x, u, params) form;
 ``Plant`` steps the same function.
+
+The plant moves on its true wheels (``PlantParams.truth``: a right and left wheel radius and
+an effective track that may differ from ``robot``'s), and its encoders count their true
+angles; whoever turns counts into a pose (the odometry) knows only the nominal ``robot``, as
+on a real robot. Where both wheels are equal the expressions are those of eq. 38 with one r.
 """
 
 from dataclasses import dataclass, field
@@ -51,12 +56,37 @@ class EncoderParams:
 
 
 @dataclass(frozen=True)
+class TrueGeometry:
+    """The simulated robot's true wheels and track, where they differ from its RobotParams.
+
+    Tyres differ by a fraction of a percent and the effective track (where they touch the
+    floor) is not the measured one; an odometry that counts with the nominal values drifts
+    (UMBmark's systematic errors). 0 for a field: the nominal value.
+    """
+
+    right_wheel_radius_m: float = 0.0
+    left_wheel_radius_m: float = 0.0
+    half_track_m: float = 0.0
+
+    def __post_init__(self):
+        for name in ('right_wheel_radius_m', 'left_wheel_radius_m', 'half_track_m'):
+            check_non_negative('TrueGeometry', name, getattr(self, name))
+
+    def of(self, robot: RobotParams) -> Tuple[float, float, float]:
+        """Give (right radius [m], left radius [m], half track [m]) of ``robot``'s wheels."""
+        return (self.right_wheel_radius_m or robot.wheel_radius_m,
+                self.left_wheel_radius_m or robot.wheel_radius_m,
+                self.half_track_m or robot.half_track_m)
+
+
+@dataclass(frozen=True)
 class PlantParams:
-    """Everything the plant model needs."""
+    """Everything the plant model needs: the nominal robot, its motors and its true wheels."""
 
     robot: RobotParams = field(default_factory=RobotParams)
     motor: MotorParams = field(default_factory=MotorParams)
     actuation: str = 'duty'
+    truth: TrueGeometry = field(default_factory=TrueGeometry)
 
     def __post_init__(self):
         if self.actuation not in ACTUATIONS:
@@ -71,8 +101,9 @@ class _Model:
         robot, motor = params.robot, params.motor
         self.motor = DcMotor(motor)
         self.by_duty = params.actuation == 'duty'
-        self.r = robot.wheel_radius_m
-        self.half_track = robot.half_track_m
+        # The true wheels: the plant moves on these (its encoders count their angles).
+        self.r_right, self.r_left, self.half_track = params.truth.of(robot)
+        self.equal_wheels = self.r_right == self.r_left
         self.m = robot.mass_kg
         self.a = robot.com_offset_m
         self.inertia_p = robot.inertia_about_p_kg_m2
@@ -109,9 +140,9 @@ class _Model:
     def rates(self, x, tau0_right, tau0_left, slope_right, slope_left):
         """dx/dt for held drive torques; x = (x, y, theta, v, w, distance)."""
         theta, v, w = x[2], x[3], x[4]
-        r = self.r
-        right_speed = (v + self.half_track * w) / r
-        left_speed = (v - self.half_track * w) / r
+        r_right, r_left = self.r_right, self.r_left
+        right_speed = (v + self.half_track * w) / r_right
+        left_speed = (v - self.half_track * w) / r_left
         if self.limited:
             limit = self.max_torque
             tau_right = min(max(tau0_right - slope_right * right_speed, -limit), limit) \
@@ -125,8 +156,16 @@ class _Model:
             tau_right -= self.coulomb * math.tanh(right_speed / self.coulomb_speed)
             tau_left -= self.coulomb * math.tanh(left_speed / self.coulomb_speed)
         m, a = self.m, self.a
-        v_dot = a * w * w + (tau_right + tau_left) / (m * r)
-        w_dot = (self.half_track * (tau_right - tau_left) / r - m * a * v * w) / self.inertia_p
+        if self.equal_wheels:
+            v_dot = a * w * w + (tau_right + tau_left) / (m * r_right)
+            w_dot = (self.half_track * (tau_right - tau_left) / r_right
+                     - m * a * v * w) / self.inertia_p
+        else:
+            # Each wheel pushes with its torque over its own radius.
+            force_right, force_left = tau_right / r_right, tau_left / r_left
+            v_dot = a * w * w + (force_right + force_left) / m
+            w_dot = (self.half_track * (force_right - force_left) - m * a * v * w) \
+                / self.inertia_p
         return (v * math.cos(theta), v * math.sin(theta), w, v_dot, w_dot, v)
 
 
@@ -150,8 +189,8 @@ def mean_drive_torques(model: '_Model', drive: Tuple[float, float, float, float]
     tau0_right, tau0_left, slope_right, slope_left = drive
     along = (x_after[5] - x_before[5]) / dt_s
     turn = model.half_track * (x_after[2] - x_before[2]) / dt_s
-    return (tau0_right - slope_right * (along + turn) / model.r,
-            tau0_left - slope_left * (along - turn) / model.r)
+    return (tau0_right - slope_right * (along + turn) / model.r_right,
+            tau0_left - slope_left * (along - turn) / model.r_left)
 
 
 def rate_function(params: PlantParams) -> RateFunction:
@@ -255,19 +294,19 @@ class Plant:
 
     @property
     def wheel_speeds_rad_s(self) -> Tuple[float, float]:
-        """(right, left) wheel speeds."""
-        robot = self.params.robot
+        """(right, left) true wheel speeds."""
+        model = self._model
         v, w = self.x[3], self.x[4]
-        return ((v + robot.half_track_m * w) / robot.wheel_radius_m,
-                (v - robot.half_track_m * w) / robot.wheel_radius_m)
+        return ((v + model.half_track * w) / model.r_right,
+                (v - model.half_track * w) / model.r_left)
 
     @property
     def wheel_angles_rad(self) -> Tuple[float, float]:
-        """(right, left) wheel angles since the start."""
-        robot = self.params.robot
+        """(right, left) true wheel angles since the start (what the encoders count)."""
+        model = self._model
         distance, theta = self.x[5], self.x[2] - self._start_theta
-        return ((distance + robot.half_track_m * theta) / robot.wheel_radius_m,
-                (distance - robot.half_track_m * theta) / robot.wheel_radius_m)
+        return ((distance + model.half_track * theta) / model.r_right,
+                (distance - model.half_track * theta) / model.r_left)
 
     def encoder_ticks(self) -> Tuple[int, int]:
         """(right, left) encoder counts: the wheel angles, noisy if configured, quantised."""

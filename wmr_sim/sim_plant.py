@@ -10,6 +10,8 @@ on ``/tf`` (``enable_odom_tf``), ``robot_description`` (latched URDF) and ``join
 encoder counts, effort = the duty applied over the step that ended at the stamp), and
 ``ground_truth`` (nav_msgs/Odometry: the plant's true pose of P and twist at the odometry's
 stamp, which a robot does not have; with ``measurement: truth`` it equals ``odom``).
+The robot moves on its true wheels (``truth.*``: radii and track that may differ from the
+nominal ``robot.*`` its encoder odometry counts with), so ``odom`` drifts as a robot's does.
 
 Time: the node owns the simulated clock and steps it by 1/rate, at ``real_time_factor`` times
 wall speed (0: as fast as the controllers answer). With ``lockstep`` (the default) it steps
@@ -39,7 +41,7 @@ from wmr_control.ros.convert import fill_odometry, ns_to_stamp, robot_urdf, WHEE
 from wmr_control.ros.runtime import (lean_publisher, lean_subscription, OdometryOutputs, run_node,
                                      TwistSubscription)
 from wmr_sim.closed_loop import IdealVelocityPlant, MEASUREMENTS
-from wmr_sim.plant import EncoderParams, Plant, PlantParams
+from wmr_sim.plant import EncoderParams, Plant, PlantParams, TrueGeometry
 
 MODELS = ('dynamic', 'kinematic')
 
@@ -64,6 +66,14 @@ SPECS = [
     ros_params.Spec('measurement', 'truth', 'what odom reports: truth, or encoder odometry',
                     choices=MEASUREMENTS),
     ros_params.Spec('max_substep', 0.001, 'largest RK4 sub-step [s]', 1e-6, 1.0),
+    # The simulated robot's true wheels: it moves on these, its odometry counts with the
+    # nominal robot.wheel_radius and robot.half_track, as a robot's does.
+    ros_params.Spec('truth.right_wheel_radius', 0.0, "the right wheel's true radius [m]; 0: "
+                    'robot.wheel_radius', 0.0, 10.0),
+    ros_params.Spec('truth.left_wheel_radius', 0.0, "the left wheel's true radius [m]; 0: "
+                    'robot.wheel_radius', 0.0, 10.0),
+    ros_params.Spec('truth.half_track', 0.0, 'the true effective half track [m]; 0: '
+                    'robot.half_track', 0.0, 100.0),
     ros_params.Spec('publish_clock', True, 'publish /clock (the graph runs on sim time)'),
     ros_params.Spec('autostart', True, 'start stepping at once (the tracker starts it after '
                     'discovery)'),
@@ -145,8 +155,12 @@ class SimPlant(Node):
         if self.kinematic:
             self.plant = IdealVelocityPlant(start)
         else:
-            self.plant = Plant(PlantParams(self.robot, self.motor), start, self.encoder,
-                               float(values['max_substep']), seed=int(values['seed']))
+            truth = TrueGeometry(float(values['truth.right_wheel_radius']),
+                                 float(values['truth.left_wheel_radius']),
+                                 float(values['truth.half_track']))
+            self.plant = Plant(PlantParams(self.robot, self.motor, truth=truth), start,
+                               self.encoder, float(values['max_substep']),
+                               seed=int(values['seed']))
         self.odometry: Optional[EncoderOdometry] = None
         self._applied = (0.0, 0.0)
         self._ticks = (0, 0) if self.kinematic else self.plant.encoder_ticks()

@@ -35,7 +35,9 @@
  * --robot FILE ("name value" lines with the ROS names, robot.mass, motor.resistance, ...;
  * "start X Y THETA"; "encoder.counts_per_rev N", quadrature states per wheel turn, 3200 by
  * default; "encoder.noise STD" [rad] and "encoder.seed N", a Gaussian error on the wheel
- * angles before they are quantised) over the project's defaults. The duty is read from Timer1's registers (simavr
+ * angles before they are quantised; "truth.right_wheel_radius R", "truth.left_wheel_radius R"
+ * and "truth.half_track L" [m], the true wheels the robot moves on where they are not the
+ * nominal robot.* ones the host's odometry counts with) over the project's defaults. The duty is read from Timer1's registers (simavr
  * 1.6 does not drive the pins for every PWM mode, and the registers are exact anyway) and
  * the driver's direction pins, held over each 50 us step; a coasting channel carries no
  * current. Quadrature phases of the wheel angles go to the encoder pins, at most one phase

@@ -14,7 +14,8 @@ void plant_default_params(plant_params_t *p) {
       .torque_constant_N_m_per_A = 0.01104, .back_emf_constant_V_s_per_rad = 0.01104,
       .gear_ratio = 50.0, .gearbox_efficiency = 0.68, .battery_voltage_V = 12.0,
       .deadband_duty = 0.0, .max_duty = 1.0, .max_current_A = 0.0,
-      .battery_resistance_ohm = 0.0};
+      .battery_resistance_ohm = 0.0, .true_right_wheel_radius_m = 0.0,
+      .true_left_wheel_radius_m = 0.0, .true_half_track_m = 0.0};
 }
 
 int plant_set_param(plant_params_t *p, const char *name, double value) {
@@ -37,6 +38,9 @@ int plant_set_param(plant_params_t *p, const char *name, double value) {
       {"motor.max_duty", offsetof(plant_params_t, max_duty)},
       {"motor.max_current", offsetof(plant_params_t, max_current_A)},
       {"motor.battery_resistance", offsetof(plant_params_t, battery_resistance_ohm)},
+      {"truth.right_wheel_radius", offsetof(plant_params_t, true_right_wheel_radius_m)},
+      {"truth.left_wheel_radius", offsetof(plant_params_t, true_left_wheel_radius_m)},
+      {"truth.half_track", offsetof(plant_params_t, true_half_track_m)},
   };
   for (size_t i = 0; i < sizeof(FIELDS) / sizeof(FIELDS[0]); ++i) {
     if (strcmp(FIELDS[i].name, name) == 0) {
@@ -57,6 +61,13 @@ void plant_init(plant_t *plant, const plant_params_t *params, double x, double y
   plant->inertia_p = p->inertia_kg_m2 + p->mass_kg * pow(p->com_offset_m, 2);
   plant->max_torque = p->max_current_A == 0.0 ? INFINITY :
       p->gearbox_efficiency * p->gear_ratio * p->torque_constant_N_m_per_A * p->max_current_A;
+  /* TrueGeometry.of */
+  plant->r_right = p->true_right_wheel_radius_m != 0.0 ? p->true_right_wheel_radius_m
+                                                       : p->wheel_radius_m;
+  plant->r_left = p->true_left_wheel_radius_m != 0.0 ? p->true_left_wheel_radius_m
+                                                     : p->wheel_radius_m;
+  plant->half_track = p->true_half_track_m != 0.0 ? p->true_half_track_m : p->half_track_m;
+  plant->equal_wheels = plant->r_right == plant->r_left;
   double state[6] = {x, y, theta, 0.0, 0.0, 0.0};
   memcpy(plant->x, state, sizeof(state));
   plant->start_theta = theta;
@@ -82,9 +93,9 @@ static double clamp(double value, double limit) { return fmin(fmax(value, -limit
 static void rates(const plant_t *plant, const double *x, const drive_t *drive, double *out) {
   const plant_params_t *p = &plant->params;
   double theta = x[2], v = x[3], w = x[4];
-  double r = p->wheel_radius_m;
-  double right_speed = (v + p->half_track_m * w) / r;
-  double left_speed = (v - p->half_track_m * w) / r;
+  double r_right = plant->r_right, r_left = plant->r_left, half_track = plant->half_track;
+  double right_speed = (v + half_track * w) / r_right;
+  double left_speed = (v - half_track * w) / r_left;
   double tau_right, tau_left;
   if (isfinite(plant->max_torque)) {
     tau_right = clamp(drive->tau0_right - drive->slope_right * right_speed, plant->max_torque) -
@@ -101,9 +112,15 @@ static void rates(const plant_t *plant, const double *x, const drive_t *drive, d
     tau_left -= p->coulomb_friction_N_m * tanh(left_speed / p->coulomb_speed_rad_s);
   }
   double m = p->mass_kg, a = p->com_offset_m;
-  double v_dot = a * w * w + (tau_right + tau_left) / (m * r);
-  double w_dot = (p->half_track_m * (tau_right - tau_left) / r - m * a * v * w) /
-                 plant->inertia_p;
+  double v_dot, w_dot;
+  if (plant->equal_wheels) {
+    v_dot = a * w * w + (tau_right + tau_left) / (m * r_right);
+    w_dot = (half_track * (tau_right - tau_left) / r_right - m * a * v * w) / plant->inertia_p;
+  } else {
+    double force_right = tau_right / r_right, force_left = tau_left / r_left;
+    v_dot = a * w * w + (force_right + force_left) / m;
+    w_dot = (half_track * (force_right - force_left) - m * a * v * w) / plant->inertia_p;
+  }
   out[0] = v * cos(theta);
   out[1] = v * sin(theta);
   out[2] = w;
@@ -139,8 +156,8 @@ void plant_step(plant_t *plant, double dt_s, double u_right, double u_left, int 
   }
   if (sagging) {
     /* The terminal voltage for the next step, from the motors' currents at this step's end. */
-    double speeds[2] = {(x[3] + p->half_track_m * x[4]) / p->wheel_radius_m,
-                        (x[3] - p->half_track_m * x[4]) / p->wheel_radius_m};
+    double speeds[2] = {(x[3] + plant->half_track * x[4]) / plant->r_right,
+                        (x[3] - plant->half_track * x[4]) / plant->r_left};
     double duties[2] = {u_right, u_left};
     int coasting[2] = {coast_right, coast_left};
     double total = 0.0;
@@ -154,8 +171,7 @@ void plant_step(plant_t *plant, double dt_s, double u_right, double u_left, int 
 }
 
 void plant_wheel_angles(const plant_t *plant, double *right, double *left) {
-  const plant_params_t *p = &plant->params;
   double distance = plant->x[5], theta = plant->x[2] - plant->start_theta;
-  *right = (distance + p->half_track_m * theta) / p->wheel_radius_m;
-  *left = (distance - p->half_track_m * theta) / p->wheel_radius_m;
+  *right = (distance + plant->half_track * theta) / plant->r_right;
+  *left = (distance - plant->half_track * theta) / plant->r_left;
 }

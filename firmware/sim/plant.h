@@ -6,6 +6,10 @@
  *
  * State x[6] = x_m, y_m, theta_rad (not wrapped), v_m_s, w_rad_s, distance_m of the axle
  * midpoint P; inputs are right then left, as in plant.py.
+ *
+ * The robot moves on its true wheels (truth.right_wheel_radius, truth.left_wheel_radius,
+ * truth.half_track; 0: the nominal robot.wheel_radius / robot.half_track), as plant.py's
+ * TrueGeometry: the host's odometry, which knows only the nominal ones, drifts as a robot's.
  */
 #ifndef WMR_SIM_PLANT_H
 #define WMR_SIM_PLANT_H
@@ -18,11 +22,15 @@ typedef struct {
   double armature_resistance_ohm, torque_constant_N_m_per_A, back_emf_constant_V_s_per_rad;
   double gear_ratio, gearbox_efficiency, battery_voltage_V, deadband_duty, max_duty;
   double max_current_A, battery_resistance_ohm;
+  /* TrueGeometry (0: nominal) */
+  double true_right_wheel_radius_m, true_left_wheel_radius_m, true_half_track_m;
 } plant_params_t;
 
 typedef struct {
   plant_params_t params;
   double gain, emf, inertia_p, max_torque;  /* derived, as plant.py's _Model */
+  double r_right, r_left, half_track;       /* the true wheels */
+  int equal_wheels;
   double x[6];
   double start_theta;
   double max_substep_s;
@@ -43,7 +51,7 @@ void plant_init(plant_t *plant, const plant_params_t *params, double x, double y
 void plant_step(plant_t *plant, double dt_s, double u_right, double u_left, int coast_right,
                 int coast_left);
 
-/* Wheel angles since the start [rad], right then left. */
+/* True wheel angles since the start [rad] (what the encoders count), right then left. */
 void plant_wheel_angles(const plant_t *plant, double *right, double *left);
 
 #endif
