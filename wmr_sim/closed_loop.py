@@ -118,6 +118,9 @@ class RunLog:
     #: Configuration d: its estimates after each period, shape (N, 5) in
     #: core.adaptive.PARAMETERS order; None for the others.
     estimates: Optional[np.ndarray] = None
+    #: With measurement encoders: the (right, left) counts the odometry read at each
+    #: period, shape (N, 2); None otherwise.
+    encoder_ticks: Optional[np.ndarray] = None
 
     def column(self, name: str) -> np.ndarray:
         """One signal by its LOG_COLUMNS name, shape (N,)."""
@@ -207,7 +210,9 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
     odometry = None
     if loop.measurement == 'encoders' and not ideal:
         odometry = EncoderOdometry(robot, loop.encoder.counts_per_rev, start_p)
-        odometry.reset(start_p, plant.encoder_ticks())
+        ticks = plant.encoder_ticks()
+        odometry.reset(start_p, ticks)
+        read_ticks = [ticks]      # what the odometry read (odometry calibration replays it)
     rows = []
     delayed = collections.deque([(0.0, 0.0)] * loop.command_delay_steps)
     report_every = max(1, steps // 20)
@@ -220,7 +225,9 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
         t = k * dt + float(late[k])
         if odometry is not None:
             if k:
-                odometry.update(plant.encoder_ticks(), dt)
+                ticks = plant.encoder_ticks()
+                odometry.update(ticks, dt)
+                read_ticks.append(ticks)
             pose_p = odometry.pose
             v, w = odometry.v, odometry.w
         elif ideal:
@@ -266,4 +273,5 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
     if progress is not None:
         progress(1.0)
     return RunLog(np.array(rows, dtype=float), loop,
-                  np.array(estimates, dtype=float) if estimates else None)
+                  np.array(estimates, dtype=float) if estimates else None,
+                  np.array(read_ticks, dtype=np.int64) if odometry is not None else None)

@@ -74,8 +74,8 @@ class TrueGeometry:
 
     def of(self, robot: RobotParams) -> Tuple[float, float, float]:
         """Give (right radius [m], left radius [m], half track [m]) of ``robot``'s wheels."""
-        return (self.right_wheel_radius_m or robot.wheel_radius_m,
-                self.left_wheel_radius_m or robot.wheel_radius_m,
+        return (self.right_wheel_radius_m or robot.right_wheel_radius_m,
+                self.left_wheel_radius_m or robot.left_wheel_radius_m,
                 self.half_track_m or robot.half_track_m)
 
 

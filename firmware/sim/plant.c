@@ -10,7 +10,7 @@ void plant_default_params(plant_params_t *p) {
   *p = (plant_params_t){
       .mass_kg = 10.0, .inertia_kg_m2 = 5.0, .wheel_radius_m = 0.05, .half_track_m = 0.5,
       .com_offset_m = 0.05, .viscous_friction_N_m_s = 0.0, .coulomb_friction_N_m = 0.0,
-      .coulomb_speed_rad_s = 0.05, .armature_resistance_ohm = 2.18,
+      .coulomb_speed_rad_s = 0.05, .wheel_diameter_ratio = 1.0, .armature_resistance_ohm = 2.18,
       .torque_constant_N_m_per_A = 0.01104, .back_emf_constant_V_s_per_rad = 0.01104,
       .gear_ratio = 50.0, .gearbox_efficiency = 0.68, .battery_voltage_V = 12.0,
       .deadband_duty = 0.0, .max_duty = 1.0, .max_current_A = 0.0,
@@ -28,6 +28,7 @@ int plant_set_param(plant_params_t *p, const char *name, double value) {
       {"robot.viscous_friction", offsetof(plant_params_t, viscous_friction_N_m_s)},
       {"robot.coulomb_friction", offsetof(plant_params_t, coulomb_friction_N_m)},
       {"robot.coulomb_speed", offsetof(plant_params_t, coulomb_speed_rad_s)},
+      {"robot.wheel_diameter_ratio", offsetof(plant_params_t, wheel_diameter_ratio)},
       {"motor.resistance", offsetof(plant_params_t, armature_resistance_ohm)},
       {"motor.torque_constant", offsetof(plant_params_t, torque_constant_N_m_per_A)},
       {"motor.back_emf_constant", offsetof(plant_params_t, back_emf_constant_V_s_per_rad)},
@@ -61,11 +62,13 @@ void plant_init(plant_t *plant, const plant_params_t *params, double x, double y
   plant->inertia_p = p->inertia_kg_m2 + p->mass_kg * pow(p->com_offset_m, 2);
   plant->max_torque = p->max_current_A == 0.0 ? INFINITY :
       p->gearbox_efficiency * p->gear_ratio * p->torque_constant_N_m_per_A * p->max_current_A;
-  /* TrueGeometry.of */
-  plant->r_right = p->true_right_wheel_radius_m != 0.0 ? p->true_right_wheel_radius_m
-                                                       : p->wheel_radius_m;
+  /* TrueGeometry.of, RobotParams.right_wheel_radius_m and left_wheel_radius_m */
+  double ratio = p->wheel_diameter_ratio;
+  plant->r_right = p->true_right_wheel_radius_m != 0.0
+                       ? p->true_right_wheel_radius_m
+                       : p->wheel_radius_m * (2.0 * ratio / (ratio + 1.0));
   plant->r_left = p->true_left_wheel_radius_m != 0.0 ? p->true_left_wheel_radius_m
-                                                     : p->wheel_radius_m;
+                                                     : p->wheel_radius_m * (2.0 / (ratio + 1.0));
   plant->half_track = p->true_half_track_m != 0.0 ? p->true_half_track_m : p->half_track_m;
   plant->equal_wheels = plant->r_right == plant->r_left;
   double state[6] = {x, y, theta, 0.0, 0.0, 0.0};

@@ -18,6 +18,7 @@ typedef struct {
   /* RobotParams */
   double mass_kg, inertia_kg_m2, wheel_radius_m, half_track_m, com_offset_m;
   double viscous_friction_N_m_s, coulomb_friction_N_m, coulomb_speed_rad_s;
+  double wheel_diameter_ratio;  /* right over left; wheel_radius_m is their mean */
   /* MotorParams */
   double armature_resistance_ohm, torque_constant_N_m_per_A, back_emf_constant_V_s_per_rad;
   double gear_ratio, gearbox_efficiency, battery_voltage_V, deadband_duty, max_duty;

@@ -48,8 +48,15 @@ class EncoderOdometry:
         """
         if not dt_s > 0.0:
             raise InvalidParameterError(f'odometry dt_s must be > 0, got {dt_s!r}')
-        distance, rotation = wheels_to_body(self.robot, d_right_counts * self._rad_per_count,
-                                            d_left_counts * self._rad_per_count)
+        if self.robot.wheel_diameter_ratio == 1.0:
+            distance, rotation = wheels_to_body(self.robot, d_right_counts * self._rad_per_count,
+                                                d_left_counts * self._rad_per_count)
+        else:
+            # Each wheel rolls its own radius (a calibrated diameter ratio).
+            right = d_right_counts * self._rad_per_count * self.robot.right_wheel_radius_m
+            left = d_left_counts * self._rad_per_count * self.robot.left_wheel_radius_m
+            distance = (right + left) / 2.0
+            rotation = (right - left) / (2.0 * self.robot.half_track_m)
         # Second-order (midpoint) integration of the arc, as diff_drive_controller does.
         heading = self.theta + rotation / 2.0
         self.x += distance * math.cos(heading)

@@ -36,6 +36,10 @@ class RobotParams:
     viscous_friction_N_m_s: float = 0.0   # per wheel, N m per rad/s
     coulomb_friction_N_m: float = 0.0     # per wheel
     coulomb_speed_rad_s: float = 0.05     # width of the smooth sign
+    # The right wheel's diameter over the left's (UMBmark's E_d, as calibrate measures it);
+    # wheel_radius_m is their mean. Only the odometry counts each wheel by its own radius:
+    # the dynamic model takes the mean (a fraction of a percent is within its feedback).
+    wheel_diameter_ratio: float = 1.0
 
     def __post_init__(self):
         owner = 'RobotParams'
@@ -47,6 +51,18 @@ class RobotParams:
         check_non_negative(owner, 'viscous_friction_N_m_s', self.viscous_friction_N_m_s)
         check_non_negative(owner, 'coulomb_friction_N_m', self.coulomb_friction_N_m)
         check_positive(owner, 'coulomb_speed_rad_s', self.coulomb_speed_rad_s)
+        check_positive(owner, 'wheel_diameter_ratio', self.wheel_diameter_ratio)
+
+    @property
+    def right_wheel_radius_m(self) -> float:
+        """The right wheel's radius: the mean radius scaled by the diameter ratio."""
+        ratio = self.wheel_diameter_ratio
+        return self.wheel_radius_m * (2.0 * ratio / (ratio + 1.0))
+
+    @property
+    def left_wheel_radius_m(self) -> float:
+        """The left wheel's radius (right and left average to wheel_radius_m)."""
+        return self.wheel_radius_m * (2.0 / (self.wheel_diameter_ratio + 1.0))
 
     @property
     def inertia_about_p_kg_m2(self) -> float:

@@ -503,7 +503,42 @@ class Excitation(Trajectory):
         return ReferenceSample(t_s, x, y, wrap_angle(theta), v, w, v_dot, w_dot)
 
 
-TRAJECTORY_NAMES = ('square', 'figure8', 'circle', 'excitation', 'csv:FILE', 'path:FILE')
+class UmbmarkSquare(Trajectory):
+    """UMBmark's square (Borenstein and Feng, 1995), from its first corner and back to it.
+
+    Each side is driven straight, with a stop and a 90 degree turn in place at each corner.
+    Driven clockwise and counter-clockwise, it separates the two systematic odometry errors:
+    unequal wheel diameters curve both directions alike, a wrong track over- or under-turns
+    each the other way. The robot starts at (0, 0) heading +x, on the path.
+    """
+
+    default_start_pose: Pose = (0.0, 0.0, 0.0)
+
+    def __init__(self, side_m: float = 2.0, clockwise: bool = False, speed_m_s: float = 0.25,
+                 turn_time_s: float = 4.0, ramp_s: float = 1.0):
+        check_positive('UmbmarkSquare', 'side_m', side_m)
+        check_positive('UmbmarkSquare', 'speed_m_s', speed_m_s)
+        self.side_m = side_m
+        self.clockwise = clockwise
+        self._square = Square(side_m, side_m / speed_m_s + ramp_s, turn_time_s, ramp_s)
+
+    @property
+    def duration_s(self) -> float:
+        """Four sides and four turns."""
+        return self._square.duration_s
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        """Give the reference at ``t_s``; clockwise is the square mirrored in the x axis."""
+        sample = self._square.sample(t_s)
+        if not self.clockwise:
+            return sample
+        return ReferenceSample(sample.t_s, sample.x_m, -sample.y_m,
+                               wrap_angle(-sample.theta_rad), sample.v_m_s, -sample.w_rad_s,
+                               sample.v_dot_m_s2, -sample.w_dot_rad_s2)
+
+
+TRAJECTORY_NAMES = ('square', 'figure8', 'circle', 'excitation', 'umbmark_cw:SIDE',
+                    'umbmark_ccw:SIDE', 'csv:FILE', 'path:FILE')
 
 
 class Cut(Trajectory):
@@ -531,8 +566,9 @@ class Cut(Trajectory):
 
 def make_trajectory(spec: str, time_scale: float = 1.0, duration_s: Optional[float] = None,
                     robot=None, motor=None) -> Trajectory:
-    """Build a trajectory from its name: square, figure8, circle, csv:FILE or path:FILE.
+    """Build a trajectory from its name (TRAJECTORY_NAMES).
 
+    ``umbmark_cw:SIDE`` and ``umbmark_ccw:SIDE``: UMBmark's square of SIDE metres.
     ``path:FILE`` (untimed waypoints x,y) is timed to be the fastest the motors of
     ``robot`` and ``motor`` (the controllers' model; default: the defaults) follow.
     """
@@ -544,6 +580,17 @@ def make_trajectory(spec: str, time_scale: float = 1.0, duration_s: Optional[flo
         return Circle(duration_s=duration_s)
     if spec == 'excitation':
         return Excitation() if duration_s is None else Excitation(duration_s=duration_s)
+    if spec.startswith(('umbmark_cw:', 'umbmark_ccw:')):
+        name, _, side = spec.partition(':')
+        try:
+            side_m = float(side)
+        except ValueError:
+            raise TrajectoryError(f'{spec!r}: give the side in metres, e.g. {name}:2.0') \
+                from None
+        if not (math.isfinite(side_m) and side_m > 0.0):
+            raise TrajectoryError(f'{spec!r}: the side must be a positive number of metres')
+        square = UmbmarkSquare(side_m, clockwise=name == 'umbmark_cw')
+        return square if duration_s is None else Cut(square, duration_s)
     if spec.startswith('csv:') and len(spec) > 4:
         waypoints = CsvWaypoints.from_csv(spec[4:])
         return waypoints if duration_s is None else Cut(waypoints, duration_s)

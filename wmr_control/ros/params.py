@@ -80,6 +80,9 @@ def _robot_specs() -> List[Spec]:
         ('robot.wheel_radius', 'wheel_radius_m', 'wheel radius [m]', 1e-6, None),
         ('robot.half_track', 'half_track_m', 'half the distance between the wheels [m]', 1e-6,
          None),
+        ('robot.wheel_diameter_ratio', 'wheel_diameter_ratio', "the right wheel's diameter "
+         "over the left's (calibrate --odometry measures it): the odometry counts each wheel "
+         'by its own radius, whose mean is robot.wheel_radius', 0.5, 2.0),
         ('robot.com_offset', 'com_offset_m',
          'distance from the axle midpoint P forward to the centre of mass C [m]', -10.0, 10.0),
         ('robot.viscous_friction', 'viscous_friction_N_m_s',
@@ -121,7 +124,8 @@ ROBOT_SPECS = _robot_specs()
 MOTOR_SPECS = _motor_specs()
 #: The robot's geometry alone: what draws the robot and turns wheel angles into a pose.
 GEOMETRY_SPECS = [spec for spec in ROBOT_SPECS
-                  if spec.name in ('robot.wheel_radius', 'robot.half_track', 'robot.com_offset')]
+                  if spec.name in ('robot.wheel_radius', 'robot.half_track', 'robot.com_offset',
+                                   'robot.wheel_diameter_ratio')]
 
 
 def declare(node: Node, specs: Iterable[Spec]) -> None:

@@ -1,0 +1,132 @@
+"""Odometry calibration (issue 21): UMBmark's squares, the fitted geometry, the true pose."""
+
+import math
+
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+
+from wmr_control.core.odometry import EncoderOdometry
+from wmr_control.core.odometry_calibration import (fit_geometry, OdometryRun, replay,
+                                                   umbmark_error_m)
+from wmr_control.core.robot import RobotParams
+from wmr_control.core.trajectories import FigureEight, make_trajectory, UmbmarkSquare
+from wmr_control.errors import InvalidParameterError, TrajectoryError
+from wmr_sim.closed_loop import LoopConfig, simulate
+from wmr_sim.plant import EncoderParams, TrueGeometry
+
+# Issue 21's hidden robot: a 0.5 % wheel diameter mismatch and a 2 % track error.
+HIDDEN = TrueGeometry(right_wheel_radius_m=0.05 * 1.0025, left_wheel_radius_m=0.05 * 0.9975,
+                      half_track_m=0.5 * 1.02)
+TRUE_RATIO = 1.0025 / 0.9975
+NOMINAL = RobotParams()
+COUNTS = 3200
+
+
+@pytest.mark.parametrize('ratio', [1.0, 1.004])
+def test_replay_is_what_the_odometry_computes(rng, ratio):
+    robot = RobotParams(wheel_diameter_ratio=ratio, half_track_m=0.23)
+    counts = np.cumsum(rng.integers(-40, 60, (500, 2)), axis=0)
+    odometry = EncoderOdometry(robot, COUNTS, (0.3, -0.2, 0.4))
+    odometry.reset((0.3, -0.2, 0.4), tuple(counts[0]))
+    for row in counts[1:]:
+        odometry.update(tuple(row), 0.01)
+    end = replay(counts, COUNTS, robot, (0.3, -0.2, 0.4))
+    assert_allclose(end[:2], odometry.pose[:2], atol=1e-12)
+    assert math.remainder(end[2] - odometry.pose[2], 2 * math.pi) == pytest.approx(0, abs=1e-12)
+
+
+def test_a_calibrated_odometry_counts_each_wheel_by_its_own_radius():
+    # Wheels of the ratio the robot's parameters state: then the odometry is the truth.
+    from wmr_sim.plant import Plant, PlantParams
+    robot = RobotParams(wheel_diameter_ratio=TRUE_RATIO, half_track_m=0.51)
+    assert (robot.right_wheel_radius_m + robot.left_wheel_radius_m) / 2 == pytest.approx(0.05)
+    assert robot.right_wheel_radius_m / robot.left_wheel_radius_m == pytest.approx(TRUE_RATIO)
+    for believed, tolerance in ((robot, 0.002), (NOMINAL, None)):
+        plant = Plant(PlantParams(robot, truth=HIDDEN))
+        odometry = EncoderOdometry(believed, COUNTS)
+        odometry.reset(plant.pose_p, plant.encoder_ticks())
+        for k in range(1000):
+            plant.step(0.01, 0.5, 0.3 + 0.2 * math.sin(k / 80))
+            odometry.update(plant.encoder_ticks(), 0.01)
+        miss = math.dist(odometry.pose[:2], plant.pose_p[:2])
+        if tolerance is not None:
+            assert miss < tolerance
+        else:
+            assert miss > 0.01         # the nominal odometry: 25 mm off in 10 s
+
+
+def test_umbmarks_squares_close_and_one_is_the_others_mirror():
+    clockwise, counter = make_trajectory('umbmark_cw:2.0'), make_trajectory('umbmark_ccw:2.0')
+    assert isinstance(clockwise, UmbmarkSquare) and clockwise.clockwise
+    assert clockwise.duration_s == counter.duration_s
+    for t in np.linspace(0.0, clockwise.duration_s, 97):
+        a, b = clockwise.sample(t), counter.sample(t)
+        mirrored = (b.x_m, -b.y_m, b.v_m_s, -b.w_rad_s)
+        assert (a.x_m, a.y_m, a.v_m_s, a.w_rad_s) == pytest.approx(mirrored, abs=1e-12)
+    assert counter.sample(13.0).pose == pytest.approx((2.0, 0.0, math.pi / 2))
+    assert clockwise.sample(clockwise.duration_s).pose == pytest.approx((0.0, 0.0, 0.0),
+                                                                        abs=1e-12)
+    for bad in ('umbmark_cw:', 'umbmark_cw:two', 'umbmark_ccw:-1', 'umbmark_ccw:nan'):
+        with pytest.raises(TrajectoryError, match='umbmark'):
+            make_trajectory(bad)
+
+
+def _squares(robot, runs_per_direction=2):
+    """Drive UMBmark's 2 m squares on the hidden robot; give runs and their end errors."""
+    runs, errors = [], {True: [], False: []}
+    for clockwise in (True, False):
+        for seed in range(runs_per_direction):
+            loop = LoopConfig(config='c', measurement='encoders', robot=robot, truth=HIDDEN,
+                              encoder=EncoderParams(COUNTS, 0.001), seed=seed)
+            log = simulate(UmbmarkSquare(2.0, clockwise), loop)
+            end = (float(log.column('x')[-1]), float(log.column('y')[-1]))     # the truth
+            believed = replay(log.encoder_ticks, COUNTS, robot, (0.0, 0.0, 0.0))
+            errors[clockwise].append((end[0] - believed[0], end[1] - believed[1]))
+            runs.append((log.encoder_ticks, end))
+    return runs, umbmark_error_m(errors[True], errors[False])
+
+
+def _figure_eight_true_rms_m(robot):
+    loop = LoopConfig(config='c', measurement='encoders', robot=robot, truth=HIDDEN,
+                      duration_s=40.0)
+    log = simulate(FigureEight(), loop)
+    error = np.hypot(log.column('e_x'), log.column('e_y'))[2000:]      # the last 20 s
+    return float(np.sqrt(np.mean(error ** 2)))
+
+
+@pytest.mark.parametrize('tape_m', [0.0, 0.001], ids=['exact ends', 'ends to 1 mm'])
+def test_umbmark_calibration_cuts_the_systematic_error_and_the_true_tracking_error(tape_m):
+    runs, before = _squares(NOMINAL)
+    assert before > 0.1                       # 0.23 m off after 8 m on the hidden robot
+
+    def measured(end):
+        return tuple(round(value / tape_m) * tape_m for value in end) if tape_m else end
+    fit = fit_geometry([OdometryRun(ticks, (0.0, 0.0, 0.0), measured(end))
+                        for ticks, end in runs], COUNTS, NOMINAL,
+                       measurement_std_m=tape_m / math.sqrt(12.0))
+    # The truth within the stated 95 % intervals.
+    assert abs(fit.wheel_diameter_ratio - TRUE_RATIO) <= fit.ratio_interval
+    assert abs(fit.half_track_m - HIDDEN.half_track_m) <= fit.half_track_interval_m
+    calibrated = fit.robot(NOMINAL)
+    _, after = _squares(calibrated)
+    # Issue 21's targets: UMBmark's error at least 10-fold down (5-fold with a tape).
+    assert before / after >= (5.0 if tape_m else 10.0)
+    # On the figure-eight the true pose's RMS error at least 5-fold down, and within 2 mm
+    # of what the odometry reports (the controller follows its odometry to a fraction of a
+    # millimetre: test_plant.py).
+    rms_before, rms_after = _figure_eight_true_rms_m(NOMINAL), _figure_eight_true_rms_m(
+        calibrated)
+    assert rms_before / rms_after >= 5.0
+    assert rms_after < 0.002
+
+
+def test_odometry_calibration_needs_two_runs_and_a_sane_measurement():
+    counts = np.array([[0, 0], [100, 100]])
+    with pytest.raises(InvalidParameterError, match='at least 2 runs'):
+        fit_geometry([OdometryRun(counts, (0.0, 0.0, 0.0), (0.0, 0.0))], COUNTS, NOMINAL)
+    with pytest.raises(InvalidParameterError, match='measurement_std_m'):
+        fit_geometry([OdometryRun(counts, (0.0, 0.0, 0.0), (0.0, 0.0))] * 2, COUNTS, NOMINAL,
+                     measurement_std_m=-1.0)
+    with pytest.raises(InvalidParameterError, match=r'\(N >= 2, 2\)'):
+        replay(np.zeros((5, 3)), COUNTS, NOMINAL, (0.0, 0.0, 0.0))
