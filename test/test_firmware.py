@@ -121,10 +121,10 @@ def test_only_set_duty_feeds_the_watchdog_and_the_stop_is_on_time(robot, watchdo
     assert stop is not None, 'the watchdog never stopped the motors'
     elapsed_ms = (stop.sim_us - duty_at[0]) / 1000
     # The target: at zero no later than watchdog_ms after the last SET_DUTY. And it is the
-    # watchdog that stopped them, at its deadline (one 1 ms tick early at most, plus the
-    # frame's way through the UART), not something else earlier.
+    # watchdog that stopped them, at its deadline (two 1 ms ticks early at most, the margin
+    # for the frame's way through the UART and the loop), not something else earlier.
     assert elapsed_ms <= watchdog_ms
-    assert elapsed_ms >= watchdog_ms - 2.5
+    assert elapsed_ms >= watchdog_ms - 3.5
     assert all(change.left == 0 and change.right == 0 for change in pwm
                if change.sim_us >= stop.sim_us)
     assert link.telemetry(0.05)[-1].flags & protocol.FLAG_WATCHDOG

@@ -397,11 +397,13 @@ static void set_duty(int16_t left, int16_t right) {
       right_motor.target = right;
       flags &= (uint8_t)~WMR_FLAG_WATCHDOG;
     }
-    /* The tick stops the motors when this reaches 0. Loaded one short, the stop lands
-     * (watchdog_ms - 2, watchdog_ms - 1] ms after this frame is handled: the spare
-     * millisecond covers the frame's way through the UART and the loop, so the motors are
-     * at zero no later than watchdog_ms after the frame's last byte. */
-    watchdog_ticks_left = watchdog_ms - 1;
+    /* The tick stops the motors when this reaches 0. Loaded two short, the stop lands
+     * (watchdog_ms - 3, watchdog_ms - 2] ms after this frame is handled: the two spare
+     * milliseconds cover the frame's way through the UART and the loop, so the motors are
+     * at zero no later than watchdog_ms after the frame's last byte. (One was not always
+     * enough: under a stream of commands and telemetry the loop once handled a frame 1.01 ms
+     * after its last byte, and the stop came 200.014 ms after it.) */
+    watchdog_ticks_left = watchdog_ms - 2;
   }
 }
 
@@ -433,7 +435,7 @@ static void handle(const uint8_t *payload) {
       } else {
         ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
           watchdog_ms = ms;
-          if (watchdog_ticks_left > ms - 1) watchdog_ticks_left = ms - 1;
+          if (watchdog_ticks_left > ms - 2) watchdog_ticks_left = ms - 2;
           flags &= (uint8_t)~WMR_FLAG_UNCONFIGURED;
         }
       }
