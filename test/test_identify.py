@@ -1,5 +1,6 @@
 """identify: parameters from a recorded run, written as a params file the tracker loads."""
 
+import json
 import os
 from pathlib import Path
 import subprocess
@@ -209,6 +210,9 @@ def test_an_output_identify_cannot_write_is_refused_before_the_fit(tmp_path):
     (['--check-trajectory', 'eight'], "unknown trajectory 'eight'"),
     (['--backend', 'serial', '--plant-params', 'robot.yaml'], 'it needs --backend sim'),
     (['--plant-params', '/nonexistent/robot.yaml'], '--plant-params /nonexistent/robot.yaml'),
+    (['--odometry', '--square-side', '-2'], '--square-side must be a positive number'),
+    (['--odometry', '--odometry-runs', '0'], '--odometry-runs must be at least 1'),
+    (['--odometry', '--tape', 'nan'], '--tape must be a length >= 0'),
 ])
 def test_calibrate_refuses_a_bad_argument_before_anything_moves(tmp_path, arguments, named):
     out = tmp_path / 'calibration'
@@ -235,3 +239,36 @@ def test_calibrate_reads_the_simulated_robot_as_rcl_gives_it_to_sim_plant(tmp_pa
     params.write_text('sim_plant:\n  ros__parameters:\n    robot:\n      mas: 14.3\n')
     with pytest.raises(InvalidParameterError, match='sim_plant declares no robot.mas'):
         simulated_robot(str(params))
+
+
+def test_calibrate_odometry_finds_the_hidden_wheels_and_cuts_the_true_error(tmp_path):
+    """Issue 21 in simulation: 0.5 % wheel diameters and 2 % track, found by UMBmark's squares.
+
+    The systematic end error falls at least 10-fold, the figure-eight's true-pose error at
+    least 5-fold and to within 2 mm of what the odometry reports, and the params file
+    carries the geometry to every node.
+    """
+    hidden = tmp_path / 'hidden.yaml'
+    hidden.write_text('sim_plant:\n  ros__parameters:\n    truth:\n'
+                      '      right_wheel_radius: 0.050125\n      left_wheel_radius: 0.049875\n'
+                      '      half_track: 0.51\n')
+    out = tmp_path / 'calibration'
+    result = subprocess.run([sys.executable, '-m', 'wmr_control.cli.calibrate', '--out', str(out),
+                             '--plant-params', str(hidden), '--odometry', '--mass', '10.0',
+                             '--square-side', '1.0', '--odometry-runs', '1'],
+                            cwd=REPO, capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
+    odometry = json.loads((out / 'odometry.json').read_text())
+    assert odometry['wheel_diameter_ratio'] == pytest.approx(1.0025 / 0.9975, abs=2e-4)
+    assert odometry['half_track_m'] == pytest.approx(0.51, abs=5e-4)
+    assert odometry['umbmark_nominal_m'] / odometry['umbmark_calibrated_m'] >= 10.0
+    robot = yaml.safe_load((out / 'robot.yaml').read_text())['/**']['ros__parameters']['robot']
+    assert robot['wheel_diameter_ratio'] == odometry['wheel_diameter_ratio']
+    assert robot['half_track'] == odometry['half_track_m']
+    before = json.loads((out / 'before.json').read_text())['metrics']
+    after = json.loads((out / 'after.json').read_text())['metrics']
+    assert before['true_rms_position_error_m'] / after['true_rms_position_error_m'] >= 5.0
+    assert after['true_rms_position_error_m'] - after['rms_position_error_m'] <= 0.002
+    # The dynamics identified on the calibrated geometry (the mass is the weighed one).
+    assert robot['inertia'] == pytest.approx(5.0, rel=0.05)
+    assert 'UMBmark systematic error' in (out / 'report.txt').read_text()

@@ -130,3 +130,21 @@ def test_odometry_calibration_needs_two_runs_and_a_sane_measurement():
                      measurement_std_m=-1.0)
     with pytest.raises(InvalidParameterError, match=r'\(N >= 2, 2\)'):
         replay(np.zeros((5, 3)), COUNTS, NOMINAL, (0.0, 0.0, 0.0))
+
+
+def test_a_tape_measured_end_is_read_in_mm_and_bad_lines_are_named():
+    import io
+    from wmr_control.cli.calibrate_odometry import ask_end_position, wait_for_placement
+    shown = io.StringIO()
+    assert ask_end_position('square cw 1/2', io.StringIO('-12 31.5\n'), shown) == \
+        pytest.approx((-0.012, 0.0315))
+    assert 'in mm' in shown.getvalue() and 'square cw 1/2' in shown.getvalue()
+    assert ask_end_position('run', io.StringIO('4, -7\n'), io.StringIO()) == \
+        pytest.approx((0.004, -0.007))
+    for line, named in (('', 'none came'), ('12\n', 'two numbers'), ('a b\n', 'two numbers'),
+                        ('1e9 0\n', 'within 10 m')):
+        with pytest.raises(InvalidParameterError, match=named):
+            ask_end_position('run', io.StringIO(line), io.StringIO())
+    wait_for_placement('run', io.StringIO('\n'), io.StringIO())
+    with pytest.raises(InvalidParameterError, match='stdin ended'):
+        wait_for_placement('run', io.StringIO(''), io.StringIO())

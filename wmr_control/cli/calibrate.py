@@ -3,6 +3,11 @@
     calibrate --out out/calib --mass 12.4 --backend serial --port /dev/ttyACM0
     calibrate --out out/calib --mass 14.3 --plant-params hidden_robot.yaml     # simulated
 
+0. with ``--odometry``: drives UMBmark's squares (clockwise and counter-clockwise, the robot
+   following its own encoder odometry), takes where each really ended (the simulator's
+   ground truth, or the user's tape measure at the prompt), fits the wheel diameter ratio
+   and the effective half track, and drives the squares again with them (the true end
+   error before and after); everything that follows uses the calibrated geometry;
 1. drives the excitation trajectory (tracker, configuration c, the default model) and
    records it;
 2. identifies the robot from its duty and encoder counts (identify: fit, intervals,
@@ -29,9 +34,10 @@ from typing import List, Optional, Sequence
 
 import yaml
 
-from wmr_control.cli import identify
+from wmr_control.cli import calibrate_odometry, identify
 from wmr_control.cli.pipeline import load_params_file
 from wmr_control.cli.study import check_writable
+from wmr_control.core.robot import RobotParams
 from wmr_control.core.trajectories import make_trajectory
 from wmr_control.errors import InvalidParameterError, WmrError
 from wmr_control.ros.params import MOTOR_SPECS, ROBOT_SPECS
@@ -79,11 +85,17 @@ def simulated_robot(path: str) -> dict:
 
 def _check(args) -> None:
     """Refuse what would fail later, before the robot moves or anything is written."""
-    for name in ('mass', 'excitation_duration', 'check_duration', 'wheel_radius', 'half_track'):
+    for name in ('mass', 'excitation_duration', 'check_duration', 'wheel_radius', 'half_track',
+                 'square_side'):
         value = getattr(args, name)
         if value is not None and not (math.isfinite(value) and value > 0.0):
             raise InvalidParameterError(f'--{name.replace("_", "-")} must be a positive '
                                         f'number, got {value}')
+    if args.odometry_runs < 1:
+        raise InvalidParameterError(f'--odometry-runs must be at least 1 (a direction), got '
+                                    f'{args.odometry_runs}')
+    if not (math.isfinite(args.tape) and args.tape >= 0.0):
+        raise InvalidParameterError(f'--tape must be a length >= 0 [m], got {args.tape}')
     if args.plant_params and args.backend != 'sim':
         raise InvalidParameterError('--plant-params is the simulated robot: it needs '
                                     '--backend sim')
@@ -92,6 +104,39 @@ def _check(args) -> None:
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise InvalidParameterError(f'{out} exists and is not an empty folder: give a new one')
     check_writable(out, '--out')
+
+
+def _sections(plant: dict, robot: RobotParams) -> dict:
+    """Give the params-file sections of a run whose odometry counts with ``robot``."""
+    geometry = calibrate_odometry.geometry_values(robot)
+    sections = {'/**': {'ros__parameters': dict(geometry)}}
+    if plant:
+        sections['sim_plant'] = {'ros__parameters': calibrate_odometry.odometry_sections(
+            plant['sim_plant']['ros__parameters'], robot)}
+    return sections
+
+
+def _odometry(args, backend: List[str], plant: dict, nominal: RobotParams, out: Path):
+    """Step 0: UMBmark's squares, the fitted geometry, the squares again; give it and a report."""
+    simulated = args.backend == 'sim'
+    measure = ['-p', 'measurement:=encoders'] if simulated else []
+    squares = {}
+    for label, robot in (('nominal', nominal), ('calibrated', None)):
+        if robot is None:
+            geometry = calibrate_odometry.fit(squares['nominal'], nominal,
+                                              0.0 if simulated else args.tape)
+            robot = geometry.robot(nominal)
+        print(f'calibrate: 0/4 odometry, UMBmark squares of {args.square_side:g} m, {label} '
+              'geometry', flush=True)
+        params = _params_file(out / f'odometry_{label}_params.yaml', _sections(plant, robot))
+        squares[label] = calibrate_odometry.drive_squares(
+            _run_tracker, backend + measure + ['-p', f'params_file:={params}'],
+            args.square_side, args.odometry_runs, robot, out, simulated, label)
+    (out / 'odometry.json').write_text(json.dumps(calibrate_odometry.summary(
+        geometry, squares['nominal'], squares['calibrated']), indent=2) + '\n',
+        encoding='utf-8')
+    return robot, calibrate_odometry.report_lines(geometry, squares['nominal'],
+                                                  squares['calibrated'])
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -108,6 +153,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument('--check-duration', type=float, default=20.0, help='[s]')
     parser.add_argument('--wheel-radius', type=float, default=None)
     parser.add_argument('--half-track', type=float, default=None)
+    parser.add_argument('--odometry', action='store_true',
+                        help="first calibrate the odometry on UMBmark's squares")
+    parser.add_argument('--square-side', type=float, default=2.0,
+                        help='side of the squares [m] (UMBmark: 4)')
+    parser.add_argument('--odometry-runs', type=int, default=2,
+                        help='runs in each direction (UMBmark: 5)')
+    parser.add_argument('--tape', type=float, default=0.001,
+                        help='backend serial: the resolution the end positions are read to '
+                        '[m] (it bounds the intervals below)')
     args = parser.parse_args(argv)
     try:
         _check(args)
@@ -130,14 +184,33 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         geometry += ['--wheel-radius', str(args.wheel_radius)]
     if args.half_track is not None:
         geometry += ['--half-track', str(args.half_track)]
+    defaults = RobotParams()
+    nominal = RobotParams(wheel_radius_m=args.wheel_radius or defaults.wheel_radius_m,
+                          half_track_m=args.half_track or defaults.half_track_m)
+    checks = []                       # the check runs' extra arguments
+    odometry_lines: List[str] = []
     try:
         before_params = _params_file(out / 'before_params.yaml',
                                      plant or {'/**': {'ros__parameters': {}}})
+        excitation_params = before_params
+        if args.odometry:
+            calibrated, odometry_lines = _odometry(args, backend, plant, nominal, out)
+            geometry = ['--wheel-radius', repr(calibrated.wheel_radius_m), '--half-track',
+                        repr(calibrated.half_track_m), '--wheel-diameter-ratio',
+                        repr(calibrated.wheel_diameter_ratio)]
+            before_params = _params_file(out / 'before_params.yaml',
+                                         _sections(plant, nominal))
+            excitation_params = _params_file(out / 'excitation_params.yaml',
+                                             _sections(plant, calibrated))
+            plant = _sections(plant, calibrated)
+            plant.pop('/**')
+            if args.backend == 'sim':
+                checks = ['-p', 'measurement:=encoders']   # the odometry's error, and the truth
         print(f'calibrate: 1/4 excitation, {args.excitation_duration:g} s', flush=True)
         _run_tracker(backend + ['-p', 'trajectory:=excitation', '-p',
                                 f'duration:={args.excitation_duration}', '-p',
                                 f'record:={out / "excitation"}', '-p',
-                                f'params_file:={before_params}', '-p', 'settle_time:=1.0'],
+                                f'params_file:={excitation_params}', '-p', 'settle_time:=1.0'],
                      'excitation')
         print('calibrate: 2/4 identification', flush=True)
         identify_args = [str(out / 'excitation'), '--out', str(out / 'robot.yaml')] + geometry
@@ -154,20 +227,25 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                   f'{label} ({"default" if label == "before" else "identified"} model)',
                   flush=True)
             report = out / f'{label}.json'
-            _run_tracker(backend + ['-p', f'trajectory:={args.check_trajectory}', '-p',
-                                    f'duration:={args.check_duration}', '-p',
-                                    f'params_file:={params}', '-p', f'json:={report}', '-p',
-                                    f'settle_time:={min(5.0, args.check_duration / 2)}'],
-                         f'{label} check')
+            _run_tracker(backend + checks + [
+                '-p', f'trajectory:={args.check_trajectory}', '-p',
+                f'duration:={args.check_duration}', '-p', f'params_file:={params}', '-p',
+                f'json:={report}', '-p', f'settle_time:={min(5.0, args.check_duration / 2)}'],
+                f'{label} check')
             results[label] = json.loads(report.read_text())['metrics']
     except (RuntimeError, OSError, ValueError) as error:
         parser.exit(2, f'calibrate: error: {error}\n')
-    lines = [f'{args.check_trajectory}, {args.check_duration:g} s, configuration c:',
-             f'{"":28s} {"default model":>15s} {"identified":>15s}']
-    for key, unit, scale in (('rms_position_error_m', 'mm', 1e3),
-                             ('max_position_error_m', 'mm', 1e3),
-                             ('rms_heading_error_rad', 'mrad', 1e3)):
-        lines.append(f'{key + " [" + unit + "]":28s} {results["before"][key] * scale:15.3f} '
+    lines = odometry_lines + [
+        f'{args.check_trajectory}, {args.check_duration:g} s, configuration c:',
+        f'{"":32s} {"default model":>15s} {"identified":>15s}']
+    rows = [('rms_position_error_m', 'mm', 1e3), ('max_position_error_m', 'mm', 1e3),
+            ('rms_heading_error_rad', 'mrad', 1e3)]
+    if 'true_rms_position_error_m' in results['before']:
+        # The simulated robot's true pose beside its odometry's (which is all it knows).
+        rows += [('true_rms_position_error_m', 'mm', 1e3),
+                 ('true_max_position_error_m', 'mm', 1e3)]
+    for key, unit, scale in rows:
+        lines.append(f'{key + " [" + unit + "]":32s} {results["before"][key] * scale:15.3f} '
                      f'{results["after"][key] * scale:15.3f}')
     lines.append(f'params file: {out / "robot.yaml"} (tracker -p params_file:=...)')
     (out / 'report.txt').write_text('\n'.join(lines) + '\n', encoding='utf-8')

@@ -20,6 +20,7 @@ defaults. ``--torque`` fits instead from the drive torques only sim_plant record
 """
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
 import sys
 from typing import Dict, List, Optional, Sequence, Tuple
@@ -269,6 +270,7 @@ def params_yaml(robot: RobotParams, motor: MotorParams, comment: str) -> str:
     tree = {'/**': {'ros__parameters': {
         'robot': {'mass': robot.mass_kg, 'inertia': robot.inertia_kg_m2,
                   'wheel_radius': robot.wheel_radius_m, 'half_track': robot.half_track_m,
+                  'wheel_diameter_ratio': robot.wheel_diameter_ratio,
                   'com_offset': robot.com_offset_m,
                   'viscous_friction': robot.viscous_friction_N_m_s,
                   'coulomb_friction': robot.coulomb_friction_N_m},
@@ -330,6 +332,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         help='the robot weighed [kg]: gives the scale (else scale-free)')
     parser.add_argument('--wheel-radius', type=float, default=RobotParams().wheel_radius_m)
     parser.add_argument('--half-track', type=float, default=RobotParams().half_track_m)
+    parser.add_argument('--wheel-diameter-ratio', type=float, default=1.0,
+                        help="the right wheel's diameter over the left's (calibrate --odometry "
+                        'measures it): written to the params file as it is')
     parser.add_argument('--battery-voltage', type=float,
                         default=MotorParams().battery_voltage_V)
     parser.add_argument('--counts-per-rev', type=int, default=None,
@@ -347,6 +352,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                        f'{args.mass}\n')
     try:
         # Before the fit, not after it (the fit would be lost).
+        RobotParams(wheel_diameter_ratio=args.wheel_diameter_ratio)
         for path, what in ((args.out, 'the params file (--out)'),
                            (args.figure, 'the figure (--figure)')):
             if path:
@@ -387,6 +393,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except (WmrError, OSError) as error:
         parser.exit(2, f'identify: error: {error}\n')
     sys.stdout.write('\n'.join(lines) + '\n')
+    robot = replace(robot, wheel_diameter_ratio=args.wheel_diameter_ratio)
     if args.out:
         out = Path(args.out)
         try:
