@@ -4,6 +4,7 @@ The serial bridge and the tracker against the real firmware, running in simavr u
 project's harness.
 """
 
+import contextlib
 import gc
 import json
 import math
@@ -112,10 +113,10 @@ def test_a_drivers_steps_and_teleop_through_the_firmware_on_a_robot_the_model_do
             assert row['ended_saturated'] == 0 and row['reversals_against'] == 0, row
 
 
-@pytest.fixture
-def board(tmp_path, ros_domain):
-    """Give (harness, ros): the default robot's firmware in simavr, a ROS harness of its own."""
-    harness = Harness(tmp_path / 'link').start()
+@contextlib.contextmanager
+def _running(harness, ros_domain):
+    """Give (harness, ros): ``harness`` started, a ROS harness of its own; both closed after."""
+    harness.start()
     ros = RosHarness(ros_domain)
     try:
         yield harness, ros
@@ -124,6 +125,13 @@ def board(tmp_path, ros_domain):
             ros.close()
         finally:
             harness.stop()
+
+
+@pytest.fixture
+def board(tmp_path, ros_domain):
+    """Give (harness, ros): the default robot's firmware in simavr, a ROS harness of its own."""
+    with _running(Harness(tmp_path / 'link'), ros_domain) as both:
+        yield both
 
 
 def _duty_driver(ros):
@@ -194,10 +202,9 @@ def test_on_hidden_wheels_the_bridges_odometry_drifts_from_the_harnesss_true_pos
     from wmr_sim.plant import TrueGeometry
     truth = TrueGeometry(right_wheel_radius_m=0.05 * 1.0025, left_wheel_radius_m=0.05 * 0.9975,
                          half_track_m=0.5 * 1.02)
-    harness = Harness(tmp_path / 'link', robot=write_robot(
-        tmp_path / 'robot.txt', RobotParams(), MotorParams(), truth=truth)).start()
-    ros = RosHarness(ros_domain)
-    try:
+    hidden = Harness(tmp_path / 'link', robot=write_robot(
+        tmp_path / 'robot.txt', RobotParams(), MotorParams(), truth=truth))
+    with _running(hidden, ros_domain) as (harness, ros):
         bridge = _bridge(ros, harness.link)
         driver, duty = _duty_driver(ros)
         odometry = Collector(driver, Odometry, 'odom', 1000)
@@ -207,11 +214,6 @@ def test_on_hidden_wheels_the_bridges_odometry_drifts_from_the_harnesss_true_pos
         rotation = odometry.last.pose.pose.orientation
         believed = 2.0 * math.atan2(rotation.z, rotation.w)
         true_theta = harness.poses[-1].theta
-    finally:
-        try:
-            ros.close()
-        finally:
-            harness.stop()
     assert 0.5 < true_theta < 3.0
     assert believed / true_theta == pytest.approx(1.02, abs=0.004)
 
@@ -525,9 +527,8 @@ def test_the_firmware_reports_the_battery_and_the_bridge_publishes_it_as_it_sags
     built = build(tmp_path / 'battery', BATTERY='1')
     robot_file = write_robot(tmp_path / 'robot.txt', RobotParams(),
                              MotorParams(battery_resistance_ohm=0.3))
-    harness = Harness(tmp_path / 'link', elf=built['elf'], robot=robot_file).start()
-    ros = RosHarness(ros_domain)
-    try:
+    with _running(Harness(tmp_path / 'link', elf=built['elf'], robot=robot_file),
+                  ros_domain) as (harness, ros):
         bridge = _bridge(ros, harness.link)
         driver, duty = _duty_driver(ros)
         battery = Collector(driver, BatteryState, 'battery', 1000)
@@ -539,9 +540,6 @@ def test_the_firmware_reports_the_battery_and_the_bridge_publishes_it_as_it_sags
         loaded = min(message.voltage for message in battery.messages[count:])
         # 0.3 ohm times both motors' current, several amps at the start.
         assert loaded < at_rest - 1.0
-    finally:
-        ros.close()
-        harness.stop()
 
 
 def test_kill_9_of_the_bridge_under_a_1_khz_publisher_stops_the_motors_within_the_watchdog(
