@@ -37,6 +37,14 @@ def ros(ros_domain):
     harness.close()
 
 
+@pytest.fixture
+def other_participant(ros_domain):
+    """Give a second context in the test's domain: a participant of its own."""
+    harness = RosHarness(ros_domain)
+    yield harness
+    harness.close()
+
+
 def publish_odometry(ros, node, publisher, stamps_ns=None, count=1, pose=(0.0, -0.25, 0.0),
                      spin_s=0.0):
     """Publish odometry at rest at ``pose``, one per stamp, spinning ``spin_s`` after each.
@@ -521,3 +529,53 @@ def test_a_simulation_that_passes_its_end_without_its_last_step_ends_and_says_so
     assert not tracker.finished()
     tracker._latest_ns = tracker.end_ns + 2_100_000_000       # it was lost
     assert tracker.finished() and tracker.timed_out
+
+
+@pytest.mark.parametrize('kind', ['PoseStamped', 'PoseWithCovarianceStamped', 'Odometry'])
+def test_an_external_pose_moves_the_tracked_pose_into_its_frame(ros, other_participant, kind):
+    """Motion capture (PoseStamped), AMCL (PoseWithCovarianceStamped) or a localizer (Odometry).
+
+    With a time constant of 0 (a raw correction) the tracked pose is the external one at its
+    stamp, carried on by the odometry; the tracking error is taken from there.
+    """
+    import geometry_msgs.msg
+    from wmr_control.core.kanayama import tracking_error
+    from wmr_control.core.trajectories import ReferenceSample
+    from wmr_control.ros.convert import yaw_to_quaternion
+    msg_type = Odometry if kind == 'Odometry' else getattr(geometry_msgs.msg, kind)
+    controller = ros.add(KinematicController(context=ros.context, parameter_overrides=[
+        Parameter('external_pose', value='mocap'),
+        Parameter('external_pose.time_constant', value=0.0)]))
+    driver, trajectory_pub = _trajectory_publisher_node(ros)
+    odom_pub = driver.create_publisher(Odometry, 'odom', 10)
+    # In a participant of its own, as a mocap driver is: one participant cannot have a
+    # topic of two types (the controller's first reader is a PoseStamped one).
+    mocap_pub = other_participant.node('mocap_driver').create_publisher(msg_type, 'mocap', 10)
+    errors = Collector(driver, Vector3Stamped, 'tracking_error')
+    # The controller reads the type the publisher has (its first guess: PoseStamped).
+    assert ros.spin_until(lambda: trajectory_pub.get_subscription_count() and
+                          odom_pub.get_subscription_count() and
+                          mocap_pub.get_subscription_count() and
+                          controller.error_publisher.get_subscription_count(), 10.0)
+    first = [ReferenceSample(t, t, 0.0, 0.0, 0.3, 0.2, 0.5, -0.4) for t in (0.0, 1.0, 2.0)]
+    trajectory_pub.publish(trajectory_message(first, 4 * 10**9, 'odom'))
+    assert ros.spin_until(lambda: controller.references.exact(6 * 10**9) is not None)
+    external = msg_type()
+    external.header.stamp = ns_to_stamp(4 * 10**9)
+    external.header.frame_id = 'map'
+    pose = external.pose.pose if kind != 'PoseStamped' else external.pose
+    pose.position.x, pose.position.y = 0.2, 0.1
+    pose.orientation = yaw_to_quaternion(0.05)
+    mocap_pub.publish(external)                 # before any odometry of its time: ignored
+    assert ros.spin_until(lambda: controller.external_ignored == 1)
+    publish_odometry(ros, driver, odom_pub, [4 * 10**9], pose=(0.0, 0.0, 0.0))
+    assert ros.spin_until(lambda: len(errors) == 1)
+    mocap_pub.publish(external)
+    assert ros.spin_until(lambda: controller.correction.updates == 1)
+    publish_odometry(ros, driver, odom_pub, [4 * 10**9 + 500_000_000], pose=(0.0, 0.0, 0.0))
+    assert ros.spin_until(lambda: len(errors) == 2)
+    expected = tracking_error((0.2, 0.1, 0.05),
+                              controller.references.at(4 * 10**9 + 500_000_000).pose)
+    vector = errors.last.vector
+    assert (vector.x, vector.y, vector.z) == pytest.approx(expected, abs=1e-9)
+    assert controller.external_subscription.msg_type is msg_type

@@ -27,9 +27,10 @@ from wmr_control.core.kanayama import KanayamaController, KanayamaGains, trackin
 from wmr_control.core.metrics import tracking_metrics
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.odometry import EncoderOdometry
+from wmr_control.core.pose_fusion import FusionParams, PoseCorrection
 from wmr_control.core.robot import offset_pose, point_offset_m, Pose, RobotParams, wrap_angle
 from wmr_control.core.trajectories import Trajectory
-from wmr_control.core.validation import check_positive
+from wmr_control.core.validation import check_non_negative, check_positive
 from wmr_control.errors import InvalidParameterError
 from wmr_sim.plant import EncoderParams, Plant, PlantParams, TrueGeometry
 
@@ -43,6 +44,27 @@ LOG_COLUMNS = ('t', 'x_ref', 'y_ref', 'theta_ref', 'v_ref', 'w_ref',
                'saturated', 'tau_right_delivered', 'tau_left_delivered')
 #: tau_right/left are what the controller commanded at t; *_delivered the mean torque the
 #: motors gave over the period that followed (the plant's; NaN on the ideal plant).
+
+
+@dataclass(frozen=True)
+class ExternalPose:
+    """An external pose (motion capture) of the true pose of P, fused with encoder odometry.
+
+    ``every_steps`` control periods apart, with Gaussian noise (seeded by the run's seed),
+    fused as kinematic_controller does (core/pose_fusion.py).
+    """
+
+    every_steps: int = 10
+    position_noise_m: float = 0.001
+    heading_noise_rad: float = 0.005
+    fusion: FusionParams = field(default_factory=FusionParams)
+
+    def __post_init__(self):
+        if not isinstance(self.every_steps, int) or self.every_steps < 1:
+            raise InvalidParameterError('ExternalPose.every_steps must be an integer >= 1, got '
+                                        f'{self.every_steps!r}')
+        check_non_negative('ExternalPose', 'position_noise_m', self.position_noise_m)
+        check_non_negative('ExternalPose', 'heading_noise_rad', self.heading_noise_rad)
 
 
 @dataclass(frozen=True)
@@ -79,6 +101,8 @@ class LoopConfig:
     # by seed); the reference is sampled at the true time, but the controllers (odometry
     # speeds, adaptation) take every period as dt, as a fixed-rate loop on a busy host does.
     period_jitter: float = 0.0
+    # With measurement encoders: an external pose fused with the odometry (None: none).
+    external_pose: Optional[ExternalPose] = None
 
     def __post_init__(self):
         if self.config not in CONFIGS:
@@ -213,6 +237,10 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
         ticks = plant.encoder_ticks()
         odometry.reset(start_p, ticks)
         read_ticks = [ticks]      # what the odometry read (odometry calibration replays it)
+    correction = None
+    if odometry is not None and loop.external_pose is not None:
+        correction = PoseCorrection(loop.external_pose.fusion)
+        external_noise = np.random.default_rng((loop.seed, 11))
     rows = []
     delayed = collections.deque([(0.0, 0.0)] * loop.command_delay_steps)
     report_every = max(1, steps // 20)
@@ -229,6 +257,15 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
                 odometry.update(ticks, dt)
                 read_ticks.append(ticks)
             pose_p = odometry.pose
+            if correction is not None:
+                if k % loop.external_pose.every_steps == 0:
+                    true_p = plant.pose_p
+                    noise = external_noise.normal(0.0, 1.0, 3) * (
+                        loop.external_pose.position_noise_m, loop.external_pose.position_noise_m,
+                        loop.external_pose.heading_noise_rad)
+                    correction.update(t, (true_p[0] + noise[0], true_p[1] + noise[1],
+                                          true_p[2] + noise[2]), pose_p)
+                pose_p = correction.apply(pose_p)
             v, w = odometry.v, odometry.w
         elif ideal:
             pose_p = plant.pose_p

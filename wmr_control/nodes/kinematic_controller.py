@@ -12,13 +12,20 @@ feedforward), then ``cmd_vel``
 
 No odometry for ``odom_timeout`` seconds, or no reference covering it: a zero command, and a
 warning once (not once per cycle); it resumes by itself.
+
+With ``external_pose`` (a topic of geometry_msgs/PoseStamped, PoseWithCovarianceStamped or
+nav_msgs/Odometry, whichever its publishers use: motion capture, AMCL, a localizer), the
+pose it tracks is the odometry's moved into the external frame by a transform that follows
+each external pose with a lag of ``external_pose.time_constant`` (core/pose_fusion.py): the
+odometry's smoothness, the external frame's lack of drift, and no jump.
 """
 
 import collections
 import sys
 from typing import Any, Dict, Optional, Tuple
 
-from geometry_msgs.msg import AccelStamped, Twist, TwistStamped, Vector3Stamped
+from geometry_msgs.msg import (AccelStamped, PoseStamped, PoseWithCovarianceStamped, Twist,
+                               TwistStamped, Vector3Stamped)
 from nav_msgs.msg import Odometry
 from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEventCallbacks
 from rclpy.node import Node
@@ -26,14 +33,16 @@ from rclpy.qos import DurabilityPolicy, qos_policy_name_from_kind, QoSProfile, R
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_control.core.kanayama import KanayamaController, KanayamaGains, tracking_error
+from wmr_control.core.pose_fusion import FusionParams, interpolate_pose, PoseCorrection
 from wmr_control.core.reference_buffer import ReferenceBuffer
 from wmr_control.core.robot import offset_pose, TRACKED_POINTS
 from wmr_control.core.trajectories import ReferenceSample
 from wmr_control.errors import InvalidCommandError, InvalidParameterError
 from wmr_control.ros import params as ros_params
-from wmr_control.ros.convert import (ns_to_stamp, odometry_pose, odometry_velocity, stamp_to_ns,
-                                     trajectory_samples)
-from wmr_control.ros.runtime import lean_publisher, lean_subscription, run_node
+from wmr_control.ros.convert import (external_pose, ns_to_stamp, odometry_pose,
+                                     odometry_velocity, stamp_to_ns, trajectory_samples)
+from wmr_control.ros.runtime import (FollowingSubscription, lean_publisher, lean_subscription,
+                                     run_node)
 
 SPECS = [
     ros_params.Spec('k_x', 10.0, 'Kanayama gain on the along-track error [1/s]', 1e-6, 1e4),
@@ -48,8 +57,17 @@ SPECS = [
                     read_only=True),
     ros_params.Spec('frame_id', 'base_link', 'frame of cmd_vel and tracking_error',
                     read_only=True),
+    ros_params.Spec('external_pose', '', 'topic of an external pose to track in (PoseStamped, '
+                    'PoseWithCovarianceStamped or Odometry: motion capture, AMCL, a localizer), '
+                    'fused with the odometry; empty: the odometry alone', read_only=True),
+    ros_params.Spec('external_pose.time_constant', 1.0, 'lag with which the tracked pose '
+                    'follows the external one [s]; 0: at once (a raw correction, with jumps)',
+                    0.0, 600.0),
     ros_params.FRAME_PREFIX,
 ]
+
+#: How much odometry to keep for matching an external pose's stamp [ns].
+POSE_HISTORY_NS = 2 * 10 ** 9
 
 
 #: Odometry and reference stamps further apart than this are on different clocks: a run's
@@ -69,6 +87,7 @@ class Settings:
         self.odom_timeout_ns = int(float(values['odom_timeout']) * 1e9)
         if self.odom_timeout_ns <= 0:
             raise InvalidParameterError('odom_timeout must be > 0')
+        self.fusion = FusionParams(float(values['external_pose.time_constant']))
 
 
 class KinematicController(Node):
@@ -91,6 +110,7 @@ class KinematicController(Node):
         self._stopped = True
         self.shutting_down = False
         self.commands_sent = 0
+        self.external_ignored = 0
         self.add_on_set_parameters_callback(ros_params.validating_callback(
             self, [spec for spec in SPECS if not spec.read_only],
             Settings, self._apply))
@@ -119,11 +139,37 @@ class KinematicController(Node):
         self._seen_trajectories: 'collections.OrderedDict[tuple, None]' = \
             collections.OrderedDict()
         lean_subscription(self, Odometry, 'odom', self.odom_callback, 10)
+        # The external pose: the odometry's poses of the last seconds, to match its stamps.
+        self.correction: Optional[PoseCorrection] = None
+        self._odometry_poses: 'collections.deque[Tuple[int, tuple]]' = collections.deque()
+        if current['external_pose']:
+            self.correction = PoseCorrection(self.settings.fusion)
+            self.external_subscription = FollowingSubscription(
+                self, current['external_pose'],
+                (PoseStamped, PoseWithCovarianceStamped, Odometry), self.external_pose_callback,
+                10)
         self.watchdog = self.create_timer(0.05, self.watchdog_callback)
 
     def _apply(self, settings: Settings) -> None:
         self.settings = settings
         self.controller = KanayamaController(settings.gains)
+        if self.correction is not None:
+            self.correction.params = settings.fusion
+
+    def external_pose_callback(self, msg) -> None:
+        """Move the odometry -> external transform toward this pose (at its stamp)."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        poses = self._odometry_poses
+        if not poses or not poses[0][0] <= stamp <= poses[-1][0] + self.settings.odom_timeout_ns:
+            self.external_ignored += 1
+            return     # no odometry of its time to compare it with (too old, or from ahead)
+        # The odometry's pose at the external pose's stamp: the nearest one before it and
+        # after it, interpolated.
+        before = max((entry for entry in poses if entry[0] <= stamp), key=lambda e: e[0])
+        after = next((entry for entry in poses if entry[0] >= stamp), before)
+        share = 0.0 if after[0] == before[0] else (stamp - before[0]) / (after[0] - before[0])
+        odometry = interpolate_pose(before[1], after[1], share)
+        self.correction.update(stamp * 1e-9, external_pose(msg), odometry)
 
     def incompatible_qos_callback(self, event: QoSRequestedIncompatibleQoSInfo) -> None:
         """Say that a trajectory publisher cannot reach us, and why."""
@@ -192,6 +238,10 @@ class KinematicController(Node):
             self.references = ReferenceBuffer()
         self._last_answered_ns = stamp
         self._last_odom_ns = self.get_clock().now().nanoseconds
+        if self.correction is not None:
+            self._odometry_poses.append((stamp, odometry_pose(msg)))
+            while self._odometry_poses[0][0] < stamp - POSE_HISTORY_NS:
+                self._odometry_poses.popleft()
         if self._pending is not None:
             # The reference for the older one never came: answer it with what there is.
             pending, self._pending = self._pending, None
@@ -235,6 +285,8 @@ class KinematicController(Node):
                            f'{stamp * 1e-9:.3f} s; is trajectory_publisher running?')
             return
         pose = odometry_pose(msg)
+        if self.correction is not None:
+            pose = self.correction.apply(pose)
         v, w = odometry_velocity(msg)
         tracked = offset_pose(pose, self.settings.offset_m)
         error = tracking_error(tracked, reference.pose)

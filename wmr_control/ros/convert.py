@@ -45,6 +45,12 @@ def odometry_pose(msg: Odometry) -> Pose:
     return (position.x, position.y, quaternion_to_yaw(msg.pose.pose.orientation))
 
 
+def external_pose(msg) -> Pose:
+    """(x, y, theta) of a PoseStamped, PoseWithCovarianceStamped (AMCL's) or Odometry."""
+    pose = msg.pose.pose if hasattr(msg.pose, 'pose') else msg.pose
+    return (pose.position.x, pose.position.y, quaternion_to_yaw(pose.orientation))
+
+
 def odometry_velocity(msg: Odometry) -> Tuple[float, float]:
     """(v, w) of an Odometry message's twist (in its child frame)."""
     return msg.twist.twist.linear.x, msg.twist.twist.angular.z

@@ -87,26 +87,26 @@ class OdometryOutputs:
             self._tf.publish(TFMessage(transforms=[odometry_transform(odometry)]))
 
 
-class TwistSubscription:
-    """``cmd_vel`` as either geometry_msgs/Twist or TwistStamped: the type its publishers use.
+class FollowingSubscription:
+    """A topic read as whichever of several message types its publishers use.
 
-    One node cannot read both types on one topic (rcl refuses a second subscription of
-    another type), and DDS never matches a reader with a writer of another type, so a
-    TwistStamped reader would ignore teleop_twist_keyboard's Twist without a word. This one
-    looks at the graph every ``check_period_s`` and subscribes to the type the publishers
-    have (TwistStamped, Jazzy's convention, when there are both: the others are named in a
-    warning). The callback gets either message.
+    One node cannot read two types on one topic (rcl refuses a second subscription of
+    another type), and DDS never matches a reader with a writer of another type, so a reader
+    of the wrong type would hear nothing without a word. This one looks at the graph every
+    ``check_period_s`` and subscribes to the type the publishers have (the first of
+    ``types`` that they use when there are several: the others are named in a warning).
+    The callback gets whichever message. ``types``: in order of preference; ``first`` the
+    one to read until publishers appear.
     """
 
-    TYPES = {'geometry_msgs/msg/Twist': Twist, 'geometry_msgs/msg/TwistStamped': TwistStamped}
-
-    def __init__(self, node: Node, topic: str, callback, qos, stamped: bool = True,
-                 check_period_s: float = 0.25):
+    def __init__(self, node: Node, topic: str, types: Sequence[type], callback, qos,
+                 first: Optional[type] = None, check_period_s: float = 0.25):
         self._node = node
         self._callback = callback
         self._qos = qos
         self._warned_mixed = False
-        self.msg_type = TwistStamped if stamped else Twist
+        self.types = {_type_name(msg_type): msg_type for msg_type in types}
+        self.msg_type = first or types[0]
         self._subscription = lean_subscription(node, self.msg_type, topic, callback, qos)
         self.topic = self._subscription.topic_name
         self._timer = node.create_timer(check_period_s, self.graph_callback,
@@ -123,21 +123,42 @@ class TwistSubscription:
             self._node.get_logger().info(f'{self.topic}: reading {self.msg_type.__name__}, '
                                          'the type its publishers have')
             return
-        types = {info.topic_type for info in self._node.get_publishers_info_by_topic(self.topic)
-                 if info.topic_type in self.TYPES}
-        if not types:
+        used = {info.topic_type for info in self._node.get_publishers_info_by_topic(self.topic)
+                if info.topic_type in self.types}
+        if not used:
             return
-        wanted = TwistStamped if 'geometry_msgs/msg/TwistStamped' in types else Twist
-        if len(types) > 1 and not self._warned_mixed:
+        wanted = next(msg_type for name, msg_type in self.types.items() if name in used)
+        if len(used) > 1 and not self._warned_mixed:
             self._warned_mixed = True
+            others = sorted(self.types[name].__name__ for name in used
+                            if self.types[name] is not wanted)
             self._node.get_logger().warning(
-                f'{self.topic} has publishers of both Twist and TwistStamped: reading '
-                'TwistStamped, the Twist ones are not heard (give each driver a topic of its '
-                'own)')
+                f'{self.topic} has publishers of both {" and ".join(others)} and '
+                f'{wanted.__name__}: reading {wanted.__name__}, the {", ".join(others)} ones '
+                'are not heard (give each publisher a topic of its own)')
         if wanted is not self.msg_type:
             self._node.destroy_subscription(self._subscription)
             self._subscription = None
             self.msg_type = wanted
+
+
+def _type_name(msg_type: type) -> str:
+    """Give a message class's ROS name, e.g. geometry_msgs/msg/Twist."""
+    return f'{msg_type.__module__.split(".")[0]}/msg/{msg_type.__name__}'
+
+
+class TwistSubscription(FollowingSubscription):
+    """``cmd_vel`` as either geometry_msgs/Twist or TwistStamped: the type its publishers use.
+
+    TwistStamped, Jazzy's convention, when there are both (teleop_twist_keyboard publishes
+    Twist, Nav2 TwistStamped).
+    """
+
+    def __init__(self, node: Node, topic: str, callback, qos, stamped: bool = True,
+                 check_period_s: float = 0.25):
+        super().__init__(node, topic, (TwistStamped, Twist), callback, qos,
+                         first=TwistStamped if stamped else Twist,
+                         check_period_s=check_period_s)
 
 
 EXECUTORS = ('events', 'single')
