@@ -1,11 +1,22 @@
-"""Odometry calibration (issue 21): UMBmark's squares, the fitted geometry, the true pose."""
+"""Odometry calibration (issue 21): UMBmark's squares, the fitted geometry, the true pose.
 
+Pure tests, then calibrate through the firmware in simavr with the ends typed at its prompt.
+"""
+
+import json
 import math
+import subprocess
+import sys
+import threading
+import time
 
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
+import yaml
 
+from firmware_helpers import build, Harness, REPO, write_robot
+from wmr_control.core.motor import MotorParams
 from wmr_control.core.odometry import EncoderOdometry
 from wmr_control.core.odometry_calibration import (fit_geometry, OdometryRun, replay,
                                                    umbmark_error_m)
@@ -148,3 +159,71 @@ def test_a_tape_measured_end_is_read_in_mm_and_bad_lines_are_named():
     wait_for_placement('run', io.StringIO('\n'), io.StringIO())
     with pytest.raises(InvalidParameterError, match='stdin ended'):
         wait_for_placement('run', io.StringIO(''), io.StringIO())
+
+
+def test_calibrate_odometry_through_the_firmware_with_the_ends_typed_in(tmp_path, ros_domain):
+    """Issue 21 through the firmware in simavr: UMBmark's squares, ends typed at the prompt.
+
+    The hidden robot's wheels (0.5 % diameters, 2 % track) in the harness; the "tape" is the
+    harness's true pose, typed in mm in the frame of each run's start (the robot stays where
+    a run left it: every run starts there, as its odometry does), rounded to 1 mm. Not a
+    serial test (test_hil.py's): the fit compares where the robot ended with what its
+    odometry counted, whatever the host's timing made of the path.
+    """
+    build()
+    harness = Harness(tmp_path / 'link', robot=write_robot(
+        tmp_path / 'robot.txt', RobotParams(), MotorParams(), truth=HIDDEN)).start()
+    out = tmp_path / 'calibration'
+    process = subprocess.Popen(
+        [sys.executable, '-u', '-m', 'wmr_control.cli.calibrate', '--out', str(out),
+         '--backend', 'serial', '--port', str(harness.link), '--odometry-only',
+         '--square-side', '0.5', '--odometry-runs', '1'],
+        cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True)
+    shown = []
+
+    def read():
+        while True:
+            text = process.stdout.read(1)
+            if not text:
+                return
+            shown.append(text)
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    placed = measured = 0
+    try:
+        deadline = time.monotonic() + 600
+        while process.poll() is None and time.monotonic() < deadline:
+            text = ''.join(shown)
+            if text.count('Enter to drive') > placed:
+                start = harness.poses[-1]          # the robot is placed: where it stands
+                process.stdin.write('\n')
+                process.stdin.flush()
+                placed += 1
+            elif text.count('Where did the robot end') > measured:
+                time.sleep(0.5)                    # at rest (the watchdog stopped it)
+                end = harness.poses[-1]
+                dx, dy = end.x - start.x, end.y - start.y
+                along = math.cos(start.theta) * dx + math.sin(start.theta) * dy
+                across = -math.sin(start.theta) * dx + math.cos(start.theta) * dy
+                process.stdin.write(f'{round(along * 1e3)} {round(across * 1e3)}\n')
+                process.stdin.flush()
+                measured += 1
+            time.sleep(0.05)
+        process.wait(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+        harness.stop()
+    reader.join(timeout=5)
+    assert process.returncode == 0, ''.join(shown)[-2000:] + process.stderr.read()[-3000:]
+    assert placed == measured == 4           # two squares, before and after
+    odometry = json.loads((out / 'odometry.json').read_text())
+    # The truth within the stated intervals (a 1 mm tape: 1e-3 and 2e-4 m wide, about).
+    assert abs(odometry['wheel_diameter_ratio'] - TRUE_RATIO) <= \
+        odometry['wheel_diameter_ratio_ci95']
+    assert abs(odometry['half_track_m'] - HIDDEN.half_track_m) <= odometry['half_track_ci95_m']
+    # Issue 21's target with a tape read to 1 mm: at least 5-fold.
+    assert odometry['umbmark_nominal_m'] / odometry['umbmark_calibrated_m'] >= 5.0
+    robot = yaml.safe_load((out / 'robot.yaml').read_text())['/**']['ros__parameters']['robot']
+    assert robot['half_track'] == odometry['half_track_m']

@@ -155,6 +155,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument('--half-track', type=float, default=None)
     parser.add_argument('--odometry', action='store_true',
                         help="first calibrate the odometry on UMBmark's squares")
+    parser.add_argument('--odometry-only', action='store_true',
+                        help='only that: the squares, the fit, OUT/robot.yaml with the geometry')
     parser.add_argument('--square-side', type=float, default=2.0,
                         help='side of the squares [m] (UMBmark: 4)')
     parser.add_argument('--odometry-runs', type=int, default=2,
@@ -193,8 +195,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         before_params = _params_file(out / 'before_params.yaml',
                                      plant or {'/**': {'ros__parameters': {}}})
         excitation_params = before_params
-        if args.odometry:
+        if args.odometry or args.odometry_only:
             calibrated, odometry_lines = _odometry(args, backend, plant, nominal, out)
+            if args.odometry_only:
+                (out / 'robot.yaml').write_text(
+                    ''.join(f'# {line}\n' for line in odometry_lines) + yaml.safe_dump(
+                        {'/**': {'ros__parameters': {'robot': {
+                            'wheel_radius': calibrated.wheel_radius_m,
+                            'half_track': calibrated.half_track_m,
+                            'wheel_diameter_ratio': calibrated.wheel_diameter_ratio}}}},
+                        sort_keys=False), encoding='utf-8')
+                (out / 'report.txt').write_text('\n'.join(odometry_lines) + '\n',
+                                                encoding='utf-8')
+                print('\n'.join(odometry_lines))
+                return 0
             geometry = ['--wheel-radius', repr(calibrated.wheel_radius_m), '--half-track',
                         repr(calibrated.half_track_m), '--wheel-diameter-ratio',
                         repr(calibrated.wheel_diameter_ratio)]
