@@ -5,6 +5,7 @@ import pytest
 
 from wmr_control.core.adaptive import (AdaptationGains, AdaptiveComputedTorque,
                                        encoder_dead_zone_N, ParameterBounds, PARAMETERS)
+from wmr_control.core.metrics import position_figure
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.trajectories import make_trajectory
@@ -23,7 +24,7 @@ MISMATCH = dict(robot=HIDDEN, motor=HIDDEN_MOTOR, controller_robot=RobotParams()
 
 def _steady_rms(trajectory, config, **loop):
     log = simulate(make_trajectory(trajectory), LoopConfig(config=config, **loop))
-    return log.metrics()['rms_position_error_m'], log
+    return position_figure(log.metrics(), 'rms_position_error_m'), log
 
 
 @pytest.mark.parametrize('sensing', ['truth', 'noisy encoders'])

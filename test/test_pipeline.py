@@ -103,16 +103,17 @@ def test_adaptive_on_encoder_odometry_agrees_with_the_study(ros_domain, tmp_path
                 '--encoder-noise', repr(noise_rad), '--json', str(study_json), '--quiet'])
     from_ros = json.loads(tracker_json.read_text())['metrics']
     from_study = json.loads(study_json.read_text())['metrics']
-    # What the loop did, and the error of the true pose (the study's position metrics: the
-    # tracker's own are its odometry's, which is all a robot knows).
+    # What the loop did, the odometry's error (what the controller saw, all a robot knows)
+    # and the true pose's beside it, named alike by both.
     for key in ('control_effort_N2m2s', 'commanded_control_effort_N2m2s', 'peak_torque_Nm',
                 'commanded_peak_torque_Nm', 'saturation_fraction'):
         assert from_ros[key] == pytest.approx(from_study[key], rel=1e-9), key
     for key in ('rms_position_error_m', 'max_position_error_m', 'whole_rms_position_error_m',
                 'iae_position_m_s', 'rms_heading_error_rad'):
-        assert from_ros[f'true_{key}'] == pytest.approx(from_study[key], rel=1e-9), key
-    assert from_ros['rms_position_error_m'] != pytest.approx(from_study['rms_position_error_m'],
-                                                             rel=1e-3)
+        assert from_ros[key] == pytest.approx(from_study[key], rel=1e-9), key
+        assert from_ros[f'true_{key}'] == pytest.approx(from_study[f'true_{key}'], rel=1e-9), key
+    assert from_ros['rms_position_error_m'] != pytest.approx(
+        from_ros['true_rms_position_error_m'], rel=1e-3)
     # Without noise the adaptation moved (this is not configuration c in disguise); with
     # 0.005 rad the dead zone, sized to what counts and noise resolve, blocks every update
     # here, so d is c: what README and MODEL.md say.

@@ -131,3 +131,22 @@ def test_study_report_refuses_a_document_without_its_markers(tmp_path, capsys, m
         study.main(['report', '--doc', str(doc), '--quiet'])
     assert exit_info.value.code == 2
     assert 'add the markers' in capsys.readouterr().err
+
+
+def test_on_encoder_odometry_the_study_reports_what_the_controller_saw_and_the_truth(tmp_path):
+    from wmr_control.cli.report import metrics_table
+
+    def metrics(*extra):
+        out = tmp_path / 'run.json'
+        assert study.main(['run', '--trajectory', 'figure8', '--duration', '15', '--quiet',
+                           '--settle-time', '5', '--json', str(out), *extra]) == 0
+        return json.loads(out.read_text())['metrics']
+    counted = metrics('--measurement', 'encoders', '--encoder-noise', '0.005')
+    truth = metrics()
+    # As the tracker names them: the odometry's error, and the true pose's beside it.
+    assert counted['true_rms_position_error_m'] != counted['rms_position_error_m']
+    assert counted['true_max_position_error_m'] > 0.0
+    assert not any(key.startswith('true_') for key in truth)
+    table = metrics_table({'encoders': counted, 'truth': truth})
+    assert '| RMS position error, steady, true pose [m] |' in table
+    assert 'true pose' not in metrics_table({'truth': truth})

@@ -24,7 +24,7 @@ from wmr_control.core.adaptive import (AdaptationGains, AdaptiveComputedTorque,
 from wmr_control.core.computed_torque import (ComputedTorqueController, DynamicGains,
                                               SteadyStateInversion)
 from wmr_control.core.kanayama import KanayamaController, KanayamaGains, tracking_error
-from wmr_control.core.metrics import tracking_metrics
+from wmr_control.core.metrics import as_true, tracking_metrics
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.odometry import EncoderOdometry
 from wmr_control.core.pose_fusion import FusionParams, PoseCorrection
@@ -41,9 +41,12 @@ MEASUREMENTS = ('truth', 'encoders')
 LOG_COLUMNS = ('t', 'x_ref', 'y_ref', 'theta_ref', 'v_ref', 'w_ref',
                'x', 'y', 'theta', 'v', 'w', 'v_cmd', 'w_cmd',
                'e_x', 'e_y', 'e_theta', 'tau_right', 'tau_left', 'duty_right', 'duty_left',
-               'saturated', 'tau_right_delivered', 'tau_left_delivered')
+               'saturated', 'tau_right_delivered', 'tau_left_delivered',
+               'measured_e_x', 'measured_e_y', 'measured_e_theta')
 #: tau_right/left are what the controller commanded at t; *_delivered the mean torque the
-#: motors gave over the period that followed (the plant's; NaN on the ideal plant).
+#: motors gave over the period that followed (the plant's; NaN on the ideal plant). The pose
+#: and e_* are the truth's; measured_e_* the error the controller saw (its odometry's: the
+#: truth's with measurement truth).
 
 
 @dataclass(frozen=True)
@@ -162,9 +165,20 @@ class RunLog:
         encoder = self.config.encoder
         resolution = None if ideal else (2.0 * math.pi * self.config.robot.wheel_radius_m
                                          / encoder.counts_per_rev)   # the ideal has none
-        return tracking_metrics(column('t'), position_error, column('e_theta'), delivered,
-                                column('saturated'), self.config.settle_time_s,
-                                commanded_torques_N_m=commanded, resolution_m=resolution)
+        truth = tracking_metrics(column('t'), position_error, column('e_theta'), delivered,
+                                 column('saturated'), self.config.settle_time_s,
+                                 commanded_torques_N_m=commanded, resolution_m=resolution)
+        if self.config.measurement != 'encoders' or ideal:
+            return truth
+        # On encoder odometry, as the tracker reports it: the position and heading figures of
+        # what the controller saw (its odometry's error), and the true pose's as true_*, over
+        # the same settle time.
+        metrics = tracking_metrics(
+            column('t'), np.hypot(column('measured_e_x'), column('measured_e_y')),
+            column('measured_e_theta'), delivered, column('saturated'),
+            truth['settle_time_s'], commanded_torques_N_m=commanded, resolution_m=resolution)
+        metrics.update(as_true(truth))
+        return metrics
 
 
 class IdealVelocityPlant:
@@ -304,7 +318,7 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
         rows.append((t, reference.x_m, reference.y_m, reference.theta_rad, reference.v_m_s,
                      reference.w_rad_s, true_pose[0], true_pose[1], true_pose[2], true_v,
                      true_w, v_c, w_c, true_error[0], true_error[1], true_error[2])
-                    + tuple(command) + tuple(delivered))
+                    + tuple(command) + tuple(delivered) + tuple(error))
         if progress is not None and k % report_every == 0:
             progress(k / steps)
     if progress is not None:

@@ -19,6 +19,11 @@ CONFIG_TITLES = {
     'd': '(d) kinematic + adaptive computed torque',
 }
 
+TRUE_METRIC_LABELS = (
+    ('true_rms_position_error_m', 'RMS position error, steady, true pose [m]', '{:.3g}'),
+    ('true_max_position_error_m', 'max position error, steady, true pose [m]', '{:.3g}'),
+    ('true_rms_heading_error_rad', 'RMS heading error, steady, true pose [rad]', '{:.3g}'),
+)
 METRIC_LABELS = (
     ('settle_time_s', 'settle time [s]', '{:.2f}'),
     ('rms_position_error_m', 'RMS position error, steady [m]', '{:.3g}'),
@@ -64,6 +69,12 @@ def metrics_table(metrics_by_run: Mapping[str, Mapping[str, Optional[float]]]) -
                  + (_below_resolution(metrics_by_run[name]) if key == 'rms_position_error_m'
                     else '') for name in names]
         lines.append(f'| {label} | ' + ' | '.join(cells) + ' |')
+    # Runs on encoder odometry: the figures above are what the controller saw; the true
+    # pose's follow, named so.
+    for key, label, pattern in TRUE_METRIC_LABELS:
+        if any(key in metrics_by_run[name] for name in names):
+            cells = [_format(metrics_by_run[name].get(key), pattern) for name in names]
+            lines.append(f'| {label} | ' + ' | '.join(cells) + ' |')
     return '\n'.join(lines)
 
 

@@ -24,6 +24,7 @@ import numpy as np
 from wmr_control.cli.progress import Progress
 from wmr_control.cli.report import plt
 from wmr_control.core.identification import fit_from_counts, to_params_from_duty
+from wmr_control.core.metrics import position_figure
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.trajectories import make_trajectory
@@ -123,7 +124,10 @@ def _run(trajectory, controller: str, plant_robot: RobotParams, plant_motor: Mot
                       robot=plant_robot, motor=plant_motor, controller_robot=model[0],
                       controller_motor=model[1], max_substep_s=5e-3,
                       **{k: v for k, v in changes.items() if k not in ('robot', 'motor')})
-    return simulate(trajectory, loop).metrics()
+    # The true pose's figures: with encoder odometry the run reports its odometry's too.
+    metrics = simulate(trajectory, loop).metrics()
+    return {key: position_figure(metrics, key)
+            for key in ('rms_position_error_m', 'max_position_error_m')}
 
 
 def run_factor(name: str, values: List[float], trajectory_name: str, duration_s: float,

@@ -148,8 +148,21 @@ def true_pose_metrics(t_s: np.ndarray, true_errors: np.ndarray, settle_time_s: f
     ground truth) against the reference, beside the odometry's own figures: what the robot
     did on the floor, named so that nobody takes one for the other.
     """
-    truth = tracking_metrics(t_s, np.hypot(true_errors[:, 0], true_errors[:, 1]),
-                             true_errors[:, 2], None, None, settle_time_s,
-                             resolution_m=resolution_m)
-    return {f'true_{key}': value for key, value in truth.items()
+    return as_true(tracking_metrics(t_s, np.hypot(true_errors[:, 0], true_errors[:, 1]),
+                                    true_errors[:, 2], None, None, settle_time_s,
+                                    resolution_m=resolution_m))
+
+
+def as_true(metrics: Dict[str, Any]) -> Dict[str, Any]:
+    """Give the position and heading figures of ``metrics`` (the true pose's) as ``true_*``."""
+    return {f'true_{key}': value for key, value in metrics.items()
             if 'position' in key or 'heading' in key}
+
+
+def position_figure(metrics: Dict[str, Any], key: str) -> Any:
+    """Give the true pose's figure ``key`` where the run has one, else the measured one.
+
+    A run on encoder odometry reports both (the measured as ``key``, the truth as
+    ``true_key``); a run on the true state the one.
+    """
+    return metrics.get(f'true_{key}', metrics[key])
