@@ -269,6 +269,21 @@ def test_calibrate_odometry_finds_the_hidden_wheels_and_cuts_the_true_error(tmp_
     after = json.loads((out / 'after.json').read_text())['metrics']
     assert before['true_rms_position_error_m'] / after['true_rms_position_error_m'] >= 5.0
     assert after['true_rms_position_error_m'] - after['rms_position_error_m'] <= 0.002
-    # The dynamics identified on the calibrated geometry (the mass is the weighed one).
-    assert robot['inertia'] == pytest.approx(5.0, rel=0.05)
+    # The dynamics identified on the calibrated geometry, each within its stated interval
+    # (the hidden robot's are the defaults: scale-free, over the motor's torque per volt G).
+    from wmr_control.core.robot import RobotParams
+    motor, nominal = MotorParams(), RobotParams()
+    per_volt = motor.torque_per_volt_N_m_per_V
+    true = {'m/G': 10.0 / per_volt, 'J_p/G': nominal.inertia_about_p_kg_m2 / per_volt,
+            'm a/G': 10.0 * nominal.com_offset_m / per_volt,
+            'K + b/G': motor.wheel_back_emf_V_s_per_rad, 'c/G': 0.0, 'dead band': 0.0}
+    stated = {}
+    for line in (out / 'robot.yaml').read_text().splitlines():
+        if line.startswith('# ') and '+/-' in line:      # '# NAME  VALUE +/- CI (95 %)'
+            left, right = line[2:].split('+/-')
+            name, value = left.rsplit(None, 1)
+            stated[name.strip()] = (float(value), float(right.split()[0]))
+    assert set(stated) == set(true)
+    for name, (value, interval) in stated.items():
+        assert abs(value - true[name]) <= interval, (name, value, interval, true[name])
     assert 'UMBmark systematic error' in (out / 'report.txt').read_text()
