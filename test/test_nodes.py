@@ -579,3 +579,10 @@ def test_an_external_pose_moves_the_tracked_pose_into_its_frame(ros, other_parti
     vector = errors.last.vector
     assert (vector.x, vector.y, vector.z) == pytest.approx(expected, abs=1e-9)
     assert controller.external_subscription.msg_type is msg_type
+    # A restarted simulation (odometry back in time): its external poses still match.
+    publish_odometry(ros, driver, odom_pub, [1 * 10**9], pose=(0.0, 0.0, 0.0))
+    assert ros.spin_until(lambda: controller._last_answered_ns == 1 * 10**9)
+    external.header.stamp = ns_to_stamp(1 * 10**9)
+    mocap_pub.publish(external)
+    assert ros.spin_until(lambda: controller.correction.updates == 2)
+    assert controller.external_ignored == 1

@@ -236,6 +236,8 @@ class KinematicController(Node):
             self.get_logger().warning('odometry went back in time (a restarted simulation?): '
                                       'forgetting the old reference samples')
             self.references = ReferenceBuffer()
+            # And the old poses, which no external pose of the new time could match.
+            self._odometry_poses.clear()
         self._last_answered_ns = stamp
         self._last_odom_ns = self.get_clock().now().nanoseconds
         if self.correction is not None:
