@@ -166,7 +166,8 @@ def test_calibrate_odometry_through_the_firmware_with_the_ends_typed_in(tmp_path
 
     The hidden robot's wheels (0.5 % diameters, 2 % track) in the harness; the "tape" is the
     harness's true pose, typed in mm in the frame of each run's start (the robot stays where
-    a run left it: every run starts there, as its odometry does), rounded to 1 mm. Not a
+    a run left it: every run starts there, as its odometry does), rounded to 1 mm, and
+    calibrate told the ends are read to 2 mm (--tape 0.002). Not a
     serial test (test_hil.py's): the fit compares where the robot ended with what its
     odometry counted, whatever the host's timing made of the path.
     """
@@ -177,7 +178,7 @@ def test_calibrate_odometry_through_the_firmware_with_the_ends_typed_in(tmp_path
     process = subprocess.Popen(
         [sys.executable, '-u', '-m', 'wmr_control.cli.calibrate', '--out', str(out),
          '--backend', 'serial', '--port', str(harness.link), '--odometry-only',
-         '--square-side', '0.5', '--odometry-runs', '1'],
+         '--square-side', '0.5', '--odometry-runs', '1', '--tape', '0.002'],
         cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True)
     shown = []
@@ -191,6 +192,7 @@ def test_calibrate_odometry_through_the_firmware_with_the_ends_typed_in(tmp_path
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
     placed = measured = 0
+    typed = []                                     # the ends typed in, in m
     try:
         deadline = time.monotonic() + 600
         while process.poll() is None and time.monotonic() < deadline:
@@ -206,6 +208,7 @@ def test_calibrate_odometry_through_the_firmware_with_the_ends_typed_in(tmp_path
                 dx, dy = end.x - start.x, end.y - start.y
                 along = math.cos(start.theta) * dx + math.sin(start.theta) * dy
                 across = -math.sin(start.theta) * dx + math.cos(start.theta) * dy
+                typed.append((round(along * 1e3) * 1e-3, round(across * 1e3) * 1e-3))
                 process.stdin.write(f'{round(along * 1e3)} {round(across * 1e3)}\n')
                 process.stdin.flush()
                 measured += 1
@@ -225,5 +228,17 @@ def test_calibrate_odometry_through_the_firmware_with_the_ends_typed_in(tmp_path
     assert abs(odometry['half_track_m'] - HIDDEN.half_track_m) <= odometry['half_track_ci95_m']
     # Issue 21's target with a tape read to 1 mm: at least 5-fold.
     assert odometry['umbmark_nominal_m'] / odometry['umbmark_calibrated_m'] >= 5.0
+    # --tape 0.002 (read to 2 mm, say) bounds the intervals: the fit of the same runs and ends
+    # with that floor, wider than with the default 1 mm.
+    from wmr_control.cli.identify import read_telemetry
+    recorded = [read_telemetry(out / f'nominal_{direction}_1') for direction in ('cw', 'ccw')]
+    runs = [OdometryRun(counts, (0.0, 0.0, 0.0), end)
+            for (_, counts, _, _), end in zip(recorded, typed[:2])]
+    per_rev = recorded[0][3]                       # the firmware's decoding: from the bag
+    at_2_mm = fit_geometry(runs, per_rev, NOMINAL, measurement_std_m=0.002 / math.sqrt(12.0))
+    at_1_mm = fit_geometry(runs, per_rev, NOMINAL, measurement_std_m=0.001 / math.sqrt(12.0))
+    assert odometry['half_track_ci95_m'] == pytest.approx(at_2_mm.half_track_interval_m)
+    assert odometry['wheel_diameter_ratio_ci95'] == pytest.approx(at_2_mm.ratio_interval)
+    assert at_2_mm.half_track_interval_m > 1.5 * at_1_mm.half_track_interval_m
     robot = yaml.safe_load((out / 'robot.yaml').read_text())['/**']['ros__parameters']['robot']
     assert robot['half_track'] == odometry['half_track_m']
