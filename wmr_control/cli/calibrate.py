@@ -106,14 +106,18 @@ def _check(args) -> None:
     check_writable(out, '--out')
 
 
+def _plant_section(plant: dict, robot: RobotParams) -> dict:
+    """Give sim_plant's section (if simulated) with its odometry counting with ``robot``."""
+    if not plant:
+        return {}
+    return {'sim_plant': {'ros__parameters': calibrate_odometry.odometry_sections(
+        plant['sim_plant']['ros__parameters'], robot)}}
+
+
 def _sections(plant: dict, robot: RobotParams) -> dict:
     """Give the params-file sections of a run whose odometry counts with ``robot``."""
-    geometry = calibrate_odometry.geometry_values(robot)
-    sections = {'/**': {'ros__parameters': dict(geometry)}}
-    if plant:
-        sections['sim_plant'] = {'ros__parameters': calibrate_odometry.odometry_sections(
-            plant['sim_plant']['ros__parameters'], robot)}
-    return sections
+    return {'/**': {'ros__parameters': calibrate_odometry.geometry_values(robot)},
+            **_plant_section(plant, robot)}
 
 
 def _odometry(args, backend: List[str], plant: dict, nominal: RobotParams, out: Path):
@@ -216,8 +220,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                          _sections(plant, nominal))
             excitation_params = _params_file(out / 'excitation_params.yaml',
                                              _sections(plant, calibrated))
-            plant = _sections(plant, calibrated)
-            plant.pop('/**')
+            plant = _plant_section(plant, calibrated)
             if args.backend == 'sim':
                 checks = ['-p', 'measurement:=encoders']   # the odometry's error, and the truth
         print(f'calibrate: 1/4 excitation, {args.excitation_duration:g} s', flush=True)

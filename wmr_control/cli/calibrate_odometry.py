@@ -22,7 +22,10 @@ from wmr_control.core.odometry_calibration import (fit_geometry, GeometryFit, Od
                                                    replay, umbmark_error_m)
 from wmr_control.core.robot import RobotParams
 from wmr_control.errors import InvalidParameterError
+from wmr_control.ros.params import ROBOT_SPECS
 
+#: What the odometry counts with, and what this step calibrates (the first stays nominal).
+GEOMETRY = ('robot.wheel_radius', 'robot.half_track', 'robot.wheel_diameter_ratio')
 START_POSE = (0.0, 0.0, 0.0)     # UMBmark's squares start at their first corner, along +x
 DIRECTIONS = ('cw', 'ccw')
 RunTracker = Callable[[List[str], str], None]
@@ -44,9 +47,8 @@ def odometry_sections(hidden: Dict, robot: RobotParams) -> Dict:
     geometry gives), so that a calibrated geometry changes what the odometry counts with and
     never the wheels the robot rolls on.
     """
-    hidden_robot = RobotParams(**{field: hidden[name] for name, field in (
-        ('robot.wheel_radius', 'wheel_radius_m'), ('robot.half_track', 'half_track_m'),
-        ('robot.wheel_diameter_ratio', 'wheel_diameter_ratio')) if name in hidden})
+    hidden_robot = RobotParams(**{spec.field: float(hidden[spec.name]) for spec in ROBOT_SPECS
+                                  if spec.name in hidden})
     truth = {'truth.right_wheel_radius': hidden.get('truth.right_wheel_radius') or
              hidden_robot.right_wheel_radius_m,
              'truth.left_wheel_radius': hidden.get('truth.left_wheel_radius') or
@@ -57,8 +59,8 @@ def odometry_sections(hidden: Dict, robot: RobotParams) -> Dict:
 
 def geometry_values(robot: RobotParams) -> Dict[str, float]:
     """Give the odometry's geometry as parameters (what the params file gets)."""
-    return {'robot.wheel_radius': robot.wheel_radius_m, 'robot.half_track': robot.half_track_m,
-            'robot.wheel_diameter_ratio': robot.wheel_diameter_ratio}
+    return {spec.name: float(getattr(robot, spec.field)) for spec in ROBOT_SPECS
+            if spec.name in GEOMETRY}
 
 
 def ask_end_position(label: str, stdin: TextIO = sys.stdin,
