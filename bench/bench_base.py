@@ -15,6 +15,11 @@ wheel) and a 4 % dead band in the driver. Odometry from 3200-count encoders at 1
   duty (speed / no-load speed), as diffdrive_arduino, linorobot2 and ros_arduino_bridge run
   it; its gains are the best of a grid on the same robot and the same scenario (the PID's
   best case: tuned to each scenario it is scored on).
+- ``motors' limit``: no controller a robot can run, the response at the motors' limit: the
+  true robot's own model (mass, inertia, friction, dead band), its true velocity every
+  millisecond, a computed torque that asks each period for the whole change (k_p the best
+  of 100, 300 and 1000 1/s) with the duty free to saturate. What is left is the time the
+  motors need to change the wheels' speed (greedy: not a proven lower bound).
 
 Scenarios: velocity steps 0 -> 0.3 m/s and 0 -> 1 rad/s; a Nav2-like stream (pure pursuit
 at 20 Hz along a path with 90 degree corners, 0.3 m/s); a 10 Hz teleop key sequence. Printed
@@ -31,6 +36,7 @@ from typing import Dict, List, Sequence, Tuple
 import numpy as np
 
 from wmr_control.cli.identify import simulator
+from wmr_control.core.computed_torque import ComputedTorqueController, DynamicGains
 from wmr_control.core.identification import fit_from_counts, to_params_from_duty
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import body_to_wheels, RobotParams
@@ -124,6 +130,29 @@ class WheelPid:
         return duties[0], duties[1], saturated
 
 
+class MotorLimitBase:
+    """The motors' limit: the true robot's model and velocity at 1 kHz, the whole change asked.
+
+    A computed torque with the plant's own parameters and gain ``k_p_1_s`` (1000: the step
+    in one millisecond), no feedforward and no shaping: the duty saturates whenever the
+    motors cannot give what the step asks, as they must for the fastest response.
+    """
+
+    #: The control rate it runs at [Hz] (every plant sample) and the gains it is tried with.
+    RATE_HZ = 1000.0
+    GAINS = (100.0, 300.0, 1000.0)
+
+    def __init__(self, plant: PlantParams, k_p_1_s: float):
+        self.law = ComputedTorqueController(plant.robot, plant.motor,
+                                            DynamicGains(k_p_1_s, k_p_1_s))
+
+    def __call__(self, v_cmd: float, w_cmd: float, v: float, w: float,
+                 dt_s: float) -> Tuple[float, float, bool]:
+        """Duties (right, left) and whether either saturated."""
+        command = self.law.command(v_cmd, w_cmd, 0.0, 0.0, v, w)
+        return command.duty_right, command.duty_left, command.saturated
+
+
 def scenarios(tiny: bool) -> Dict[str, dict]:
     """Each scenario's driver, its rate and duration (shorter with ``tiny``)."""
     scale = 0.3 if tiny else 1.0
@@ -151,6 +180,14 @@ def run(plant: PlantParams, controller, name: str, spec: dict) -> BaseRun:
     """One scenario with one controller."""
     return run_base(plant, controller, _driver(name, spec), spec['seconds'],
                     driver_rate_hz=spec['rate'], encoder=ENCODER,
+                    nominal_robot=MODEL_ROBOT)
+
+
+def run_motor_limit(plant: PlantParams, k_p_1_s: float, name: str, spec: dict) -> BaseRun:
+    """Run one scenario at the motors' limit: ``MotorLimitBase`` on the true velocity."""
+    return run_base(plant, MotorLimitBase(plant, k_p_1_s), _driver(name, spec),
+                    spec['seconds'], control_rate_hz=MotorLimitBase.RATE_HZ,
+                    driver_rate_hz=spec['rate'], measurement='truth', encoder=ENCODER,
                     nominal_robot=MODEL_ROBOT)
 
 
@@ -229,6 +266,24 @@ def pid_row(plant: PlantParams, mass_scale: float, gains: tuple, name: str,
                 **score(name, spec, result))
 
 
+def motor_limit_label(k_p_1_s: float) -> str:
+    """Name a motors' limit row by its gain, as the table shows it."""
+    return f"motors' limit (true model and velocity at 1 kHz, k_p {k_p_1_s:g})"
+
+
+def motor_limit_row(plant: PlantParams, mass_scale: float, name: str, spec: dict,
+                    gains: Sequence[float] = MotorLimitBase.GAINS) -> dict:
+    """Give the motors' limit row: its lowest RMS velocity error over ``gains``."""
+    best = None
+    for k_p in gains:
+        result = run_motor_limit(plant, k_p, name, spec)
+        rms = velocity_rms(result, MODEL_ROBOT.half_track_m)
+        if best is None or rms < best[0]:
+            best = (rms, k_p, result)
+    return dict(robot=f'mass x{mass_scale:g}', scenario=name,
+                controller=motor_limit_label(best[1]), **score(name, spec, best[2]))
+
+
 def models(plant: PlantParams, tiny: bool = False) -> Dict[str, tuple]:
     """Give the models a row can use.
 
@@ -254,6 +309,9 @@ def measure(grid_name: str = 'full', mass_scales: Sequence[float] = (0.75, 1.25)
                 rows.append(model_row(plant, mass_scale, model, label, name, spec))
             gains, _ = tune_pid(plant, name, spec, GRIDS[grid_name])
             rows.append(pid_row(plant, mass_scale, gains, name, spec))
+            rows.append(motor_limit_row(plant, mass_scale, name, spec,
+                                        MotorLimitBase.GAINS[-1:] if tiny
+                                        else MotorLimitBase.GAINS))
     return rows
 
 
@@ -299,6 +357,9 @@ def main(argv=None) -> int:
                 if not row['controller'].startswith('wheel'):
                     print(f"{row['robot']} {scenario} {row['controller']}: RMS velocity "
                           f"error of the tuned PID / this one = {pid[0] / row['rms_m_s']:.2f}")
+            at_limit = [row['rms_m_s'] for row in picked if row['controller'].startswith('motors')]
+            print(f"{picked[0]['robot']} {scenario}: a third of the tuned PID's RMS error is "
+                  f"{pid[0] / 3 * 1e3:.1f} mm/s, the motors' limit {at_limit[0] * 1e3:.1f}")
     if args.figure:
         step_figure(args.figure, args.grid)
     return 0

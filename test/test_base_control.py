@@ -226,8 +226,8 @@ def test_the_model_robot_is_the_controllers_default():
 def test_every_row_of_the_benchmarks_base_table_is_what_its_command_gives():
     """Recompute docs/BENCHMARKS.md's base table row by row.
 
-    The PID rows with the gains the full grid picked (the grid search itself runs in
-    test_bench at a tiny size).
+    The PID and motors' limit rows with the gains the full grid picked (the grid search
+    itself runs in test_bench at a tiny size).
     """
     import re
     from bench import bench_base
@@ -236,7 +236,7 @@ def test_every_row_of_the_benchmarks_base_table_is_what_its_command_gives():
     section = text.split('## The base under a driver', 1)[1].split('\n## ', 1)[0]
     section = section.split('\n### ', 1)[0]      # the simulation's table, not the firmware's
     lines = [line for line in section.splitlines() if line.startswith('| mass x')]
-    assert len(lines) == 32
+    assert len(lines) == 40
     specs = bench_base.scenarios(tiny=False)
     cache = {}
     for line in lines:
@@ -249,6 +249,9 @@ def test_every_row_of_the_benchmarks_base_table_is_what_its_command_gives():
         if controller in models:
             row = bench_base.model_row(plant, scale, models[controller], controller, scenario,
                                        specs[scenario])
+        elif controller.startswith("motors' limit"):
+            k_p = float(re.search(r'k_p (\S+)\)', controller).group(1))
+            row = bench_base.motor_limit_row(plant, scale, scenario, specs[scenario], (k_p,))
         else:
             kp, ki, kd, ff = re.match(r'wheel PID \(kp (\S+), ki (\S+), kd (\S+), ff (\S+)\)',
                                       controller).groups()
