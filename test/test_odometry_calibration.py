@@ -18,8 +18,8 @@ import yaml
 from firmware_helpers import build, Harness, REPO, write_robot
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.odometry import EncoderOdometry
-from wmr_control.core.odometry_calibration import (fit_geometry, OdometryRun, replay,
-                                                   umbmark_error_m)
+from wmr_control.core.odometry_calibration import (end_in_start_frame, fit_geometry,
+                                                   OdometryRun, replay, umbmark_error_m)
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.trajectories import FigureEight, make_trajectory, UmbmarkSquare
 from wmr_control.errors import InvalidParameterError, TrajectoryError
@@ -161,24 +161,162 @@ def test_a_tape_measured_end_is_read_in_mm_and_bad_lines_are_named():
         wait_for_placement('run', io.StringIO(''), io.StringIO())
 
 
-def test_calibrate_odometry_through_the_firmware_with_the_ends_typed_in(tmp_path, ros_domain):
-    """Issue 21 through the firmware in simavr: UMBmark's squares, ends typed at the prompt.
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_an_end_in_the_start_frame_is_the_same_in_any_frame(seed):
+    """What a tape from the start mark gives, from two poses of any frame (a mocap's)."""
+    rng = np.random.default_rng(seed)
+    along, across = rng.uniform(-0.2, 0.2, 2)
+    start = tuple(rng.uniform(-3.0, 3.0, 2)) + (rng.uniform(-math.pi, math.pi),)
+    end = (start[0] + math.cos(start[2]) * along - math.sin(start[2]) * across,
+           start[1] + math.sin(start[2]) * along + math.cos(start[2]) * across,
+           start[2] + 0.1)
+    assert_allclose(end_in_start_frame(start, end), (along, across), atol=1e-12)
+    assert end_in_start_frame((0.0, 0.0, 0.0), (0.3, -0.1, 2.0)) == (0.3, -0.1)
 
-    The hidden robot's wheels (0.5 % diameters, 2 % track) in the harness; the "tape" is the
-    harness's true pose, typed in mm in the frame of each run's start (the robot stays where
-    a run left it: every run starts there, as its odometry does), rounded to 1 mm, and
-    calibrate told the ends are read to 2 mm (--tape 0.002). Not a
-    serial test (test_hil.py's): the fit compares where the robot ended with what its
-    odometry counted, whatever the host's timing made of the path.
+
+def _pose_message(msg_type, pose):
+    msg = msg_type()
+    target = msg.pose.pose if hasattr(msg.pose, 'pose') else msg.pose
+    target.position.x, target.position.y = pose[0], pose[1]
+    target.orientation.z, target.orientation.w = math.sin(pose[2] / 2), math.cos(pose[2] / 2)
+    return msg
+
+
+@pytest.fixture
+def pose_source(ros_domain):
+    """Give (set_pose, start): a test node publishing the pose set, every 20 ms, from a thread.
+
+    ``start(msg_type, topic)`` begins publishing that type there; ``set_pose(pose)`` changes
+    what is published (None: nothing).
+    """
+    from ros_helpers import RosHarness
+    ros = RosHarness(ros_domain)
+    node = ros.node('pose_source')
+    current = {'pose': None}
+    stop = threading.Event()
+    threads = []
+
+    def start(msg_type, topic):
+        publisher = node.create_publisher(msg_type, topic, 10)
+
+        def publish():
+            while not stop.is_set():
+                if current['pose'] is not None:
+                    publisher.publish(_pose_message(msg_type, current['pose']))
+                stop.wait(0.02)
+        threads.append(threading.Thread(target=publish, daemon=True))
+        threads[-1].start()
+    yield (lambda pose: current.update(pose=pose)), start
+    stop.set()
+    for thread in threads:
+        thread.join(timeout=5)
+    ros.close()
+
+
+@pytest.mark.parametrize('type_name', ['PoseStamped', 'PoseWithCovarianceStamped',
+                                       'Odometry'])
+def test_an_external_pose_source_gives_the_pose_heard_after_listening(pose_source, ros_domain,
+                                                                      type_name):
+    from geometry_msgs import msg as geometry
+    from nav_msgs.msg import Odometry
+    from wmr_control.nodes.pose_listener import ExternalPoses
+    set_pose, start = pose_source
+    start(Odometry if type_name == 'Odometry' else getattr(geometry, type_name), 'mocap')
+    set_pose((1.0, 2.0, 0.5))
+    with ExternalPoses('mocap', settle_s=0.3, timeout_s=10.0, domain_id=ros_domain) as poses:
+        assert_allclose(poses.take('the start'), (1.0, 2.0, 0.5), atol=1e-9)
+        set_pose((1.5, 1.8, -0.2))                 # the robot moved: never the pose before
+        assert_allclose(poses.take('the end'), (1.5, 1.8, -0.2), atol=1e-9)
+        assert poses.topic == '/mocap'
+
+
+def test_a_silent_or_broken_pose_source_is_named_before_anything_moves(pose_source,
+                                                                       ros_domain):
+    from geometry_msgs.msg import PoseStamped
+    from wmr_control.errors import MeasurementError
+    from wmr_control.nodes.pose_listener import ExternalPoses
+    set_pose, start = pose_source
+    with ExternalPoses('nobody', settle_s=0.1, timeout_s=0.5, domain_id=ros_domain) as poses:
+        with pytest.raises(MeasurementError, match='no pose on /nobody within 0.5 s for the '
+                           'start of run 1'):
+            poses.take('the start of run 1')
+    start(PoseStamped, 'broken')
+    set_pose((math.nan, 0.0, 0.0))
+    with ExternalPoses('broken', settle_s=0.1, timeout_s=3.0, domain_id=ros_domain) as poses:
+        with pytest.raises(MeasurementError, match=r'0 usable so far, [1-9]\d* not finite'):
+            poses.take('the start')
+
+
+@pytest.mark.parametrize('arguments, message', [
+    (['--external-pose', 'mocap', '--backend', 'serial'], 'needs --odometry'),
+    (['--external-pose', 'mocap', '--odometry-only'], "the simulator's ends"),
+])
+def test_calibrate_refuses_an_external_pose_it_cannot_use(tmp_path, capsys, arguments,
+                                                          message):
+    from wmr_control.cli import calibrate
+    with pytest.raises(SystemExit) as exit_info:
+        calibrate.main(['--out', str(tmp_path / 'out')] + arguments)
+    assert exit_info.value.code == 2
+    error = capsys.readouterr().err
+    assert message in error and error.count('\n') == 1
+    assert not (tmp_path / 'out').exists()
+
+
+# The pose source of the external-pose test: a motion capture whose frame is not the
+# odometry's (its origin elsewhere, its axes turned), as a user's would be.
+MOCAP_ORIGIN = (1.5, -2.0, 0.7)
+
+
+def _to_mocap(pose):
+    x0, y0, turn = MOCAP_ORIGIN
+    cos, sin = math.cos(turn), math.sin(turn)
+    return (x0 + cos * pose.x - sin * pose.y, y0 + sin * pose.x + cos * pose.y,
+            pose.theta + turn)
+
+
+def _publish_mocap(harness, domain, stop):
+    """Publish the harness's true pose at 50 Hz as PoseStamped on ``mocap`` until ``stop``."""
+    from geometry_msgs.msg import PoseStamped
+    from ros_helpers import RosHarness
+    ros = RosHarness(domain)
+    node = ros.node('mocap')
+    publisher = node.create_publisher(PoseStamped, 'mocap', 10)
+    try:
+        while not stop.is_set():
+            if harness.poses:
+                x, y, theta = _to_mocap(harness.poses[-1])
+                msg = PoseStamped()
+                msg.header.stamp = node.get_clock().now().to_msg()
+                msg.header.frame_id = 'mocap'
+                msg.pose.position.x, msg.pose.position.y = x, y
+                msg.pose.orientation.z = math.sin(theta / 2.0)
+                msg.pose.orientation.w = math.cos(theta / 2.0)
+                publisher.publish(msg)
+            stop.wait(0.02)
+    finally:
+        ros.close()
+
+
+def _calibrate_through_firmware(tmp_path, domain, ends):
+    """Run calibrate --odometry-only through the firmware; give (odometry.json, typed ends).
+
+    ``ends``: 'typed' (the harness's true end typed in mm at the prompt, rounded to 1 mm,
+    calibrate told 2 mm) or 'mocap' (calibrate reads ``--external-pose mocap``, the
+    harness's true pose in a frame of its own at 50 Hz, the default 1 mm accuracy).
     """
     build()
     harness = Harness(tmp_path / 'link', robot=write_robot(
         tmp_path / 'robot.txt', RobotParams(), MotorParams(), truth=HIDDEN)).start()
     out = tmp_path / 'calibration'
+    source = ['--tape', '0.002'] if ends == 'typed' else ['--external-pose', 'mocap']
+    stop = threading.Event()
+    mocap = threading.Thread(target=_publish_mocap, args=(harness, domain, stop), daemon=True)
+    if ends == 'mocap':
+        mocap.start()
     process = subprocess.Popen(
         [sys.executable, '-u', '-m', 'wmr_control.cli.calibrate', '--out', str(out),
          '--backend', 'serial', '--port', str(harness.link), '--odometry-only',
-         '--square-side', '0.5', '--odometry-runs', '1', '--tape', '0.002'],
+         '--square-side', '0.5', '--odometry-runs', '1'] + source,
         cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True)
     shown = []
@@ -217,11 +355,31 @@ def test_calibrate_odometry_through_the_firmware_with_the_ends_typed_in(tmp_path
     finally:
         if process.poll() is None:
             process.kill()
+        stop.set()
         harness.stop()
     reader.join(timeout=5)
-    assert process.returncode == 0, ''.join(shown)[-2000:] + process.stderr.read()[-3000:]
-    assert placed == measured == 4           # two squares, before and after
-    odometry = json.loads((out / 'odometry.json').read_text())
+    if ends == 'mocap':
+        mocap.join(timeout=10)
+    text = ''.join(shown)
+    assert process.returncode == 0, text[-2000:] + process.stderr.read()[-3000:]
+    assert placed == 4                       # two squares, before and after
+    assert measured == (4 if ends == 'typed' else 0)
+    if ends == 'mocap':
+        assert text.count('from its start (/mocap)') == 4
+    return json.loads((out / 'odometry.json').read_text()), typed, out
+
+
+def test_calibrate_odometry_through_the_firmware_with_the_ends_typed_in(tmp_path, ros_domain):
+    """Issue 21 through the firmware in simavr: UMBmark's squares, ends typed at the prompt.
+
+    The hidden robot's wheels (0.5 % diameters, 2 % track) in the harness; the "tape" is the
+    harness's true pose, typed in mm in the frame of each run's start (the robot stays where
+    a run left it: every run starts there, as its odometry does), rounded to 1 mm, and
+    calibrate told the ends are read to 2 mm (--tape 0.002). Not a
+    serial test (test_hil.py's): the fit compares where the robot ended with what its
+    odometry counted, whatever the host's timing made of the path.
+    """
+    odometry, typed, out = _calibrate_through_firmware(tmp_path, ros_domain, 'typed')
     # The truth within the stated intervals (a 1 mm tape: 1e-3 and 2e-4 m wide, about).
     assert abs(odometry['wheel_diameter_ratio'] - TRUE_RATIO) <= \
         odometry['wheel_diameter_ratio_ci95']
@@ -242,3 +400,19 @@ def test_calibrate_odometry_through_the_firmware_with_the_ends_typed_in(tmp_path
     assert at_2_mm.half_track_interval_m > 1.5 * at_1_mm.half_track_interval_m
     robot = yaml.safe_load((out / 'robot.yaml').read_text())['/**']['ros__parameters']['robot']
     assert robot['half_track'] == odometry['half_track_m']
+
+
+def test_calibrate_odometry_through_the_firmware_from_a_motion_capture(tmp_path, ros_domain):
+    """Issue 21's external pose source: each square's start and end from a PoseStamped topic.
+
+    The harness's true pose, published in a motion capture's frame (origin and axes of its
+    own) at 50 Hz; calibrate takes the pose before each run and after it and the end in the
+    start's frame, with no prompt for the ends. Exact ends: UMBmark's 10-fold.
+    """
+    odometry, _, out = _calibrate_through_firmware(tmp_path, ros_domain, 'mocap')
+    assert abs(odometry['wheel_diameter_ratio'] - TRUE_RATIO) <= \
+        odometry['wheel_diameter_ratio_ci95']
+    assert abs(odometry['half_track_m'] - HIDDEN.half_track_m) <= odometry['half_track_ci95_m']
+    assert odometry['umbmark_nominal_m'] / odometry['umbmark_calibrated_m'] >= 10.0
+    robot = yaml.safe_load((out / 'robot.yaml').read_text())['/**']['ros__parameters']['robot']
+    assert robot['wheel_diameter_ratio'] == odometry['wheel_diameter_ratio']

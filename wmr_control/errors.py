@@ -30,5 +30,9 @@ class RecordingError(WmrError, RuntimeError):
     """A recording cannot be written (unwritable path, disk full) or read back."""
 
 
+class MeasurementError(WmrError, RuntimeError):
+    """A measurement a run needs did not come (an external pose source is silent)."""
+
+
 class IdentificationError(WmrError, ValueError):
     """The data cannot identify the parameters (too little excitation, too few samples)."""

@@ -5,7 +5,8 @@
 
 0. with ``--odometry``: drives UMBmark's squares (clockwise and counter-clockwise, the robot
    following its own encoder odometry), takes where each really ended (the simulator's
-   ground truth, or the user's tape measure at the prompt), fits the wheel diameter ratio
+   ground truth, the user's tape measure at the prompt, or an external pose topic with
+   ``--external-pose``), fits the wheel diameter ratio
    and the effective half track, and drives the squares again with them (the true end
    error before and after); everything that follows uses the calibrated geometry;
 1. drives the excitation trajectory (tracker, configuration c, the default model) and
@@ -24,6 +25,7 @@ checked before anything moves (exit 2, one line).
 """
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -96,6 +98,12 @@ def _check(args) -> None:
                                     f'{args.odometry_runs}')
     if not (math.isfinite(args.tape) and args.tape >= 0.0):
         raise InvalidParameterError(f'--tape must be a length >= 0 [m], got {args.tape}')
+    if args.external_pose and not (args.odometry or args.odometry_only):
+        raise InvalidParameterError('--external-pose gives the ends of the odometry step: it '
+                                    'needs --odometry or --odometry-only')
+    if args.external_pose and args.backend == 'sim':
+        raise InvalidParameterError("--external-pose is a robot's pose source (backend "
+                                    "serial); the simulator's ends are its ground truth")
     if args.plant_params and args.backend != 'sim':
         raise InvalidParameterError('--plant-params is the simulated robot: it needs '
                                     '--backend sim')
@@ -122,9 +130,25 @@ def _sections(plant: dict, robot: RobotParams) -> dict:
 
 def _odometry(args, backend: List[str], plant: dict, nominal: RobotParams, out: Path):
     """Step 0: UMBmark's squares, the fitted geometry, the squares again; give it and a report."""
+    squares = {}
+    with contextlib.ExitStack() as stack:
+        poses = None
+        if args.external_pose:
+            from wmr_control.nodes.pose_listener import ExternalPoses  # rclpy only then
+            poses = stack.enter_context(ExternalPoses(args.external_pose))
+        geometry, robot = _odometry_runs(args, backend, plant, nominal, out, squares, poses)
+    (out / 'odometry.json').write_text(json.dumps(calibrate_odometry.summary(
+        geometry, squares['nominal'], squares['calibrated']), indent=2) + '\n',
+        encoding='utf-8')
+    return robot, calibrate_odometry.report_lines(geometry, squares['nominal'],
+                                                  squares['calibrated'])
+
+
+def _odometry_runs(args, backend: List[str], plant: dict, nominal: RobotParams, out: Path,
+                   squares: dict, poses):
+    """Drive the squares with the nominal geometry, fit, drive them again; give the fit."""
     simulated = args.backend == 'sim'
     measure = ['-p', 'measurement:=encoders'] if simulated else []
-    squares = {}
     for label, robot in (('nominal', nominal), ('calibrated', None)):
         if robot is None:
             geometry = calibrate_odometry.fit(squares['nominal'], nominal,
@@ -135,12 +159,8 @@ def _odometry(args, backend: List[str], plant: dict, nominal: RobotParams, out: 
         params = _params_file(out / f'odometry_{label}_params.yaml', _sections(plant, robot))
         squares[label] = calibrate_odometry.drive_squares(
             _run_tracker, backend + measure + ['-p', f'params_file:={params}'],
-            args.square_side, args.odometry_runs, robot, out, simulated, label)
-    (out / 'odometry.json').write_text(json.dumps(calibrate_odometry.summary(
-        geometry, squares['nominal'], squares['calibrated']), indent=2) + '\n',
-        encoding='utf-8')
-    return robot, calibrate_odometry.report_lines(geometry, squares['nominal'],
-                                                  squares['calibrated'])
+            args.square_side, args.odometry_runs, robot, out, simulated, label, poses=poses)
+    return geometry, robot
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -167,7 +187,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         help='runs in each direction (UMBmark: 5)')
     parser.add_argument('--tape', type=float, default=0.001,
                         help='backend serial: the resolution the end positions are read to '
-                        '[m] (it bounds the intervals below)')
+                        "[m], a tape's or the pose source's (it bounds the intervals below)")
+    parser.add_argument('--external-pose', default='', metavar='TOPIC',
+                        help="backend serial: take each square's start and end from this "
+                        'topic (PoseStamped, PoseWithCovarianceStamped or Odometry, e.g. '
+                        'motion capture) instead of the prompt')
     args = parser.parse_args(argv)
     try:
         _check(args)

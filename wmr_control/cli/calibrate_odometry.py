@@ -4,7 +4,9 @@ Each run drives ``umbmark_cw:SIDE`` or ``umbmark_ccw:SIDE`` with the tracker (co
 following the robot's own encoder odometry, as on the floor) and records it; its encoder
 counts come from the bag's wheel_telemetry. Where the robot really ended comes from the
 simulator's ground_truth (``--backend sim``) or, on a robot, from the user: a tape measure
-from the start mark, typed in millimetres at the prompt (or piped in, a line a run). The
+from the start mark, typed in millimetres at the prompt (or piped in, a line a run), or
+from an external pose source (``--external-pose TOPIC``: motion capture, a localizer), its
+pose before the run and after, the end taken in the start's frame. The
 wheel diameter ratio and the effective half track are then fitted to every run at once
 (core/odometry_calibration.py), and the squares are driven again with them to show the true
 end error before and after (UMBmark's E_max,syst).
@@ -14,12 +16,13 @@ from dataclasses import dataclass
 import math
 from pathlib import Path
 import sys
-from typing import Callable, Dict, List, Sequence, TextIO, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, TextIO, Tuple
 
 from wmr_control.cli.analyze import read_run
 from wmr_control.cli.identify import read_telemetry
-from wmr_control.core.odometry_calibration import (fit_geometry, GeometryFit, OdometryRun,
-                                                   replay, umbmark_error_m)
+from wmr_control.core.odometry_calibration import (end_in_start_frame, fit_geometry,
+                                                   GeometryFit, OdometryRun, replay,
+                                                   umbmark_error_m)
 from wmr_control.core.robot import RobotParams
 from wmr_control.errors import InvalidParameterError
 from wmr_control.ros.params import ROBOT_SPECS
@@ -86,10 +89,17 @@ def ask_end_position(label: str, stdin: TextIO = sys.stdin,
     return x_mm * 1e-3, y_mm * 1e-3
 
 
-def wait_for_placement(label: str, stdin: TextIO = sys.stdin, stdout: TextIO = sys.stdout):
-    """Let the user put the robot back on the start mark before a run on the floor."""
-    stdout.write(f'calibrate: {label}: put the robot on the start mark, heading along the '
-                 'first side (clear 1 m around the square); Enter to drive: ')
+def wait_for_placement(label: str, stdin: TextIO = sys.stdin, stdout: TextIO = sys.stdout,
+                       start_mark: bool = True):
+    """Let the user put the robot back on the start mark before a run on the floor.
+
+    With no ``start_mark`` (the ends come from a pose source) the robot starts where it
+    stands: the user only confirms that the floor around it is clear.
+    """
+    where = ('put the robot on the start mark, heading along the first side' if start_mark
+             else 'the robot drives the square from where it stands, first side ahead')
+    stdout.write(f'calibrate: {label}: {where} (clear 1 m around the square); Enter to '
+                 'drive: ')
     stdout.flush()
     if not stdin.readline():
         raise InvalidParameterError('calibrate --odometry on a robot waits on stdin for the '
@@ -98,11 +108,13 @@ def wait_for_placement(label: str, stdin: TextIO = sys.stdin, stdout: TextIO = s
 
 def drive_squares(run_tracker: RunTracker, arguments: Sequence[str], side_m: float,
                   runs_per_direction: int, robot: RobotParams, folder: Path, simulated: bool,
-                  what: str, stdin: TextIO = sys.stdin, stdout: TextIO = sys.stdout) -> Squares:
+                  what: str, stdin: TextIO = sys.stdin, stdout: TextIO = sys.stdout,
+                  poses=None) -> Squares:
     """Drive the squares; give the runs (counts, true end) and UMBmark's error of ``robot``.
 
     ``arguments``: the tracker's back end and params file; ``robot``: the geometry the
-    odometry of these runs counts with (to replay it).
+    odometry of these runs counts with (to replay it); ``poses``: an external pose source
+    (nodes/pose_listener.ExternalPoses) for the ends, else they are typed in.
     """
     runs, errors = [], {direction: [] for direction in DIRECTIONS}
     counts_per_rev = 0
@@ -110,8 +122,11 @@ def drive_squares(run_tracker: RunTracker, arguments: Sequence[str], side_m: flo
         for index in range(runs_per_direction):
             label = f'{what} square {direction} {index + 1}/{runs_per_direction}'
             bag = folder / f'{what}_{direction}_{index + 1}'
+            start: Optional[Tuple[float, float, float]] = None
             if not simulated:
-                wait_for_placement(label, stdin, stdout)
+                wait_for_placement(label, stdin, stdout, start_mark=poses is None)
+                if poses is not None:
+                    start = poses.take(f'the start of {label}')
             run_tracker(list(arguments) + [
                 '-p', f'trajectory:=umbmark_{direction}:{side_m!r}', '-p', f'record:={bag}',
                 '-p', 'settle_time:=0.0'], label)
@@ -119,6 +134,11 @@ def drive_squares(run_tracker: RunTracker, arguments: Sequence[str], side_m: flo
             if simulated:
                 truth = read_run(bag).truth
                 end = truth[max(truth)][:2]
+            elif start is not None:
+                end = end_in_start_frame(start, poses.take(f'the end of {label}'))
+                stdout.write(f'calibrate: {label} done: ended at {end[0] * 1e3:.1f} '
+                             f'{end[1] * 1e3:.1f} mm from its start ({poses.topic})\n')
+                stdout.flush()
             else:
                 end = ask_end_position(label, stdin, stdout)
             believed = replay(counts, counts_per_rev, robot, START_POSE)

@@ -151,3 +151,14 @@ def umbmark_error_m(clockwise_errors_xy: Sequence[Tuple[float, float]],
     centres = [np.mean(np.asarray(errors, dtype=float).reshape(-1, 2), axis=0)
                for errors in (clockwise_errors_xy, counter_clockwise_errors_xy)]
     return float(max(np.hypot(*centre) for centre in centres))
+
+
+def end_in_start_frame(start_pose: Pose, end_pose: Pose) -> Tuple[float, float]:
+    """Give where a run ended in the frame of where it started [m]: x along, y to the left.
+
+    What a tape measure from the start mark gives, from two poses in any one frame (a motion
+    capture's, a localizer's map): the end's offset, turned by the start heading.
+    """
+    dx, dy = end_pose[0] - start_pose[0], end_pose[1] - start_pose[1]
+    cos, sin = math.cos(start_pose[2]), math.sin(start_pose[2])
+    return cos * dx + sin * dy, -sin * dx + cos * dy
