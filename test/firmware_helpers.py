@@ -5,6 +5,9 @@ sent, every change of the motor outputs, and profiling stats. ``Harness`` collec
 events on a thread, so a test can assert what the motors did, in simulated time.
 """
 
+import collections
+import contextlib
+import math
 import os
 from pathlib import Path
 import re
@@ -231,6 +234,71 @@ class Harness:
                 self.process.kill()
         if self._reader is not None:
             self._reader.join(timeout=5)
+
+
+#: A motion capture's frame as a user's is: its origin elsewhere, its axes turned (x, y, theta).
+MOCAP_ORIGIN = (1.5, -2.0, 0.7)
+
+
+def in_frame(origin, pose) -> tuple:
+    """Give ``pose`` (x, y, theta) seen from a frame whose own pose is ``origin``'s inverse."""
+    x0, y0, turn = origin
+    cos, sin = math.cos(turn), math.sin(turn)
+    return (x0 + cos * pose[0] - sin * pose[1], y0 + sin * pose[0] + cos * pose[1],
+            pose[2] + turn)
+
+
+@contextlib.contextmanager
+def motion_capture(harness: 'Harness', domain: int, topic: str = 'mocap',
+                   period_s: float = 0.02, origin=MOCAP_ORIGIN):
+    """Publish the harness's true pose as PoseStamped on ``topic`` while the block runs.
+
+    A motion capture for the tests: every pose event, looked for every ``period_s``, in the
+    frame ``origin`` gives, stamped as a motion capture stamps its frames, at the time of
+    the pose: its simulated time on the host's clock (the offset between the two is the
+    smallest seen over the last second, the least delayed event's: the events come through
+    a pipe and a thread, some of them tens of milliseconds late).
+    """
+    import rclpy.node
+    from geometry_msgs.msg import PoseStamped
+    from wmr_control.ros.runtime import init_context
+    context = init_context(domain_id=domain)
+    node = rclpy.node.Node('motion_capture', context=context)
+    publisher = node.create_publisher(PoseStamped, topic, 100)
+    stop = threading.Event()
+
+    def publish():
+        sent = 0
+        offsets: 'collections.deque[tuple]' = collections.deque()   # (host ns, host - sim)
+        while not stop.is_set():
+            count = len(harness.poses)
+            if count > sent:
+                now = node.get_clock().now().nanoseconds
+                offsets.append((now, now - int(harness.poses[count - 1].sim_us * 1000)))
+                while offsets[0][0] < now - 1_000_000_000:
+                    offsets.popleft()
+                offset = min(value for _, value in offsets)
+                for true in harness.poses[sent:count]:
+                    x, y, theta = in_frame(origin, (true.x, true.y, true.theta))
+                    msg = PoseStamped()
+                    stamp = int(true.sim_us * 1000) + offset
+                    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 10 ** 9)
+                    msg.header.frame_id = 'mocap'
+                    msg.pose.position.x, msg.pose.position.y = x, y
+                    msg.pose.orientation.z = math.sin(theta / 2.0)
+                    msg.pose.orientation.w = math.cos(theta / 2.0)
+                    publisher.publish(msg)
+                sent = count
+            stop.wait(period_s)
+    thread = threading.Thread(target=publish, daemon=True)
+    thread.start()
+    try:
+        yield publisher
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+        node.destroy_node()
+        context.try_shutdown()
 
 
 def first_stop_after(pwm: List[Pwm], sim_us: float) -> Optional[Pwm]:

@@ -22,7 +22,7 @@ import serial
 from std_msgs.msg import Float64MultiArray
 import yaml
 
-from firmware_helpers import build, first_stop_after, Harness, REPO
+from firmware_helpers import build, first_stop_after, Harness, motion_capture, REPO
 from ros_helpers import Collector, RosHarness
 from wmr_control.io import protocol
 from wmr_control.nodes.serial_bridge import SerialBridge
@@ -61,19 +61,23 @@ def test_a_path_timed_to_the_motors_is_tracked_through_the_firmware_within_3_mm(
 
     The hidden path (bench/bench_path.py's, which the timing is not tuned to) as a user
     gives it: a file of waypoints, timed by the tracker to the default model, driven over
-    the serial link with the speeds from encoder counts.
+    the serial link with the speeds from encoder counts. The true pose beside the
+    odometry's: the harness's, published as a motion capture would (PoseStamped every
+    millisecond, in a frame of its own), read by ``-p true_pose:=mocap``.
     """
     from bench.bench_path import PATHS
     waypoints = tmp_path / 'hidden.csv'
     waypoints.write_text('x,y\n' + ''.join(f'{x!r},{y!r}\n' for x, y in PATHS['hidden']))
-    harness = Harness(tmp_path / 'link').start()
+    harness = Harness(tmp_path / 'link', pose_period_us=1000).start()
     report = tmp_path / 'path.json'
     try:
-        result = subprocess.run(
-            [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args',
-             '-p', 'backend:=serial', '-p', f'port:={harness.link}',
-             '-p', f'trajectory:=path:{waypoints}', '-p', 'settle_time:=0.0',
-             '-p', f'json:={report}'], cwd=REPO, capture_output=True, text=True, timeout=180)
+        with motion_capture(harness, ros_domain, period_s=0.001):
+            result = subprocess.run(
+                [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args',
+                 '-p', 'backend:=serial', '-p', f'port:={harness.link}',
+                 '-p', f'trajectory:=path:{waypoints}', '-p', 'settle_time:=0.0',
+                 '-p', 'true_pose:=mocap', '-p', f'json:={report}'], cwd=REPO,
+                capture_output=True, text=True, timeout=180)
     finally:
         harness.stop()
     assert result.returncode == 0, result.stderr[-3000:]
@@ -83,6 +87,11 @@ def test_a_path_timed_to_the_motors_is_tracked_through_the_firmware_within_3_mm(
     assert duration > 15.0 and record['config']['samples'] >= 0.99 * 100 * duration
     assert metrics['rms_position_error_m'] <= 0.003
     assert metrics['saturation_fraction'] == 0.0
+    # The robot's wheels are its nominal ones: on the floor it is where its odometry says
+    # (0.60 against 0.60 mm RMS when measured), the target holds for the truth too.
+    assert record['config']['true_pose'] == 'mocap'
+    assert metrics['true_rms_position_error_m'] <= 0.003
+    assert abs(metrics['true_rms_position_error_m'] - metrics['rms_position_error_m']) <= 0.0005
 
 
 def test_a_drivers_steps_and_teleop_through_the_firmware_on_a_robot_the_model_does_not_know(

@@ -3,6 +3,7 @@
 Pure tests, then calibrate through the firmware in simavr with the ends typed at its prompt.
 """
 
+import contextlib
 import json
 import math
 import subprocess
@@ -15,7 +16,7 @@ from numpy.testing import assert_allclose
 import pytest
 import yaml
 
-from firmware_helpers import build, Harness, REPO, write_robot
+from firmware_helpers import build, Harness, motion_capture, REPO, write_robot
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.odometry import EncoderOdometry
 from wmr_control.core.odometry_calibration import (end_in_start_frame, fit_geometry,
@@ -262,41 +263,6 @@ def test_calibrate_refuses_an_external_pose_it_cannot_use(tmp_path, capsys, argu
     assert not (tmp_path / 'out').exists()
 
 
-# The pose source of the external-pose test: a motion capture whose frame is not the
-# odometry's (its origin elsewhere, its axes turned), as a user's would be.
-MOCAP_ORIGIN = (1.5, -2.0, 0.7)
-
-
-def _to_mocap(pose):
-    x0, y0, turn = MOCAP_ORIGIN
-    cos, sin = math.cos(turn), math.sin(turn)
-    return (x0 + cos * pose.x - sin * pose.y, y0 + sin * pose.x + cos * pose.y,
-            pose.theta + turn)
-
-
-def _publish_mocap(harness, domain, stop):
-    """Publish the harness's true pose at 50 Hz as PoseStamped on ``mocap`` until ``stop``."""
-    from geometry_msgs.msg import PoseStamped
-    from ros_helpers import RosHarness
-    ros = RosHarness(domain)
-    node = ros.node('mocap')
-    publisher = node.create_publisher(PoseStamped, 'mocap', 10)
-    try:
-        while not stop.is_set():
-            if harness.poses:
-                x, y, theta = _to_mocap(harness.poses[-1])
-                msg = PoseStamped()
-                msg.header.stamp = node.get_clock().now().to_msg()
-                msg.header.frame_id = 'mocap'
-                msg.pose.position.x, msg.pose.position.y = x, y
-                msg.pose.orientation.z = math.sin(theta / 2.0)
-                msg.pose.orientation.w = math.cos(theta / 2.0)
-                publisher.publish(msg)
-            stop.wait(0.02)
-    finally:
-        ros.close()
-
-
 def _calibrate_through_firmware(tmp_path, domain, ends):
     """Run calibrate --odometry-only through the firmware; give (odometry.json, typed ends).
 
@@ -309,10 +275,12 @@ def _calibrate_through_firmware(tmp_path, domain, ends):
         tmp_path / 'robot.txt', RobotParams(), MotorParams(), truth=HIDDEN)).start()
     out = tmp_path / 'calibration'
     source = ['--tape', '0.002'] if ends == 'typed' else ['--external-pose', 'mocap']
-    stop = threading.Event()
-    mocap = threading.Thread(target=_publish_mocap, args=(harness, domain, stop), daemon=True)
-    if ends == 'mocap':
-        mocap.start()
+    mocap = motion_capture(harness, domain) if ends == 'mocap' else contextlib.nullcontext()
+    with mocap:
+        return _drive_calibrate(harness, out, source, ends)
+
+
+def _drive_calibrate(harness, out, source, ends):
     process = subprocess.Popen(
         [sys.executable, '-u', '-m', 'wmr_control.cli.calibrate', '--out', str(out),
          '--backend', 'serial', '--port', str(harness.link), '--odometry-only',
@@ -355,11 +323,8 @@ def _calibrate_through_firmware(tmp_path, domain, ends):
     finally:
         if process.poll() is None:
             process.kill()
-        stop.set()
         harness.stop()
     reader.join(timeout=5)
-    if ends == 'mocap':
-        mocap.join(timeout=10)
     text = ''.join(shown)
     assert process.returncode == 0, text[-2000:] + process.stderr.read()[-3000:]
     assert placed == 4                       # two squares, before and after

@@ -72,15 +72,27 @@ def test_on_hidden_wheels_the_tracker_reports_the_true_error_beside_the_odometry
     params.write_text('sim_plant:\n  ros__parameters:\n    truth:\n'
                       '      right_wheel_radius: 0.050125\n      left_wheel_radius: 0.049875\n'
                       '      half_track: 0.51\n')
-    report = tmp_path / 'tracker.json'
-    code, _, err = _finish(_start('wmr_control.cli.tracker', 'trajectory:=figure8',
-                                  'measurement:=encoders', 'duration:=30.0', 'settle_time:=5.0',
-                                  'real_time_factor:=0.0', f'params_file:={params}',
-                                  f'json:={report}'), 120.0)
-    assert code == 0, err[-3000:]
-    metrics = json.loads(report.read_text())['metrics']
+    runs = {}
+    for source in ('', 'ground_truth'):
+        report = tmp_path / f'tracker{source}.json'
+        code, _, err = _finish(_start('wmr_control.cli.tracker', 'trajectory:=figure8',
+                                      'measurement:=encoders', 'duration:=30.0',
+                                      'settle_time:=5.0', 'real_time_factor:=0.0',
+                                      f'params_file:={params}', f'json:={report}',
+                                      *([f'true_pose:={source}'] if source else [])), 120.0)
+        assert code == 0, err[-3000:]
+        runs[source] = json.loads(report.read_text())
+    metrics = runs['']['metrics']
     assert metrics['rms_position_error_m'] < 0.001
     assert metrics['true_rms_position_error_m'] > 0.02
+    # The same truth read as an external pose topic (-p true_pose:=, a motion capture's way:
+    # its own stamps, interpolated, aligned to the odometry at the start) gives the same.
+    external = runs['ground_truth']
+    assert external['config']['true_pose'] == 'ground_truth' == runs['']['config']['true_pose']
+    true_keys = [key for key in metrics if key.startswith('true_')]
+    assert len(true_keys) >= 5
+    for key in true_keys + ['rms_position_error_m']:
+        assert external['metrics'][key] == pytest.approx(metrics[key], rel=1e-9, abs=1e-12), key
 
 
 @pytest.mark.parametrize('noise_rad', [0.0, 0.005])

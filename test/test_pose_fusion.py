@@ -3,10 +3,11 @@
 import math
 
 import numpy as np
+from numpy.testing import assert_allclose
 import pytest
 
 from wmr_control.core.pose_fusion import (compose, FusionParams, interpolate_pose,
-                                          PoseCorrection, transform_between)
+                                          PoseCorrection, poses_at, transform_between)
 from wmr_control.core.trajectories import FigureEight
 from wmr_control.errors import InvalidParameterError
 from wmr_sim.closed_loop import ExternalPose, LoopConfig, simulate
@@ -96,3 +97,20 @@ def test_motion_capture_fused_with_the_odometry_tracks_the_true_frame_without_ju
     assert raw < 0.003
     assert raw_step > 3.0 * fused_step
     assert fused_step < 1.1 * alone_step
+
+
+def test_poses_between_timed_samples_are_interpolated_and_never_made_up():
+    """The tracker's true_pose source: interpolated at the odometry's stamps, or nothing."""
+    times = [0.0, 0.1, 0.2, 0.6]
+    poses = [(0.0, 0.0, 3.1), (0.1, 0.0, -3.1), (0.2, 0.1, -3.0), (0.2, 0.5, -3.0)]
+    at = poses_at(times, poses, [0.0, 0.05, 0.1, 0.15], max_gap_s=0.25)
+    assert_allclose(at[0], poses[0])
+    assert_allclose(at[1], (0.05, 0.0, math.pi), atol=1e-12)  # across +-pi the short way
+    assert_allclose(at[2], poses[1])
+    assert_allclose(at[3][:2], (0.15, 0.05))
+    assert poses_at(times, poses, [0.2], 0.25) == [poses[2]]
+    assert poses_at(times, poses, [0.3], 0.25) is None          # a gap of 0.4 s
+    assert poses_at(times, poses, [0.3], 0.5) is not None
+    assert poses_at(times, poses, [-0.01], 0.25) is None        # before the first
+    assert poses_at(times, poses, [0.61], 1.0) is None          # after the last
+    assert poses_at(times, poses, [0.6], 1.0) == [poses[3]]

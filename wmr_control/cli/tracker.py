@@ -20,7 +20,7 @@ import json
 import math
 from pathlib import Path
 import sys
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Tuple
 
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
@@ -38,17 +38,21 @@ from wmr_control.cli.report import plot_summary
 from wmr_control.cli.study import check_writable, print_metrics
 from wmr_control.core.kanayama import tracking_error
 from wmr_control.core.metrics import tracking_metrics, true_pose_metrics
+from wmr_control.core.pose_fusion import compose, poses_at, transform_between
 from wmr_control.core.robot import offset_pose, TRACKED_POINTS
 from wmr_control.core.trajectories import Trajectory
 from wmr_control.errors import WmrError
 from wmr_control.nodes.recorder import recording_spinner
 from wmr_control.ros import params as ros_params
-from wmr_control.ros.convert import odometry_pose, stamp_to_ns
-from wmr_control.ros.runtime import (init_context, lean_subscription, signals_stop, spin_nodes,
-                                     start_error_message, StopRequest)
+from wmr_control.ros.convert import external_pose, odometry_pose, POSE_TYPES, stamp_to_ns
+from wmr_control.ros.runtime import (FollowingSubscription, init_context, lean_subscription,
+                                     signals_stop, spin_nodes, start_error_message,
+                                     StopRequest)
 from wmr_sim.closed_loop import MEASUREMENTS
 
 BACKENDS = ('sim', 'serial')
+#: An external true pose may have gaps up to this long [s]; beyond it no true_* metrics.
+TRUE_POSE_GAP_S = 0.25
 
 SPECS = [
     ros_params.Spec('trajectory', 'figure8', 'square, figure8, circle, excitation (for '
@@ -85,6 +89,10 @@ SPECS = [
     ros_params.Spec('measurement', 'truth', 'what odom reports: truth or encoder odometry',
                     choices=MEASUREMENTS),
     ros_params.Spec('seed', 0, 'seed of the sensor noise', 0, 2**31 - 1),
+    ros_params.Spec('true_pose', '', "topic of the robot's true pose for the true_* metrics "
+                    '(motion capture: PoseStamped, PoseWithCovarianceStamped or Odometry of '
+                    'base_link), in any frame: it is aligned to the odometry at the start; '
+                    "empty: sim_plant's ground_truth (backend sim), none (serial)"),
     ros_params.Spec('discovery_timeout', 10.0, 'wall seconds to wait for the nodes to see each '
                     'other before starting anyway', 0.1, 600.0),
 ]
@@ -122,15 +130,26 @@ class Tracker(Node):
         # The simulated robot's true pose (sim_plant's ground_truth): the error on the floor,
         # reported beside the odometry's (which is all a real robot knows).
         self.true_poses: Dict[int, tuple] = {}
-        if self.values['backend'] != 'serial':
+        # Or an external one (true_pose: motion capture), timed by its own stamps and
+        # interpolated at the odometry's.
+        self.true_samples: List[Tuple[int, tuple]] = []
+        if self.values['true_pose']:
+            # Odometry first: it may be sim_plant's ground_truth, published in this process,
+            # and one participant cannot hold a topic with two types.
+            self.true_subscription = FollowingSubscription(
+                self, self.values['true_pose'], POSE_TYPES, self.true_pose_callback, 1000,
+                first=Odometry)
+        elif self.values['backend'] != 'serial':
             lean_subscription(self, Odometry, 'ground_truth', self.ground_truth_callback, 1000)
-        # For the summary figure (-p plot:=FILE): what the robot and the reference did.
+        # For the summary figure (-p plot:=FILE) and the external true pose's alignment:
+        # what the robot (its odometry) and the reference did.
         self.poses: Dict[int, tuple] = {}
         self.reference_poses: Dict[int, tuple] = {}
         self.duties: List[tuple] = []
+        if self.values['plot'] or self.values['true_pose']:
+            lean_subscription(self, Odometry, 'odom', self.odom_callback, 1000)
         if self.values['plot']:
             check_writable(self.values['plot'], 'plot')
-            lean_subscription(self, Odometry, 'odom', self.odom_callback, 1000)
             lean_subscription(self, Odometry, 'reference', self.reference_callback, QoSProfile(
                 depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                 reliability=ReliabilityPolicy.RELIABLE))
@@ -194,6 +213,17 @@ class Tracker(Node):
         """Keep the plant's true pose of P by stamp."""
         if not self.done:
             self.true_poses[stamp_to_ns(msg.header.stamp) - self.t0_ns] = odometry_pose(msg)
+
+    def true_pose_callback(self, msg) -> None:
+        """Keep the external true pose by its stamp (the source's time, as the odometry's).
+
+        (A zero stamp is sim time 0 here, sim_plant's first ground truth, not "no stamp".)
+        """
+        if self.done:
+            return
+        pose = external_pose(msg)
+        if all(math.isfinite(value) for value in pose):
+            self.true_samples.append((stamp_to_ns(msg.header.stamp) - self.t0_ns, pose))
 
     def odom_callback(self, msg: Odometry) -> None:
         """Keep the robot's pose of P by stamp (for the summary figure)."""
@@ -291,15 +321,42 @@ class Tracker(Node):
 
     def true_errors(self, stamps: List[int]) -> Optional[np.ndarray]:
         """Give the true pose's tracking errors (N, 3) at ``stamps`` (None without truth)."""
-        if not stamps or any(stamp not in self.true_poses for stamp in stamps):
+        if self.values['true_pose']:
+            poses = self.external_true_poses(stamps)
+        elif stamps and all(stamp in self.true_poses for stamp in stamps):
+            poses = [self.true_poses[stamp] for stamp in stamps]
+        else:
+            poses = None
+        if poses is None:
             return None
         offset = self.pipeline.com_offset_m() if self.values['tracked_point'] == 'C' else 0.0
         rows = []
-        for stamp in stamps:
-            pose = self.true_poses[stamp]
+        for stamp, pose in zip(stamps, poses):
             tracked = offset_pose(pose, offset) if offset else pose
             rows.append(tracking_error(tracked, self.trajectory.sample(stamp * 1e-9).pose))
         return np.array(rows)
+
+    def external_true_poses(self, stamps: List[int]) -> Optional[List[tuple]]:
+        """Give the external true pose at ``stamps``, in the odometry's frame; None (said) if not.
+
+        Interpolated between its samples (none further apart than TRUE_POSE_GAP_S) and moved
+        into the odometry's frame by the transform that makes the two agree at the first
+        stamp, where the robot stands at its start: the source's frame may be any.
+        """
+        def timed(samples):
+            ordered = sorted(samples)
+            return [t * 1e-9 for t, _ in ordered], [pose for _, pose in ordered]
+        at = [stamp * 1e-9 for stamp in stamps]
+        true = poses_at(*timed(self.true_samples), at, TRUE_POSE_GAP_S)
+        start = poses_at(*timed(self.poses.items()), at[:1], TRUE_POSE_GAP_S)
+        if true is None or start is None:
+            self.get_logger().warning(
+                f'true_pose {self.true_subscription.topic}: its {len(self.true_samples)} poses '
+                f'do not cover the run (from t = {at[0]:.2f} to {at[-1]:.2f} s, none more than '
+                f'{TRUE_POSE_GAP_S:g} s apart): no true_* metrics')
+            return None
+        to_odometry = transform_between(true[0], start[0])
+        return [compose(to_odometry, pose) for pose in true]
 
     def stop(self) -> None:
         """At the end of the run: say in the bag what the run was."""
@@ -323,6 +380,8 @@ class Tracker(Node):
                   'backend': values['backend'],
                   'real_time_factor': float(values['real_time_factor']),
                   'params_file': values['params_file'], 'record': values['record'],
+                  'true_pose': values['true_pose'] or (
+                      'ground_truth' if values['backend'] == 'sim' else ''),
                   'samples': len(self.errors)}
         return {'config': config, 'metrics': self.metrics()}
 

@@ -11,9 +11,10 @@ external poses the odometry carries the pose; over minutes, the external frame d
 Poses are (x [m], y [m], theta [rad]); a transform T maps an odometry pose p to T o p.
 """
 
+import bisect
 from dataclasses import dataclass
 import math
-from typing import Optional, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 from wmr_control.core.robot import Pose, wrap_angle
 from wmr_control.core.validation import check_non_negative
@@ -92,3 +93,28 @@ class PoseCorrection:
             self.transform = transform_between(odometry_pose, pulled)
         self._last_t_s = t_s
         self.updates += 1
+
+
+def poses_at(sample_t_s: Sequence[float], sample_poses: Sequence[Pose], t_s: Sequence[float],
+             max_gap_s: float) -> Optional[List[Pose]]:
+    """Give the poses at times ``t_s`` [s], interpolated between timed samples.
+
+    ``sample_t_s`` increasing. None when a time lies outside the samples or between two that
+    are more than ``max_gap_s`` apart (a source that stopped, or came late): a pose is never
+    made up where none was measured.
+    """
+    poses = []
+    last = len(sample_t_s) - 1
+    for t in t_s:
+        k = bisect.bisect_right(sample_t_s, t) - 1
+        if k < 0 or (k == last and t > sample_t_s[last]):
+            return None
+        if t == sample_t_s[k]:
+            poses.append(tuple(sample_poses[k]))
+            continue
+        span = sample_t_s[k + 1] - sample_t_s[k]
+        if span > max_gap_s:
+            return None
+        poses.append(interpolate_pose(sample_poses[k], sample_poses[k + 1],
+                                      (t - sample_t_s[k]) / span))
+    return poses

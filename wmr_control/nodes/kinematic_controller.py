@@ -24,8 +24,7 @@ import collections
 import sys
 from typing import Any, Dict, Optional, Tuple
 
-from geometry_msgs.msg import (AccelStamped, PoseStamped, PoseWithCovarianceStamped, Twist,
-                               TwistStamped, Vector3Stamped)
+from geometry_msgs.msg import AccelStamped, Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEventCallbacks
 from rclpy.node import Node
@@ -40,7 +39,8 @@ from wmr_control.core.trajectories import ReferenceSample
 from wmr_control.errors import InvalidCommandError, InvalidParameterError
 from wmr_control.ros import params as ros_params
 from wmr_control.ros.convert import (external_pose, ns_to_stamp, odometry_pose,
-                                     odometry_velocity, stamp_to_ns, trajectory_samples)
+                                     odometry_velocity, POSE_TYPES, stamp_to_ns,
+                                     trajectory_samples)
 from wmr_control.ros.runtime import (FollowingSubscription, lean_publisher, lean_subscription,
                                      run_node)
 
@@ -145,9 +145,7 @@ class KinematicController(Node):
         if current['external_pose']:
             self.correction = PoseCorrection(self.settings.fusion)
             self.external_subscription = FollowingSubscription(
-                self, current['external_pose'],
-                (PoseStamped, PoseWithCovarianceStamped, Odometry), self.external_pose_callback,
-                10)
+                self, current['external_pose'], POSE_TYPES, self.external_pose_callback, 10)
         self.watchdog = self.create_timer(0.05, self.watchdog_callback)
 
     def _apply(self, settings: Settings) -> None:

@@ -12,16 +12,12 @@ import math
 import time
 from typing import Optional
 
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
 from wmr_control.core.robot import Pose
 from wmr_control.errors import MeasurementError
-from wmr_control.ros.convert import external_pose
+from wmr_control.ros.convert import external_pose, POSE_TYPES
 from wmr_control.ros.runtime import FollowingSubscription, init_context, make_executor
-
-POSE_TYPES = (PoseStamped, PoseWithCovarianceStamped, Odometry)
 
 
 class PoseListener(Node):

@@ -4,8 +4,8 @@ import math
 from typing import List, Sequence, Tuple
 
 from builtin_interfaces.msg import Duration, Time
-from geometry_msgs.msg import (AccelStamped, PoseStamped, Quaternion, Transform,
-                               TransformStamped, Twist)
+from geometry_msgs.msg import (AccelStamped, PoseStamped, PoseWithCovarianceStamped,
+                               Quaternion, Transform, TransformStamped, Twist)
 from nav_msgs.msg import Odometry, Path
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
@@ -43,6 +43,10 @@ def odometry_pose(msg: Odometry) -> Pose:
     """(x, y, theta) of an Odometry message's pose."""
     position = msg.pose.pose.position
     return (position.x, position.y, quaternion_to_yaw(msg.pose.pose.orientation))
+
+
+#: The message types an external pose topic may carry (read as its publishers send them).
+POSE_TYPES = (PoseStamped, PoseWithCovarianceStamped, Odometry)
 
 
 def external_pose(msg) -> Pose:
