@@ -17,6 +17,7 @@ TINY = {
     'bench_base_firmware': ['--robots', '1.25', '--models', 'default', '--scenarios',
                             'step_v', '--short'],
     'bench_batch': ['--robots', '3', '--seconds', '0.2'],
+    'bench_calibrate': ['--robots', '1', '--backend', 'sim', '--excitation-duration', '20'],
     'bench_path': ['--paths', 'hidden', '--levels', '40', '--repeats', '1'],
     'bench_closed_loop': ['--horizon', '0.02', '--repeats', '1', '--full', '0.05'],
     'bench_duty_latency': ['--count', '50'],

@@ -184,3 +184,16 @@ def test_a_scale_free_model_computes_the_same_duties_as_the_weighed_one(rng):
         duties = [c.command(*state) for c in controllers]
         assert duties[0].duty_right == pytest.approx(duties[1].duty_right, abs=1e-9)
         assert duties[0].duty_left == pytest.approx(duties[1].duty_left, abs=1e-9)
+
+
+def test_the_dead_band_is_found_between_the_search_grid_points_with_an_interval(rng):
+    """The profile search ends at the residual's minimum, not on its grid (0.0005 apart).
+
+    On the grid every bootstrap sample found the same dead band: an interval of zero width
+    that missed the truth, and a Coulomb interval too narrow with it (bench_calibrate.py,
+    4 of 20 simulated robots).
+    """
+    motor = dataclasses.replace(HIDDEN_MOTOR, deadband_duty=0.06025)   # between two points
+    fit = _fit_hidden(rng, HIDDEN_ROBOT, motor, n=4000)
+    assert abs(fit.deadband_duty - 0.06025) < 0.0001
+    assert 0.0 < fit.deadband_ci95 and abs(fit.deadband_duty - 0.06025) <= fit.deadband_ci95

@@ -374,10 +374,22 @@ def fit_from_counts(t_s, counts_right, counts_left, duty_right, duty_left, count
         costs = [solve(rows, d)[1] for d in grid]
         best = float(grid[int(np.argmin(costs))])
         step = grid[1] - grid[0]
-        fine = np.round(np.clip(np.linspace(best - step, best + step, 21), 0.0,
-                                max_deadband), 6)
+        fine = np.unique(np.round(np.clip(np.linspace(best - step, best + step, 21), 0.0,
+                                          max_deadband), 6))
         costs = [solve(rows, d)[1] for d in fine]
-        deadband = float(fine[int(np.argmin(costs))])
+        k = int(np.argmin(costs))
+        deadband, cost = float(fine[k]), costs[k]
+        if 0 < k < len(fine) - 1:
+            # Then the vertex of the parabola through the best and its neighbours: a dead
+            # band left on the grid (0.0005 apart) gave every bootstrap sample the same one,
+            # and so intervals of zero width for it, too narrow for the Coulomb friction it
+            # trades off against (bench/bench_calibrate.py: 2 of 120 out for that).
+            curve = np.polyfit(fine[k - 1:k + 2], costs[k - 1:k + 2], 2)
+            if curve[0] > 0.0:
+                vertex = min(max(-curve[1] / (2.0 * curve[0]), fine[k - 1]), fine[k + 1])
+                refined = solve(rows, vertex)
+                if refined[1] <= cost:
+                    return refined[0], float(vertex)
         return solve(rows, deadband)[0], deadband
 
     all_rows = np.arange(a.shape[0])
