@@ -240,14 +240,6 @@ class Harness:
 MOCAP_ORIGIN = (1.5, -2.0, 0.7)
 
 
-def in_frame(origin, pose) -> tuple:
-    """Give ``pose`` (x, y, theta) seen from a frame whose own pose is ``origin``'s inverse."""
-    x0, y0, turn = origin
-    cos, sin = math.cos(turn), math.sin(turn)
-    return (x0 + cos * pose[0] - sin * pose[1], y0 + sin * pose[0] + cos * pose[1],
-            pose[2] + turn)
-
-
 @contextlib.contextmanager
 def motion_capture(harness: 'Harness', domain: int, topic: str = 'mocap',
                    period_s: float = 0.02, origin=MOCAP_ORIGIN):
@@ -261,6 +253,7 @@ def motion_capture(harness: 'Harness', domain: int, topic: str = 'mocap',
     """
     import rclpy.node
     from geometry_msgs.msg import PoseStamped
+    from wmr_control.core.pose_fusion import compose
     from wmr_control.ros.runtime import init_context
     context = init_context(domain_id=domain)
     node = rclpy.node.Node('motion_capture', context=context)
@@ -279,7 +272,7 @@ def motion_capture(harness: 'Harness', domain: int, topic: str = 'mocap',
                     offsets.popleft()
                 offset = min(value for _, value in offsets)
                 for true in harness.poses[sent:count]:
-                    x, y, theta = in_frame(origin, (true.x, true.y, true.theta))
+                    x, y, theta = compose(origin, (true.x, true.y, true.theta))
                     msg = PoseStamped()
                     stamp = int(true.sim_us * 1000) + offset
                     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 10 ** 9)
