@@ -23,6 +23,7 @@ from typing import Sequence, Tuple
 
 import numpy as np
 
+from wmr_control.core.pose_fusion import compose, IDENTITY, transform_between
 from wmr_control.core.robot import Pose, RobotParams
 from wmr_control.errors import InvalidParameterError
 
@@ -159,6 +160,6 @@ def end_in_start_frame(start_pose: Pose, end_pose: Pose) -> Tuple[float, float]:
     What a tape measure from the start mark gives, from two poses in any one frame (a motion
     capture's, a localizer's map): the end's offset, turned by the start heading.
     """
-    dx, dy = end_pose[0] - start_pose[0], end_pose[1] - start_pose[1]
-    cos, sin = math.cos(start_pose[2]), math.sin(start_pose[2])
-    return cos * dx + sin * dy, -sin * dx + cos * dy
+    # transform_between(start, origin) is the start's inverse: it takes the frame to the start.
+    x, y, _ = compose(transform_between(start_pose, IDENTITY), end_pose)
+    return x, y
