@@ -35,6 +35,7 @@
   <exec_depend>mcap-ros2-support</exec_depend>
   <exec_depend>python-cobs-pip</exec_depend>
   <exec_depend>python3-foxglove-sdk-pip</exec_depend>
+  <exec_depend>python3-numba-pip</exec_depend>
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

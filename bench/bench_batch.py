@@ -1,8 +1,10 @@
 """Batch simulator speed: N robots stepped together against N runs of the single-robot one.
 
 The figure-eight, configuration c, 100 Hz control, 20 s, N = 1000 robots with the default
-parameters; robot-steps per second = N x control steps / wall time. The single-robot simulator
-is timed on 20 robots and its rate per robot-step taken as it is (it does not depend on N).
+parameters; robot-steps per second = N x control steps / wall time. The numpy batch and the
+numba engine (``simulate_batch(..., engine='numba')``: each robot's loop compiled, the robots
+spread over the cores; on one thread and on all). The single-robot simulator is timed on 20
+robots and its rate per robot-step taken as it is (it does not depend on N).
 Both at the default RK4 sub-step (1 ms, 10 per control period) and at one RK4 step per period
 (10 ms), with the largest difference in tracking error between the two.
 
@@ -44,6 +46,17 @@ def profile() -> None:
               'of the run')
 
 
+def timed_batch(trajectory, model, duration, substep, engine, threads=None):
+    """Give robot-steps per second of one batch run (numba: with ``threads`` threads)."""
+    if engine == 'numba':
+        import numba
+        numba.set_num_threads(threads)
+    start = time.perf_counter()
+    batch = simulate_batch(trajectory, model, 'c', duration_s=duration, max_substep_s=substep,
+                           engine=engine)
+    return model.size * batch.t.size / (time.perf_counter() - start), batch
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--profile', action='store_true')
@@ -53,24 +66,34 @@ def main():
     if args.profile:
         profile()
         return
+    import numba
     n, duration = args.robots, args.seconds
     trajectory = FigureEight()
     model = BatchModel.from_params([RobotParams()] * n, [MotorParams()] * n)
-    print(f'numpy {np.__version__}; N = {n}, {duration:g} s at 100 Hz, one core')
-    print('| simulator | RK4 sub-step | robot-steps/s | batch / single |')
+    cores = numba.config.NUMBA_NUM_THREADS
+    start = time.perf_counter()
+    simulate_batch(trajectory, model, 'c', duration_s=0.02, engine='numba')
+    compile_s = time.perf_counter() - start
+    print(f'numpy {np.__version__}, numba {numba.__version__}; N = {n}, {duration:g} s at '
+          f'100 Hz; numpy and the single-robot simulator on one core, numba on 1 and on '
+          f'{cores} threads; the first numba call (compiling or loading the cache) '
+          f'{compile_s:.2f} s')
+    print('| simulator | RK4 sub-step | robot-steps/s | this / single |')
     print('|---|---|---|---|')
     results = {}
     for substep in (1e-3, 1e-2):
         start = time.perf_counter()
-        batch = simulate_batch(trajectory, model, 'c', duration_s=duration, max_substep_s=substep)
-        batch_rate = n * batch.t.size / (time.perf_counter() - start)
-        start = time.perf_counter()
         for _ in range(20):
             single = simulate(trajectory, LoopConfig(duration_s=duration, max_substep_s=substep))
         single_rate = 20 * single.samples.shape[0] / (time.perf_counter() - start)
-        results[substep] = batch
-        print(f'| batch (numpy) | {substep * 1e3:g} ms | {batch_rate:,.0f} | '
-              f'{batch_rate / single_rate:.1f} |')
+        rows = [('batch (numpy)', *timed_batch(trajectory, model, duration, substep, 'numpy'))]
+        for threads in sorted({1, cores}):
+            rows.append((f'batch (numba, {threads} thread{"s" if threads > 1 else ""})',
+                         *timed_batch(trajectory, model, duration, substep, 'numba', threads)))
+        results[substep] = rows[0][2]
+        for label, rate, _ in rows:
+            print(f'| {label} | {substep * 1e3:g} ms | {rate:,.0f} | '
+                  f'{rate / single_rate:.1f} |')
         print(f'| single-robot, N runs | {substep * 1e3:g} ms | {single_rate:,.0f} | 1 |')
     difference = max(np.abs(getattr(results[1e-3], name) - getattr(results[1e-2], name)).max()
                      for name in ('e_x', 'e_y'))

@@ -20,6 +20,8 @@ from wmr_control.core.trajectories import Trajectory
 from wmr_control.errors import InvalidParameterError
 
 TWO_PI = 2.0 * np.pi
+#: numpy: this module's arrays (the reference); numba: wmr_sim/compiled.py's kernel.
+ENGINES = ('numpy', 'numba')
 
 
 @dataclass
@@ -148,10 +150,18 @@ def simulate_batch(trajectory: Trajectory, plant: BatchModel, config: str = 'c',
                    rate_hz: float = 100.0, duration_s: Optional[float] = None,
                    kanayama: KanayamaGains = KanayamaGains(),
                    dynamic: DynamicGains = DynamicGains(), start_pose: Optional[Pose] = None,
-                   max_substep_s: float = 1e-3) -> BatchResult:
-    """Run N closed loops side by side (configuration b or c)."""
+                   max_substep_s: float = 1e-3, engine: str = 'numpy') -> BatchResult:
+    """Run N closed loops side by side (configuration b or c).
+
+    ``engine='numba'``: each robot's loop compiled (wmr_sim/compiled.py), the robots spread
+    over the cores; the same result to 1e-9 (test_compiled.py).
+    """
     if config not in ('b', 'c'):
         raise InvalidParameterError(f'simulate_batch runs configurations b and c, got {config!r}')
+    if engine not in ENGINES:
+        raise InvalidParameterError(f'engine must be one of {ENGINES}, got {engine!r}')
+    if not max_substep_s > 0.0:
+        raise InvalidParameterError(f'max_substep_s must be > 0, got {max_substep_s!r}')
     model = plant if controller is None else controller
     point_offset_m(RobotParams(), tracked_point)  # validates the name
     # The tracked point is where the controllers' model puts it (the scalar simulator's and
@@ -167,6 +177,10 @@ def simulate_batch(trajectory: Trajectory, plant: BatchModel, config: str = 'c',
     n = plant.size
     x = np.full(n, start[0]) - offset * np.cos(start[2])
     y = np.full(n, start[1]) - offset * np.sin(start[2])
+    if engine == 'numba':
+        return _simulate_compiled(trajectory, plant, model, config, offset, kanayama, dynamic,
+                                  np.column_stack([x, y, np.full(n, float(start[2]))]), dt,
+                                  steps, substeps)
     state = np.zeros((6, n))  # x, y, theta, v, w, s: the rows of plant.py's state
     state[0], state[1], state[2] = x, y, float(start[2])
     constants = _PlantConstants(plant)
@@ -232,6 +246,55 @@ def simulate_batch(trajectory: Trajectory, plant: BatchModel, config: str = 'c',
         out['tau_right_delivered'][k] = tau0_r - constants.slope * (along + turn)
         out['tau_left_delivered'][k] = tau0_l - constants.slope * (along - turn)
     return BatchResult(np.arange(steps) * dt, saturated=saturated_log, **out)
+
+
+def _simulate_compiled(trajectory: Trajectory, plant: BatchModel, model: BatchModel, config: str,
+                       offset: np.ndarray, kanayama: KanayamaGains, dynamic: DynamicGains,
+                       starts_p: np.ndarray, dt: float, steps: int,
+                       substeps: int) -> BatchResult:
+    from wmr_sim import compiled    # numba is imported (and the kernel compiled) only here
+
+    n = plant.size
+    # Each robot's rows as compiled.plant_row and controller_row lay them out: equal wheels,
+    # no current limit or battery sag (BatchModel has none).
+    plants = np.empty((n, compiled.PLANT_FIELDS))
+    plants[:, compiled.P_R_RIGHT] = plants[:, compiled.P_R_LEFT] = plant.wheel_radius
+    plants[:, compiled.P_HALF_TRACK] = plant.half_track
+    plants[:, compiled.P_MASS], plants[:, compiled.P_COM] = plant.mass, plant.com_offset
+    plants[:, compiled.P_INERTIA_P] = plant.inertia + plant.mass * plant.com_offset ** 2
+    plants[:, compiled.P_VISCOUS], plants[:, compiled.P_COULOMB] = plant.viscous, plant.coulomb
+    plants[:, compiled.P_COULOMB_SPEED] = plant.coulomb_speed
+    plants[:, compiled.P_GAIN], plants[:, compiled.P_EMF] = plant.torque_per_volt, plant.back_emf
+    plants[:, compiled.P_MAX_TORQUE] = np.inf
+    plants[:, compiled.P_BATTERY] = plant.battery
+    plants[:, compiled.P_BATTERY_RESISTANCE] = 0.0
+    plants[:, compiled.P_RESISTANCE] = 1.0      # used only with a battery resistance
+    plants[:, compiled.P_DEADBAND], plants[:, compiled.P_MAX_DUTY] = plant.deadband, \
+        plant.max_duty
+    controllers = np.empty((n, compiled.CONTROLLER_FIELDS))
+    controllers[:, compiled.C_RADIUS] = model.wheel_radius
+    controllers[:, compiled.C_HALF_TRACK] = model.half_track
+    controllers[:, compiled.C_MASS], controllers[:, compiled.C_COM] = model.mass, \
+        model.com_offset
+    controllers[:, compiled.C_INERTIA_P] = model.inertia + model.mass * model.com_offset ** 2
+    controllers[:, compiled.C_VISCOUS] = model.viscous
+    controllers[:, compiled.C_COULOMB] = model.coulomb
+    controllers[:, compiled.C_COULOMB_SPEED] = model.coulomb_speed
+    controllers[:, compiled.C_GAIN] = model.torque_per_volt
+    controllers[:, compiled.C_EMF] = model.back_emf
+    controllers[:, compiled.C_BATTERY] = model.battery
+    controllers[:, compiled.C_DEADBAND] = model.deadband
+    controllers[:, compiled.C_MAX_DUTY] = model.max_duty
+    controllers[:, compiled.C_MAX_TORQUE] = controllers[:, compiled.C_TORQUE_LIMIT] = np.inf
+    controllers[:, compiled.C_OFFSET] = offset
+    out = compiled.run_many(plants, controllers, compiled.reference_table(trajectory, steps, dt),
+                            config, kanayama, dynamic, starts_p, dt, substeps)
+    # (N, steps, column) -> one (steps, N) view per signal.
+    signals = {name: out[:, :, column].T for column, name in enumerate(
+        ('e_x', 'e_y', 'e_theta', 'tau_right', 'tau_left', 'saturated', 'tau_right_delivered',
+         'tau_left_delivered'))}
+    signals['saturated'] = signals['saturated'] != 0.0
+    return BatchResult(np.arange(steps) * dt, **signals)
 
 
 class _PlantConstants:

@@ -36,6 +36,10 @@ from wmr_sim.plant import EncoderParams, Plant, PlantParams, TrueGeometry
 
 CONFIGS = ('a', 'b', 'c', 'd')
 MEASUREMENTS = ('truth', 'encoders')
+#: How ``simulate`` runs the loop: this module's Python (the reference), or the same
+#: equations compiled with numba (wmr_sim/compiled.py; configurations b and c, the truth fed
+#: back).
+ENGINES = ('python', 'numba')
 
 #: Columns of RunLog.samples, in order.
 LOG_COLUMNS = ('t', 'x_ref', 'y_ref', 'theta_ref', 'v_ref', 'w_ref',
@@ -209,12 +213,21 @@ class IdealVelocityPlant:
 
 def simulate(trajectory: Trajectory, loop: LoopConfig,
              progress: Optional[Callable[[float], None]] = None,
-             plant_factory: Optional[Callable[[PlantParams, Pose], Plant]] = None) -> RunLog:
+             plant_factory: Optional[Callable[[PlantParams, Pose], Plant]] = None,
+             engine: str = 'python') -> RunLog:
     """Run the closed loop over the trajectory; ``progress(fraction)`` is called now and then.
 
     ``plant_factory(params, start_pose_p)`` replaces the dynamic plant by another with the same
     interface (``step``, ``pose_p``, ``x``): the benchmark uses it to swap the integrator.
+    ``engine='numba'`` runs the same loop compiled (the same log to 1e-9), for the settings
+    that ``compiled_support`` accepts; it refuses the others.
     """
+    if engine not in ENGINES:
+        raise InvalidParameterError(f'engine must be one of {ENGINES}, got {engine!r}')
+    if engine == 'numba':
+        if plant_factory is not None:
+            raise InvalidParameterError('engine numba runs its own plant: give no plant_factory')
+        return _simulate_compiled(trajectory, loop, progress)
     duration = trajectory.duration_s if loop.duration_s is None else loop.duration_s
     dt = 1.0 / loop.rate_hz
     steps = int(round(duration * loop.rate_hz)) + 1
@@ -326,3 +339,46 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
     return RunLog(np.array(rows, dtype=float), loop,
                   np.array(estimates, dtype=float) if estimates else None,
                   np.array(read_ticks, dtype=np.int64) if odometry is not None else None)
+
+
+def compiled_support(loop: LoopConfig) -> Optional[str]:
+    """Say why engine='numba' cannot run ``loop`` (None: it can)."""
+    if loop.config not in ('b', 'c'):
+        return f'configuration {loop.config!r} (it runs b and c)'
+    if loop.measurement != 'truth':
+        return f'measurement {loop.measurement!r} (it feeds the truth back)'
+    if loop.command_delay_steps:
+        return 'a command delay'
+    if loop.period_jitter:
+        return 'period jitter'
+    if loop.external_pose is not None:
+        return 'an external pose'
+    return None
+
+
+def _simulate_compiled(trajectory: Trajectory, loop: LoopConfig,
+                       progress: Optional[Callable[[float], None]]) -> RunLog:
+    from wmr_sim import compiled    # numba is imported (and the kernel compiled) only here
+
+    unsupported = compiled_support(loop)
+    if unsupported is not None:
+        raise InvalidParameterError(f'engine numba cannot run {unsupported}: use engine python')
+    check_positive('LoopConfig', 'max_substep_s', loop.max_substep_s)
+    if progress is not None:
+        progress(0.0)
+    duration = trajectory.duration_s if loop.duration_s is None else loop.duration_s
+    dt = 1.0 / loop.rate_hz
+    steps = int(round(duration * loop.rate_hz)) + 1
+    model_robot = loop.controller_robot or loop.robot
+    model_motor = loop.controller_motor or loop.motor
+    offset = point_offset_m(model_robot, loop.tracked_point)
+    start = trajectory.default_start_pose if loop.start_pose is None else loop.start_pose
+    reference = compiled.reference_table(trajectory, steps, dt)
+    log = compiled.run_one(
+        compiled.plant_row(loop.robot, loop.motor, loop.truth.of(loop.robot)),
+        compiled.controller_row(model_robot, model_motor, loop.torque_limit_N_m, offset),
+        reference, loop.config, loop.kanayama, loop.dynamic, offset_pose(start, -offset), dt,
+        max(1, int(math.ceil(dt / loop.max_substep_s - 1e-9))))
+    if progress is not None:
+        progress(1.0)
+    return RunLog(np.column_stack([reference[:, :6], log]), loop)

@@ -94,8 +94,8 @@ class PlantParams:
                 f'PlantParams.actuation must be one of {ACTUATIONS}, got {self.actuation!r}')
 
 
-class _Model:
-    """PlantParams flattened into floats for the integrator's inner loop."""
+class PlantModel:
+    """PlantParams flattened into floats: the model's drive and rates, for the integrators."""
 
     def __init__(self, params: PlantParams):
         robot, motor = params.robot, params.motor
@@ -178,7 +178,7 @@ def derivative(t: float, x: Sequence[float], u: Sequence[float],
 RateFunction = Callable[[float, Sequence[float], Sequence[float]], Tuple[float, ...]]
 
 
-def mean_drive_torques(model: '_Model', drive: Tuple[float, float, float, float],
+def mean_drive_torques(model: 'PlantModel', drive: Tuple[float, float, float, float],
                        x_before: Sequence[float], x_after: Sequence[float],
                        dt_s: float) -> Tuple[float, float]:
     """Give the (right, left) drive torques [N m] averaged over a step, as a sensor reports.
@@ -193,9 +193,25 @@ def mean_drive_torques(model: '_Model', drive: Tuple[float, float, float, float]
             tau0_left - slope_left * (along - turn) / model.r_left)
 
 
+def terminal_voltage(model: 'PlantModel', battery_V: float, duties: Tuple[float, float],
+                     wheel_speeds_rad_s: Tuple[float, float],
+                     coasting: Tuple[bool, bool] = (False, False)) -> float:
+    """Give the battery's terminal voltage [V] for the next step, right then left inputs.
+
+    From the motors' currents at this step's end, the duties applied at ``battery_V``
+    (I = (V u - K phi') / R per motor; none while coasting).
+    """
+    total = 0.0
+    for u, speed, coast in zip(duties, wheel_speeds_rad_s, coasting):
+        if not coast:
+            applied = model.motor.voltage_V(u) * battery_V / model.battery_V
+            total += abs(applied - model.emf * speed) / model.resistance
+    return max(model.battery_V - model.battery_resistance * total, 0.0)
+
+
 def rate_function(params: PlantParams) -> RateFunction:
     """Give f(t, x, u) -> dx/dt with the parameters bound once (for external integrators)."""
-    model = _Model(params)
+    model = PlantModel(params)
 
     def rates(t: float, x: Sequence[float], u: Sequence[float]) -> Tuple[float, ...]:
         return model.rates(x, *model.drive(u[0], u[1]))
@@ -212,7 +228,7 @@ class Plant:
         self.params = params
         self.encoder = encoder
         self.max_substep_s = max_substep_s
-        self._model = _Model(params)
+        self._model = PlantModel(params)
         self._rng = np.random.default_rng(seed)
         self.t_s = 0.0
         self._start_theta = float(start_pose_p[2])
@@ -267,16 +283,8 @@ class Plant:
         self.x = x
         self.t_s += dt_s
         if sagging:
-            # The terminal voltage for the next step, from the motors' currents at this
-            # step's end (I = (V u - K phi') / R per motor; none while coasting).
-            right_speed, left_speed = self.wheel_speeds_rad_s
-            total = 0.0
-            for u, speed, coast in ((u_right, right_speed, coast_right),
-                                    (u_left, left_speed, coast_left)):
-                if not coast:
-                    applied = model.motor.voltage_V(u) * self.battery_V / model.battery_V
-                    total += abs(applied - model.emf * speed) / model.resistance
-            self.battery_V = max(model.battery_V - model.battery_resistance * total, 0.0)
+            self.battery_V = terminal_voltage(model, self.battery_V, (u_right, u_left),
+                                              self.wheel_speeds_rad_s, (coast_right, coast_left))
 
     @property
     def pose_p(self) -> Pose:
