@@ -356,6 +356,11 @@ def compiled_support(loop: LoopConfig) -> Optional[str]:
     return None
 
 
+def fastest_engine(loop: LoopConfig) -> str:
+    """Give 'numba' where it runs ``loop`` (the same log to 1e-9), else 'python'."""
+    return 'numba' if compiled_support(loop) is None else 'python'
+
+
 def _simulate_compiled(trajectory: Trajectory, loop: LoopConfig,
                        progress: Optional[Callable[[float], None]]) -> RunLog:
     from wmr_sim import compiled    # numba is imported (and the kernel compiled) only here

@@ -3,15 +3,15 @@
 One kernel, ``_run_robot``, runs one robot's whole closed loop (Kanayama, then computed
 torque (c) or steady-state inversion (b), the motors, the plant's RK4 with every feature it
 has: unequal true wheels, the driver's current limit, viscous and Coulomb friction, the dead
-band, battery sag) over a reference sampled beforehand. ``simulate_compiled`` runs it for
-``closed_loop.simulate(..., engine='numba')`` and ``batch_robots`` for ``simulate_batch(...,
+band, battery sag) over a reference sampled beforehand. ``run_one`` runs it for
+``closed_loop.simulate(..., engine='numba')`` and ``run_many`` for ``simulate_batch(...,
 engine='numba')``, robots spread over the cores. The Python modules stay the reference: the
 tests hold both engines equal to 1e-9 (test_compiled.py), so a change to a law there that is
 not made here fails.
 
-What it does not run (``supported`` says why): configurations a and d, encoder odometry,
-command delay, period jitter and an external pose; ``simulate`` refuses those with
-engine='numba' rather than run something else.
+What it does not run (``closed_loop.compiled_support`` says why): configurations a and d,
+encoder odometry, command delay, period jitter and an external pose; ``simulate`` refuses
+those with engine='numba' rather than run something else.
 
 numba compiles the kernel on first use (a few seconds; cached next to this file after that).
 """

@@ -28,7 +28,7 @@ from wmr_control.core.metrics import position_figure
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.trajectories import make_trajectory
-from wmr_sim.closed_loop import LoopConfig, simulate
+from wmr_sim.closed_loop import fastest_engine, LoopConfig, simulate
 from wmr_sim.plant import counts_for_duties, EncoderParams, PlantParams
 
 NOMINAL_ROBOT = RobotParams(viscous_friction_N_m_s=0.02, coulomb_friction_N_m=0.1)
@@ -125,7 +125,7 @@ def _run(trajectory, controller: str, plant_robot: RobotParams, plant_motor: Mot
                       controller_motor=model[1], max_substep_s=5e-3,
                       **{k: v for k, v in changes.items() if k not in ('robot', 'motor')})
     # The true pose's figures: with encoder odometry the run reports its odometry's too.
-    metrics = simulate(trajectory, loop).metrics()
+    metrics = simulate(trajectory, loop, engine=fastest_engine(loop)).metrics()
     return {key: position_figure(metrics, key)
             for key in ('rms_position_error_m', 'max_position_error_m')}
 

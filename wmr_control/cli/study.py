@@ -25,7 +25,8 @@ from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams, TRACKED_POINTS
 from wmr_control.core.trajectories import make_trajectory, Trajectory, TRAJECTORY_NAMES
 from wmr_control.errors import InvalidParameterError, WmrError
-from wmr_sim.closed_loop import CONFIGS, LOG_COLUMNS, LoopConfig, MEASUREMENTS, simulate
+from wmr_sim.closed_loop import (CONFIGS, fastest_engine, LOG_COLUMNS, LoopConfig, MEASUREMENTS,
+                                 simulate)
 from wmr_sim.plant import EncoderParams
 
 
@@ -110,7 +111,8 @@ def _trajectory(args) -> Trajectory:
 def run_record(args, trajectory: Trajectory, loop: LoopConfig, label: str) -> Dict:
     """Simulate and return the JSON record {config, metrics} (and the log under '_log')."""
     progress = None if args.quiet else Progress(label)
-    log = simulate(trajectory, loop, progress)
+    # Compiled where it can be (b and c on the true state): the same log to 1e-9, faster.
+    log = simulate(trajectory, loop, progress, engine=fastest_engine(loop))
     config = loop.to_dict()
     config.update(trajectory=args.trajectory, time_scale=args.time_scale,
                   duration_s=float(log.column('t')[-1]))
@@ -286,7 +288,8 @@ def report_blocks(quiet: bool = True) -> Dict[str, str]:
             args.rate = rate
             mismatch = dict(robot=HIDDEN_ROBOT, motor=HIDDEN_MOTOR,
                             controller_robot=RobotParams(), controller_motor=MotorParams())
-            c = simulate(trajectory, dataclasses.replace(_loop_config(args, 'c'), **mismatch))
+            loop_c = dataclasses.replace(_loop_config(args, 'c'), **mismatch)
+            c = simulate(trajectory, loop_c, engine=fastest_engine(loop_c))
             d = simulate(trajectory, dataclasses.replace(_loop_config(args, 'd'), **mismatch))
             c_rms = c.metrics()['rms_position_error_m']
             d_rms = d.metrics()['rms_position_error_m']
