@@ -69,9 +69,11 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--count', type=int, default=2000)
     parser.add_argument('--rate', type=float, default=100.0)
+    parser.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', 77)),
+                        help='ROS domain of the run (default: ROS_DOMAIN_ID, else 77)')
     args = parser.parse_args()
     firmware = FakeFirmware()
-    context = init_context(None, domain_id=77)
+    context = init_context(None, domain_id=args.domain)
     executor = make_executor(context)
     bridge = SerialBridge(context=context, parameter_overrides=[
         Parameter('port', value=firmware.path)])

@@ -180,7 +180,9 @@ def _row(label, rate, latencies):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--seconds', type=float, default=20.0)
-    parser.add_argument('--domain', type=int, default=150)
+    parser.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', 150)),
+                        help='first of the three ROS domains it uses (default: '
+                        'ROS_DOMAIN_ID, else 150)')
     parser.add_argument('--jitter-seconds', type=float, default=30.0,
                         help='of the real-time run (CPU and step jitter); at least --seconds')
     args = parser.parse_args()

@@ -120,7 +120,9 @@ def tracker_cpu_and_size(seconds, domain):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--seconds', type=float, default=5.0)
-    parser.add_argument('--domain', type=int, default=190)
+    parser.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', 190)),
+                        help='first of the two ROS domains it uses (default: '
+                        'ROS_DOMAIN_ID, else 190)')
     parser.add_argument('--rates', type=int, nargs='+',
                         default=[1000, 5000, 10000, 20000, 50000], help='msg/s to try')
     parser.add_argument('--tracker-seconds', type=float, default=30.0)

@@ -107,6 +107,9 @@ def run(seconds: float, viewer: bool, client: str, domain: int):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--seconds', type=float, default=20.0)
+    parser.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', 150)),
+                        help='first of the four ROS domains it uses, one a case (default: '
+                        'ROS_DOMAIN_ID, else 150)')
     parser.add_argument('--client', choices=('reads', 'stuck'), default=None,
                         help='(internal) be the WebSocket client, print the bytes read')
     args = parser.parse_args()
@@ -121,7 +124,7 @@ def main():
              ('viewer, a client reading everything', True, 'reads'),
              ('viewer, a client that never reads', True, 'stuck')]
     for index, (name, viewer, client) in enumerate(cases):
-        cpu, p50, p99, worst, received = run(args.seconds, viewer, client, 150 + index)
+        cpu, p50, p99, worst, received = run(args.seconds, viewer, client, args.domain + index)
         print(f'| {name} | {100 * cpu:.1f} % | {p50:.2f} | {p99:.2f} | {worst:.1f} | '
               f'{received:,} |', flush=True)
 

@@ -39,16 +39,25 @@ def pytest_collection_modifyitems(items):
     items.sort(key=seconds, reverse=True)
 
 
-_domains = itertools.count()
+#: Consecutive ROS domains that each test owns from ros_domain on (a benchmark runs its
+#: cases on domains of their own: bench_viewer uses four).
+DOMAIN_BLOCK = 4
+_blocks = itertools.count(os.getpid())
 
 
 @pytest.fixture
 def ros_domain(monkeypatch) -> int:
-    """Give each test a ROS domain of its own, also for the processes it starts.
+    """Give each test ROS domains of its own, DOMAIN_BLOCK from this one on.
 
-    Domains are spread by process id so that test runs in parallel on one machine do not
-    share one either.
+    The processes it starts inherit it (ROS_DOMAIN_ID). Each pytest-xdist worker draws from
+    its own part of domains 1 to 200, so two tests running side by side never share one
+    (the fixed domains that benchmarks once took did: bench_viewer's sim time reached
+    bench_pipeline's wall-clock pipeline); within its part a worker starts at a place set
+    by its process id, so that separate test runs on one machine seldom share one either.
     """
-    domain = 1 + (os.getpid() * 37 + next(_domains)) % 200
+    worker = int(os.environ.get('PYTEST_XDIST_WORKER', 'gw0')[2:])
+    workers = int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1'))
+    blocks = 200 // DOMAIN_BLOCK // workers
+    domain = 1 + (worker * blocks + next(_blocks) % blocks) * DOMAIN_BLOCK
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
     return domain
