@@ -38,14 +38,17 @@ def firmware():
 
 
 def test_tracker_drives_the_firmware_along_a_trajectory_and_converges(tmp_path, ros_domain):
+    """The figure-eight through the firmware; the true pose (a motion capture's) beside."""
     harness = Harness(tmp_path / 'link').start()
     report = tmp_path / 'hil.json'
     try:
-        result = subprocess.run(
-            [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args',
-             '-p', 'backend:=serial', '-p', f'port:={harness.link}', '-p', 'trajectory:=figure8',
-             '-p', 'duration:=12.0', '-p', 'settle_time:=4.0', '-p', f'json:={report}'], cwd=REPO,
-            capture_output=True, text=True, timeout=120)
+        with motion_capture(harness, ros_domain):
+            result = subprocess.run(
+                [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args',
+                 '-p', 'backend:=serial', '-p', f'port:={harness.link}',
+                 '-p', 'trajectory:=figure8', '-p', 'duration:=12.0', '-p', 'settle_time:=4.0',
+                 '-p', 'true_pose:=mocap', '-p', f'json:={report}'], cwd=REPO,
+                capture_output=True, text=True, timeout=120)
     finally:
         harness.stop()
     assert result.returncode == 0, result.stderr[-3000:]
@@ -53,6 +56,9 @@ def test_tracker_drives_the_firmware_along_a_trajectory_and_converges(tmp_path, 
     assert metrics['convergence_time_s'] is not None and metrics['convergence_time_s'] < 3.0
     assert metrics['max_position_error_m'] < 0.02
     assert json.loads(report.read_text())['config']['samples'] > 1000  # 100 Hz telemetry
+    # Its wheels are the nominal ones: where the odometry says, to a millimetre.
+    assert metrics['true_max_position_error_m'] < 0.02
+    assert abs(metrics['true_rms_position_error_m'] - metrics['rms_position_error_m']) <= 0.001
 
 
 def test_a_path_timed_to_the_motors_is_tracked_through_the_firmware_within_3_mm(

@@ -10,6 +10,7 @@ import time
 import pytest
 import yaml
 
+from calibration_helpers import assert_calibration_meets_issue_21
 from wmr_control.cli import identify
 from wmr_control.core.motor import MotorParams
 from wmr_control.ros.params import motor_params
@@ -264,29 +265,4 @@ def test_calibrate_odometry_finds_the_hidden_wheels_and_cuts_the_true_error(tmp_
     odometry = json.loads((out / 'odometry.json').read_text())
     assert odometry['wheel_diameter_ratio'] == pytest.approx(1.0025 / 0.9975, abs=2e-4)
     assert odometry['half_track_m'] == pytest.approx(0.51, abs=5e-4)
-    assert odometry['umbmark_nominal_m'] / odometry['umbmark_calibrated_m'] >= 10.0
-    robot = yaml.safe_load((out / 'robot.yaml').read_text())['/**']['ros__parameters']['robot']
-    assert robot['wheel_diameter_ratio'] == odometry['wheel_diameter_ratio']
-    assert robot['half_track'] == odometry['half_track_m']
-    before = json.loads((out / 'before.json').read_text())['metrics']
-    after = json.loads((out / 'after.json').read_text())['metrics']
-    assert before['true_rms_position_error_m'] / after['true_rms_position_error_m'] >= 5.0
-    assert after['true_rms_position_error_m'] - after['rms_position_error_m'] <= 0.002
-    # The dynamics identified on the calibrated geometry, each within its stated interval
-    # (the hidden robot's are the defaults: scale-free, over the motor's torque per volt G).
-    from wmr_control.core.robot import RobotParams
-    motor, nominal = MotorParams(), RobotParams()
-    per_volt = motor.torque_per_volt_N_m_per_V
-    true = {'m/G': 10.0 / per_volt, 'J_p/G': nominal.inertia_about_p_kg_m2 / per_volt,
-            'm a/G': 10.0 * nominal.com_offset_m / per_volt,
-            'K + b/G': motor.wheel_back_emf_V_s_per_rad, 'c/G': 0.0, 'dead band': 0.0}
-    stated = {}
-    for line in (out / 'robot.yaml').read_text().splitlines():
-        if line.startswith('# ') and '+/-' in line:      # '# NAME  VALUE +/- CI (95 %)'
-            left, right = line[2:].split('+/-')
-            name, value = left.rsplit(None, 1)
-            stated[name.strip()] = (float(value), float(right.split()[0]))
-    assert set(stated) == set(true)
-    for name, (value, interval) in stated.items():
-        assert abs(value - true[name]) <= interval, (name, value, interval, true[name])
-    assert 'UMBmark systematic error' in (out / 'report.txt').read_text()
+    assert_calibration_meets_issue_21(out, 10.0)

@@ -16,6 +16,7 @@ from numpy.testing import assert_allclose
 import pytest
 import yaml
 
+from calibration_helpers import assert_calibration_meets_issue_21
 from firmware_helpers import build, Harness, motion_capture, REPO, write_robot
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.odometry import EncoderOdometry
@@ -264,17 +265,20 @@ def test_calibrate_refuses_an_external_pose_it_cannot_use(tmp_path, capsys, argu
 
 
 def _calibrate_through_firmware(tmp_path, domain, ends):
-    """Run calibrate --odometry-only through the firmware; give (odometry.json, typed ends).
+    """Run calibrate through the firmware; give (odometry.json, typed ends, out folder).
 
-    ``ends``: 'typed' (the harness's true end typed in mm at the prompt, rounded to 1 mm,
-    calibrate told 2 mm) or 'mocap' (calibrate reads ``--external-pose mocap``, the
-    harness's true pose in a frame of its own at 50 Hz, the default 1 mm accuracy).
+    ``ends``: 'typed' (--odometry-only; the harness's true end typed in mm at the prompt,
+    rounded to 1 mm, calibrate told 2 mm) or 'mocap' (the whole calibration, --odometry
+    then the dynamics; calibrate reads ``--external-pose mocap``, the harness's true pose in
+    a frame of its own at 50 Hz, the default 1 mm accuracy).
     """
     build()
     harness = Harness(tmp_path / 'link', robot=write_robot(
         tmp_path / 'robot.txt', RobotParams(), MotorParams(), truth=HIDDEN)).start()
     out = tmp_path / 'calibration'
-    source = ['--tape', '0.002'] if ends == 'typed' else ['--external-pose', 'mocap']
+    source = ['--odometry-only', '--tape', '0.002'] if ends == 'typed' else [
+        '--odometry', '--external-pose', 'mocap', '--mass', '10.0', '--excitation-duration',
+        '40']
     mocap = motion_capture(harness, domain) if ends == 'mocap' else contextlib.nullcontext()
     with mocap:
         return _drive_calibrate(harness, out, source, ends)
@@ -283,8 +287,8 @@ def _calibrate_through_firmware(tmp_path, domain, ends):
 def _drive_calibrate(harness, out, source, ends):
     process = subprocess.Popen(
         [sys.executable, '-u', '-m', 'wmr_control.cli.calibrate', '--out', str(out),
-         '--backend', 'serial', '--port', str(harness.link), '--odometry-only',
-         '--square-side', '0.5', '--odometry-runs', '1'] + source,
+         '--backend', 'serial', '--port', str(harness.link), '--square-side', '0.5',
+         '--odometry-runs', '1'] + source,
         cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True)
     shown = []
@@ -368,18 +372,19 @@ def test_calibrate_odometry_through_the_firmware_with_the_ends_typed_in(tmp_path
     assert robot['half_track'] == odometry['half_track_m']
 
 
-@pytest.mark.slow(seconds=145)
+@pytest.mark.slow(seconds=250)
 def test_calibrate_odometry_through_the_firmware_from_a_motion_capture(tmp_path, ros_domain):
-    """Issue 21's external pose source: each square's start and end from a PoseStamped topic.
+    """Issue 21 through the firmware, the whole calibration, the truth from a pose topic.
 
     The harness's true pose, published in a motion capture's frame (origin and axes of its
-    own) at 50 Hz; calibrate takes the pose before each run and after it and the end in the
-    start's frame, with no prompt for the ends. Exact ends: UMBmark's 10-fold.
+    own) at 50 Hz; calibrate takes the pose before each square and after it and the end in
+    the start's frame, with no prompt for the ends (UMBmark's 10-fold on exact ends), then
+    identifies the dynamics on the calibrated geometry, and its figure-eight runs before and
+    after score the true pose from the same topic (tracker ``true_pose``): at least 5-fold,
+    and within 2 mm of what the odometry reports.
     """
     odometry, _, out = _calibrate_through_firmware(tmp_path, ros_domain, 'mocap')
     assert abs(odometry['wheel_diameter_ratio'] - TRUE_RATIO) <= \
         odometry['wheel_diameter_ratio_ci95']
     assert abs(odometry['half_track_m'] - HIDDEN.half_track_m) <= odometry['half_track_ci95_m']
-    assert odometry['umbmark_nominal_m'] / odometry['umbmark_calibrated_m'] >= 10.0
-    robot = yaml.safe_load((out / 'robot.yaml').read_text())['/**']['ros__parameters']['robot']
-    assert robot['wheel_diameter_ratio'] == odometry['wheel_diameter_ratio']
+    assert_calibration_meets_issue_21(out, 10.0)

@@ -1,10 +1,12 @@
 """End to end: the tracker and the nodes as processes, talking over DDS."""
 
+import collections
 import json
 import os
 import signal
 import subprocess
 import sys
+import time
 
 import pytest
 from std_msgs.msg import Float64MultiArray
@@ -93,6 +95,48 @@ def test_on_hidden_wheels_the_tracker_reports_the_true_error_beside_the_odometry
     assert len(true_keys) >= 5
     for key in true_keys + ['rms_position_error_m']:
         assert external['metrics'][key] == pytest.approx(metrics[key], rel=1e-9, abs=1e-12), key
+
+
+def test_a_true_pose_source_that_lags_still_covers_the_whole_run(ros_domain, tmp_path):
+    """A pose source's samples come after the odometry's: a motion capture's latency.
+
+    Here sim_plant's ground truth relayed as PoseStamped 0.1 s late, of another type than
+    the tracker reads first: the simulation waits until the source is heard, and the end of
+    the run waits for its last sample (at most TRUE_POSE_GAP_S), so the true_* metrics
+    cover the run (they equal the odometry's: the truth is fed back). Without either wait
+    the tracker reported no true pose at all, as calibrate's check runs through the
+    firmware showed.
+    """
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Odometry
+    ros = RosHarness(ros_domain)
+    relay = ros.node('late_truth')
+    publisher = relay.create_publisher(PoseStamped, 'late_truth', 100)
+    pending = collections.deque()
+
+    def delay(msg):
+        pose = PoseStamped(header=msg.header)
+        pose.pose = msg.pose.pose
+        pending.append((time.monotonic() + 0.1, pose))
+    relay.create_subscription(Odometry, 'ground_truth', delay, 100)
+    report = tmp_path / 'tracker.json'
+    tracker = _start('wmr_control.cli.tracker', 'trajectory:=figure8', 'duration:=3.0',
+                     'settle_time:=1.0', 'real_time_factor:=1.0', 'true_pose:=late_truth',
+                     f'json:={report}')
+    try:
+        deadline = time.monotonic() + 60.0
+        while tracker.poll() is None and time.monotonic() < deadline:
+            ros.executor.spin_once(timeout_sec=0.002)
+            while pending and pending[0][0] <= time.monotonic():
+                publisher.publish(pending.popleft()[1])
+    finally:
+        code, _, err = _finish(tracker, 20.0)
+        ros.close()
+    assert code == 0, err[-3000:]
+    metrics = json.loads(report.read_text())['metrics']
+    assert 'do not cover' not in err
+    for key in ('rms_position_error_m', 'max_position_error_m', 'whole_rms_position_error_m'):
+        assert metrics[f'true_{key}'] == pytest.approx(metrics[key], rel=1e-6, abs=1e-9), key
 
 
 @pytest.mark.parametrize('noise_rad', [0.0, 0.005])

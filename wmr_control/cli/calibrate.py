@@ -15,7 +15,11 @@
    validation on a held-out stretch; a failed validation stops here, exit 2);
 3. writes the params file (OUT/robot.yaml, loadable by `tracker -p params_file:=`);
 4. tracks a short trajectory (figure-eight, 20 s) with the default model and with the
-   identified one, and prints both (OUT/before.json, OUT/after.json, OUT/report.txt).
+   identified one, and prints both (OUT/before.json, OUT/after.json, OUT/report.txt); where
+   the truth is known (the simulator's, or ``--external-pose``'s topic, read by the
+   tracker's ``true_pose``) the true pose's error beside the odometry's.
+
+Each tracker run's log is kept as OUT/<run>.log (e.g. before_check.log).
 
 The same command runs on the real robot (``--backend serial``) and on the simulated one
 (``--backend sim``, whose robot comes from ``--plant-params``: a params file, read as rcl
@@ -26,6 +30,7 @@ checked before anything moves (exit 2, one line).
 
 import argparse
 import contextlib
+import functools
 import json
 import math
 import os
@@ -47,9 +52,12 @@ from wmr_control.ros.params import MOTOR_SPECS, ROBOT_SPECS
 TRACKER = [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args']
 
 
-def _run_tracker(arguments: List[str], what: str) -> None:
+def _run_tracker(arguments: List[str], what: str, logs: Path) -> None:
+    """Run the tracker; its log goes to ``logs``/WHAT.log (what it warned of, said after)."""
     result = subprocess.run(TRACKER + arguments, capture_output=True, text=True,
                             env=dict(os.environ))
+    name = ''.join(c if c.isalnum() else '_' for c in what)
+    (logs / f'{name}.log').write_text(result.stderr, encoding='utf-8')
     if result.returncode != 0:
         raise RuntimeError(f'the {what} run failed (tracker exit {result.returncode}):\n'
                            + result.stderr[-3000:])
@@ -158,7 +166,8 @@ def _odometry_runs(args, backend: List[str], plant: dict, nominal: RobotParams, 
               'geometry', flush=True)
         params = _params_file(out / f'odometry_{label}_params.yaml', _sections(plant, robot))
         squares[label] = calibrate_odometry.drive_squares(
-            _run_tracker, backend + measure + ['-p', f'params_file:={params}'],
+            functools.partial(_run_tracker, logs=out),
+            backend + measure + ['-p', f'params_file:={params}'],
             args.square_side, args.odometry_runs, robot, out, simulated, label, poses=poses)
     return geometry, robot
 
@@ -247,12 +256,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             plant = _plant_section(plant, calibrated)
             if args.backend == 'sim':
                 checks = ['-p', 'measurement:=encoders']   # the odometry's error, and the truth
+            elif args.external_pose:
+                # The pose source's view of the check runs beside the odometry's (true_*).
+                checks = ['-p', f'true_pose:={args.external_pose}']
         print(f'calibrate: 1/4 excitation, {args.excitation_duration:g} s', flush=True)
         _run_tracker(backend + ['-p', 'trajectory:=excitation', '-p',
                                 f'duration:={args.excitation_duration}', '-p',
                                 f'record:={out / "excitation"}', '-p',
                                 f'params_file:={excitation_params}', '-p', 'settle_time:=1.0'],
-                     'excitation')
+                     'excitation', out)
         print('calibrate: 2/4 identification', flush=True)
         identify_args = [str(out / 'excitation'), '--out', str(out / 'robot.yaml')] + geometry
         if args.mass is not None:
@@ -272,7 +284,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 '-p', f'trajectory:={args.check_trajectory}', '-p',
                 f'duration:={args.check_duration}', '-p', f'params_file:={params}', '-p',
                 f'json:={report}', '-p', f'settle_time:={min(5.0, args.check_duration / 2)}'],
-                f'{label} check')
+                f'{label} check', out)
             results[label] = json.loads(report.read_text())['metrics']
     except (RuntimeError, OSError, ValueError) as error:
         parser.exit(2, f'calibrate: error: {error}\n')
@@ -281,13 +293,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         f'{"":32s} {"default model":>15s} {"identified":>15s}']
     rows = [('rms_position_error_m', 'mm', 1e3), ('max_position_error_m', 'mm', 1e3),
             ('rms_heading_error_rad', 'mrad', 1e3)]
-    if 'true_rms_position_error_m' in results['before']:
-        # The simulated robot's true pose beside its odometry's (which is all it knows).
+    if any('true_rms_position_error_m' in run for run in results.values()):
+        # The true pose (the simulated robot's, or the external pose source's) beside the
+        # odometry's, which is all the robot knows (n/a: the source did not cover that run).
         rows += [('true_rms_position_error_m', 'mm', 1e3),
                  ('true_max_position_error_m', 'mm', 1e3)]
     for key, unit, scale in rows:
-        lines.append(f'{key + " [" + unit + "]":32s} {results["before"][key] * scale:15.3f} '
-                     f'{results["after"][key] * scale:15.3f}')
+        shown = [f'{results[label][key] * scale:15.3f}' if key in results[label]
+                 else f'{"n/a":>15s}' for label in ('before', 'after')]
+        lines.append(f'{key + " [" + unit + "]":32s} {shown[0]} {shown[1]}')
     lines.append(f'params file: {out / "robot.yaml"} (tracker -p params_file:=...)')
     (out / 'report.txt').write_text('\n'.join(lines) + '\n', encoding='utf-8')
     print('\n'.join(lines))

@@ -133,6 +133,9 @@ class Tracker(Node):
         # Or an external one (true_pose: motion capture), timed by its own stamps and
         # interpolated at the odometry's.
         self.true_samples: List[Tuple[int, tuple]] = []
+        self._true_latest_ns = -1
+        self._true_waited_from_ns: Optional[int] = None
+        self.true_complete = False      # no more of them are taken
         if self.values['true_pose']:
             # Odometry first: it may be sim_plant's ground_truth, published in this process,
             # and one participant cannot hold a topic with two types.
@@ -186,7 +189,11 @@ class Tracker(Node):
             self.start_timer.cancel()
             return
         waited = (self._steady.now().nanoseconds - self._started_ns) * 1e-9
-        if self.pipeline.connected() or waited > float(self.values['discovery_timeout']):
+        # An external true pose must be heard from the first step (a source of another type
+        # than the first one read takes a graph check or two to follow).
+        heard = not self.values['true_pose'] or self.true_subscription.matched()
+        if (self.pipeline.connected() and heard) or \
+                waited > float(self.values['discovery_timeout']):
             if waited > float(self.values['discovery_timeout']):
                 self.get_logger().warning(f'nodes still not all connected after {waited:.1f} s; '
                                           'starting anyway')
@@ -219,11 +226,13 @@ class Tracker(Node):
 
         (A zero stamp is sim time 0 here, sim_plant's first ground truth, not "no stamp".)
         """
-        if self.done:
+        if self.true_complete:
             return
         pose = external_pose(msg)
         if all(math.isfinite(value) for value in pose):
-            self.true_samples.append((stamp_to_ns(msg.header.stamp) - self.t0_ns, pose))
+            stamp = stamp_to_ns(msg.header.stamp) - self.t0_ns
+            self.true_samples.append((stamp, pose))
+            self._true_latest_ns = max(self._true_latest_ns, stamp)
 
     def odom_callback(self, msg: Odometry) -> None:
         """Keep the robot's pose of P by stamp (for the summary figure)."""
@@ -289,7 +298,25 @@ class Tracker(Node):
             self.done = reached and last is not None and (
                 self.pipeline.dynamic is None or last in self.torques) and (
                 not delivering or last in self.delivered)
-        return self.done
+        return self.done and self._true_pose_in()
+
+    def _true_pose_in(self) -> bool:
+        """Tell whether the external true pose (if any) has a sample at or past the last step.
+
+        A pose source's samples come later than the odometry (a motion capture's latency, a
+        localizer's filter): the run waits for one past its last step, TRUE_POSE_GAP_S at
+        most, and then the true_* metrics are computed or it is said why not.
+        """
+        if not self.values['true_pose'] or self.true_complete:
+            self.true_complete = True
+            return True
+        now = self._steady.now().nanoseconds
+        if self._true_waited_from_ns is None:
+            self._true_waited_from_ns = now
+        self.true_complete = bool(
+            self.timed_out or (self.errors and self._true_latest_ns >= max(self.errors))
+            or now - self._true_waited_from_ns > TRUE_POSE_GAP_S * 1e9)
+        return self.true_complete
 
     def metrics(self) -> Optional[Dict[str, Optional[float]]]:
         """Compute the study's metrics from what was heard (None if fewer than 2 samples)."""

@@ -141,6 +141,10 @@ class FollowingSubscription:
             self._subscription = None
             self.msg_type = wanted
 
+    def matched(self) -> bool:
+        """Tell whether a publisher is heard: one of the type this reads (the others never are)."""
+        return self._subscription is not None and self._subscription.get_publisher_count() > 0
+
 
 def _type_name(msg_type: type) -> str:
     """Give a message class's ROS name, e.g. geometry_msgs/msg/Twist."""
