@@ -454,11 +454,11 @@ def _hidden_robot(folder):
     return Harness(folder / 'link', robot=write_robot(folder / 'robot.txt', robot, motor))
 
 
-def _calibrate(harness, out, excitation_s):
+def _calibrate(harness, out, excitation_s, extra=()):
     result = subprocess.run(
         [sys.executable, '-m', 'wmr_control.cli.calibrate', '--out', str(out), '--mass', '14.3',
          '--backend', 'serial', '--port', str(harness.link), '--excitation-duration',
-         str(excitation_s)], cwd=REPO, capture_output=True, text=True, timeout=600)
+         str(excitation_s), *extra], cwd=REPO, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
     return result
 
@@ -479,19 +479,23 @@ def test_calibrate_through_the_firmware_then_c_beats_b_fivefold_within_2_mm(
     """Calibrate end to end on the firmware in simavr, on a hidden robot.
 
     Then the figure-eight with configuration c and the identified model, against
-    configuration b.
+    configuration b; the true pose (a motion capture's, calibrate --external-pose and the
+    tracker's true_pose) beside the odometry's, the claims holding for it too.
     """
     harness = _hidden_robot(tmp_path).start()
     out = tmp_path / 'calibration'
     try:
-        result = _calibrate(harness, out, excitation_s=40)
-        report_b = tmp_path / 'b.json'
-        result_b = subprocess.run(
-            [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args',
-             '-p', 'backend:=serial', '-p', f'port:={harness.link}', '-p', 'trajectory:=figure8',
-             '-p', 'duration:=20.0', '-p', 'config:=b', '-p', f'params_file:={out / "robot.yaml"}',
-             '-p', 'settle_time:=5.0', '-p', f'json:={report_b}'], cwd=REPO, capture_output=True,
-            text=True, timeout=300)
+        with motion_capture(harness, ros_domain):
+            result = _calibrate(harness, out, excitation_s=40,
+                                extra=('--external-pose', 'mocap'))
+            report_b = tmp_path / 'b.json'
+            result_b = subprocess.run(
+                [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args',
+                 '-p', 'backend:=serial', '-p', f'port:={harness.link}',
+                 '-p', 'trajectory:=figure8', '-p', 'duration:=20.0', '-p', 'config:=b',
+                 '-p', f'params_file:={out / "robot.yaml"}', '-p', 'settle_time:=5.0',
+                 '-p', 'true_pose:=mocap', '-p', f'json:={report_b}'], cwd=REPO,
+                capture_output=True, text=True, timeout=300)
         assert result_b.returncode == 0, result_b.stderr[-3000:]
     finally:
         harness.stop()
@@ -499,9 +503,10 @@ def test_calibrate_through_the_firmware_then_c_beats_b_fivefold_within_2_mm(
     before = json.loads((out / 'before.json').read_text())['metrics']
     after = json.loads((out / 'after.json').read_text())['metrics']
     b = json.loads(report_b.read_text())['metrics']
-    assert after['rms_position_error_m'] <= 0.002
-    assert b['rms_position_error_m'] >= 5 * after['rms_position_error_m']
-    assert before['rms_position_error_m'] > after['rms_position_error_m']
+    for prefix in ('', 'true_'):
+        assert after[f'{prefix}rms_position_error_m'] <= 0.002
+        assert b[f'{prefix}rms_position_error_m'] >= 5 * after[f'{prefix}rms_position_error_m']
+        assert before[f'{prefix}rms_position_error_m'] > after[f'{prefix}rms_position_error_m']
 
 
 def test_calibrate_through_the_firmware_on_a_busy_host_keeps_the_board_on_time(

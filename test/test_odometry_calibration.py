@@ -250,8 +250,8 @@ def test_a_silent_or_broken_pose_source_is_named_before_anything_moves(pose_sour
 
 
 @pytest.mark.parametrize('arguments, message', [
-    (['--external-pose', 'mocap', '--backend', 'serial'], 'needs --odometry'),
-    (['--external-pose', 'mocap', '--odometry-only'], "the simulator's ends"),
+    (['--external-pose', 'mocap', '--odometry-only'], "the simulator's truth"),
+    (['--external-pose', 'mocap'], "the simulator's truth"),
 ])
 def test_calibrate_refuses_an_external_pose_it_cannot_use(tmp_path, capsys, arguments,
                                                           message):

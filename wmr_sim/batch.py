@@ -254,39 +254,21 @@ def _simulate_compiled(trajectory: Trajectory, plant: BatchModel, model: BatchMo
                        substeps: int) -> BatchResult:
     from wmr_sim import compiled    # numba is imported (and the kernel compiled) only here
 
-    n = plant.size
-    # Each robot's rows as compiled.plant_row and controller_row lay them out: equal wheels,
-    # no current limit or battery sag (BatchModel has none).
-    plants = np.empty((n, compiled.PLANT_FIELDS))
-    plants[:, compiled.P_R_RIGHT] = plants[:, compiled.P_R_LEFT] = plant.wheel_radius
-    plants[:, compiled.P_HALF_TRACK] = plant.half_track
-    plants[:, compiled.P_MASS], plants[:, compiled.P_COM] = plant.mass, plant.com_offset
-    plants[:, compiled.P_INERTIA_P] = plant.inertia + plant.mass * plant.com_offset ** 2
-    plants[:, compiled.P_VISCOUS], plants[:, compiled.P_COULOMB] = plant.viscous, plant.coulomb
-    plants[:, compiled.P_COULOMB_SPEED] = plant.coulomb_speed
-    plants[:, compiled.P_GAIN], plants[:, compiled.P_EMF] = plant.torque_per_volt, plant.back_emf
-    plants[:, compiled.P_MAX_TORQUE] = np.inf
-    plants[:, compiled.P_BATTERY] = plant.battery
-    plants[:, compiled.P_BATTERY_RESISTANCE] = 0.0
-    plants[:, compiled.P_RESISTANCE] = 1.0      # used only with a battery resistance
-    plants[:, compiled.P_DEADBAND], plants[:, compiled.P_MAX_DUTY] = plant.deadband, \
-        plant.max_duty
-    controllers = np.empty((n, compiled.CONTROLLER_FIELDS))
-    controllers[:, compiled.C_RADIUS] = model.wheel_radius
-    controllers[:, compiled.C_HALF_TRACK] = model.half_track
-    controllers[:, compiled.C_MASS], controllers[:, compiled.C_COM] = model.mass, \
-        model.com_offset
-    controllers[:, compiled.C_INERTIA_P] = model.inertia + model.mass * model.com_offset ** 2
-    controllers[:, compiled.C_VISCOUS] = model.viscous
-    controllers[:, compiled.C_COULOMB] = model.coulomb
-    controllers[:, compiled.C_COULOMB_SPEED] = model.coulomb_speed
-    controllers[:, compiled.C_GAIN] = model.torque_per_volt
-    controllers[:, compiled.C_EMF] = model.back_emf
-    controllers[:, compiled.C_BATTERY] = model.battery
-    controllers[:, compiled.C_DEADBAND] = model.deadband
-    controllers[:, compiled.C_MAX_DUTY] = model.max_duty
-    controllers[:, compiled.C_MAX_TORQUE] = controllers[:, compiled.C_TORQUE_LIMIT] = np.inf
-    controllers[:, compiled.C_OFFSET] = offset
+    # Equal wheels, no current limit or battery sag (BatchModel has none).
+    plants = compiled.plant_rows(
+        r_right=plant.wheel_radius, r_left=plant.wheel_radius, half_track=plant.half_track,
+        mass=plant.mass, com=plant.com_offset,
+        inertia_p=plant.inertia + plant.mass * plant.com_offset ** 2, viscous=plant.viscous,
+        coulomb=plant.coulomb, coulomb_speed=plant.coulomb_speed, gain=plant.torque_per_volt,
+        emf=plant.back_emf, max_torque=np.inf, battery=plant.battery, battery_resistance=0.0,
+        resistance=1.0, deadband=plant.deadband, max_duty=plant.max_duty)
+    controllers = compiled.controller_rows(
+        radius=model.wheel_radius, half_track=model.half_track, mass=model.mass,
+        com=model.com_offset, inertia_p=model.inertia + model.mass * model.com_offset ** 2,
+        viscous=model.viscous, coulomb=model.coulomb, coulomb_speed=model.coulomb_speed,
+        gain=model.torque_per_volt, emf=model.back_emf, battery=model.battery,
+        deadband=model.deadband, max_duty=model.max_duty, max_torque=np.inf,
+        torque_limit=np.inf, offset=offset)
     out = compiled.run_many(plants, controllers, compiled.reference_table(trajectory, steps, dt),
                             config, kanayama, dynamic, starts_p, dt, substeps)
     # (N, steps, column) -> one (steps, N) view per signal.

@@ -26,20 +26,45 @@ import numpy as np
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.trajectories import Trajectory
-from wmr_control.errors import InvalidCommandError
+from wmr_control.errors import InvalidCommandError, InvalidParameterError
 
-# Per-robot parameter rows, float64. The plant's (its true wheels; DcMotor and plant.py's
-# PlantModel) ...
+# Per-robot parameter rows, float64, their fields in these orders. The plant's (its true
+# wheels; DcMotor and plant.py's PlantModel) ...
+PLANT_NAMES = ('r_right', 'r_left', 'half_track', 'mass', 'com', 'inertia_p', 'viscous',
+               'coulomb', 'coulomb_speed', 'gain', 'emf', 'max_torque', 'battery',
+               'battery_resistance', 'resistance', 'deadband', 'max_duty')
 (P_R_RIGHT, P_R_LEFT, P_HALF_TRACK, P_MASS, P_COM, P_INERTIA_P, P_VISCOUS, P_COULOMB,
  P_COULOMB_SPEED, P_GAIN, P_EMF, P_MAX_TORQUE, P_BATTERY, P_BATTERY_RESISTANCE,
- P_RESISTANCE, P_DEADBAND, P_MAX_DUTY) = range(17)
-PLANT_FIELDS = 17
+ P_RESISTANCE, P_DEADBAND, P_MAX_DUTY) = range(len(PLANT_NAMES))
 # ... and the controllers' model (what they believe), with the computed torque's own limit
 # and the tracked point's offset ahead of P.
+CONTROLLER_NAMES = ('radius', 'half_track', 'mass', 'com', 'inertia_p', 'viscous', 'coulomb',
+                    'coulomb_speed', 'gain', 'emf', 'battery', 'deadband', 'max_duty',
+                    'max_torque', 'torque_limit', 'offset')
 (C_RADIUS, C_HALF_TRACK, C_MASS, C_COM, C_INERTIA_P, C_VISCOUS, C_COULOMB, C_COULOMB_SPEED,
  C_GAIN, C_EMF, C_BATTERY, C_DEADBAND, C_MAX_DUTY, C_MAX_TORQUE, C_TORQUE_LIMIT,
- C_OFFSET) = range(16)
-CONTROLLER_FIELDS = 16
+ C_OFFSET) = range(len(CONTROLLER_NAMES))
+
+
+def _rows(names, values) -> np.ndarray:
+    if set(values) != set(names):
+        raise InvalidParameterError(f'parameter rows need exactly {names}, got {sorted(values)}')
+    columns = np.broadcast_arrays(*(np.asarray(values[name], dtype=float) for name in names))
+    return np.column_stack([np.atleast_1d(column) for column in columns])
+
+
+def plant_rows(**values) -> np.ndarray:
+    """Give plant parameter rows, shape (N, len(PLANT_NAMES)), from PLANT_NAMES' values.
+
+    Each value an array of shape (N,) or a number (the same for every robot).
+    """
+    return _rows(PLANT_NAMES, values)
+
+
+def controller_rows(**values) -> np.ndarray:
+    """Give the controllers' rows, shape (N, len(CONTROLLER_NAMES)), as ``plant_rows``."""
+    return _rows(CONTROLLER_NAMES, values)
+
 
 #: Columns the kernel writes per step with a full log: closed_loop.LOG_COLUMNS less the
 #: reference's six (t, x_ref ... w_ref), which the caller has.
@@ -58,37 +83,32 @@ _FUSED = {'contract'}
 def plant_row(robot: RobotParams, motor: MotorParams,
               true_wheels: Optional[Tuple[float, float, float]] = None) -> np.ndarray:
     """Give a plant's parameter row; ``true_wheels`` = (r_right, r_left, half track) [m]."""
-    row = np.empty(PLANT_FIELDS)
     r_right, r_left, half_track = true_wheels or (robot.right_wheel_radius_m,
                                                   robot.left_wheel_radius_m, robot.half_track_m)
-    row[P_R_RIGHT], row[P_R_LEFT], row[P_HALF_TRACK] = r_right, r_left, half_track
-    row[P_MASS], row[P_COM] = robot.mass_kg, robot.com_offset_m
-    row[P_INERTIA_P] = robot.inertia_about_p_kg_m2
-    row[P_VISCOUS], row[P_COULOMB] = robot.viscous_friction_N_m_s, robot.coulomb_friction_N_m
-    row[P_COULOMB_SPEED] = robot.coulomb_speed_rad_s
-    row[P_GAIN], row[P_EMF] = motor.torque_per_volt_N_m_per_V, motor.wheel_back_emf_V_s_per_rad
-    row[P_MAX_TORQUE], row[P_BATTERY] = motor.max_torque_N_m, motor.battery_voltage_V
-    row[P_BATTERY_RESISTANCE] = motor.battery_resistance_ohm
-    row[P_RESISTANCE] = motor.armature_resistance_ohm
-    row[P_DEADBAND], row[P_MAX_DUTY] = motor.deadband_duty, motor.max_duty
-    return row
+    return plant_rows(
+        r_right=r_right, r_left=r_left, half_track=half_track, mass=robot.mass_kg,
+        com=robot.com_offset_m, inertia_p=robot.inertia_about_p_kg_m2,
+        viscous=robot.viscous_friction_N_m_s, coulomb=robot.coulomb_friction_N_m,
+        coulomb_speed=robot.coulomb_speed_rad_s, gain=motor.torque_per_volt_N_m_per_V,
+        emf=motor.wheel_back_emf_V_s_per_rad, max_torque=motor.max_torque_N_m,
+        battery=motor.battery_voltage_V, battery_resistance=motor.battery_resistance_ohm,
+        resistance=motor.armature_resistance_ohm, deadband=motor.deadband_duty,
+        max_duty=motor.max_duty)[0]
 
 
 def controller_row(robot: RobotParams, motor: MotorParams, torque_limit_N_m: Optional[float],
                    offset_m: float) -> np.ndarray:
     """Give the controllers' parameter row (their model, the torque limit, the offset)."""
-    row = np.empty(CONTROLLER_FIELDS)
-    row[C_RADIUS], row[C_HALF_TRACK] = robot.wheel_radius_m, robot.half_track_m
-    row[C_MASS], row[C_COM] = robot.mass_kg, robot.com_offset_m
-    row[C_INERTIA_P] = robot.inertia_about_p_kg_m2
-    row[C_VISCOUS], row[C_COULOMB] = robot.viscous_friction_N_m_s, robot.coulomb_friction_N_m
-    row[C_COULOMB_SPEED] = robot.coulomb_speed_rad_s
-    row[C_GAIN], row[C_EMF] = motor.torque_per_volt_N_m_per_V, motor.wheel_back_emf_V_s_per_rad
-    row[C_BATTERY], row[C_DEADBAND] = motor.battery_voltage_V, motor.deadband_duty
-    row[C_MAX_DUTY], row[C_MAX_TORQUE] = motor.max_duty, motor.max_torque_N_m
-    row[C_TORQUE_LIMIT] = math.inf if torque_limit_N_m is None else torque_limit_N_m
-    row[C_OFFSET] = offset_m
-    return row
+    return controller_rows(
+        radius=robot.wheel_radius_m, half_track=robot.half_track_m, mass=robot.mass_kg,
+        com=robot.com_offset_m, inertia_p=robot.inertia_about_p_kg_m2,
+        viscous=robot.viscous_friction_N_m_s, coulomb=robot.coulomb_friction_N_m,
+        coulomb_speed=robot.coulomb_speed_rad_s, gain=motor.torque_per_volt_N_m_per_V,
+        emf=motor.wheel_back_emf_V_s_per_rad, battery=motor.battery_voltage_V,
+        deadband=motor.deadband_duty, max_duty=motor.max_duty,
+        max_torque=motor.max_torque_N_m,
+        torque_limit=math.inf if torque_limit_N_m is None else torque_limit_N_m,
+        offset=offset_m)[0]
 
 
 def reference_table(trajectory: Trajectory, steps: int, dt_s: float) -> np.ndarray:

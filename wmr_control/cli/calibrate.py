@@ -106,12 +106,9 @@ def _check(args) -> None:
                                     f'{args.odometry_runs}')
     if not (math.isfinite(args.tape) and args.tape >= 0.0):
         raise InvalidParameterError(f'--tape must be a length >= 0 [m], got {args.tape}')
-    if args.external_pose and not (args.odometry or args.odometry_only):
-        raise InvalidParameterError('--external-pose gives the ends of the odometry step: it '
-                                    'needs --odometry or --odometry-only')
     if args.external_pose and args.backend == 'sim':
         raise InvalidParameterError("--external-pose is a robot's pose source (backend "
-                                    "serial); the simulator's ends are its ground truth")
+                                    "serial); the simulator's truth is its ground truth")
     if args.plant_params and args.backend != 'sim':
         raise InvalidParameterError('--plant-params is the simulated robot: it needs '
                                     '--backend sim')
@@ -198,9 +195,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         help='backend serial: the resolution the end positions are read to '
                         "[m], a tape's or the pose source's (it bounds the intervals below)")
     parser.add_argument('--external-pose', default='', metavar='TOPIC',
-                        help="backend serial: take each square's start and end from this "
-                        'topic (PoseStamped, PoseWithCovarianceStamped or Odometry, e.g. '
-                        'motion capture) instead of the prompt')
+                        help="backend serial: the robot's true pose on this topic "
+                        '(PoseStamped, PoseWithCovarianceStamped or Odometry, e.g. motion '
+                        "capture): each square's start and end (instead of the prompt), and "
+                        "the check runs' true_* figures")
     args = parser.parse_args(argv)
     try:
         _check(args)
@@ -256,9 +254,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             plant = _plant_section(plant, calibrated)
             if args.backend == 'sim':
                 checks = ['-p', 'measurement:=encoders']   # the odometry's error, and the truth
-            elif args.external_pose:
-                # The pose source's view of the check runs beside the odometry's (true_*).
-                checks = ['-p', f'true_pose:={args.external_pose}']
+        if args.external_pose:
+            # The pose source's view of the check runs beside the odometry's (true_*).
+            checks = ['-p', f'true_pose:={args.external_pose}']
         print(f'calibrate: 1/4 excitation, {args.excitation_duration:g} s', flush=True)
         _run_tracker(backend + ['-p', 'trajectory:=excitation', '-p',
                                 f'duration:={args.excitation_duration}', '-p',

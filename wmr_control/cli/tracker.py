@@ -20,6 +20,7 @@ import json
 import math
 from pathlib import Path
 import sys
+import time
 from typing import Any, Dict, List, Optional, Tuple
 
 from geometry_msgs.msg import Vector3Stamped
@@ -171,12 +172,30 @@ class Tracker(Node):
 
     def build_pipeline(self) -> List[Node]:
         """Create the pipeline's nodes in this node's context (cli/pipeline.py)."""
+        if self.serial and self.values['true_pose']:
+            self.wait_for_true_pose()
         nodes = self.pipeline.build()
         self.trajectory = self.pipeline.trajectory
         self.t0_ns = self.pipeline.t0_ns
         self.end_ns = int(round(self.trajectory.duration_s * 1e9 / self.dt_ns)) * self.dt_ns
         check_overrides([self] + nodes)
         return nodes
+
+    def wait_for_true_pose(self) -> None:
+        """On a robot: hear the true-pose source before the run is timed (bounded wait).
+
+        The run starts start_delay after the build whatever happens, and the first samples
+        must cover its first step (the alignment is there). Finding a publisher and
+        following its type takes a few graph checks, more than start_delay on a busy host.
+        """
+        deadline = time.monotonic() + float(self.values['discovery_timeout'])
+        while not self.true_subscription.matched() and time.monotonic() < deadline:
+            self.true_subscription.graph_callback()
+            time.sleep(0.05)
+        if not self.true_subscription.matched():
+            self.get_logger().warning(
+                f'true_pose {self.true_subscription.topic}: no publisher heard in '
+                f'{self.values["discovery_timeout"]:g} s; starting anyway')
 
     # Running ----------------------------------------------------------------------------
 
