@@ -7,6 +7,7 @@ events on a thread, so a test can assert what the motors did, in simulated time.
 
 import collections
 import contextlib
+import fcntl
 import math
 import os
 from pathlib import Path
@@ -25,18 +26,32 @@ ELF = FIRMWARE / 'build' / 'wmr_firmware.elf'
 HARNESS = FIRMWARE / 'build' / 'host' / 'wmr_harness'
 
 
+@contextlib.contextmanager
+def make_lock() -> Iterator[None]:
+    """Hold the firmware's build folder: one make at a time across the test processes.
+
+    Two workers that start a firmware test together on a fresh clone would both build into
+    firmware/build (one linked a core.a that the other had just removed).
+    """
+    (FIRMWARE / 'build').mkdir(exist_ok=True)
+    with open(FIRMWARE / 'build' / '.make.lock', 'w') as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
+
+
 def build(build_dir: Optional[Path] = None, **options: str) -> dict:
     """Make the firmware (and the harness); return {'flash': bytes, 'ram': bytes, 'elf': path}.
 
     ``options`` are make variables, e.g. DRIVER='TB6612', ENCODER='X4'.
     """
     command = ['make', '-C', str(FIRMWARE), 'all', 'sim']
-    if build_dir is not None:
-        command = ['make', '-C', str(FIRMWARE), f'BUILD={build_dir}', 'all']
-        subprocess.run(['make', '-s', '-C', str(FIRMWARE), 'sim'], check=True, timeout=600,
-                       capture_output=True)
-    command += [f'{key}={value}' for key, value in options.items()]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    with make_lock():
+        if build_dir is not None:
+            command = ['make', '-C', str(FIRMWARE), f'BUILD={build_dir}', 'all']
+            subprocess.run(['make', '-s', '-C', str(FIRMWARE), 'sim'], check=True, timeout=600,
+                           capture_output=True)
+        command += [f'{key}={value}' for key, value in options.items()]
+        result = subprocess.run(command, capture_output=True, text=True, timeout=600)
     if result.returncode != 0:
         raise AssertionError(result.stdout[-3000:] + result.stderr[-3000:])
     sizes = dict(re.findall(r'^(flash|ram): (\d+) bytes', result.stdout, re.MULTILINE))

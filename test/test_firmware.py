@@ -15,7 +15,7 @@ import pytest
 import serial
 
 from firmware_helpers import (build, ELF, FIRMWARE, first_stop_after, HARNESS, Harness,
-                              write_robot)
+                              make_lock, write_robot)
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.io import protocol
@@ -46,8 +46,9 @@ def test_every_driver_and_the_x4_decoding_build(tmp_path, options):
 
 
 def test_c_codec_passes_the_shared_vectors_and_the_fuzzing_on_the_host():
-    result = subprocess.run(['make', '-s', '-C', str(FIRMWARE), 'test'], capture_output=True,
-                            text=True, timeout=600)
+    with make_lock():
+        result = subprocess.run(['make', '-s', '-C', str(FIRMWARE), 'test'],
+                                capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout + result.stderr
     assert result.stdout.strip().endswith(' passed, 0 failed')
 
