@@ -29,16 +29,6 @@ def pytest_configure(config):
     os.environ['FASTDDS_BUILTIN_TRANSPORTS'] = 'UDPv4'
 
 
-def pytest_collection_modifyitems(items):
-    # The longest first (tools/test.sh hands tests to the two workers one at a time, so this
-    # is greedy longest-first scheduling): a long test started last would leave one worker
-    # idle while the other finishes it. The rest keep their order.
-    def seconds(item):
-        marker = item.get_closest_marker('slow')
-        return marker.kwargs['seconds'] if marker is not None else 0.0
-    items.sort(key=seconds, reverse=True)
-
-
 #: Consecutive ROS domains that each test owns from ros_domain on (a benchmark runs its
 #: cases on domains of their own: bench_viewer uses four).
 DOMAIN_BLOCK = 4

@@ -36,13 +36,7 @@ def test_every_bench_script_has_a_tiny_run_here():
     assert scripts == set(TINY), scripts ^ set(TINY)
 
 
-# The tiny runs that still take half a minute: started first (conftest.py).
-SLOW = {'bench_viewer': 37, 'bench_pipeline': 34, 'bench_calibrate': 23}
-
-
-@pytest.mark.parametrize('name', [
-    pytest.param(name, marks=pytest.mark.slow(seconds=SLOW[name])) if name in SLOW else name
-    for name in sorted(TINY)])
+@pytest.mark.parametrize('name', sorted(TINY))
 def test_a_bench_script_runs_at_a_tiny_size(name, ros_domain):
     result = subprocess.run([sys.executable, '-m', f'bench.{name}'] + TINY[name], cwd=REPO,
                             capture_output=True, text=True, timeout=300)

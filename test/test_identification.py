@@ -145,7 +145,6 @@ def test_a_hidden_robot_is_identified_from_duty_and_counts(rng, noise_rad, toler
     assert found['deadband_duty'] == pytest.approx(0.06, rel=tolerance)
 
 
-@pytest.mark.slow(seconds=33)
 def test_the_95_percent_intervals_hold_over_20_hidden_robots():
     inside = []
     for seed in range(20):

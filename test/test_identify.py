@@ -37,7 +37,6 @@ def _track(tmp_path, trajectory, bag, *extra, counts_per_rev=3200):
     assert result.returncode == 0, result.stderr[-3000:]
 
 
-@pytest.mark.slow(seconds=34)
 def test_identify_recovers_the_robot_and_the_tracker_loads_the_result(tmp_path, ros_domain):
     bag = tmp_path / 'excitation'
     _track(tmp_path, 'excitation', bag)
@@ -65,7 +64,6 @@ def test_a_bag_without_wheel_torques_is_refused_by_name(tmp_path, ros_domain, ca
     assert '0 joint_states' in capsys.readouterr().err
 
 
-@pytest.mark.slow(seconds=28)
 def test_identify_from_duty_and_counts_recovers_what_they_can_tell(tmp_path, ros_domain,
                                                                    capsys):
     """The same command a serial bag takes: /wheel_telemetry (counts, applied duty) only."""
@@ -244,7 +242,6 @@ def test_calibrate_reads_the_simulated_robot_as_rcl_gives_it_to_sim_plant(tmp_pa
         simulated_robot(str(params))
 
 
-@pytest.mark.slow(seconds=170)
 def test_calibrate_odometry_finds_the_hidden_wheels_and_cuts_the_true_error(tmp_path):
     """Issue 21 in simulation: 0.5 % wheel diameters and 2 % track, found by UMBmark's squares.
 

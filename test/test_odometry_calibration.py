@@ -338,7 +338,6 @@ def _drive_calibrate(harness, out, source, ends):
     return json.loads((out / 'odometry.json').read_text()), typed, out
 
 
-@pytest.mark.slow(seconds=140)
 def test_calibrate_odometry_through_the_firmware_with_the_ends_typed_in(tmp_path, ros_domain):
     """Issue 21 through the firmware in simavr: UMBmark's squares, ends typed at the prompt.
 
@@ -372,7 +371,6 @@ def test_calibrate_odometry_through_the_firmware_with_the_ends_typed_in(tmp_path
     assert robot['half_track'] == odometry['half_track_m']
 
 
-@pytest.mark.slow(seconds=250)
 def test_calibrate_odometry_through_the_firmware_from_a_motion_capture(tmp_path, ros_domain):
     """Issue 21 through the firmware, the whole calibration, the truth from a pose topic.
 

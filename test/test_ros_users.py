@@ -392,6 +392,7 @@ def test_a_cmd_accel_that_never_matches_makes_only_the_first_command_wait(teleop
     assert max(waits[1:]) < 0.05, waits
 
 
+@pytest.mark.serial      # it counts answers per second of the host's clock
 def test_a_20_hz_stamped_driver_is_answered_at_once_and_at_every_odometry(teleop):
     # Nav2's controller server in Jazzy: TwistStamped at 20 Hz, stamped on its own clock.
     # Each command had waited for a cmd_accel until the next one came: the loop ran at 20 Hz,

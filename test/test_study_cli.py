@@ -102,7 +102,6 @@ def test_bad_arguments_exit_2_with_a_reason(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
-@pytest.mark.slow(seconds=100)
 def test_the_committed_study_tables_are_what_study_report_gives(tmp_path):
     """docs/STUDY.md's generated blocks equal a fresh run: no figure in them can go stale."""
     from pathlib import Path

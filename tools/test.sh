@@ -8,10 +8,9 @@ cd "$root"
 python="${WMR_VENV:-$root/.venv}/bin/python"
 # Two at a time (pytest-xdist; each test has a ROS domain of its own), then the tests marked
 # serial alone: they measure real time against a simulator that a second test would slow.
-# One test at a time to each worker, the longest first (test/conftest.py, marker slow).
 # Exit 5 (no test selected, e.g. by -k) is fine for either part, not for both.
 set +e
-"$python" -m pytest -q -p no:cacheprovider -n 2 --maxschedchunk 1 -m 'not serial' "$@"
+"$python" -m pytest -q -p no:cacheprovider -n 2 -m 'not serial' "$@"
 parallel=$?
 "$python" -m pytest -q -p no:cacheprovider -m serial "$@"
 alone=$?
