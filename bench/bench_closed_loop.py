@@ -70,10 +70,8 @@ class _PeerPlant:
         x = tuple(float(value) for value in solution)
         self.last_drive_torques_N_m = mean_drive_torques(model, drive, self.x, x, dt_s)
         self.x = x
-        v, w = x[3], x[4]
-        speeds = ((v + model.half_track * w) / model.r_right,
-                  (v - model.half_track * w) / model.r_left)
-        self.battery_V = terminal_voltage(model, self.battery_V, (u_right, u_left), speeds)
+        self.battery_V = terminal_voltage(model, self.battery_V, (u_right, u_left),
+                                          model.wheel_speeds(x[3], x[4]))
 
     @property
     def pose_p(self):

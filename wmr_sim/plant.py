@@ -137,6 +137,11 @@ class PlantModel:
                     0.0 if coast_right else slope, 0.0 if coast_left else slope)
         return u_right, u_left, 0.0, 0.0
 
+    def wheel_speeds(self, v: float, w: float) -> Tuple[float, float]:
+        """(right, left) true wheel speeds [rad/s] at body velocities (v, w)."""
+        return ((v + self.half_track * w) / self.r_right,
+                (v - self.half_track * w) / self.r_left)
+
     def rates(self, x, tau0_right, tau0_left, slope_right, slope_left):
         """dx/dt for held drive torques; x = (x, y, theta, v, w, distance)."""
         theta, v, w = x[2], x[3], x[4]
@@ -303,10 +308,7 @@ class Plant:
     @property
     def wheel_speeds_rad_s(self) -> Tuple[float, float]:
         """(right, left) true wheel speeds."""
-        model = self._model
-        v, w = self.x[3], self.x[4]
-        return ((v + model.half_track * w) / model.r_right,
-                (v - model.half_track * w) / model.r_left)
+        return self._model.wheel_speeds(self.x[3], self.x[4])
 
     @property
     def wheel_angles_rad(self) -> Tuple[float, float]:
