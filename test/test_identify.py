@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 import yaml
 
@@ -175,23 +176,57 @@ def _run_identify(*arguments):
                           cwd=REPO, capture_output=True, text=True, timeout=120)
 
 
-@pytest.mark.parametrize('damage', ['cut', 'scrambled'])
+@pytest.mark.parametrize('damage', ['cut', 'scrambled', 'summary offset'])
 def test_a_damaged_bag_is_refused_in_one_line_that_says_how_to_recover_it(tmp_path, damage):
     import random
+    import struct
     _telemetry_bag(tmp_path / 'bag', _frames())
     mcap = next((tmp_path / 'bag').glob('*.mcap'))
     data = bytearray(mcap.read_bytes())
     if damage == 'cut':
         data = data[:len(data) // 2] + b'\x01\x02\x03'
-    else:
+    elif damage == 'scrambled':
         scramble = random.Random(1)
         for _ in range(2000):
             data[scramble.randrange(100, len(data))] = scramble.randrange(256)
+    else:       # the footer's summary_start past the file's end (the mcap library seeks there)
+        struct.pack_into('<Q', data, len(data) - 8 - 29 + 9, 2**63 + 5)
     mcap.write_bytes(bytes(data))
     result = _run_identify(tmp_path / 'bag')
     assert result.returncode == 2 and 'Traceback' not in result.stderr, result.stderr[-2000:]
     assert len(result.stderr.strip().splitlines()) == 1
     assert 'cannot be read' in result.stderr and 'bag_recover' in result.stderr
+
+
+def test_a_damaged_bag_is_refused_or_read_unchanged_never_misread(tmp_path):
+    """Bytes changed anywhere: the summary's and the chunks' CRCs catch what would mislead.
+
+    The bytes of a bag differ from run to run (its metadata), so the damage is drawn afresh:
+    a fixed seed is no fixed case, and many draws cover what one could miss.
+    """
+    import random
+    from wmr_control.errors import RecordingError
+    _telemetry_bag(tmp_path / 'bag', _frames())
+    mcap = next((tmp_path / 'bag').glob('*.mcap'))
+    intact = mcap.read_bytes()
+    expected = identify.read_telemetry(tmp_path / 'bag')
+    draw = random.Random(7)
+    outcomes = {'refused': 0, 'unchanged': 0}
+    for changed_bytes in (1, 3, 30) * 40:
+        data = bytearray(intact)
+        for _ in range(changed_bytes):
+            data[draw.randrange(len(data))] = draw.randrange(256)
+        mcap.write_bytes(bytes(data))
+        try:
+            result = identify.read_telemetry(tmp_path / 'bag')
+        except RecordingError as error:
+            assert 'cannot be read' in str(error) and 'bag_recover' in str(error)
+            outcomes['refused'] += 1
+            continue
+        for got, want in zip(result, expected):
+            np.testing.assert_array_equal(got, want)
+        outcomes['unchanged'] += 1
+    assert outcomes['refused'] > 60, outcomes
 
 
 def test_an_output_identify_cannot_write_is_refused_before_the_fit(tmp_path):

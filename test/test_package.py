@@ -73,7 +73,8 @@ def test_colcon_install_tree_is_what_ros2_run_expects(install_tree):
 IMPORT_KEYS = {'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'serial': 'python3-serial',
                'matplotlib': 'python3-matplotlib', 'mcap': 'mcap-ros2-support',
                'mcap_ros2': 'mcap-ros2-support', 'cobs': 'python-cobs-pip',
-               'foxglove': 'python3-foxglove-sdk-pip', 'numba': 'python3-numba-pip'}
+               'foxglove': 'python3-foxglove-sdk-pip', 'numba': 'python3-numba-pip',
+               'zstandard': 'mcap-ros2-support'}   # mcap's own dependency, its compression
 
 
 def _depends(kind: str):

@@ -16,8 +16,6 @@ from pathlib import Path
 import sys
 from typing import Dict, List, Optional, Sequence
 
-from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 
 from wmr_control.cli.report import metrics_table, Signals, write_figures, write_report
@@ -60,8 +58,7 @@ def read_run(bag: Path) -> Run:
     path = mcap_file(bag)
     run = Run(Path(bag).name)
     try:
-        with reading(bag) as stream:
-            reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        with reading(bag) as reader:
             for record in reader.iter_metadata():
                 if record.name == RUN_METADATA:
                     run.run = {key: json.loads(value) for key, value in record.metadata.items()}

@@ -25,8 +25,6 @@ from pathlib import Path
 import sys
 from typing import Dict, List, Optional, Sequence, Tuple
 
-from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 import yaml
 
@@ -51,8 +49,7 @@ def read_wheels(bag: Path):
     stamps, speeds, torques, duty_after = [], [], [], []
     applied: Dict[int, Tuple[float, float]] = {}    # stamp -> duty over the step ending there
     last_duty = None
-    with reading(bag) as stream:
-        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+    with reading(bag) as reader:
         for _, channel, _, msg in reader.iter_decoded_messages(
                 topics=['/joint_states', '/wheel_duty', '/wheel_telemetry'],
                 log_time_order=True):
@@ -126,8 +123,7 @@ def read_telemetry(bag: Path):
     early: Dict[int, List[Tuple[int, str]]] = {}  # stamp -> times waiting for their frame
     ratios = []
     last_angles = None
-    with reading(bag) as stream:
-        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+    with reading(bag) as reader:
         for _, channel, _, msg in reader.iter_decoded_messages(
                 topics=['/joint_states', '/wheel_telemetry', '/firmware_time'],
                 log_time_order=True):

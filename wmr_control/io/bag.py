@@ -17,13 +17,16 @@ import re
 import struct
 import sys
 from typing import BinaryIO, Dict, Iterable, Iterator, List, Optional
+import zlib
 
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.reader import make_reader, McapReader
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
+from mcap_ros2.decoder import DecoderFactory
 import yaml
+from zstandard import ZstdError
 
 from wmr_control.errors import RecordingError, WmrError
 
@@ -294,26 +297,67 @@ def mcap_file(bag: Path) -> Path:
     return files[0]
 
 
-#: What a damaged MCAP file raises while it is read: the mcap library's errors, struct's on
-#: a cut record, and the CDR decoder's (bad text, an index out of range).
-UNREADABLE_ERRORS = (McapError, struct.error, EOFError, ValueError, KeyError, IndexError)
+#: What a damaged MCAP file raises while it is read: the mcap library's errors (a chunk
+#: whose checksum fails among them), struct's on a cut record, zstd's on a damaged chunk,
+#: the CDR decoder's (bad text, an index out of range), a length too large to allocate or
+#: index with, and a seek to an offset before the file's start.
+UNREADABLE_ERRORS = (McapError, ZstdError, struct.error, EOFError, ValueError, KeyError,
+                     IndexError, OverflowError, MemoryError, OSError)
+
+FOOTER_SIZE = 1 + 8 + 8 + 8 + 4     # opcode, length, summary_start, summary_offset_start, crc
+MAGIC = b'\x89MCAP0\r\n'
+
+
+def check_summary(stream: BinaryIO) -> None:
+    """Raise McapError unless the file ends in its magic and a summary its CRC vouches for.
+
+    The summary (schemas, channels, chunk indexes) is what a seeking reader trusts first, and
+    the mcap library does not check its CRC; chunks it checks when asked (validate_crcs).
+    A summary CRC of zero means the writer did not compute one.
+    """
+    size = stream.seek(0, os.SEEK_END)
+    footer_at = size - len(MAGIC) - FOOTER_SIZE
+    if footer_at < len(MAGIC):
+        raise McapError(f'{size} bytes is too short for an MCAP file')
+    stream.seek(footer_at)
+    tail = stream.read(FOOTER_SIZE + len(MAGIC))
+    if tail[FOOTER_SIZE:] != MAGIC or tail[0] != 0x02:
+        raise McapError('the file does not end in a footer and the MCAP magic')
+    summary_start, = struct.unpack_from('<Q', tail, 9)
+    summary_crc, = struct.unpack_from('<I', tail, 25)
+    if summary_start == 0 or summary_crc == 0:
+        return
+    if not len(MAGIC) <= summary_start <= footer_at:
+        raise McapError(f'the footer points its summary to byte {summary_start} of {size}')
+    stream.seek(summary_start)
+    crc, remaining = 0, footer_at + 25 - summary_start     # up to the crc field itself
+    while remaining:
+        block = stream.read(min(remaining, 1 << 20))
+        crc, remaining = zlib.crc32(block, crc), remaining - len(block)
+    if crc != summary_crc:
+        raise McapError('the summary section fails its CRC check')
+    stream.seek(0)
 
 
 @contextmanager
-def reading(bag: Path) -> Iterator[BinaryIO]:
-    """Open a bag's MCAP file; a damaged one raises RecordingError that says what to do.
+def reading(bag: Path) -> Iterator[McapReader]:
+    """Read a bag's MCAP file; a damaged one raises RecordingError that says what to do.
 
-    Errors the package raises on purpose inside the block pass unchanged.
+    The reader decodes ROS 2 messages and checks the summary's and each chunk's CRC, so a
+    damaged file is refused rather than decoded into wrong values. Errors the package raises
+    on purpose inside the block pass unchanged; an OSError from opening the file passes too.
     """
     path = mcap_file(bag)
-    try:
-        with open(path, 'rb') as stream:
-            yield stream
-    except WmrError:
-        raise
-    except UNREADABLE_ERRORS as error:
-        raise RecordingError(f'{path}: cannot be read ({error}); if the recording was killed, '
-                             f'recover it first: bag_recover {bag} {bag}_recovered') from None
+    with open(path, 'rb') as stream:
+        try:
+            check_summary(stream)
+            yield make_reader(stream, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        except WmrError:
+            raise
+        except UNREADABLE_ERRORS as error:
+            raise RecordingError(f'{path}: cannot be read ({error or type(error).__name__}); '
+                                 'if the recording was killed, recover it first: '
+                                 f'bag_recover {bag} {bag}_recovered') from None
 
 
 def _readable_records(stream) -> Iterator:
