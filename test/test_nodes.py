@@ -495,6 +495,37 @@ def test_a_shutdown_that_hangs_ends_the_process_with_every_threads_traceback(han
         assert result.returncode == 0 and 'exited cleanly' in result.stdout, result.stderr
 
 
+def test_a_background_node_busy_in_a_callback_is_finalized_only_after_it(ros_domain):
+    """The recorder's thread can be writing a backlog when the run ends: its bag closes after.
+
+    The callback takes 6 s, longer than the 5 s a stop once waited before finalizing anyway.
+    """
+    script = '\n'.join([
+        'import time',
+        'from rclpy.node import Node',
+        'from wmr_control.ros import runtime as ros_runtime',
+        'ros_runtime.SHUTDOWN_TIMEOUT_S = 10.0',
+        'class Busy(Node):',
+        '    inside = False',
+        '    def __init__(self, **kwargs):',
+        "        super().__init__('busy', **kwargs)",
+        '        self.create_timer(0.01, self.timer_callback)',
+        '    def timer_callback(self):',
+        '        self.inside = True',
+        '        time.sleep(6.0)',
+        '        self.inside = False',
+        '    def finalize(self):',
+        "        print('finalized', 'inside' if self.inside else 'after', flush=True)",
+        'context = ros_runtime.init_context([])',
+        'busy = Busy(context=context)',
+        'spinner = ros_runtime.BackgroundSpinner(context, busy).start()',
+        'ros_runtime.spin_nodes(context, [], until=lambda: busy.inside, background=[spinner])'])
+    result = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ['finalized', 'after'], result.stdout
+
+
 def test_a_signal_while_a_node_starts_stops_it_cleanly(ros_domain):
     # The viewer's port opens in its __init__: a test that signalled it then had its
     # KeyboardInterrupt swallowed inside an rclpy call, and the process never ended.

@@ -272,7 +272,7 @@ def spin_nodes(context: Context, nodes: Iterable[Node], stop: Optional[StopReque
     executor runs ``flush_s`` seconds more so those messages are delivered, and everything
     is destroyed. Returns the StopRequest (its ``reason`` says why it ended). Nodes spun by
     ``background`` spinners (their own executor and thread) are stopped after the flush, then
-    finalized like the others.
+    finalized like the others once their thread has ended.
     """
     if stop is None:
         with signals_stop(StopRequest()) as own:
@@ -297,15 +297,17 @@ def spin_nodes(context: Context, nodes: Iterable[Node], stop: Optional[StopReque
         deadline = time.monotonic() + flush_s
         while context.ok() and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.02)
+        ended = [spinner.node for spinner in background if spinner.stop()]
         for spinner in background:
-            spinner.stop()
-        for node in node_list + [spinner.node for spinner in background]:
+            if spinner.node not in ended:
+                spinner.node.get_logger().error('still inside a callback: not finalized')
+        for node in node_list + ended:
             # After the last messages are out: e.g. the recorder closes its bag here.
             finalizer = getattr(node, 'finalize', None)
             if finalizer is not None:
                 finalizer()
         executor.shutdown(timeout_sec=1.0)
-        for node in node_list + [spinner.node for spinner in background]:
+        for node in node_list + ended:
             node.destroy_node()
         if context.ok():
             rclpy.shutdown(context=context)
@@ -359,11 +361,20 @@ class BackgroundSpinner:
             if handler.exception() is not None:
                 raise handler.exception()
 
-    def stop(self) -> None:
-        """Stop spinning and wait for the thread."""
+    def stop(self, timeout_s: Optional[float] = None) -> bool:
+        """Stop spinning and wait for the thread: tell whether it ended within ``timeout_s``.
+
+        By default the wait is SHUTDOWN_TIMEOUT_S, as long as the shutdown watchdog gives the
+        process: a thread still inside a callback (the recorder writing a backlog on a busy
+        host) is waited for, never raced by its node's finalize (a bag was once closed under
+        a write, its summary unreadable). A thread that has not ended is left running.
+        """
         self._done.set()
-        self._thread.join(timeout=5.0)
+        self._thread.join(timeout=SHUTDOWN_TIMEOUT_S if timeout_s is None else timeout_s)
+        if self._thread.is_alive():
+            return False
         self._executor.shutdown(timeout_sec=1.0)
+        return True
 
 
 def run_node(node_class, args: Optional[Sequence[str]] = None) -> int:
