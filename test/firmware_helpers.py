@@ -5,7 +5,6 @@ sent, every change of the motor outputs, and profiling stats. ``Harness`` collec
 events on a thread, so a test can assert what the motors did, in simulated time.
 """
 
-import collections
 import contextlib
 import fcntl
 import math
@@ -262,9 +261,12 @@ def motion_capture(harness: 'Harness', domain: int, topic: str = 'mocap',
 
     A motion capture for the tests: every pose event, looked for every ``period_s``, in the
     frame ``origin`` gives, stamped as a motion capture stamps its frames, at the time of
-    the pose: its simulated time on the host's clock (the offset between the two is the
-    smallest seen over the last second, the least delayed event's: the events come through
-    a pipe and a thread, some of them tens of milliseconds late).
+    the pose on the host's clock. The harness keeps simulated time with the wall clock from
+    its power-on (its ``boot`` event: simulated and CLOCK_MONOTONIC time), so a pose's stamp
+    is that start plus its simulated time, moved to the ROS clock. (An offset estimated from
+    when the events arrive stamped every pose 0.8 to 2.7 ms late: the pose events come every
+    10 ms, this thread looks every 20 ms, so the delay it saw rarely fell to zero. At the
+    figure-eight's speed that read 0.14 mm of error the robot did not have.)
     """
     import rclpy.node
     from geometry_msgs.msg import PoseStamped
@@ -276,27 +278,26 @@ def motion_capture(harness: 'Harness', domain: int, topic: str = 'mocap',
     stop = threading.Event()
 
     def publish():
+        while not harness.boot_wall_ns and not stop.wait(0.005):
+            pass
+        if stop.is_set():
+            return
+        ros_minus_monotonic = node.get_clock().now().nanoseconds - time.monotonic_ns()
+        offset = harness.boot_wall_ns[0] - int(harness.boots[0] * 1000) + ros_minus_monotonic
         sent = 0
-        offsets: 'collections.deque[tuple]' = collections.deque()   # (host ns, host - sim)
         while not stop.is_set():
             count = len(harness.poses)
-            if count > sent:
-                now = node.get_clock().now().nanoseconds
-                offsets.append((now, now - int(harness.poses[count - 1].sim_us * 1000)))
-                while offsets[0][0] < now - 1_000_000_000:
-                    offsets.popleft()
-                offset = min(value for _, value in offsets)
-                for true in harness.poses[sent:count]:
-                    x, y, theta = compose(origin, (true.x, true.y, true.theta))
-                    msg = PoseStamped()
-                    stamp = int(true.sim_us * 1000) + offset
-                    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 10 ** 9)
-                    msg.header.frame_id = 'mocap'
-                    msg.pose.position.x, msg.pose.position.y = x, y
-                    msg.pose.orientation.z = math.sin(theta / 2.0)
-                    msg.pose.orientation.w = math.cos(theta / 2.0)
-                    publisher.publish(msg)
-                sent = count
+            for true in harness.poses[sent:count]:
+                x, y, theta = compose(origin, (true.x, true.y, true.theta))
+                msg = PoseStamped()
+                stamp = int(true.sim_us * 1000) + offset
+                msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 10 ** 9)
+                msg.header.frame_id = 'mocap'
+                msg.pose.position.x, msg.pose.position.y = x, y
+                msg.pose.orientation.z = math.sin(theta / 2.0)
+                msg.pose.orientation.w = math.cos(theta / 2.0)
+                publisher.publish(msg)
+            sent = count
             stop.wait(period_s)
     thread = threading.Thread(target=publish, daemon=True)
     thread.start()

@@ -504,10 +504,13 @@ def test_calibrate_through_the_firmware_then_c_beats_b_fivefold_within_2_mm(
     before = json.loads((out / 'before.json').read_text())['metrics']
     after = json.loads((out / 'after.json').read_text())['metrics']
     b = json.loads(report_b.read_text())['metrics']
+    errors = {f'{prefix}{run}': report[f'{prefix}rms_position_error_m']
+              for prefix in ('', 'true_') for run, report in
+              (('before', before), ('c', after), ('b', b))}
     for prefix in ('', 'true_'):
-        assert after[f'{prefix}rms_position_error_m'] <= 0.002
-        assert b[f'{prefix}rms_position_error_m'] >= 5 * after[f'{prefix}rms_position_error_m']
-        assert before[f'{prefix}rms_position_error_m'] > after[f'{prefix}rms_position_error_m']
+        assert errors[f'{prefix}c'] <= 0.002, errors
+        assert errors[f'{prefix}b'] >= 5 * errors[f'{prefix}c'], errors
+        assert errors[f'{prefix}before'] > errors[f'{prefix}c'], errors
 
 
 def test_calibrate_through_the_firmware_on_a_busy_host_keeps_the_board_on_time(
