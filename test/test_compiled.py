@@ -9,7 +9,8 @@ import pytest
 
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
-from wmr_control.core.trajectories import Cut, FigureEight, ReferenceSample, Square, Trajectory
+from wmr_control.core.trajectories import (Backward, Cut, FigureEight, ReferenceSample, Square,
+                                           Trajectory)
 from wmr_control.errors import InvalidCommandError, InvalidParameterError
 from wmr_sim.batch import BatchModel, simulate_batch
 from wmr_sim.closed_loop import ExternalPose, LOG_COLUMNS, LoopConfig, simulate
@@ -50,8 +51,9 @@ def _assert_same_log(python, compiled):
 
 @pytest.mark.parametrize('config', ['b', 'c'])
 @pytest.mark.parametrize('tracked_point', ['P', 'C'])
-@pytest.mark.parametrize('trajectory', [FigureEight(), Cut(Square(), 60.0)],
-                         ids=['figure-eight', 'square'])
+@pytest.mark.parametrize('trajectory', [FigureEight(), Cut(Square(), 60.0),
+                                        Backward(FigureEight())],
+                         ids=['figure-eight', 'square', 'figure-eight backward'])
 def test_the_compiled_loop_logs_what_the_python_loop_logs(config, tracked_point, trajectory):
     loop = dataclasses.replace(FULL, config=config, tracked_point=tracked_point,
                                duration_s=None if isinstance(trajectory, Cut) else 12.0,

@@ -11,7 +11,7 @@ from wmr_control.core.computed_torque import (ComputedTorqueController, DynamicG
 from wmr_control.core.kanayama import (KanayamaController, KanayamaGains, tracking_error)
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
-from wmr_control.core.trajectories import Circle, FigureEight, ReferenceSample
+from wmr_control.core.trajectories import Backward, Circle, FigureEight, ReferenceSample
 from wmr_control.errors import InvalidCommandError, InvalidParameterError
 from wmr_sim.closed_loop import LoopConfig, simulate
 from wmr_sim.plant import Plant, PlantParams
@@ -38,6 +38,21 @@ def test_lyapunov_function_decreases_on_the_kinematic_loop():
                 + (1 - np.cos(log.column('e_theta'))) / k_y)
     assert lyapunov[-1] < 1e-6 * lyapunov[0]
     assert np.all(np.diff(lyapunov) <= 1e-9)
+
+
+@pytest.mark.parametrize('config', ['a', 'c'])
+def test_backing_along_a_circle_converges_and_the_lyapunov_function_never_grows(config):
+    """v_r < 0: the paper's law would turn away from a heading error (dV/dt > 0 there)."""
+    log = simulate(Backward(Circle()), LoopConfig(config=config, rate_hz=1000.0,
+                                                  duration_s=20.0,
+                                                  start_pose=(0.05, -0.3, math.pi + 0.3)))
+    assert np.all(log.column('v') < 0.05)      # it backs all the way
+    k_y = KanayamaGains().k_y_1_m2
+    lyapunov = (0.5 * (log.column('e_x') ** 2 + log.column('e_y') ** 2)
+                + (1 - np.cos(log.column('e_theta'))) / k_y)
+    assert lyapunov[-1] < 1e-6 * lyapunov[0]
+    if config == 'a':                           # the kinematic loop: exactly Kanayama's
+        assert np.all(np.diff(lyapunov) <= 1e-9)
 
 
 @pytest.mark.parametrize('tracked_point', ['P', 'C'])

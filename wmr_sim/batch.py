@@ -13,7 +13,7 @@ from typing import Dict, Optional, Sequence
 import numpy as np
 
 from wmr_control.core.computed_torque import DynamicGains
-from wmr_control.core.kanayama import KanayamaGains
+from wmr_control.core.kanayama import heading_gain, KanayamaGains
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import point_offset_m, Pose, RobotParams
 from wmr_control.core.trajectories import Trajectory
@@ -188,10 +188,11 @@ def simulate_batch(trajectory: Trajectory, plant: BatchModel, config: str = 'c',
              'tau_left_delivered')
     out = {name: np.empty((steps, n)) for name in names}
     saturated_log = np.empty((steps, n), dtype=bool)
-    k_x, k_y, k_th = kanayama.k_x_1_s, kanayama.k_y_1_m2, kanayama.k_theta_1_m
+    k_x, k_y = kanayama.k_x_1_s, kanayama.k_y_1_m2
     for k in range(steps):
         t = k * dt
         ref = trajectory.sample(t)
+        k_th = heading_gain(kanayama, ref.v_m_s)
         x, y, v, w = state[0], state[1], state[3], state[4]
         theta = state[2]  # cos and sin do not need it wrapped
         cos_t, sin_t = np.cos(theta), np.sin(theta)

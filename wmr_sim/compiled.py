@@ -234,7 +234,9 @@ def _run_robot(p, c, reference, config_b, gains, start, dt, substeps, full, out)
         sin_e, cos_e = math.sin(e_theta), math.cos(e_theta)
         # Kanayama (kanayama.py).
         v_c = v_r * cos_e + k_x * e_x
-        w_c = w_r + v_r * (k_y * e_y + k_theta * sin_e)
+        # The heading gain takes the reference speed's sign (kanayama.heading_gain).
+        k_heading = k_theta if v_r >= 0.0 else -k_theta
+        w_c = w_r + v_r * (k_y * e_y + k_heading * sin_e)
         right_speed = (v + l_m * w) / r_m
         left_speed = (v - l_m * w) / r_m
         if not (math.isfinite(v_c) and math.isfinite(w_c) and math.isfinite(v)
@@ -264,8 +266,8 @@ def _run_robot(p, c, reference, config_b, gains, start, dt, substeps, full, out)
             e_y_dot = -w * e_x - offset * w + v_r * sin_e
             e_theta_dot = w_r - w
             v_c_dot = v_r_dot * cos_e - v_r * sin_e * e_theta_dot + k_x * e_x_dot
-            w_c_dot = (w_r_dot + v_r_dot * (k_y * e_y + k_theta * sin_e)
-                       + v_r * (k_y * e_y_dot + k_theta * cos_e * e_theta_dot))
+            w_c_dot = (w_r_dot + v_r_dot * (k_y * e_y + k_heading * sin_e)
+                       + v_r * (k_y * e_y_dot + k_heading * cos_e * e_theta_dot))
             if not (math.isfinite(v_c_dot) and math.isfinite(w_c_dot)):
                 return k
             m, a = c[C_MASS], c[C_COM]

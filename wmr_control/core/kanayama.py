@@ -4,6 +4,13 @@
     v_c = v_r cos e_theta + k_x e_x
     w_c = w_r + v_r (k_y e_y + k_theta sin e_theta)
 
+Driving backward (v_r < 0) the heading term turns the robot the wrong way: with Kanayama's
+Lyapunov function V = (e_x^2 + e_y^2) / 2 + (1 - cos e_theta) / k_y the law gives dV/dt =
+-k_x e_x^2 - v_r (k_theta / k_y) sin^2 e_theta, which grows with a heading error when v_r is
+negative. So the heading gain takes the sign of v_r: w_c = w_r + v_r (k_y e_y + sign(v_r)
+k_theta sin e_theta), and dV/dt = -k_x e_x^2 - |v_r| (k_theta / k_y) sin^2 e_theta for
+either direction. Forward (v_r >= 0) this is the paper's law, to the bit.
+
 The law assumes the tracked point moves like a unicycle. That is true of the axle midpoint
 P; the centre of mass C, a distance a ahead, also moves sideways at a*w when turning, which
 leaves an error no gain removes (paper-notes, "The tracked point"). ``command_rate`` gives
@@ -73,7 +80,7 @@ class KanayamaController:
         e_x, e_y, e_theta = error
         return (v_r * math.cos(e_theta) + gains.k_x_1_s * e_x,
                 reference.w_rad_s + v_r * (gains.k_y_1_m2 * e_y
-                                           + gains.k_theta_1_m * math.sin(e_theta)))
+                                           + heading_gain(gains, v_r) * math.sin(e_theta)))
 
     def command_rate(self, error: TrackingError, reference: ReferenceSample, v_m_s: float,
                      w_rad_s: float, point_offset_m: float) -> Tuple[float, float]:
@@ -86,8 +93,14 @@ class KanayamaController:
         e_x_dot = w_rad_s * e_y - v_m_s + v_r * cos_e
         e_y_dot = -w_rad_s * e_x - point_offset_m * w_rad_s + v_r * sin_e
         e_theta_dot = reference.w_rad_s - w_rad_s
+        k_theta = heading_gain(gains, v_r)
         v_c_dot = v_r_dot * cos_e - v_r * sin_e * e_theta_dot + gains.k_x_1_s * e_x_dot
         w_c_dot = (reference.w_dot_rad_s2
-                   + v_r_dot * (gains.k_y_1_m2 * e_y + gains.k_theta_1_m * sin_e)
-                   + v_r * (gains.k_y_1_m2 * e_y_dot + gains.k_theta_1_m * cos_e * e_theta_dot))
+                   + v_r_dot * (gains.k_y_1_m2 * e_y + k_theta * sin_e)
+                   + v_r * (gains.k_y_1_m2 * e_y_dot + k_theta * cos_e * e_theta_dot))
         return v_c_dot, w_c_dot
+
+
+def heading_gain(gains: KanayamaGains, v_r_m_s: float) -> float:
+    """k_theta with the sign of the reference speed (+ at rest): stable in either direction."""
+    return gains.k_theta_1_m if v_r_m_s >= 0.0 else -gains.k_theta_1_m

@@ -564,6 +564,32 @@ class Cut(Trajectory):
         return self.trajectory.sample(t_s)
 
 
+class Backward(Trajectory):
+    """Another trajectory's path driven with the robot turned around: it backs along it.
+
+    The tracked point goes where it went, at the same times; the heading is the other's
+    plus pi, the speed and its rate change sign, the turn rate and its rate do not (the
+    heading turns as the path does). kanayama.py's law tracks it stably (its heading gain
+    takes the speed's sign).
+    """
+
+    def __init__(self, trajectory: Trajectory):
+        self.trajectory = trajectory
+        x, y, theta = trajectory.default_start_pose
+        self.default_start_pose = (x, y, wrap_angle(theta + math.pi))
+
+    @property
+    def duration_s(self) -> float:
+        """The other trajectory's length [s]."""
+        return self.trajectory.duration_s
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        """Give the other trajectory's reference at ``t_s``, turned around."""
+        ahead = self.trajectory.sample(t_s)
+        return ahead._replace(theta_rad=wrap_angle(ahead.theta_rad + math.pi),
+                              v_m_s=-ahead.v_m_s, v_dot_m_s2=-ahead.v_dot_m_s2)
+
+
 def make_trajectory(spec: str, time_scale: float = 1.0, duration_s: Optional[float] = None,
                     robot=None, motor=None) -> Trajectory:
     """Build a trajectory from its name (TRAJECTORY_NAMES).
