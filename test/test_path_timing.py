@@ -15,12 +15,13 @@ import pytest
 from bench.bench_path import optimal_time_by_dynamic_programming, PATHS, TEN_METRES
 from wmr_control.core.computed_torque import ComputedTorqueController, DynamicGains
 from wmr_control.core.motor import MotorParams
-from wmr_control.core.path_timing import (constant_speed, MAX_ACCEL_M_S2, read_waypoints,
-                                          SmoothPath, time_optimal, timed_path, TimedPath,
-                                          TimingModel)
+from wmr_control.core.path_timing import (constant_speed, MAX_ACCEL_M_S2, plan_pieces,
+                                          read_waypoints, SmoothPath, time_optimal,
+                                          timed_path, timed_plan, TimedPath, TimedPlan,
+                                          TimingModel, turned_around)
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.shaping import MotorEnvelope
-from wmr_control.core.trajectories import make_trajectory
+from wmr_control.core.trajectories import make_trajectory, TurnInPlace
 from wmr_control.errors import TrajectoryError
 from wmr_sim.closed_loop import LoopConfig, simulate
 
@@ -103,6 +104,89 @@ def test_the_acceleration_bounds_are_where_the_computed_torque_leaves_the_envelo
         assert fits(kappa, kappa_s, v, 0.5 * (low + high)) < 0.0
         assert fits(kappa, kappa_s, v, low - 1e-3) > 0.0 < fits(kappa, kappa_s, v, high + 1e-3)
     assert feasible > 100
+
+
+def test_backing_is_bounded_by_the_turned_around_robot():
+    # A piece driven backing is timed on turned_around(robot): at its bounds the true
+    # robot's controller torques, at body speed -v and the path's turn rate, reach the edge
+    # of the motors' envelope too (the robot's centre of mass is 8 cm ahead of its axle).
+    robot = RobotParams(mass_kg=14.0, com_offset_m=0.08, coulomb_friction_N_m=0.05)
+    model = TimingModel(turned_around(robot), MOTOR, 0.25, max_accel_m_s2=0.0)
+    forward_model = TimingModel(robot, MOTOR, 0.25, max_accel_m_s2=0.0)
+    controller = ComputedTorqueController(robot, MOTOR, DynamicGains())
+    envelope = MotorEnvelope(robot, MOTOR, 0.25)
+    rng = np.random.default_rng(20261222)
+
+    def fits(kappa, kappa_s, speed, a):
+        v, w = -speed, kappa * speed                  # backing: the heading turns as the path
+        torques = controller.torques(v, w, -a, kappa * a + kappa_s * speed * speed, v, w)
+        wheels = ((v + robot.half_track_m * w) / robot.wheel_radius_m,
+                  (v - robot.half_track_m * w) / robot.wheel_radius_m)
+        return max(max(low - torque, torque - high) for torque, (low, high) in
+                   zip(torques, map(envelope.torque_range_N_m, wheels)))
+
+    feasible = differs = 0
+    for _ in range(400):
+        kappa, kappa_s, speed = rng.uniform(-4, 4), rng.uniform(-20, 20), rng.uniform(0, 1)
+        low, high = model.bounds(kappa, kappa_s, speed)
+        if low > high:
+            continue
+        feasible += 1
+        assert abs(fits(kappa, kappa_s, speed, low)) < 1e-9
+        assert abs(fits(kappa, kappa_s, speed, high)) < 1e-9
+        differs += forward_model.bounds(kappa, kappa_s, speed) != pytest.approx((low, high))
+    assert feasible > 100 and differs > 50     # the forward robot's bounds would not do
+
+
+def _backing_into_a_bay(headings='planner'):
+    """Poses every 5 cm: forward 1.5 m along x, then backing round a 1 m arc to face +y."""
+    poses = [(0.05 * k, 0.0, 0.0) for k in range(31)]
+    for k in range(1, 32):
+        phi = 0.5 * math.pi * k / 31
+        x, y = 1.5 + math.cos(0.5 * math.pi + phi), -1.0 + math.sin(0.5 * math.pi + phi)
+        heading = {'planner': phi, 'along': phi + math.pi}[headings]
+        poses.append((x, y, heading))
+    return poses
+
+
+def test_a_reversing_plan_is_cut_at_its_cusp_and_backed_where_its_headings_say():
+    pieces = plan_pieces(_backing_into_a_bay())
+    assert [piece.backing for piece in pieces] == [False, True]
+    assert pieces[0].points[-1] == pieces[1].points[0] == (1.5, 0.0)
+    # Headings that turn with the travel: no cusp's signature, refused.
+    with pytest.raises(TrajectoryError, match=r'pose 31 \(1.500, 0.000\) turns the path'):
+        plan_pieces(_backing_into_a_bay('along'))
+    # Without a cusp a plan is driven forward, whatever its headings say.
+    west = [(-0.1 * k, 0.0, 0.0) for k in range(20)]
+    assert [piece.backing for piece in plan_pieces(west)] == [False]
+    assert timed_plan(west, ROBOT, MOTOR).sample(1.0).v_m_s > 0
+
+
+@pytest.mark.parametrize('measurement', ['truth', 'encoders'])
+def test_a_reversing_plan_is_tracked_within_a_millimetre_without_saturating(measurement):
+    plan = timed_plan(_backing_into_a_bay(), ROBOT, MOTOR)
+    assert isinstance(plan, TimedPlan)
+    cusp_s = plan.starts_s[1]
+    at_cusp = plan.sample(cusp_s)
+    assert (at_cusp.x_m, at_cusp.y_m, at_cusp.v_m_s) == pytest.approx((1.5, 0.0, 0.0),
+                                                                      abs=1e-9)
+    times = np.linspace(0.0, plan.duration_s, 2001)
+    samples = [plan.sample(t) for t in times]
+    speeds = np.array([sample.v_m_s for sample in samples])
+    assert np.all(speeds[times < cusp_s] >= 0) and np.all(speeds[times > cusp_s] <= 0)
+    assert speeds.min() < -0.3 and speeds.max() > 0.3
+    # The heading never steps: at the cusp the robot turns on the spot by what rounding
+    # the arc's start moved it (0.08 rad), and it ends facing +y (less what rounding the
+    # arc's end takes: an end keeps its heading where no corner is near, and an arc is one).
+    headings = np.unwrap([sample.theta_rad for sample in samples])
+    assert np.max(np.abs(np.diff(headings))) < 0.01
+    assert any(isinstance(piece, TurnInPlace) for piece in plan.pieces)
+    assert headings[-1] == pytest.approx(0.5 * math.pi, abs=0.1)
+    log = simulate(plan, LoopConfig(config='c', duration_s=plan.duration_s + 1.0,
+                                    settle_time_s=1.0, measurement=measurement))
+    errors = np.hypot(log.column('e_x'), log.column('e_y'))
+    assert math.sqrt(np.mean(errors ** 2)) <= 1e-3
+    assert not np.any(log.column('saturated'))
 
 
 @pytest.mark.parametrize('grip', [MAX_ACCEL_M_S2, 1.0])

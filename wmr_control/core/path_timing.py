@@ -15,6 +15,15 @@ Two steps:
    turn is refused. The path is then resampled by arc length: position, heading,
    curvature kappa and its rate dkappa/ds.
 
+   A plan that reverses (a planner's cusps, Nav2 Smac's with reverse allowed) comes as
+   poses whose headings go on where the positions turn back: ``plan_pieces`` cuts it at
+   each cusp (consecutive chords turning by more than CUSP_TURN_RAD) and each piece is
+   driven forward or backing (trajectories.Backward), from rest to rest, as its poses'
+   headings say; where rounding has moved a piece's end heading, the robot turns that
+   much on the spot at the cusp. A plan without cusps is driven forward whatever its
+   headings (planners such as NavFn leave them at zero), and a cusp whose headings do not
+   say how the robot drives on either side is refused.
+
 2. **Timing.** ``time_optimal``: the speed profile v(s) under the model's limits, by the
    forward-backward pass of time-optimal path parameterisation (Bobrow; Pham's
    numerical integration). At each s and speed v the wheel speeds are v (1 +- L kappa) / r
@@ -31,12 +40,14 @@ Two steps:
    follow such a jump in acceleration without saturating.) Forward
    from the start speed at a_max, backward from rest at the end at a_min, the smaller of
    the two and the curve: continuous speed, bounded acceleration, the rest of the budget
-   (the margin) left to the feedback.
+   (the margin) left to the feedback. A piece driven backing is timed on the robot turned
+   around: the same robot with its centre of mass behind the axle (com_offset negated;
+   the left and right wheels swap, which the two-sided budget does not mind).
 
 Pure: numpy and the standard library.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 from typing import List, Sequence, Tuple
 
@@ -45,7 +56,8 @@ import numpy as np
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.shaping import MotorEnvelope
-from wmr_control.core.trajectories import read_csv_rows, ReferenceSample, Trajectory
+from wmr_control.core.trajectories import (Backward, read_csv_rows, ReferenceSample,
+                                           Trajectory, TurnInPlace)
 from wmr_control.core.validation import check_non_negative, check_positive, check_range
 from wmr_control.errors import TrajectoryError
 
@@ -462,6 +474,16 @@ class TimedPath(Trajectory):
         """Time from the start of the path to its end."""
         return self.profile.duration_s
 
+    @property
+    def length_m(self) -> float:
+        """Length of the path [m]."""
+        return self.geometry.length_m
+
+    @property
+    def peak_speed_m_s(self) -> float:
+        """The highest speed along the path [m/s]."""
+        return float(np.max(self.profile.v_m_s))
+
     def sample(self, t_s: float) -> ReferenceSample:
         """Give the reference at ``t_s``: at rest on the end points outside the path's time."""
         times, path, v = self.profile.t_s, self.geometry, self.profile.v_m_s
@@ -491,6 +513,137 @@ def read_waypoints(path: str) -> List[Tuple[float, float]]:
     Every problem names the file and the line.
     """
     return read_csv_rows(path, ('x', 'y'), 'path file')
+
+
+#: Consecutive chords of a plan that turn by more than this reverse its direction (a cusp).
+CUSP_TURN_RAD = math.radians(150.0)
+
+
+@dataclass(frozen=True)
+class PlanPiece:
+    """A stretch of a plan between cusps: its points [(x, y) m] and how the robot drives it."""
+
+    points: List[Tuple[float, float]]
+    backing: bool
+
+
+def plan_pieces(poses: Sequence[Tuple[float, float, float]],
+                source: str = 'plan') -> List[PlanPiece]:
+    """Cut a plan of poses [(x, y m, heading rad)] at its cusps (see the module).
+
+    Without a cusp: one piece, forward. At a cusp the headings decide: a piece is backed
+    along where most of its chords point against the headings of their first poses, and
+    the pieces on the two sides of a cusp must go opposite ways.
+    """
+    kept: List[Tuple[float, float, float]] = []
+    for x, y, heading in poses:
+        if not kept or math.hypot(x - kept[-1][0], y - kept[-1][1]) > 1e-9:
+            kept.append((float(x), float(y), float(heading)))
+    points = [(x, y) for x, y, _ in kept]
+    if len(kept) < 3:
+        return [PlanPiece(points, False)]
+    chords = np.diff(np.array(points), axis=0)
+    directions = np.arctan2(chords[:, 1], chords[:, 0])
+    turns = np.abs(np.angle(np.exp(1j * np.diff(directions))))
+    cusps = [k + 1 for k in np.flatnonzero(turns > CUSP_TURN_RAD)]
+    if not cusps:
+        return [PlanPiece(points, False)]
+    headings = np.array([heading for _, _, heading in kept[:-1]])
+    against = np.cos(directions - headings) < 0.0          # per chord: backing along it
+    pieces = []
+    for start, end in zip([0] + cusps, cusps + [len(kept) - 1]):
+        backing = bool(np.count_nonzero(against[start:end]) * 2 > end - start)
+        if pieces and pieces[-1].backing == backing:
+            x, y = points[start]
+            raise TrajectoryError(
+                f'{source}: pose {start + 1} ({x:.3f}, {y:.3f}) turns the path back on itself '
+                'and the headings say the robot drives on the same way (forward or backing) '
+                'on both sides: a cusp needs headings that stay with the robot (as Nav2 '
+                "Smac's reversing plans give them); otherwise add a pose to the side")
+        pieces.append(PlanPiece(points[start:end + 1], backing))
+    return pieces
+
+
+class TimedPlan(Trajectory):
+    """A plan's pieces one after the other, each from rest to rest (at the cusps)."""
+
+    def __init__(self, pieces: Sequence[Trajectory]):
+        self.pieces = list(pieces)
+        durations = [piece.duration_s for piece in self.pieces]
+        self.starts_s = np.concatenate(([0.0], np.cumsum(durations)))
+        self.default_start_pose = self.pieces[0].default_start_pose
+
+    @property
+    def duration_s(self) -> float:
+        """Time from the plan's start to its end."""
+        return float(self.starts_s[-1])
+
+    @property
+    def length_m(self) -> float:
+        """Length of the plan [m], every piece's."""
+        return sum(path.length_m for path in self.paths())
+
+    @property
+    def peak_speed_m_s(self) -> float:
+        """The highest speed along the plan, forward or backing [m/s]."""
+        return max(path.peak_speed_m_s for path in self.paths())
+
+    def paths(self) -> List['TimedPath']:
+        """Give the timed paths of the pieces (the turns on the spot at cusps left out)."""
+        return [piece.trajectory if isinstance(piece, Backward) else piece
+                for piece in self.pieces if not isinstance(piece, TurnInPlace)]
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        """Give the reference of the piece under way at ``t_s`` (at rest past the end)."""
+        k = int(np.searchsorted(self.starts_s, t_s, side='right')) - 1
+        k = min(max(k, 0), len(self.pieces) - 1)
+        return self.pieces[k].sample(t_s - self.starts_s[k])._replace(t_s=t_s)
+
+
+def turned_around(robot: RobotParams) -> RobotParams:
+    """Give the robot as it drives backing: its centre of mass behind the axle (the module)."""
+    return replace(robot, com_offset_m=-robot.com_offset_m)
+
+
+def timed_plan(poses: Sequence[Tuple[float, float, float]], robot: RobotParams,
+               motor: MotorParams, corner_m: float = 0.3, margin: float = 0.25,
+               max_v_m_s: float = 0.0, v_start_m_s: float = 0.0, source: str = 'plan',
+               max_accel_m_s2: float = MAX_ACCEL_M_S2) -> Trajectory:
+    """Give the fastest trajectory along a plan of poses, backing where its cusps say.
+
+    ``v_start_m_s`` is the speed (>= 0) the first piece starts at, in its own direction.
+    A plan without cusps gives what timed_path gives for its points.
+    """
+    pieces = plan_pieces(poses, source)
+    timed: List[Trajectory] = []
+    for index, piece in enumerate(pieces):
+        model = turned_around(robot) if piece.backing else robot
+        path = timed_path(piece.points, model, motor, corner_m, margin, max_v_m_s,
+                          v_start_m_s if index == 0 else 0.0,
+                          f'{source}, piece {index + 1}' if len(pieces) > 1 else source,
+                          max_accel_m_s2)
+        piece_trajectory = Backward(path) if piece.backing else path
+        if timed:
+            # Rounding each piece's end moves its heading a little (an arc that starts at
+            # the cusp): the robot turns that much on the spot rather than meet a step.
+            before, after = timed[-1].sample(timed[-1].duration_s), piece_trajectory.sample(0.0)
+            turn = math.remainder(after.theta_rad - before.theta_rad, 2.0 * math.pi)
+            if abs(turn) > 1e-6:
+                timed.append(TurnInPlace(before.x_m, before.y_m, before.theta_rad,
+                                         before.theta_rad + turn,
+                                         turn_time_s(robot, abs(turn), max_accel_m_s2)))
+        timed.append(piece_trajectory)
+    return timed[0] if len(timed) == 1 and not pieces[0].backing else TimedPlan(timed)
+
+
+def turn_time_s(robot: RobotParams, angle_rad: float, max_accel_m_s2: float) -> float:
+    """Time for a raised-cosine turn on the spot whose wheels accelerate by half the grip.
+
+    The turn's angular acceleration peaks at 2 pi angle / T^2; each wheel's ground contact
+    then at half_track times that. (At most 0.1 s for no grip limit.)
+    """
+    grip = 0.5 * (max_accel_m_s2 or MAX_ACCEL_M_S2)
+    return max(0.1, math.sqrt(2.0 * math.pi * angle_rad * robot.half_track_m / grip))
 
 
 def timed_path(waypoints: Sequence[Tuple[float, float]], robot: RobotParams,

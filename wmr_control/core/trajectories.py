@@ -564,6 +564,27 @@ class Cut(Trajectory):
         return self.trajectory.sample(t_s)
 
 
+class TurnInPlace(Trajectory):
+    """Stand at (x, y) and turn from one heading to another: a raised-cosine turn rate."""
+
+    def __init__(self, x_m: float, y_m: float, from_rad: float, to_rad: float,
+                 duration_s: float):
+        self._x, self._y, self._from = x_m, y_m, from_rad
+        self._turn = SmoothProfile(to_rad - from_rad, duration_s, duration_s / 2.0)
+        self.default_start_pose = (x_m, y_m, wrap_angle(from_rad))
+
+    @property
+    def duration_s(self) -> float:
+        """Length of the turn [s]."""
+        return self._turn.duration_s
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        """Give the reference at ``t_s``: turning on the spot (v = 0)."""
+        angle, rate, accel = self._turn.at(t_s)
+        return ReferenceSample(t_s, self._x, self._y, wrap_angle(self._from + angle), 0.0,
+                               rate, 0.0, accel)
+
+
 class Backward(Trajectory):
     """Another trajectory's path driven with the robot turned around: it backs along it.
 
