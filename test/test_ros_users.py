@@ -401,7 +401,10 @@ def test_a_20_hz_stamped_driver_is_answered_at_once_and_at_every_odometry(teleop
     answers = {}    # wheel_torque stamp -> when it came (an answer to a command has its stamp)
     driver.create_subscription(JointState, 'wheel_torque', lambda msg: answers.setdefault(
         stamp_to_ns(msg.header.stamp), time.monotonic()), 100)
+    # Every link discovered first: a first command before the odometry's reader has
+    # matched waits for discovery, not for the controller (69 ms, seen).
     assert teleop.spin_until(lambda: cmd_pub.get_subscription_count() > 0
+                             and odom_pub.get_subscription_count() > 0
                              and controller.duty_publisher.get_subscription_count() > 0, 10.0)
     driver.create_timer(0.01, lambda: odom_pub.publish(fill_odometry(
         Odometry(), driver.get_clock().now().nanoseconds, 'odom', 'base_link', (0.0, 0.0, 0.0),
@@ -430,7 +433,10 @@ def test_a_20_hz_stamped_driver_is_answered_at_once_and_at_every_odometry(teleop
 
 def test_a_held_command_answers_each_odometry_until_cmd_timeout_then_stops_once(teleop):
     controller, driver, cmd_pub, odom_pub, duty = teleop_setup(teleop, Twist)
+    # Every link discovered first: a first command before the odometry's reader has
+    # matched waits for discovery, not for the controller (69 ms, seen).
     assert teleop.spin_until(lambda: cmd_pub.get_subscription_count() > 0
+                             and odom_pub.get_subscription_count() > 0
                              and controller.duty_publisher.get_subscription_count() > 0, 10.0)
     driver.create_timer(0.01, lambda: odom_pub.publish(fill_odometry(
         Odometry(), driver.get_clock().now().nanoseconds, 'odom', 'base_link', (0.0, 0.0, 0.0),

@@ -208,6 +208,9 @@ class DynamicController(Node):
             clock=self._steady)
         self.feedforward_timer.cancel()
         self.diagnostics_timer = self.create_timer(1.0, self.diagnostics_callback)
+        # Said now, also because rclpy's first log call in a process takes some 100 ms
+        # (it inspects the caller's frame and source): paid here, not by the first command.
+        self.get_logger().info(f'{self.settings.mode}: waiting for odom and cmd_vel')
 
     def _apply(self, settings: Settings) -> None:
         self.settings = settings
@@ -405,12 +408,12 @@ class DynamicController(Node):
             return
         self._last_applied_stamp = stamp
         self._saturated = command.saturated
-        if self._stopped:
-            self.get_logger().info('commands and odometry present: driving')
-            self._stopped = False
         self.counters['commands'] += 1
         self.counters['saturated'] += int(command.saturated)
         self._publish(stamp, command)
+        if self._stopped:         # after the command is out: a log call takes a while
+            self.get_logger().info('commands and odometry present: driving')
+            self._stopped = False
 
     def _shape(self, v_c: float, w_c: float, v: float, w: float,
                dt_s: float) -> ShapedCommand:

@@ -147,6 +147,9 @@ class KinematicController(Node):
             self.external_subscription = FollowingSubscription(
                 self, current['external_pose'], POSE_TYPES, self.external_pose_callback, 10)
         self.watchdog = self.create_timer(0.05, self.watchdog_callback)
+        # Said now, also because rclpy's first log call in a process takes some 100 ms
+        # (dynamic_controller): paid here, not by the odometry after the first command.
+        self.get_logger().info('waiting for odom and a trajectory')
 
     def _apply(self, settings: Settings) -> None:
         self.settings = settings
@@ -293,10 +296,10 @@ class KinematicController(Node):
         v_c, w_c = self.controller.command(error, reference)
         v_c_dot, w_c_dot = self.controller.command_rate(error, reference, v, w,
                                                         self.settings.offset_m)
-        if self._stopped:
+        self._publish(stamp, v_c, w_c, v_c_dot, w_c_dot)
+        if self._stopped:      # after the command is out: a log call takes a while
             self.get_logger().info('odometry and reference present: commanding')
             self._stopped = False
-        self._publish(stamp, v_c, w_c, v_c_dot, w_c_dot)
         error_msg = Vector3Stamped()
         error_msg.header.stamp = ns_to_stamp(stamp)
         error_msg.header.frame_id = self._frame_id
