@@ -15,6 +15,7 @@ import xml.etree.ElementTree as ElementTree
 
 from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
+import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -30,7 +31,8 @@ from wmr_control.nodes.dynamic_controller import (DynamicController, MAX_SHAPING
                                                   SPECS)
 from wmr_control.nodes.kinematic_controller import KinematicController
 from wmr_control.ros import params as ros_params
-from wmr_control.ros.convert import fill_odometry, ns_to_stamp, stamp_to_ns, trajectory_message
+from wmr_control.ros.convert import (fill_odometry, ns_to_stamp, odometry_pose, stamp_to_ns,
+                                     trajectory_message)
 from wmr_sim.sim_plant import SimPlant
 
 
@@ -524,15 +526,22 @@ def test_teleop_on_a_robot_the_model_does_not_know_settles_without_overshoot(tel
 
 
 def plan_message(points, frame='odom'):
-    """Give a nav_msgs/Path of these (x, y) points, as a planner sends it (no timing)."""
+    """Give a nav_msgs/Path of (x, y) points, as a planner sends it (no timing).
+
+    (x, y, heading) points carry their headings, as Nav2 Smac's do; (x, y) ones have the
+    identity orientation, as NavFn leaves them.
+    """
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Path as PathMessage
+    from wmr_control.ros.convert import yaw_to_quaternion
     plan = PathMessage()
     plan.header.frame_id = frame
-    for x, y in points:
+    for x, y, *heading in points:
         pose = PoseStamped()
         pose.header.frame_id = frame
         pose.pose.position.x, pose.pose.position.y = float(x), float(y)
+        if heading:
+            pose.pose.orientation = yaw_to_quaternion(heading[0])
         plan.poses.append(pose)
     return plan
 
@@ -597,10 +606,43 @@ def test_rejoin_drops_the_new_plans_poses_within_it_of_the_robot(ros, rejoin, ke
     present = timer.current[1].sample(1.0)
     here = (present.x_m, present.y_m)
     near, far = (present.x_m + 0.7, 0.1), (present.x_m + 2.0, 0.5)
-    points, speed = timer._waypoints(plan_message([here, near, far]), 10**9)
-    assert points[0] == pytest.approx((present.x_m, present.y_m))      # from where it is
+    poses, speed = timer._poses(plan_message([here, near, far]), 10**9)
+    assert poses[0][:2] == pytest.approx((present.x_m, present.y_m))   # from where it is
     assert speed == pytest.approx(present.v_m_s)
-    assert points[2:] == ([near, far] if kept == 2 else [far])
+    assert [pose[:2] for pose in poses[2:]] == ([near, far] if kept == 2 else [far])
+
+
+def _backing_into_a_bay():
+    """Give Nav2 Smac's kind of reversing plan: 1.5 m forward, then backing round a 1 m arc."""
+    poses = [(0.05 * k, 0.0, 0.0) for k in range(31)]
+    for k in range(1, 32):
+        phi = 0.5 * math.pi * k / 31
+        poses.append((1.5 - math.sin(phi), -1.0 + math.cos(phi), phi))
+    return poses
+
+
+def test_a_new_plan_while_backing_goes_on_backing_from_where_the_reference_is(ros):
+    from wmr_control.core.motor import MotorParams
+    from wmr_control.core.path_timing import timed_plan
+    from wmr_control.core.robot import RobotParams
+    from wmr_control.nodes.path_to_trajectory import PathToTrajectory
+    timer = ros.add(PathToTrajectory(context=ros.context))
+    first = timed_plan(_backing_into_a_bay(), RobotParams(), MotorParams())
+    timer.current = (0, first)
+    t = first.starts_s[-2] + 0.4 * first.pieces[-1].duration_s        # backing round the arc
+    present = first.sample(t)
+    assert present.v_m_s < -0.1
+    # The planner's new plan: on round the arc from the robot, backing, to the same bay.
+    rest = [pose for pose in _backing_into_a_bay()[31:] if pose[2] > present.theta_rad]
+    plan = plan_message([(present.x_m, present.y_m, present.theta_rad)] + rest)
+    poses, speed = timer._poses(plan, int(t * 1e9))
+    second = timed_plan(poses, RobotParams(), MotorParams(), v_start_m_s=abs(speed),
+                        backing=speed < 0.0)
+    start = second.sample(0.0)
+    assert (start.x_m, start.y_m, start.theta_rad, start.v_m_s) == pytest.approx(
+        (present.x_m, present.y_m, present.theta_rad, present.v_m_s), abs=1e-6)
+    speeds = [second.sample(tau).v_m_s for tau in np.linspace(0.0, second.duration_s, 200)]
+    assert max(speeds) <= 1e-9                            # no forward leg, no stop to turn
 
 
 @pytest.mark.parametrize('plan, message', [
@@ -646,6 +688,39 @@ def test_a_planners_path_drives_the_simulated_robot_within_a_millimetre(ros):
     assert len(during) > 100 * trajectory.duration_s
     assert math.sqrt(sum(e * e for e in during) / len(during)) <= 1e-3
     assert controller.counters['saturated'] == 0
+
+
+def test_a_reversing_plan_drives_the_simulated_robot_backing_within_a_millimetre(ros):
+    """Smac's kind of plan, a cusp and backing round an arc, through the whole pipeline."""
+    from nav_msgs.msg import Path as PathMessage
+    from wmr_control.nodes.path_to_trajectory import PathToTrajectory
+    sim_time = [Parameter('use_sim_time', value=True)]
+    ros.add(SimPlant(context=ros.context, parameter_overrides=[
+        Parameter('real_time_factor', value=0.0)]))
+    ros.add(KinematicController(context=ros.context, parameter_overrides=sim_time))
+    controller = ros.add(DynamicController(context=ros.context, parameter_overrides=sim_time))
+    timer = ros.add(PathToTrajectory(context=ros.context, parameter_overrides=sim_time))
+    planner = ros.node('planner_server')
+    plan_pub = planner.create_publisher(PathMessage, 'plan', 10)
+    errors = Collector(planner, Vector3Stamped, 'tracking_error', 5000)
+    odometry = Collector(planner, Odometry, 'odom', 5000)
+    assert ros.spin_until(lambda: plan_pub.get_subscription_count() > 0)
+    plan_pub.publish(plan_message(_backing_into_a_bay()))
+    assert ros.spin_until(lambda: timer.current is not None, 10.0)
+    start, trajectory = timer.current
+    end = start + int((trajectory.duration_s + 0.5) * 1e9)
+    assert ros.spin_until(lambda: len(errors) and stamp_to_ns(errors.last.header.stamp) >= end,
+                          120.0)
+    during = [math.hypot(e.vector.x, e.vector.y) for e in errors.messages
+              if stamp_to_ns(e.header.stamp) >= start]
+    assert len(during) > 100 * trajectory.duration_s
+    assert math.sqrt(sum(e * e for e in during) / len(during)) <= 1e-3
+    assert controller.counters['saturated'] == 0
+    speeds = [msg.twist.twist.linear.x for msg in odometry.messages]
+    assert min(speeds) < -0.3 and max(speeds) > 0.3                 # forward, then backing
+    x, y, theta = odometry_pose(odometry.last)
+    assert (x, y) == pytest.approx((0.5, -1.0), abs=0.01)
+    assert theta == pytest.approx(0.5 * math.pi, abs=0.1)          # in the bay, facing +y
 
 
 def test_path_to_trajectory_takes_its_parameters(ros):

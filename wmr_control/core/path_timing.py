@@ -527,13 +527,14 @@ class PlanPiece:
     backing: bool
 
 
-def plan_pieces(poses: Sequence[Tuple[float, float, float]],
-                source: str = 'plan') -> List[PlanPiece]:
-    """Cut a plan of poses [(x, y m, heading rad)] at its cusps (see the module).
+def plan_pieces(poses: Sequence[Tuple[float, float, float]], source: str = 'plan',
+                backing: bool = False) -> List[PlanPiece]:
+    """Cut a plan of poses [(x, y m, heading rad or nan: none)] at its cusps (the module).
 
-    Without a cusp: one piece, forward. At a cusp the headings decide: a piece is backed
-    along where most of its chords point against the headings of their first poses, and
-    the pieces on the two sides of a cusp must go opposite ways.
+    Without a cusp: one piece, driven forward (or backing if ``backing``: a plan that goes
+    on from a robot backing now). At a cusp the headings decide: a piece is backed along
+    where most of its chords point against the headings of their first poses, and the
+    pieces on the two sides of a cusp must go opposite ways.
     """
     kept: List[Tuple[float, float, float]] = []
     for x, y, heading in poses:
@@ -541,14 +542,20 @@ def plan_pieces(poses: Sequence[Tuple[float, float, float]],
             kept.append((float(x), float(y), float(heading)))
     points = [(x, y) for x, y, _ in kept]
     if len(kept) < 3:
-        return [PlanPiece(points, False)]
+        return [PlanPiece(points, backing)]
     chords = np.diff(np.array(points), axis=0)
     directions = np.arctan2(chords[:, 1], chords[:, 0])
     turns = np.abs(np.angle(np.exp(1j * np.diff(directions))))
     cusps = [k + 1 for k in np.flatnonzero(turns > CUSP_TURN_RAD)]
     if not cusps:
-        return [PlanPiece(points, False)]
+        return [PlanPiece(points, backing)]
     headings = np.array([heading for _, _, heading in kept[:-1]])
+    if not np.all(np.isfinite(headings)):
+        x, y = points[cusps[0]]
+        raise TrajectoryError(
+            f'{source}: pose {cusps[0] + 1} ({x:.3f}, {y:.3f}) turns the path back on itself '
+            'and the poses have no headings to say whether the robot backs from there: give '
+            'the headings (as Nav2 Smac does), or add a pose to the side')
     against = np.cos(directions - headings) < 0.0          # per chord: backing along it
     pieces = []
     for start, end in zip([0] + cusps, cusps + [len(kept) - 1]):
@@ -608,13 +615,14 @@ def turned_around(robot: RobotParams) -> RobotParams:
 def timed_plan(poses: Sequence[Tuple[float, float, float]], robot: RobotParams,
                motor: MotorParams, corner_m: float = 0.3, margin: float = 0.25,
                max_v_m_s: float = 0.0, v_start_m_s: float = 0.0, source: str = 'plan',
-               max_accel_m_s2: float = MAX_ACCEL_M_S2) -> Trajectory:
+               max_accel_m_s2: float = MAX_ACCEL_M_S2, backing: bool = False) -> Trajectory:
     """Give the fastest trajectory along a plan of poses, backing where its cusps say.
 
-    ``v_start_m_s`` is the speed (>= 0) the first piece starts at, in its own direction.
-    A plan without cusps gives what timed_path gives for its points.
+    ``v_start_m_s`` is the speed (>= 0) the first piece starts at, in its own direction;
+    ``backing``: how a plan without cusps is driven (plan_pieces). Such a plan, forward,
+    gives what timed_path gives for its points.
     """
-    pieces = plan_pieces(poses, source)
+    pieces = plan_pieces(poses, source, backing)
     timed: List[Trajectory] = []
     for index, piece in enumerate(pieces):
         model = turned_around(robot) if piece.backing else robot

@@ -7,9 +7,15 @@ corners rounded within ``corner``, the model's wheel speeds and torques at (1 - 
 of the battery voltage, no wheel's ground contact accelerating by more than ``max_accel``),
 and the timed path as ``reference_path`` (nav_msgs/Path, latched).
 
+A plan that reverses (cusps: Nav2 Smac's with reverse allowed) is driven forward and backing
+as its poses' headings say, stopping at each cusp (core/path_timing.py, plan_pieces); a
+plan without cusps is driven forward whatever its headings. A plan whose orientations are
+all the identity (or zero: NavFn gives none) has no headings, and a cusp in it is refused.
+
 A new plan replaces the trajectory from where the reference is now, at its speed: the new
-one starts at the present reference point with a straight along its heading (1.4
-``corner`` long), so the robot's reference does not jump; the plan's poses up to the one
+one starts at the present reference point with a straight along its direction of travel
+(1.4 ``corner`` long, behind the robot if it is backing), so the robot's reference does
+not jump; the plan's poses up to the one
 nearest the present point, and those within the straight (or ``rejoin``) of it, are
 dropped (a planner's plan starts where the robot is). A plan in a frame other than
 ``frame_id`` is refused (this node does no TF lookup: give the plan in the odometry's
@@ -24,11 +30,11 @@ from nav_msgs.msg import Path
 from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from wmr_control.core.path_timing import MAX_ACCEL_M_S2, timed_path, TimedPath
-from wmr_control.core.trajectories import ReferenceSample
+from wmr_control.core.path_timing import MAX_ACCEL_M_S2, timed_plan
+from wmr_control.core.trajectories import ReferenceSample, Trajectory
 from wmr_control.errors import TrajectoryError
 from wmr_control.ros import params as ros_params
-from wmr_control.ros.convert import path_message, trajectory_message
+from wmr_control.ros.convert import path_message, quaternion_to_yaw, trajectory_message
 from wmr_control.ros.runtime import LATCHED_QOS, lean_publisher, lean_subscription, run_node
 
 #: How long the trajectory holds the goal at rest after its end [s].
@@ -60,7 +66,7 @@ class PathToTrajectory(Node):
         self.robot = ros_params.robot_params(self.values)
         self.motor = ros_params.motor_params(self.values)
         self.frame_id = self.values['frame_prefix'] + self.values['frame_id']
-        self.current: Optional[Tuple[int, TimedPath]] = None   # (start stamp, trajectory)
+        self.current: Optional[Tuple[int, Trajectory]] = None  # (start stamp, trajectory)
         self.plans = 0
         self.refused = 0
         self.add_on_set_parameters_callback(ros_params.validating_callback(
@@ -80,11 +86,12 @@ class PathToTrajectory(Node):
         """Time the plan from where the reference is now and publish it."""
         now = self.get_clock().now().nanoseconds
         try:
-            waypoints, v_start = self._waypoints(msg, now)
-            trajectory = timed_path(waypoints, self.robot, self.motor,
+            poses, v_start = self._poses(msg, now)
+            trajectory = timed_plan(poses, self.robot, self.motor,
                                     float(self.values['corner']), float(self.values['margin']),
-                                    float(self.values['max_v']), v_start, source='plan',
-                                    max_accel_m_s2=float(self.values['max_accel']))
+                                    float(self.values['max_v']), abs(v_start), source='plan',
+                                    max_accel_m_s2=float(self.values['max_accel']),
+                                    backing=v_start < 0.0)
         except TrajectoryError as error:
             self.refused += 1
             self.get_logger().error(f'plan refused: {error}')
@@ -95,40 +102,49 @@ class PathToTrajectory(Node):
             self._samples(trajectory), now, self.frame_id))
         self.path_publisher.publish(path_message(trajectory.path(0.1), now, self.frame_id))
         self.get_logger().info(
-            f'plan of {len(msg.poses)} poses: {trajectory.geometry.length_m:.2f} m in '
-            f'{trajectory.duration_s:.2f} s, up to {max(trajectory.profile.v_m_s):.2f} m/s')
+            f'plan of {len(msg.poses)} poses: {trajectory.length_m:.2f} m in '
+            f'{trajectory.duration_s:.2f} s, up to {trajectory.peak_speed_m_s:.2f} m/s')
 
-    def _waypoints(self, msg: Path, now_ns: int) -> Tuple[List[Tuple[float, float]], float]:
-        """Give the plan's points, led by the present reference point, and the start speed."""
+    def _poses(self, msg: Path,
+               now_ns: int) -> Tuple[List[Tuple[float, float, float]], float]:
+        """Give the plan's (x, y, heading), led by the present reference, and its speed."""
         frame = msg.header.frame_id or self.frame_id
         if frame != self.frame_id:
             raise TrajectoryError(f"the plan is in frame '{frame}', not '{self.frame_id}': "
                                   'give it in the odometry frame (this node does no TF '
                                   'lookup), or set frame_id')
-        points = [(pose.pose.position.x, pose.pose.position.y) for pose in msg.poses]
-        if not points:
+        if not msg.poses:
             raise TrajectoryError('the plan has no poses')
+        # A planner that gives no headings (NavFn) leaves every orientation at the identity
+        # (or all zero): then there are none, and a cusp is refused rather than guessed.
+        given = any(pose.pose.orientation.z or pose.pose.orientation.x
+                    or pose.pose.orientation.y for pose in msg.poses)
+        poses = [(pose.pose.position.x, pose.pose.position.y,
+                  quaternion_to_yaw(pose.pose.orientation) if given else math.nan)
+                 for pose in msg.poses]
         present = self._present(now_ns)
         if present is None:
-            return points, 0.0
-        # On from the present reference point, along its heading (no jump in position or
-        # heading), at its speed; the plan's poses it has already reached are dropped.
-        # The lead-in straight is long enough that the smoothing keeps its heading at the
-        # start (4/3 corner, see core/path_timing.py), and the turn towards the plan is
-        # rounded like any corner.
+            return poses, 0.0
+        # On from the present reference point, along its direction of travel (no jump in
+        # position or heading), at its speed; the plan's poses it has already reached are
+        # dropped. The lead-in straight is long enough that the smoothing keeps its heading
+        # at the start (4/3 corner, see core/path_timing.py), and the turn towards the plan
+        # is rounded like any corner. Backing, the lead-in goes behind the robot: its poses
+        # carry the robot's heading, so plan_pieces backs along it.
         step = 1.4 * float(self.values['corner'])
-        lead = [(present.x_m, present.y_m),
-                (present.x_m + step * math.cos(present.theta_rad),
-                 present.y_m + step * math.sin(present.theta_rad))]
+        travel = present.theta_rad + (math.pi if present.v_m_s < 0.0 else 0.0)
+        lead = [(present.x_m, present.y_m, present.theta_rad),
+                (present.x_m + step * math.cos(travel), present.y_m + step * math.sin(travel),
+                 present.theta_rad)]
         # The plan's poses up to the one nearest the present point are behind the robot, and
         # those within the lead-in (or `rejoin`) of it are passed by it.
-        distances = [math.hypot(x - present.x_m, y - present.y_m) for x, y in points]
+        distances = [math.hypot(x - present.x_m, y - present.y_m) for x, y, _ in poses]
         nearest = distances.index(min(distances))
         reach = max(step, float(self.values['rejoin']))
-        ahead = [point for point, distance in zip(points[nearest + 1:], distances[nearest + 1:])
+        ahead = [pose for pose, distance in zip(poses[nearest + 1:], distances[nearest + 1:])
                  if distance > reach]
         if not ahead and distances[-1] > float(self.values['rejoin']):
-            ahead = [points[-1]]                 # the goal itself, nearer than the lead-in
+            ahead = [poses[-1]]                  # the goal itself, nearer than the lead-in
         return lead + ahead, present.v_m_s
 
     def _present(self, now_ns: int) -> Optional[ReferenceSample]:
@@ -140,7 +156,7 @@ class PathToTrajectory(Node):
             return None                  # the last plan is done: start from rest
         return trajectory.sample(t)
 
-    def _samples(self, trajectory: TimedPath) -> List[ReferenceSample]:
+    def _samples(self, trajectory: Trajectory) -> List[ReferenceSample]:
         period = 1.0 / float(self.values['rate'])
         count = int(math.floor((trajectory.duration_s + REST_TAIL_S) / period)) + 1
         samples = []
