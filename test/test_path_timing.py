@@ -68,30 +68,37 @@ def test_the_profile_never_asks_more_than_the_motors_give(planned):
             assert low - 1e-6 <= a <= high + 1e-6, (k, end, a, low, high)
 
 
+@pytest.mark.parametrize('backing', [False, True], ids=['forward', 'backing'])
 @pytest.mark.parametrize('robot, motor, margin', [
     (ROBOT, MOTOR, 0.25),
-    (RobotParams(mass_kg=14.0, coulomb_friction_N_m=0.05), MotorParams(battery_voltage_V=9.0),
-     0.1)])
+    (RobotParams(mass_kg=14.0, com_offset_m=0.08, coulomb_friction_N_m=0.05),
+     MotorParams(battery_voltage_V=9.0), 0.1)])
 def test_the_acceleration_bounds_are_where_the_computed_torque_leaves_the_envelope(
-        robot, motor, margin):
+        robot, motor, margin, backing):
     # bounds() is the controller's model unrolled: at a_min and a_max the controller's own
     # torques reach the edge of what the motors give (MotorEnvelope), within it between
-    # (the motors alone: no grip limit).
-    model = TimingModel(robot, motor, margin, max_accel_m_s2=0.0)
+    # (the motors alone: no grip limit). Backing, the path is timed on turned_around(robot)
+    # while the true robot drives at body speed -v, the heading turning as the path does.
+    model = TimingModel(turned_around(robot) if backing else robot, motor, margin,
+                        max_accel_m_s2=0.0)
+    forward_model = TimingModel(robot, motor, margin, max_accel_m_s2=0.0)
     controller = ComputedTorqueController(robot, motor, DynamicGains())
     envelope = MotorEnvelope(robot, motor, margin)
     rng = np.random.default_rng(20261218)
+    sense = -1.0 if backing else 1.0
 
-    def fits(kappa, kappa_s, v, a):
-        w = kappa * v
-        torques = controller.torques(v, w, a, kappa * a + kappa_s * v * v, v, w)
+    def fits(kappa, kappa_s, speed, a):
+        v, w = sense * speed, kappa * speed
+        torques = controller.torques(v, w, sense * a, kappa * a + kappa_s * speed * speed, v, w)
         excess = -math.inf    # how far the worse wheel is outside (< 0: inside)
-        for torque, speed in zip(torques, model.wheel_speeds(v, kappa)):
-            low, high = envelope.torque_range_N_m(speed)
+        wheels = ((v + robot.half_track_m * w) / robot.wheel_radius_m,
+                  (v - robot.half_track_m * w) / robot.wheel_radius_m)
+        for torque, wheel_speed in zip(torques, wheels):
+            low, high = envelope.torque_range_N_m(wheel_speed)
             excess = max(excess, low - torque, torque - high)
         return excess
 
-    feasible = 0
+    feasible = differs = 0
     for _ in range(400):
         kappa, kappa_s = rng.uniform(-4.0, 4.0), rng.uniform(-20.0, 20.0)
         v = rng.uniform(0.0, 1.0)
@@ -103,39 +110,9 @@ def test_the_acceleration_bounds_are_where_the_computed_torque_leaves_the_envelo
         assert abs(fits(kappa, kappa_s, v, high)) < 1e-9
         assert fits(kappa, kappa_s, v, 0.5 * (low + high)) < 0.0
         assert fits(kappa, kappa_s, v, low - 1e-3) > 0.0 < fits(kappa, kappa_s, v, high + 1e-3)
+        differs += forward_model.bounds(kappa, kappa_s, v) != pytest.approx((low, high))
     assert feasible > 100
-
-
-def test_backing_is_bounded_by_the_turned_around_robot():
-    # A piece driven backing is timed on turned_around(robot): at its bounds the true
-    # robot's controller torques, at body speed -v and the path's turn rate, reach the edge
-    # of the motors' envelope too (the robot's centre of mass is 8 cm ahead of its axle).
-    robot = RobotParams(mass_kg=14.0, com_offset_m=0.08, coulomb_friction_N_m=0.05)
-    model = TimingModel(turned_around(robot), MOTOR, 0.25, max_accel_m_s2=0.0)
-    forward_model = TimingModel(robot, MOTOR, 0.25, max_accel_m_s2=0.0)
-    controller = ComputedTorqueController(robot, MOTOR, DynamicGains())
-    envelope = MotorEnvelope(robot, MOTOR, 0.25)
-    rng = np.random.default_rng(20261222)
-
-    def fits(kappa, kappa_s, speed, a):
-        v, w = -speed, kappa * speed                  # backing: the heading turns as the path
-        torques = controller.torques(v, w, -a, kappa * a + kappa_s * speed * speed, v, w)
-        wheels = ((v + robot.half_track_m * w) / robot.wheel_radius_m,
-                  (v - robot.half_track_m * w) / robot.wheel_radius_m)
-        return max(max(low - torque, torque - high) for torque, (low, high) in
-                   zip(torques, map(envelope.torque_range_N_m, wheels)))
-
-    feasible = differs = 0
-    for _ in range(400):
-        kappa, kappa_s, speed = rng.uniform(-4, 4), rng.uniform(-20, 20), rng.uniform(0, 1)
-        low, high = model.bounds(kappa, kappa_s, speed)
-        if low > high:
-            continue
-        feasible += 1
-        assert abs(fits(kappa, kappa_s, speed, low)) < 1e-9
-        assert abs(fits(kappa, kappa_s, speed, high)) < 1e-9
-        differs += forward_model.bounds(kappa, kappa_s, speed) != pytest.approx((low, high))
-    assert feasible > 100 and differs > 50     # the forward robot's bounds would not do
+    assert differs > 50 if backing else differs == 0   # the forward robot's would not do
 
 
 def _backing_into_a_bay(headings='planner'):

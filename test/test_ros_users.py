@@ -662,8 +662,13 @@ def test_a_plan_it_cannot_time_is_refused_and_said(ros, capfd, plan, message):
     assert message in capfd.readouterr().err and timer.plans == 0
 
 
-def test_a_planners_path_drives_the_simulated_robot_within_a_millimetre(ros):
-    """Drive plan -> path_to_trajectory -> kinematic and dynamic controllers -> sim_plant."""
+@pytest.mark.parametrize('reversing', [False, True], ids=['corners', 'reversing'])
+def test_a_planners_path_drives_the_simulated_robot_within_a_millimetre(ros, reversing):
+    """Drive plan -> path_to_trajectory -> kinematic and dynamic controllers -> sim_plant.
+
+    Corners (NavFn's kind: positions only), or Smac's kind of plan that reverses: a cusp,
+    then backing round an arc into a bay.
+    """
     from nav_msgs.msg import Path as PathMessage
     from wmr_control.nodes.path_to_trajectory import PathToTrajectory
     sim_time = [Parameter('use_sim_time', value=True)]
@@ -676,36 +681,10 @@ def test_a_planners_path_drives_the_simulated_robot_within_a_millimetre(ros):
     planner = ros.node('planner_server')
     plan_pub = planner.create_publisher(PathMessage, 'plan', 10)
     errors = Collector(planner, Vector3Stamped, 'tracking_error', 5000)
-    assert ros.spin_until(lambda: plan_pub.get_subscription_count() > 0)
-    plan_pub.publish(plan_message([(0.0, 0.0), (1.5, 0.0), (1.5, 1.0), (0.5, 1.0)]))
-    assert ros.spin_until(lambda: timer.current is not None, 10.0)
-    start, trajectory = timer.current
-    end = start + int((trajectory.duration_s + 0.5) * 1e9)
-    assert ros.spin_until(lambda: len(errors) and stamp_to_ns(errors.last.header.stamp) >= end,
-                          120.0)
-    during = [math.hypot(e.vector.x, e.vector.y) for e in errors.messages
-              if stamp_to_ns(e.header.stamp) >= start]
-    assert len(during) > 100 * trajectory.duration_s
-    assert math.sqrt(sum(e * e for e in during) / len(during)) <= 1e-3
-    assert controller.counters['saturated'] == 0
-
-
-def test_a_reversing_plan_drives_the_simulated_robot_backing_within_a_millimetre(ros):
-    """Smac's kind of plan, a cusp and backing round an arc, through the whole pipeline."""
-    from nav_msgs.msg import Path as PathMessage
-    from wmr_control.nodes.path_to_trajectory import PathToTrajectory
-    sim_time = [Parameter('use_sim_time', value=True)]
-    ros.add(SimPlant(context=ros.context, parameter_overrides=[
-        Parameter('real_time_factor', value=0.0)]))
-    ros.add(KinematicController(context=ros.context, parameter_overrides=sim_time))
-    controller = ros.add(DynamicController(context=ros.context, parameter_overrides=sim_time))
-    timer = ros.add(PathToTrajectory(context=ros.context, parameter_overrides=sim_time))
-    planner = ros.node('planner_server')
-    plan_pub = planner.create_publisher(PathMessage, 'plan', 10)
-    errors = Collector(planner, Vector3Stamped, 'tracking_error', 5000)
     odometry = Collector(planner, Odometry, 'odom', 5000)
     assert ros.spin_until(lambda: plan_pub.get_subscription_count() > 0)
-    plan_pub.publish(plan_message(_backing_into_a_bay()))
+    plan_pub.publish(plan_message(_backing_into_a_bay() if reversing else
+                                  [(0.0, 0.0), (1.5, 0.0), (1.5, 1.0), (0.5, 1.0)]))
     assert ros.spin_until(lambda: timer.current is not None, 10.0)
     start, trajectory = timer.current
     end = start + int((trajectory.duration_s + 0.5) * 1e9)
@@ -717,10 +696,13 @@ def test_a_reversing_plan_drives_the_simulated_robot_backing_within_a_millimetre
     assert math.sqrt(sum(e * e for e in during) / len(during)) <= 1e-3
     assert controller.counters['saturated'] == 0
     speeds = [msg.twist.twist.linear.x for msg in odometry.messages]
-    assert min(speeds) < -0.3 and max(speeds) > 0.3                 # forward, then backing
     x, y, theta = odometry_pose(odometry.last)
-    assert (x, y) == pytest.approx((0.5, -1.0), abs=0.01)
-    assert theta == pytest.approx(0.5 * math.pi, abs=0.1)          # in the bay, facing +y
+    if reversing:
+        assert min(speeds) < -0.3 and max(speeds) > 0.3             # forward, then backing
+        assert (x, y) == pytest.approx((0.5, -1.0), abs=0.01)
+        assert theta == pytest.approx(0.5 * math.pi, abs=0.1)      # in the bay, facing +y
+    else:
+        assert (x, y) == pytest.approx((0.5, 1.0), abs=0.01)            # at the goal
 
 
 def test_path_to_trajectory_takes_its_parameters(ros):
