@@ -54,6 +54,19 @@ def hidden_path(seed: int = 20261217, count: int = 7) -> List[Tuple[float, float
 PATHS = {'ten_metres': TEN_METRES, 'hidden': hidden_path()}
 
 
+def backing_into_a_bay() -> List[Tuple[float, float, float]]:
+    """Give Nav2 Smac's kind of plan that reverses: poses (x, y, heading) every 5 cm.
+
+    1.5 m forward along x, a cusp, then backing round a 1 m arc into a bay at (0.5, -1.0),
+    facing +y.
+    """
+    poses = [(0.05 * k, 0.0, 0.0) for k in range(31)]
+    for k in range(1, 32):
+        phi = 0.5 * math.pi * k / 31
+        poses.append((1.5 - math.sin(phi), -1.0 + math.cos(phi), phi))
+    return poses
+
+
 def optimal_time_by_dynamic_programming(path: SampledPath, model: TimingModel, every: int = 4,
                                         levels: int = 300) -> float:
     """Give the minimum time over a grid of (s, v), each transition checked at both ends.

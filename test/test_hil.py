@@ -61,23 +61,22 @@ def test_tracker_drives_the_firmware_along_a_trajectory_and_converges(tmp_path, 
     assert abs(metrics['true_rms_position_error_m'] - metrics['rms_position_error_m']) <= 0.001
 
 
-def test_a_path_timed_to_the_motors_is_tracked_through_the_firmware_within_3_mm(
-        tmp_path, ros_domain):
-    """Issue 18's target through the link: the hidden path, the whole run, never saturating.
+def _path_through_the_firmware(tmp_path, ros_domain, rows):
+    """Drive a path file of ``rows`` (its header first) through the firmware: the report.
 
-    The hidden path (bench/bench_path.py's, which the timing is not tuned to) as a user
-    gives it: a file of waypoints, timed by the tracker to the default model, driven over
-    the serial link with the speeds from encoder counts. The true pose beside the
-    odometry's: the harness's, published as a motion capture would (PoseStamped every
-    millisecond, in a frame of its own), read by ``-p true_pose:=mocap``.
+    As a user gives it: timed by the tracker to the default model, driven over the serial
+    link with the speeds from encoder counts. The true pose beside the odometry's: the
+    harness's, published as a motion capture would (PoseStamped at 100 Hz, in a frame of
+    its own), read by ``-p true_pose:=mocap``. (At 1 kHz, as this test once published it,
+    the publishing alone took enough of the two cores to cost the run its precision: 1.8
+    to 4.9 mm RMS against 0.6.) Gives (report, harness).
     """
-    from bench.bench_path import PATHS
-    waypoints = tmp_path / 'hidden.csv'
-    waypoints.write_text('x,y\n' + ''.join(f'{x!r},{y!r}\n' for x, y in PATHS['hidden']))
-    harness = Harness(tmp_path / 'link', pose_period_us=1000).start()
+    waypoints = tmp_path / 'plan.csv'
+    waypoints.write_text(''.join(f'{row}\n' for row in rows))
+    harness = Harness(tmp_path / 'link').start()
     report = tmp_path / 'path.json'
     try:
-        with motion_capture(harness, ros_domain, period_s=0.001):
+        with motion_capture(harness, ros_domain):
             result = subprocess.run(
                 [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args',
                  '-p', 'backend:=serial', '-p', f'port:={harness.link}',
@@ -90,15 +89,46 @@ def test_a_path_timed_to_the_motors_is_tracked_through_the_firmware_within_3_mm(
     record = json.loads(report.read_text())
     metrics = record['metrics']
     duration = record['config']['duration_s']
-    assert duration > 15.0 and record['config']['samples'] >= 0.99 * 100 * duration
+    assert record['config']['samples'] >= 0.99 * 100 * duration
     assert metrics['rms_position_error_m'] <= 0.003
     assert metrics['saturation_fraction'] == 0.0
-    # The robot's wheels are its nominal ones: on the floor it is where its odometry says
-    # (0.60 against 0.60 mm RMS, and 0.71 against 1.31 mm when the host's timing was
-    # worse), the target holds for the truth too, within issue 21's 2 mm of the odometry's.
+    # The robot's wheels are its nominal ones: on the floor it is where its odometry says,
+    # the target holds for the truth too, within issue 21's 2 mm of the odometry's.
     assert record['config']['true_pose'] == 'mocap'
     assert metrics['true_rms_position_error_m'] <= 0.003
     assert abs(metrics['true_rms_position_error_m'] - metrics['rms_position_error_m']) <= 0.002
+    return record, harness
+
+
+def test_a_path_timed_to_the_motors_is_tracked_through_the_firmware_within_3_mm(
+        tmp_path, ros_domain):
+    """Issue 18's target through the link: the hidden path, the whole run, never saturating.
+
+    The hidden path is bench/bench_path.py's, which the timing is not tuned to. (True and
+    odometry's RMS: 0.60 against 0.60 mm, and 0.71 against 1.31 mm when the host's timing
+    was worse.)
+    """
+    from bench.bench_path import PATHS
+    record, _ = _path_through_the_firmware(
+        tmp_path, ros_domain, ['x,y'] + [f'{x!r},{y!r}' for x, y in PATHS['hidden']])
+    assert record['config']['duration_s'] > 15.0
+
+
+def test_a_plan_that_reverses_is_backed_through_the_firmware_within_3_mm(tmp_path, ros_domain):
+    """Nav2 Smac's kind of plan as a path file with headings: a cusp, then backing into a bay.
+
+    The same targets as a forward path's; the harness's true state says it backed and
+    where it ended.
+    """
+    from bench.bench_path import backing_into_a_bay
+    _, harness = _path_through_the_firmware(
+        tmp_path, ros_domain,
+        ['x,y,theta'] + [f'{x!r},{y!r},{theta!r}' for x, y, theta in backing_into_a_bay()])
+    speeds = [pose.v for pose in harness.poses]
+    assert min(speeds) < -0.3 and max(speeds) > 0.3
+    end = harness.poses[-1]
+    assert (end.x, end.y) == pytest.approx((0.5, -1.0), abs=0.01)
+    assert end.theta == pytest.approx(0.5 * math.pi, abs=0.1)
 
 
 def test_a_drivers_steps_and_teleop_through_the_firmware_on_a_robot_the_model_does_not_know(

@@ -12,7 +12,8 @@ import numpy as np
 from numpy.testing import assert_allclose
 import pytest
 
-from bench.bench_path import optimal_time_by_dynamic_programming, PATHS, TEN_METRES
+from bench.bench_path import (backing_into_a_bay, optimal_time_by_dynamic_programming, PATHS,
+                              TEN_METRES)
 from wmr_control.core.computed_torque import ComputedTorqueController, DynamicGains
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.path_timing import (constant_speed, MAX_ACCEL_M_S2, plan_pieces,
@@ -115,33 +116,43 @@ def test_the_acceleration_bounds_are_where_the_computed_torque_leaves_the_envelo
     assert differs > 50 if backing else differs == 0   # the forward robot's would not do
 
 
-def _backing_into_a_bay(headings='planner'):
-    """Poses every 5 cm: forward 1.5 m along x, then backing round a 1 m arc to face +y."""
-    poses = [(0.05 * k, 0.0, 0.0) for k in range(31)]
-    for k in range(1, 32):
-        phi = 0.5 * math.pi * k / 31
-        x, y = 1.5 + math.cos(0.5 * math.pi + phi), -1.0 + math.sin(0.5 * math.pi + phi)
-        heading = {'planner': phi, 'along': phi + math.pi}[headings]
-        poses.append((x, y, heading))
-    return poses
-
-
 def test_a_reversing_plan_is_cut_at_its_cusp_and_backed_where_its_headings_say():
-    pieces = plan_pieces(_backing_into_a_bay())
+    pieces = plan_pieces(backing_into_a_bay())
     assert [piece.backing for piece in pieces] == [False, True]
     assert pieces[0].points[-1] == pieces[1].points[0] == (1.5, 0.0)
     # Headings that turn with the travel: no cusp's signature, refused.
+    along = [(x, y, heading + math.pi) if k > 30 else (x, y, heading)
+             for k, (x, y, heading) in enumerate(backing_into_a_bay())]
     with pytest.raises(TrajectoryError, match=r'pose 31 \(1.500, 0.000\) turns the path'):
-        plan_pieces(_backing_into_a_bay('along'))
+        plan_pieces(along)
     # Without a cusp a plan is driven forward, whatever its headings say.
     west = [(-0.1 * k, 0.0, 0.0) for k in range(20)]
     assert [piece.backing for piece in plan_pieces(west)] == [False]
     assert timed_plan(west, ROBOT, MOTOR).sample(1.0).v_m_s > 0
+    # Without headings no cusp is guessed: the bay is one piece, its turn back refused.
+    unknown = [(x, y, math.nan) for x, y, _ in backing_into_a_bay()]
+    assert [piece.backing for piece in plan_pieces(unknown)] == [False]
+    with pytest.raises(TrajectoryError, match='back on itself'):
+        timed_plan([(0, 0, math.nan), (1, 0, math.nan), (0, 0, math.nan)], ROBOT, MOTOR)
+
+
+def test_a_path_file_with_headings_is_a_plan_that_may_reverse(tmp_path):
+    file = tmp_path / 'bay.csv'
+    rows = ''.join(f'{x!r},{y!r},{theta!r}\n' for x, y, theta in backing_into_a_bay())
+    file.write_text('x,y,theta\n' + rows)
+    trajectory = make_trajectory(f'path:{file}')
+    expected = timed_plan(backing_into_a_bay(), ROBOT, MOTOR)
+    assert isinstance(trajectory, TimedPlan)
+    assert trajectory.duration_s == pytest.approx(expected.duration_s, rel=1e-12)
+    assert trajectory.sample(trajectory.duration_s - 1.0).v_m_s < 0
+    file.write_text('x,y,heading\n0,0,0\n1,0,0\n')
+    with pytest.raises(TrajectoryError, match='expected the header "x,y" or "x,y,theta"'):
+        make_trajectory(f'path:{file}')
 
 
 @pytest.mark.parametrize('measurement', ['truth', 'encoders'])
 def test_a_reversing_plan_is_tracked_within_a_millimetre_without_saturating(measurement):
-    plan = timed_plan(_backing_into_a_bay(), ROBOT, MOTOR)
+    plan = timed_plan(backing_into_a_bay(), ROBOT, MOTOR)
     assert isinstance(plan, TimedPlan)
     cusp_s = plan.starts_s[1]
     at_cusp = plan.sample(cusp_s)

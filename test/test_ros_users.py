@@ -24,6 +24,7 @@ from std_msgs.msg import Float64MultiArray, String
 from tf2_msgs.msg import TFMessage
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
+from bench.bench_path import backing_into_a_bay
 from conftest import REPO
 from ros_helpers import Collector, interrupt, RosHarness
 from wmr_control.core.trajectories import ReferenceSample
@@ -612,28 +613,19 @@ def test_rejoin_drops_the_new_plans_poses_within_it_of_the_robot(ros, rejoin, ke
     assert [pose[:2] for pose in poses[2:]] == ([near, far] if kept == 2 else [far])
 
 
-def _backing_into_a_bay():
-    """Give Nav2 Smac's kind of reversing plan: 1.5 m forward, then backing round a 1 m arc."""
-    poses = [(0.05 * k, 0.0, 0.0) for k in range(31)]
-    for k in range(1, 32):
-        phi = 0.5 * math.pi * k / 31
-        poses.append((1.5 - math.sin(phi), -1.0 + math.cos(phi), phi))
-    return poses
-
-
 def test_a_new_plan_while_backing_goes_on_backing_from_where_the_reference_is(ros):
     from wmr_control.core.motor import MotorParams
     from wmr_control.core.path_timing import timed_plan
     from wmr_control.core.robot import RobotParams
     from wmr_control.nodes.path_to_trajectory import PathToTrajectory
     timer = ros.add(PathToTrajectory(context=ros.context))
-    first = timed_plan(_backing_into_a_bay(), RobotParams(), MotorParams())
+    first = timed_plan(backing_into_a_bay(), RobotParams(), MotorParams())
     timer.current = (0, first)
     t = first.starts_s[-2] + 0.4 * first.pieces[-1].duration_s        # backing round the arc
     present = first.sample(t)
     assert present.v_m_s < -0.1
     # The planner's new plan: on round the arc from the robot, backing, to the same bay.
-    rest = [pose for pose in _backing_into_a_bay()[31:] if pose[2] > present.theta_rad]
+    rest = [pose for pose in backing_into_a_bay()[31:] if pose[2] > present.theta_rad]
     plan = plan_message([(present.x_m, present.y_m, present.theta_rad)] + rest)
     poses, speed = timer._poses(plan, int(t * 1e9))
     second = timed_plan(poses, RobotParams(), MotorParams(), v_start_m_s=abs(speed),
@@ -683,7 +675,7 @@ def test_a_planners_path_drives_the_simulated_robot_within_a_millimetre(ros, rev
     errors = Collector(planner, Vector3Stamped, 'tracking_error', 5000)
     odometry = Collector(planner, Odometry, 'odom', 5000)
     assert ros.spin_until(lambda: plan_pub.get_subscription_count() > 0)
-    plan_pub.publish(plan_message(_backing_into_a_bay() if reversing else
+    plan_pub.publish(plan_message(backing_into_a_bay() if reversing else
                                   [(0.0, 0.0), (1.5, 0.0), (1.5, 1.0), (0.5, 1.0)]))
     assert ros.spin_until(lambda: timer.current is not None, 10.0)
     start, trajectory = timer.current

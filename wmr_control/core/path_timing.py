@@ -21,8 +21,9 @@ Two steps:
    driven forward or backing (trajectories.Backward), from rest to rest, as its poses'
    headings say; where rounding has moved a piece's end heading, the robot turns that
    much on the spot at the cusp. A plan without cusps is driven forward whatever its
-   headings (planners such as NavFn leave them at zero), and a cusp whose headings do not
-   say how the robot drives on either side is refused.
+   headings, a plan without headings (a path file of ``x,y``; the node's NavFn plans,
+   whose orientations are all the identity) is one piece whatever it does, and a cusp whose
+   headings do not say how the robot drives on either side is refused.
 
 2. **Timing.** ``time_optimal``: the speed profile v(s) under the model's limits, by the
    forward-backward pass of time-optimal path parameterisation (Bobrow; Pham's
@@ -515,6 +516,14 @@ def read_waypoints(path: str) -> List[Tuple[float, float]]:
     return read_csv_rows(path, ('x', 'y'), 'path file')
 
 
+def read_plan(path: str) -> List[Tuple[float, float, float]]:
+    """Read a plan from a CSV file, ``x,y`` [m] or ``x,y,theta`` [m, m, rad]: its poses.
+
+    Without theta the headings are nan (none: a cusp is refused, see plan_pieces).
+    """
+    return read_csv_rows(path, ('x', 'y'), 'path file', optional=('theta',))
+
+
 #: Consecutive chords of a plan that turn by more than this reverse its direction (a cusp).
 CUSP_TURN_RAD = math.radians(150.0)
 
@@ -531,8 +540,9 @@ def plan_pieces(poses: Sequence[Tuple[float, float, float]], source: str = 'plan
                 backing: bool = False) -> List[PlanPiece]:
     """Cut a plan of poses [(x, y m, heading rad or nan: none)] at its cusps (the module).
 
-    Without a cusp: one piece, driven forward (or backing if ``backing``: a plan that goes
-    on from a robot backing now). At a cusp the headings decide: a piece is backed along
+    Without a cusp, or without headings (any nan): one piece, driven forward (or backing
+    if ``backing``: a plan that goes on from a robot backing now). At a cusp the headings
+    decide: a piece is backed along
     where most of its chords point against the headings of their first poses, and the
     pieces on the two sides of a cusp must go opposite ways.
     """
@@ -541,7 +551,8 @@ def plan_pieces(poses: Sequence[Tuple[float, float, float]], source: str = 'plan
         if not kept or math.hypot(x - kept[-1][0], y - kept[-1][1]) > 1e-9:
             kept.append((float(x), float(y), float(heading)))
     points = [(x, y) for x, y, _ in kept]
-    if len(kept) < 3:
+    if len(kept) < 3 or not all(math.isfinite(heading) for _, _, heading in kept):
+        # No headings: no cusps either (a turn back is SmoothPath's to refuse, as ever).
         return [PlanPiece(points, backing)]
     chords = np.diff(np.array(points), axis=0)
     directions = np.arctan2(chords[:, 1], chords[:, 0])
@@ -550,12 +561,6 @@ def plan_pieces(poses: Sequence[Tuple[float, float, float]], source: str = 'plan
     if not cusps:
         return [PlanPiece(points, backing)]
     headings = np.array([heading for _, _, heading in kept[:-1]])
-    if not np.all(np.isfinite(headings)):
-        x, y = points[cusps[0]]
-        raise TrajectoryError(
-            f'{source}: pose {cusps[0] + 1} ({x:.3f}, {y:.3f}) turns the path back on itself '
-            'and the poses have no headings to say whether the robot backs from there: give '
-            'the headings (as Nav2 Smac does), or add a pose to the side')
     against = np.cos(directions - headings) < 0.0          # per chord: backing along it
     pieces = []
     for start, end in zip([0] + cusps, cusps + [len(kept) - 1]):

@@ -309,10 +309,12 @@ class _CubicSpline:
         return value, slope, a * m0 + b * m1, (m1 - m0) / h
 
 
-def read_csv_rows(path: str, header: Sequence[str], what: str) -> List[Tuple[float, ...]]:
+def read_csv_rows(path: str, header: Sequence[str], what: str,
+                  optional: Sequence[str] = ()) -> List[Tuple[float, ...]]:
     """Read rows of finite numbers under ``header`` from a CSV file; ``#`` starts a comment.
 
-    Every problem names the file and the line (``what`` names the file's kind).
+    The header may go on with the ``optional`` columns; a file without them gives those
+    values as nan. Every problem names the file and the line (``what``: the file's kind).
     """
     try:
         text = Path(path).read_text(encoding='utf-8')
@@ -327,14 +329,19 @@ def read_csv_rows(path: str, header: Sequence[str], what: str) -> List[Tuple[flo
             continue
         fields = [field.strip() for field in line.split(',')]
         if not header_seen:
-            if [field.lower() for field in fields] != list(header):
+            given = [field.lower() for field in fields]
+            if given not in (list(header), list(header) + list(optional)):
+                expected = f'"{names}"' + (f' or "{",".join(list(header) + list(optional))}"'
+                                           if optional else '')
                 raise TrajectoryError(
-                    f'{path}:{number}: expected the header "{names}", got {raw.strip()!r}')
+                    f'{path}:{number}: expected the header {expected}, got {raw.strip()!r}')
+            columns, missing = len(given), len(header) + len(optional) - len(given)
+            names = ','.join(given)
             header_seen = True
             continue
-        if len(fields) != len(header):
+        if len(fields) != columns:
             raise TrajectoryError(
-                f'{path}:{number}: expected {len(header)} values {names}, got {len(fields)}: '
+                f'{path}:{number}: expected {columns} values {names}, got {len(fields)}: '
                 f'{raw.strip()!r}')
         try:
             values = tuple(float(field) for field in fields)
@@ -344,7 +351,7 @@ def read_csv_rows(path: str, header: Sequence[str], what: str) -> List[Tuple[flo
         if not all(math.isfinite(value) for value in values):
             raise TrajectoryError(f'{path}:{number}: values must be finite, got '
                                   f'{raw.strip()!r}')
-        rows.append(values)
+        rows.append(values + (math.nan,) * missing)
     if not header_seen:
         raise TrajectoryError(f'{path}: the file is empty; expected the header "{names}" '
                               'and at least 2 waypoints')
@@ -616,8 +623,9 @@ def make_trajectory(spec: str, time_scale: float = 1.0, duration_s: Optional[flo
     """Build a trajectory from its name (TRAJECTORY_NAMES).
 
     ``umbmark_cw:SIDE`` and ``umbmark_ccw:SIDE``: UMBmark's square of SIDE metres.
-    ``path:FILE`` (untimed waypoints x,y) is timed to be the fastest the motors of
-    ``robot`` and ``motor`` (the controllers' model; default: the defaults) follow.
+    ``path:FILE`` (untimed waypoints x,y, or poses x,y,theta: a plan that may reverse) is
+    timed to be the fastest the motors of ``robot`` and ``motor`` (the controllers' model;
+    default: the defaults) follow.
     """
     if spec == 'square':
         return Square() if duration_s is None else Cut(Square(), duration_s)
@@ -644,10 +652,10 @@ def make_trajectory(spec: str, time_scale: float = 1.0, duration_s: Optional[flo
     if spec.startswith('path:') and len(spec) > 5:
         # Imported here: path_timing builds on this module.
         from wmr_control.core.motor import MotorParams
-        from wmr_control.core.path_timing import read_waypoints, timed_path
+        from wmr_control.core.path_timing import read_plan, timed_plan
         from wmr_control.core.robot import RobotParams
-        timed = timed_path(read_waypoints(spec[5:]), robot or RobotParams(),
-                           motor or MotorParams(), source=spec[5:])
+        timed = timed_plan(read_plan(spec[5:]), robot or RobotParams(), motor or MotorParams(),
+                           source=spec[5:])
         return timed if duration_s is None else Cut(timed, duration_s)
     raise TrajectoryError(f'unknown trajectory {spec!r}; choose one of '
                           f'{", ".join(TRAJECTORY_NAMES)}')

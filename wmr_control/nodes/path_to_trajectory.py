@@ -10,7 +10,8 @@ and the timed path as ``reference_path`` (nav_msgs/Path, latched).
 A plan that reverses (cusps: Nav2 Smac's with reverse allowed) is driven forward and backing
 as its poses' headings say, stopping at each cusp (core/path_timing.py, plan_pieces); a
 plan without cusps is driven forward whatever its headings. A plan whose orientations are
-all the identity (or zero: NavFn gives none) has no headings, and a cusp in it is refused.
+all the identity (or zero: NavFn gives none) has no headings: it is driven in one piece,
+corners rounded, a turn back on itself refused.
 
 A new plan replaces the trajectory from where the reference is now, at its speed: the new
 one starts at the present reference point with a straight along its direction of travel
@@ -116,7 +117,7 @@ class PathToTrajectory(Node):
         if not msg.poses:
             raise TrajectoryError('the plan has no poses')
         # A planner that gives no headings (NavFn) leaves every orientation at the identity
-        # (or all zero): then there are none, and a cusp is refused rather than guessed.
+        # (or all zero): then there are none, and no cusp is guessed from them.
         given = any(pose.pose.orientation.z or pose.pose.orientation.x
                     or pose.pose.orientation.y for pose in msg.poses)
         poses = [(pose.pose.position.x, pose.pose.position.y,
