@@ -26,16 +26,31 @@ HARNESS = FIRMWARE / 'build' / 'host' / 'wmr_harness'
 
 
 @contextlib.contextmanager
-def make_lock() -> Iterator[None]:
+def _held(name: str) -> Iterator[None]:
+    """Hold a lock file of firmware/build across the test processes while the block runs."""
+    (FIRMWARE / 'build').mkdir(exist_ok=True)
+    with open(FIRMWARE / 'build' / name, 'w') as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
+
+
+def make_lock() -> 'contextlib.AbstractContextManager[None]':
     """Hold the firmware's build folder: one make at a time across the test processes.
 
     Two workers that start a firmware test together on a fresh clone would both build into
     firmware/build (one linked a core.a that the other had just removed).
     """
-    (FIRMWARE / 'build').mkdir(exist_ok=True)
-    with open(FIRMWARE / 'build' / '.make.lock', 'w') as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        yield
+    return _held('.make.lock')
+
+
+def long_run_lock() -> 'contextlib.AbstractContextManager[None]':
+    """Hold the host for a minutes-long firmware run: one such run at a time across workers.
+
+    Two firmware calibrations at once on the two cores failed both (2026-12-22: the host could
+    not keep up with two boards in real time); the second waits for the first. (xdist's
+    loadgroup would do it, but under pytest 9.2 it no longer groups.)
+    """
+    return _held('.long_run.lock')
 
 
 def build(build_dir: Optional[Path] = None, **options: str) -> dict:

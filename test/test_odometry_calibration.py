@@ -17,7 +17,7 @@ import pytest
 import yaml
 
 from calibration_helpers import assert_calibration_meets_issue_21
-from firmware_helpers import build, Harness, motion_capture, REPO, write_robot
+from firmware_helpers import build, Harness, long_run_lock, motion_capture, REPO, write_robot
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.odometry import EncoderOdometry
 from wmr_control.core.odometry_calibration import (end_in_start_frame, fit_geometry,
@@ -273,15 +273,16 @@ def _calibrate_through_firmware(tmp_path, domain, ends):
     a frame of its own at 50 Hz, the default 1 mm accuracy).
     """
     build()
-    harness = Harness(tmp_path / 'link', robot=write_robot(
-        tmp_path / 'robot.txt', RobotParams(), MotorParams(), truth=HIDDEN)).start()
     out = tmp_path / 'calibration'
     source = ['--odometry-only', '--tape', '0.002'] if ends == 'typed' else [
         '--odometry', '--external-pose', 'mocap', '--mass', '10.0', '--excitation-duration',
         '40']
-    mocap = motion_capture(harness, domain) if ends == 'mocap' else contextlib.nullcontext()
-    with mocap:
-        return _drive_calibrate(harness, out, source, ends)
+    with long_run_lock():           # never beside the other calibration through the firmware
+        harness = Harness(tmp_path / 'link', robot=write_robot(
+            tmp_path / 'robot.txt', RobotParams(), MotorParams(), truth=HIDDEN)).start()
+        mocap = motion_capture(harness, domain) if ends == 'mocap' else contextlib.nullcontext()
+        with mocap:
+            return _drive_calibrate(harness, out, source, ends)
 
 
 def _drive_calibrate(harness, out, source, ends):
