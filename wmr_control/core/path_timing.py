@@ -542,9 +542,8 @@ def plan_pieces(poses: Sequence[Tuple[float, float, float]], source: str = 'plan
 
     Without a cusp, or without headings (any nan): one piece, driven forward (or backing
     if ``backing``: a plan that goes on from a robot backing now). At a cusp the headings
-    decide: a piece is backed along
-    where most of its chords point against the headings of their first poses, and the
-    pieces on the two sides of a cusp must go opposite ways.
+    decide: a piece is backed along where most of its chords point against the headings of
+    their first poses, and the pieces on the two sides of a cusp must go opposite ways.
     """
     kept: List[Tuple[float, float, float]] = []
     for x, y, heading in poses:
