@@ -304,12 +304,14 @@ def _drive_calibrate(harness, out, source, ends):
     reader.start()
     placed = measured = 0
     typed = []                                     # the ends typed in, in m
+    starts = []                                    # the true pose at each run's start
     try:
         deadline = time.monotonic() + 600
         while process.poll() is None and time.monotonic() < deadline:
             text = ''.join(shown)
             if text.count('Enter to drive') > placed:
                 start = harness.poses[-1]          # the robot is placed: where it stands
+                starts.append(start)
                 process.stdin.write('\n')
                 process.stdin.flush()
                 placed += 1
@@ -331,6 +333,16 @@ def _drive_calibrate(harness, out, source, ends):
         harness.stop()
     reader.join(timeout=5)
     text = ''.join(shown)
+    # What calibrate said, and where each run truly ended (the next one's start, in the
+    # run's start frame): the evidence if a measured end is ever wrong.
+    truth = []
+    for run, (begin, end) in enumerate(zip(starts, starts[1:]), start=1):
+        dx, dy = end.x - begin.x, end.y - begin.y
+        truth.append(f'run {run} truly ended at '
+                     f'{1e3 * (math.cos(begin.theta) * dx + math.sin(begin.theta) * dy):.1f} '
+                     f'{1e3 * (-math.sin(begin.theta) * dx + math.cos(begin.theta) * dy):.1f} mm')
+    out.mkdir(parents=True, exist_ok=True)
+    (out / 'test_transcript.txt').write_text(text + '\n' + '\n'.join(truth) + '\n')
     assert process.returncode == 0, text[-2000:] + process.stderr.read()[-3000:]
     assert placed == 4                       # two squares, before and after
     assert measured == (4 if ends == 'typed' else 0)
@@ -372,6 +384,10 @@ def test_calibrate_odometry_through_the_firmware_with_the_ends_typed_in(tmp_path
     assert robot['half_track'] == odometry['half_track_m']
 
 
+# Alone (tools/test.sh's serial phase): the tests' motion capture is a thread of the test
+# process that follows the harness's events, so a busy host delays the poses it gives;
+# beside the other worker's tests it failed once (2026-12-22), alone it has not.
+@pytest.mark.serial
 def test_calibrate_odometry_through_the_firmware_from_a_motion_capture(tmp_path, ros_domain):
     """Issue 21 through the firmware, the whole calibration, the truth from a pose topic.
 
@@ -383,7 +399,12 @@ def test_calibrate_odometry_through_the_firmware_from_a_motion_capture(tmp_path,
     and within 2 mm of what the odometry reports.
     """
     odometry, _, out = _calibrate_through_firmware(tmp_path, ros_domain, 'mocap')
+    # Failed once (2026-12-22, a suite run; not reproduced): the fit's residual 19 mm, so a
+    # measured end was wrong. The transcript beside the true ends says which, if again.
+    evidence = [line for line in (out / 'test_transcript.txt').read_text().splitlines()
+                if 'ended at' in line]
     assert abs(odometry['wheel_diameter_ratio'] - TRUE_RATIO) <= \
-        odometry['wheel_diameter_ratio_ci95']
-    assert abs(odometry['half_track_m'] - HIDDEN.half_track_m) <= odometry['half_track_ci95_m']
+        odometry['wheel_diameter_ratio_ci95'], evidence
+    assert abs(odometry['half_track_m'] - HIDDEN.half_track_m) <= \
+        odometry['half_track_ci95_m'], evidence
     assert_calibration_meets_issue_21(out, 10.0)
