@@ -148,6 +148,41 @@ def table(rows: List[Dict[str, float]]) -> str:
     return '\n'.join(lines)
 
 
+def reversing_plan_line() -> str:
+    """Describe backing_into_a_bay as timed_plan times it, and its tracking: one line.
+
+    Its pieces in order (forward, turn on the spot, backing) with their times, then the
+    whole, and configuration c's RMS error with the true state and from encoders at 100 Hz,
+    the share of steps saturated, and the heading it ends at.
+    """
+    from wmr_control.core.path_timing import timed_plan
+    from wmr_control.core.trajectories import TurnInPlace
+    plan = timed_plan(backing_into_a_bay(), ROBOT, MOTOR)
+    pieces = []
+    for piece in plan.pieces:
+        if isinstance(piece, TurnInPlace):
+            start, end = piece.sample(0.0), piece.sample(piece.duration_s)
+            turn = abs(math.remainder(end.theta_rad - start.theta_rad, 2.0 * math.pi))
+            pieces.append(f'turn {turn:.3f} rad {piece.duration_s:.2f} s')
+        else:
+            sense = 'backing' if piece.sample(0.5 * piece.duration_s).v_m_s < 0 else 'forward'
+            pieces.append(f'{sense} {piece.duration_s:.2f} s')
+    results = []
+    for measurement in ('truth', 'encoders'):
+        log = simulate(plan, LoopConfig(config='c', duration_s=plan.duration_s + 1.0,
+                                        settle_time_s=1.0, measurement=measurement))
+        errors = np.hypot(log.column('e_x'), log.column('e_y'))
+        results.append((float(np.sqrt(np.mean(errors ** 2))),
+                        float(np.mean(log.column('saturated'))),
+                        float(log.column('theta')[-1])))
+    (truth, saturated_truth, heading), (encoders, saturated_encoders, _) = results
+    return (f"reversing plan (backing_into_a_bay): {', '.join(pieces)}; {plan.length_m:.2f} m "
+            f'in {plan.duration_s:.2f} s, up to {plan.peak_speed_m_s:.2f} m/s; RMS truth / '
+            f'encoders {truth * 1e3:.2f} / {encoders * 1e3:.2f} mm, saturated '
+            f'{max(saturated_truth, saturated_encoders):.1%}, ends facing '
+            f'{math.degrees(heading):.2f} degrees (the goal 90)')
+
+
 def profile_figure(path_file: str) -> None:
     """Plot the ten-metre path's speed profile against its limits."""
     import matplotlib
@@ -194,6 +229,7 @@ def main(argv=None) -> int:
                         help='timings of each path for its cost (the fastest is shown)')
     args = parser.parse_args(argv)
     print(table(measure(args.paths, args.levels)))
+    print(reversing_plan_line())
     costs = timing_cost(args.paths, args.repeats)
     print('timing a path (timed_path: smoothing and profile, fastest of '
           f'{args.repeats}): ' + ', '.join(f'{name} {cost * 1e3:.0f} ms'

@@ -128,7 +128,9 @@ def test_a_plan_that_reverses_is_backed_through_the_firmware_within_3_mm(tmp_pat
     assert min(speeds) < -0.3 and max(speeds) > 0.3
     end = harness.poses[-1]
     assert (end.x, end.y) == pytest.approx((0.5, -1.0), abs=0.01)
-    assert end.theta == pytest.approx(0.5 * math.pi, abs=0.1)
+    # The goal's heading, turned to on the spot at the end (0.005 and 0.006 rad short in
+    # two runs: Kanayama's law has no heading feedback at rest).
+    assert end.theta == pytest.approx(0.5 * math.pi, abs=0.01)
 
 
 def test_a_drivers_steps_and_teleop_through_the_firmware_on_a_robot_the_model_does_not_know(

@@ -19,10 +19,10 @@ from wmr_control.core.motor import MotorParams
 from wmr_control.core.path_timing import (constant_speed, MAX_ACCEL_M_S2, plan_pieces,
                                           read_waypoints, SmoothPath, time_optimal,
                                           timed_path, timed_plan, TimedPath, TimedPlan,
-                                          TimingModel, turned_around)
+                                          TimingModel, turn_time_s, turned_around)
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.shaping import MotorEnvelope
-from wmr_control.core.trajectories import make_trajectory, TurnInPlace
+from wmr_control.core.trajectories import Backward, make_trajectory, TurnInPlace
 from wmr_control.errors import TrajectoryError
 from wmr_sim.closed_loop import LoopConfig, simulate
 
@@ -164,16 +164,49 @@ def test_a_reversing_plan_is_tracked_within_a_millimetre_without_saturating(meas
     assert np.all(speeds[times < cusp_s] >= 0) and np.all(speeds[times > cusp_s] <= 0)
     assert speeds.min() < -0.3 and speeds.max() > 0.3
     # The heading never steps: at the cusp the robot turns on the spot by what rounding
-    # the arc's start moved it (0.08 rad), and it ends facing +y (less what rounding the
-    # arc's end takes: an end keeps its heading where no corner is near, and an arc is one).
+    # the arc's start moved it (0.08 rad), and at the bay by what rounding the arc's end
+    # took (an end keeps its heading where no corner is near, and an arc is one): it ends
+    # facing +y, the last pose's heading.
     headings = np.unwrap([sample.theta_rad for sample in samples])
     assert np.max(np.abs(np.diff(headings))) < 0.01
-    assert any(isinstance(piece, TurnInPlace) for piece in plan.pieces)
-    assert headings[-1] == pytest.approx(0.5 * math.pi, abs=0.1)
+    assert [type(piece) for piece in plan.pieces] == [TimedPath, TurnInPlace, Backward,
+                                                      TurnInPlace]
+    assert headings[-1] == pytest.approx(0.5 * math.pi, abs=1e-9)
     log = simulate(plan, LoopConfig(config='c', duration_s=plan.duration_s + 1.0,
                                     settle_time_s=1.0, measurement=measurement))
     errors = np.hypot(log.column('e_x'), log.column('e_y'))
     assert math.sqrt(np.mean(errors ** 2)) <= 1e-3
+    assert not np.any(log.column('saturated'))
+
+
+@pytest.mark.parametrize('goal_rad', [0.5 * math.pi, -2.5, math.nan])
+def test_a_plan_ends_facing_its_goals_heading_turned_on_the_spot(goal_rad):
+    """A NavFn kind of plan: no headings on the way, the goal's in the last pose (or none)."""
+    way = [(0.0, 0.0, math.nan), (1.0, 0.0, math.nan), (1.0, 1.0, math.nan)]
+    plan = timed_plan(way + [(2.0, 1.0, goal_rad)], ROBOT, MOTOR)
+    along = timed_path([pose[:2] for pose in way] + [(2.0, 1.0)], ROBOT, MOTOR)
+    if math.isnan(goal_rad):                                 # none: where the path leads
+        assert isinstance(plan, TimedPath) and plan.duration_s == along.duration_s
+        return
+    turn = plan.pieces[-1]
+    assert [type(piece) for piece in plan.pieces] == [TimedPath, TurnInPlace]
+    assert plan.pieces[0].duration_s == along.duration_s
+    assert turn.duration_s == pytest.approx(turn_time_s(ROBOT, MOTOR, abs(goal_rad),
+                                                        MAX_ACCEL_M_S2))
+    times = np.linspace(0.0, plan.duration_s + 0.5, 1001)
+    samples = [plan.sample(t) for t in times]
+    at_goal = [sample for sample, t in zip(samples, times) if t >= plan.starts_s[-2]]
+    assert all((sample.x_m, sample.y_m, sample.v_m_s) == pytest.approx((2.0, 1.0, 0.0),
+                                                                       abs=1e-9)
+               for sample in at_goal)                        # on the spot, at rest
+    assert samples[-1].theta_rad == pytest.approx(goal_rad, abs=1e-9)
+    assert samples[-1].w_rad_s == 0.0
+    log = simulate(plan, LoopConfig(config='c', duration_s=plan.duration_s + 1.0,
+                                    settle_time_s=1.0))
+    # Kanayama's heading feedback is scaled by v_r, none at rest: a turn on the spot is its
+    # feedforward through the velocity loop (0.001 degrees short here; 0.3 when the long
+    # turn was timed to the grip alone and saturated).
+    assert log.column('theta')[-1] == pytest.approx(goal_rad, abs=1e-3)
     assert not np.any(log.column('saturated'))
 
 
@@ -332,3 +365,12 @@ def test_the_benchmarks_path_table_is_what_its_command_gives():
     first = next(k for k, line in enumerate(lines) if line.startswith('|'))
     documented = list(itertools.takewhile(lambda line: line.startswith('|'), lines[first:]))
     assert documented == bench_path.table(bench_path.measure(sorted(PATHS), 300)).splitlines()
+
+
+def test_the_benchmarks_reversing_plan_line_is_what_its_command_gives():
+    """docs/BENCHMARKS.md's line for the plan that reverses is bench_path's, as it prints it."""
+    from bench import bench_path
+    from conftest import REPO
+    text = (REPO / 'docs' / 'BENCHMARKS.md').read_text()
+    documented = text.split('<!-- bench_path: reversing plan -->\n', 1)[1].splitlines()[0]
+    assert documented.strip() == bench_path.reversing_plan_line()

@@ -617,11 +617,13 @@ def test_a_new_plan_while_backing_goes_on_backing_from_where_the_reference_is(ro
     from wmr_control.core.motor import MotorParams
     from wmr_control.core.path_timing import timed_plan
     from wmr_control.core.robot import RobotParams
+    from wmr_control.core.trajectories import Backward
     from wmr_control.nodes.path_to_trajectory import PathToTrajectory
     timer = ros.add(PathToTrajectory(context=ros.context))
     first = timed_plan(backing_into_a_bay(), RobotParams(), MotorParams())
     timer.current = (0, first)
-    t = first.starts_s[-2] + 0.4 * first.pieces[-1].duration_s        # backing round the arc
+    backing = next(k for k, piece in enumerate(first.pieces) if isinstance(piece, Backward))
+    t = first.starts_s[backing] + 0.4 * first.pieces[backing].duration_s   # round the arc
     present = first.sample(t)
     assert present.v_m_s < -0.1
     # The planner's new plan: on round the arc from the robot, backing, to the same bay.
@@ -654,15 +656,27 @@ def test_a_plan_it_cannot_time_is_refused_and_said(ros, capfd, plan, message):
     assert message in capfd.readouterr().err and timer.plans == 0
 
 
-@pytest.mark.parametrize('reversing', [False, True], ids=['corners', 'reversing'])
-def test_a_planners_path_drives_the_simulated_robot_within_a_millimetre(ros, reversing):
+#: The pipeline's plans: NavFn's kind (positions only, the identity everywhere), NavFn's with
+#: the goal's heading in its last pose (facing -y, across the approach), and Smac's kind that
+#: reverses (a cusp, then backing round an arc into a bay facing +y); where each ends.
+PIPELINE_PLANS = {
+    'corners': ([(0.0, 0.0), (1.5, 0.0), (1.5, 1.0), (0.5, 1.0)], (0.5, 1.0, math.pi)),
+    'goal heading': ([(0.0, 0.0), (1.5, 0.0), (1.5, 1.0), (0.5, 1.0, -0.5 * math.pi)],
+                     (0.5, 1.0, -0.5 * math.pi)),
+    'reversing': (backing_into_a_bay(), (0.5, -1.0, 0.5 * math.pi)),
+}
+
+
+@pytest.mark.parametrize('name', sorted(PIPELINE_PLANS))
+def test_a_planners_path_drives_the_simulated_robot_within_a_millimetre(ros, name):
     """Drive plan -> path_to_trajectory -> kinematic and dynamic controllers -> sim_plant.
 
-    Corners (NavFn's kind: positions only), or Smac's kind of plan that reverses: a cusp,
-    then backing round an arc into a bay.
+    Each plan of PIPELINE_PLANS; the robot ends at its goal: facing the goal's heading where
+    the plan gives one (turned on the spot there), else where the path leads.
     """
     from nav_msgs.msg import Path as PathMessage
     from wmr_control.nodes.path_to_trajectory import PathToTrajectory
+    points, goal = PIPELINE_PLANS[name]
     sim_time = [Parameter('use_sim_time', value=True)]
     # Lockstep with its default timeout: a loaded machine slows the run, never the loop.
     ros.add(SimPlant(context=ros.context, parameter_overrides=[
@@ -675,8 +689,7 @@ def test_a_planners_path_drives_the_simulated_robot_within_a_millimetre(ros, rev
     errors = Collector(planner, Vector3Stamped, 'tracking_error', 5000)
     odometry = Collector(planner, Odometry, 'odom', 5000)
     assert ros.spin_until(lambda: plan_pub.get_subscription_count() > 0)
-    plan_pub.publish(plan_message(backing_into_a_bay() if reversing else
-                                  [(0.0, 0.0), (1.5, 0.0), (1.5, 1.0), (0.5, 1.0)]))
+    plan_pub.publish(plan_message(points))
     assert ros.spin_until(lambda: timer.current is not None, 10.0)
     start, trajectory = timer.current
     end = start + int((trajectory.duration_s + 0.5) * 1e9)
@@ -688,13 +701,11 @@ def test_a_planners_path_drives_the_simulated_robot_within_a_millimetre(ros, rev
     assert math.sqrt(sum(e * e for e in during) / len(during)) <= 1e-3
     assert controller.counters['saturated'] == 0
     speeds = [msg.twist.twist.linear.x for msg in odometry.messages]
-    x, y, theta = odometry_pose(odometry.last)
-    if reversing:
+    if name == 'reversing':
         assert min(speeds) < -0.3 and max(speeds) > 0.3             # forward, then backing
-        assert (x, y) == pytest.approx((0.5, -1.0), abs=0.01)
-        assert theta == pytest.approx(0.5 * math.pi, abs=0.1)      # in the bay, facing +y
-    else:
-        assert (x, y) == pytest.approx((0.5, 1.0), abs=0.01)            # at the goal
+    x, y, theta = odometry_pose(odometry.last)
+    assert (x, y) == pytest.approx(goal[:2], abs=0.01)
+    assert math.remainder(theta - goal[2], 2.0 * math.pi) == pytest.approx(0.0, abs=0.01)
 
 
 def test_path_to_trajectory_takes_its_parameters(ros):

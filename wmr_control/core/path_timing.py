@@ -20,10 +20,11 @@ Two steps:
    each cusp (consecutive chords turning by more than CUSP_TURN_RAD) and each piece is
    driven forward or backing (trajectories.Backward), from rest to rest, as its poses'
    headings say; where rounding has moved a piece's end heading, the robot turns that
-   much on the spot at the cusp. A plan without cusps is driven forward whatever its
-   headings, a plan without headings (a path file of ``x,y``; the node's NavFn plans,
-   whose orientations are all the identity) is one piece whatever it does, and a cusp whose
-   headings do not say how the robot drives on either side is refused.
+   much on the spot at the cusp, and at the goal it turns to the last pose's heading. A
+   plan without cusps is driven forward whatever its headings, a plan without headings
+   (a path file of ``x,y``; the node's plans whose orientations are all the identity, or
+   all but the goal's, as NavFn gives them) is one piece whatever it does, and a cusp
+   whose headings do not say how the robot drives on either side is refused.
 
 2. **Timing.** ``time_optimal``: the speed profile v(s) under the model's limits, by the
    forward-backward pass of time-optimal path parameterisation (Bobrow; Pham's
@@ -54,8 +55,9 @@ from typing import List, Sequence, Tuple
 
 import numpy as np
 
+from wmr_control.core.computed_torque import ComputedTorqueController, DynamicGains
 from wmr_control.core.motor import MotorParams
-from wmr_control.core.robot import RobotParams
+from wmr_control.core.robot import body_to_wheels, RobotParams
 from wmr_control.core.shaping import MotorEnvelope
 from wmr_control.core.trajectories import (Backward, read_csv_rows, ReferenceSample,
                                            Trajectory, TurnInPlace)
@@ -526,6 +528,8 @@ def read_plan(path: str) -> List[Tuple[float, float, float]]:
 
 #: Consecutive chords of a plan that turn by more than this reverse its direction (a cusp).
 CUSP_TURN_RAD = math.radians(150.0)
+#: A heading the path leaves within this of the one wanted is not turned to on the spot.
+TURN_TOLERANCE_RAD = 1e-6
 
 
 @dataclass(frozen=True)
@@ -623,8 +627,11 @@ def timed_plan(poses: Sequence[Tuple[float, float, float]], robot: RobotParams,
     """Give the fastest trajectory along a plan of poses, backing where its cusps say.
 
     ``v_start_m_s`` is the speed (>= 0) the first piece starts at, in its own direction;
-    ``backing``: how a plan without cusps is driven (plan_pieces). Such a plan, forward,
-    gives what timed_path gives for its points.
+    ``backing``: how a plan without cusps is driven (plan_pieces). Where the last pose has
+    a heading (not nan), the robot ends facing it: it turns on the spot at the goal by what
+    the path's end leaves (rounding, or a goal heading across the approach). A plan without
+    headings, or one driven forward and ending at the heading its path ends with, gives
+    what timed_path gives for its points.
     """
     pieces = plan_pieces(poses, source, backing)
     timed: List[Trajectory] = []
@@ -638,24 +645,68 @@ def timed_plan(poses: Sequence[Tuple[float, float, float]], robot: RobotParams,
         if timed:
             # Rounding each piece's end moves its heading a little (an arc that starts at
             # the cusp): the robot turns that much on the spot rather than meet a step.
-            before, after = timed[-1].sample(timed[-1].duration_s), piece_trajectory.sample(0.0)
-            turn = math.remainder(after.theta_rad - before.theta_rad, 2.0 * math.pi)
-            if abs(turn) > 1e-6:
-                timed.append(TurnInPlace(before.x_m, before.y_m, before.theta_rad,
-                                         before.theta_rad + turn,
-                                         turn_time_s(robot, abs(turn), max_accel_m_s2)))
+            _turn_on_the_spot(timed, piece_trajectory.sample(0.0).theta_rad, robot, motor,
+                              max_accel_m_s2, margin)
         timed.append(piece_trajectory)
-    return timed[0] if len(timed) == 1 and not pieces[0].backing else TimedPlan(timed)
+    goal_heading_rad = float(poses[-1][2])
+    if math.isfinite(goal_heading_rad):
+        # A goal pose's heading is the planner's to give (Nav2's planners give the goal's
+        # in the last pose): held, as Nav2's controllers turn to it at the end.
+        _turn_on_the_spot(timed, goal_heading_rad, robot, motor, max_accel_m_s2, margin)
+    if len(timed) == 1 and not pieces[0].backing:
+        return timed[0]
+    return TimedPlan(timed)
 
 
-def turn_time_s(robot: RobotParams, angle_rad: float, max_accel_m_s2: float) -> float:
-    """Time for a raised-cosine turn on the spot whose wheels accelerate by half the grip.
+def _turn_on_the_spot(timed: List[Trajectory], heading_rad: float, robot: RobotParams,
+                      motor: MotorParams, max_accel_m_s2: float, margin: float) -> None:
+    """Append to ``timed`` a turn at rest from where its last piece ends to ``heading_rad``."""
+    before = timed[-1].sample(timed[-1].duration_s)
+    turn = math.remainder(heading_rad - before.theta_rad, 2.0 * math.pi)
+    if abs(turn) > TURN_TOLERANCE_RAD:
+        timed.append(TurnInPlace(before.x_m, before.y_m, before.theta_rad,
+                                 before.theta_rad + turn,
+                                 turn_time_s(robot, motor, abs(turn), max_accel_m_s2,
+                                             margin)))
 
-    The turn's angular acceleration peaks at 2 pi angle / T^2; each wheel's ground contact
-    then at half_track times that. (At most 0.1 s for no grip limit.)
+
+def turn_time_s(robot: RobotParams, motor: MotorParams, angle_rad: float,
+                max_accel_m_s2: float, margin: float = 0.25) -> float:
+    """Time for a raised-cosine turn on the spot that the motors and the grip allow.
+
+    The turn's rate peaks at 2 angle / T and its angular acceleration at 2 pi angle / T^2:
+    no wheel's ground contact accelerates by more than half the grip (at most 0.1 s for no
+    grip limit), no wheel turns faster than the budget sustains, and the model's wheel
+    torques for the turn stay within what the motors give at (1 - ``margin``) of the
+    battery voltage (MotorEnvelope, as along a path), checked along the turn; the shortest
+    time that holds all three, to within 2 %.
     """
     grip = 0.5 * (max_accel_m_s2 or MAX_ACCEL_M_S2)
-    return max(0.1, math.sqrt(2.0 * math.pi * angle_rad * robot.half_track_m / grip))
+    duration = max(0.1, math.sqrt(2.0 * math.pi * angle_rad * robot.half_track_m / grip))
+    envelope = MotorEnvelope(robot, motor, margin)
+    top_speed = envelope.max_wheel_speed_rad_s
+    if top_speed > 0.0:
+        duration = max(duration, 2.0 * angle_rad * robot.half_track_m
+                       / (robot.wheel_radius_m * top_speed))
+    model = ComputedTorqueController(robot, motor, DynamicGains())
+    while not _turn_within(envelope, model, angle_rad, duration):
+        duration *= 1.02
+    return duration
+
+
+def _turn_within(envelope: MotorEnvelope, model: ComputedTorqueController, angle_rad: float,
+                 duration_s: float, count: int = 64) -> bool:
+    """Tell whether the model's torques along the turn stay within the motors' budget."""
+    turn = TurnInPlace(0.0, 0.0, 0.0, angle_rad, duration_s)
+    for t in np.linspace(0.0, duration_s, count):
+        sample = turn.sample(float(t))
+        w, w_dot = sample.w_rad_s, sample.w_dot_rad_s2
+        torques = model.torques(0.0, w, 0.0, w_dot, 0.0, w)
+        for speed, torque in zip(body_to_wheels(envelope.robot, 0.0, w), torques):
+            low, high = envelope.torque_range_N_m(speed)
+            if not low <= torque <= high:
+                return False
+    return True
 
 
 def timed_path(waypoints: Sequence[Tuple[float, float]], robot: RobotParams,

@@ -10,8 +10,10 @@ and the timed path as ``reference_path`` (nav_msgs/Path, latched).
 A plan that reverses (cusps: Nav2 Smac's with reverse allowed) is driven forward and backing
 as its poses' headings say, stopping at each cusp (core/path_timing.py, plan_pieces); a
 plan without cusps is driven forward whatever its headings. A plan whose orientations are
-all the identity (or zero: NavFn gives none) has no headings: it is driven in one piece,
-corners rounded, a turn back on itself refused.
+all the identity (or zero), or all but the last (NavFn's: the goal's heading only), has no
+headings along the way: it is driven in one piece, corners rounded, a turn back on itself
+refused. Where the last pose has a heading (the goal's), the robot turns on the spot at
+the end to face it; a plan of identities only ends facing where its path leads.
 
 A new plan replaces the trajectory from where the reference is now, at its speed: the new
 one starts at the present reference point with a straight along its direction of travel
@@ -116,13 +118,16 @@ class PathToTrajectory(Node):
                                   'lookup), or set frame_id')
         if not msg.poses:
             raise TrajectoryError('the plan has no poses')
-        # A planner that gives no headings (NavFn) leaves every orientation at the identity
-        # (or all zero): then there are none, and no cusp is guessed from them.
-        given = any(pose.pose.orientation.z or pose.pose.orientation.x
-                    or pose.pose.orientation.y for pose in msg.poses)
-        poses = [(pose.pose.position.x, pose.pose.position.y,
-                  quaternion_to_yaw(pose.pose.orientation) if given else math.nan)
-                 for pose in msg.poses]
+        # A planner that gives no headings along the way (NavFn) leaves those orientations
+        # at the identity (or all zero) and gives the goal's in the last pose: then the
+        # way has none (no cusp is guessed from them), and the goal keeps its own.
+        headings = [quaternion_to_yaw(pose.pose.orientation) for pose in msg.poses]
+        if not any(_turned(pose.pose.orientation) for pose in msg.poses[:-1]):
+            headings[:-1] = [math.nan] * (len(headings) - 1)
+            if not _turned(msg.poses[-1].pose.orientation):
+                headings[-1] = math.nan
+        poses = [(pose.pose.position.x, pose.pose.position.y, heading)
+                 for pose, heading in zip(msg.poses, headings)]
         present = self._present(now_ns)
         if present is None:
             return poses, 0.0
@@ -168,6 +173,11 @@ class PathToTrajectory(Node):
                                          w_dot_rad_s2=0.0)
             samples.append(sample)
         return samples
+
+
+def _turned(orientation) -> bool:
+    """Tell whether a quaternion gives a heading: not the identity, nor all zero."""
+    return bool(orientation.z or orientation.x or orientation.y)
 
 
 def main(args=None) -> int:
