@@ -5,6 +5,8 @@ import pytest
 from wmr_control.core.trajectories import FigureEight, Square
 from wmr_sim.closed_loop import LoopConfig, simulate
 
+pytestmark = pytest.mark.pure
+
 
 @pytest.fixture(scope='module')
 def runs():
