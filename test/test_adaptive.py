@@ -12,9 +12,6 @@ from wmr_control.core.trajectories import make_trajectory
 from wmr_sim.closed_loop import LoopConfig, simulate
 from wmr_sim.plant import EncoderParams, Plant, PlantParams
 
-pytestmark = pytest.mark.pure
-
-
 # The hidden robot of the issue; its motor's k_t is 15 % above the model's, so every
 # parameter the duty needs (in the model motor's torque) is the true one over 1.15.
 HIDDEN = RobotParams(mass_kg=14.3, inertia_kg_m2=3.1, com_offset_m=0.08,

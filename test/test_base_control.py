@@ -26,9 +26,6 @@ from wmr_sim.base_loop import (commands_ending_saturated, ENCODER_LAG_S, ModelBa
                                step_response, teleop_driver)
 from wmr_sim.plant import EncoderParams
 
-pytestmark = pytest.mark.pure
-
-
 ENCODER = EncoderParams(counts_per_rev=3200)
 STEPS = [(0.3, 0.0), (0.0, 1.0), (-0.3, 0.0)]
 

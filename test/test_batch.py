@@ -13,8 +13,6 @@ from wmr_control.errors import InvalidParameterError
 from wmr_sim.batch import BatchModel, simulate_batch
 from wmr_sim.closed_loop import LoopConfig, simulate
 
-pytestmark = pytest.mark.pure
-
 
 def _population(rng, count):
     robots, motors = [], []

@@ -16,9 +16,6 @@ from wmr_sim.batch import BatchModel, simulate_batch
 from wmr_sim.closed_loop import ExternalPose, LOG_COLUMNS, LoopConfig, simulate
 from wmr_sim.plant import TrueGeometry
 
-pytestmark = pytest.mark.pure
-
-
 # A plant with every feature on: friction of both kinds, a dead band, the driver's current
 # limit, battery sag, true wheels that are not the nominal ones; controllers whose model is
 # not the plant's, with a torque limit of their own; two RK4 sub-steps a period.

@@ -16,8 +16,6 @@ from wmr_control.errors import InvalidCommandError, InvalidParameterError
 from wmr_sim.closed_loop import LoopConfig, simulate
 from wmr_sim.plant import Plant, PlantParams
 
-pytestmark = pytest.mark.pure
-
 
 def test_tracking_error_is_in_the_robot_frame():
     error = tracking_error((1.0, 1.0, math.pi / 2), (1.0, 2.0, math.pi))

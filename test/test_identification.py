@@ -13,9 +13,6 @@ from wmr_control.core.robot import RobotParams
 from wmr_control.errors import IdentificationError
 from wmr_sim.plant import EncoderParams, Plant, PlantParams
 
-pytestmark = pytest.mark.pure
-
-
 # Mass, inertia, offset, friction and motor constant all 30-70 % away from the defaults.
 TRUE = RobotParams(mass_kg=14.0, inertia_kg_m2=3.0, com_offset_m=0.08,
                    viscous_friction_N_m_s=0.03, coulomb_friction_N_m=0.15)

@@ -5,8 +5,6 @@ import pytest
 
 from wmr_control.core.metrics import convergence_time_s, tracking_metrics
 
-pytestmark = pytest.mark.pure
-
 
 def test_convergence_time_is_the_last_crossing_into_the_band():
     t = np.arange(10.0)

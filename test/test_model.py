@@ -11,8 +11,6 @@ from wmr_control.core.robot import (body_to_wheels, offset_pose, RobotParams, wh
                                     wrap_angle)
 from wmr_control.errors import InvalidParameterError
 
-pytestmark = pytest.mark.pure
-
 
 def test_constraint_is_annihilated_by_velocity_map(rng):
     """S^T A^T = 0: every velocity the model allows satisfies the no-slip constraint."""

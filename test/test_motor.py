@@ -8,8 +8,6 @@ import pytest
 from wmr_control.core.motor import DcMotor, MotorParams
 from wmr_control.errors import InvalidParameterError
 
-pytestmark = pytest.mark.pure
-
 
 def test_defaults_match_the_pololu_datasheet_figures():
     params = MotorParams()

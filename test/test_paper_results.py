@@ -5,8 +5,6 @@ import pytest
 from wmr_control.core.trajectories import FigureEight, Square
 from wmr_sim.closed_loop import LoopConfig, simulate
 
-pytestmark = pytest.mark.pure
-
 
 @pytest.fixture(scope='module')
 def runs():

@@ -26,9 +26,6 @@ from wmr_control.core.trajectories import Backward, make_trajectory, TurnInPlace
 from wmr_control.errors import TrajectoryError
 from wmr_sim.closed_loop import LoopConfig, simulate
 
-pytestmark = pytest.mark.pure
-
-
 ROBOT, MOTOR = RobotParams(), MotorParams()
 
 

@@ -11,8 +11,6 @@ from wmr_control.core.odometry import encoder_covariances, EncoderOdometry
 from wmr_control.core.robot import RobotParams
 from wmr_sim.plant import derivative, EncoderParams, Plant, PlantParams, TrueGeometry
 
-pytestmark = pytest.mark.pure
-
 
 def test_full_duty_reaches_the_no_load_speed():
     plant = Plant()

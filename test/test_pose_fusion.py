@@ -13,8 +13,6 @@ from wmr_control.errors import InvalidParameterError
 from wmr_sim.closed_loop import ExternalPose, LoopConfig, simulate
 from wmr_sim.plant import TrueGeometry
 
-pytestmark = pytest.mark.pure
-
 
 def test_the_transform_between_two_poses_maps_one_onto_the_other(rng):
     for _ in range(50):

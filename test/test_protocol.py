@@ -15,9 +15,6 @@ from wmr_control.io.protocol import (decode, decode_stream, encode, FrameDecoder
                                      LinkMonitor, ProtocolError, SetDuty, Telemetry,
                                      wrapped_difference)
 
-pytestmark = pytest.mark.pure
-
-
 VECTORS = list(protocol.vectors(REPO / 'firmware' / 'protocol_vectors.txt'))
 
 

@@ -8,8 +8,6 @@ import pytest
 from wmr_control.cli import study
 from wmr_control.cli.robustness import bootstrap_interval, FACTORS, sweep_values
 
-pytestmark = pytest.mark.pure
-
 
 def test_robustness_sweeps_write_tables_and_figures(tmp_path):
     out = tmp_path / 'robustness'

@@ -8,8 +8,6 @@ import pytest
 
 from wmr_control.cli import study
 
-pytestmark = pytest.mark.pure
-
 
 def test_run_writes_config_and_metrics(tmp_path, capsys):
     out = tmp_path / 'run.json'

@@ -11,9 +11,6 @@ from wmr_control.core.trajectories import (Circle, CsvWaypoints, FigureEight, ma
                                            Square)
 from wmr_control.errors import TrajectoryError
 
-pytestmark = pytest.mark.pure
-
-
 WAYPOINTS = [(0.0, 0.0, 0.0), (4.0, 1.0, 0.5), (9.0, 1.5, 2.0), (15.0, 0.0, 2.5),
              (20.0, -1.0, 1.0)]
 
