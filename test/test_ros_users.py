@@ -607,7 +607,7 @@ def test_rejoin_drops_the_new_plans_poses_within_it_of_the_robot(ros, rejoin, ke
     present = timer.current[1].sample(1.0)
     here = (present.x_m, present.y_m)
     near, far = (present.x_m + 0.7, 0.1), (present.x_m + 2.0, 0.5)
-    poses, speed = timer._poses(plan_message([here, near, far]), 10**9)
+    poses, speed, _ = timer._poses(plan_message([here, near, far]), 10**9)
     assert poses[0][:2] == pytest.approx((present.x_m, present.y_m))   # from where it is
     assert speed == pytest.approx(present.v_m_s)
     assert [pose[:2] for pose in poses[2:]] == ([near, far] if kept == 2 else [far])
@@ -629,7 +629,7 @@ def test_a_new_plan_while_backing_goes_on_backing_from_where_the_reference_is(ro
     # The planner's new plan: on round the arc from the robot, backing, to the same bay.
     rest = [pose for pose in backing_into_a_bay()[31:] if pose[2] > present.theta_rad]
     plan = plan_message([(present.x_m, present.y_m, present.theta_rad)] + rest)
-    poses, speed = timer._poses(plan, int(t * 1e9))
+    poses, speed, _ = timer._poses(plan, int(t * 1e9))
     second = timed_plan(poses, RobotParams(), MotorParams(), v_start_m_s=abs(speed),
                         backing=speed < 0.0)
     start = second.sample(0.0)
@@ -637,6 +637,67 @@ def test_a_new_plan_while_backing_goes_on_backing_from_where_the_reference_is(ro
         (present.x_m, present.y_m, present.theta_rad, present.v_m_s), abs=1e-6)
     speeds = [second.sample(tau).v_m_s for tau in np.linspace(0.0, second.duration_s, 200)]
     assert max(speeds) <= 1e-9                            # no forward leg, no stop to turn
+
+
+#: A NavFn-like plan: three legs, the goal (0.5, 1) facing -y across the approach.
+TO_THE_GOAL = [(0.0, 0.0), (1.5, 0.0), (1.5, 1.0), (0.5, 1.0, -0.5 * math.pi)]
+
+
+@pytest.mark.parametrize('when, replan, kept', [
+    ('braking', [(0.5, 1.0, -0.5 * math.pi)], True),
+    ('turning', [(0.5, 1.0, -0.5 * math.pi)], True),
+    ('ended', [(0.5, 1.0, -0.5 * math.pi)], True),
+    ('turning', [(0.5, 1.0, 0.3)], False),                        # another heading
+    ('turning', [(0.5, 1.3, -0.5 * math.pi)], False),             # the goal moved
+    ('ended', [(1.5, 1.5), (1.0, 2.0), (0.5, 1.0, -0.5 * math.pi)], False),   # a loop
+], ids=['braking', 'turning', 'ended', 'another heading', 'goal moved', 'a loop'])
+def test_a_replan_on_arrival_keeps_the_trajectory_and_the_robot_at_the_goal(
+        ros, when, replan, kept):
+    """Nav2's navigator replans once a second: arriving, the plan leads from robot to goal.
+
+    Timed anew from the present reference, its lead-in straight (0.42 m) drove the robot
+    past the goal (braking, 6 cm before it) or off it (turning on the spot to its heading);
+    such a replan is kept to the trajectory held. A plan that goes elsewhere is taken.
+    """
+    from nav_msgs.msg import Path as PathMessage
+    from wmr_control.core.trajectories import TurnInPlace
+    from wmr_control.nodes.path_to_trajectory import PathToTrajectory
+    timer = ros.add(PathToTrajectory(context=ros.context))
+    planner = ros.node('planner_server')
+    plan_pub = planner.create_publisher(PathMessage, 'plan', 10)
+    trajectories = Collector(planner, MultiDOFJointTrajectory, 'trajectory', 10)
+    assert ros.spin_until(lambda: plan_pub.get_subscription_count() > 0
+                          and timer.trajectory_publisher.get_subscription_count() > 0)
+    plan_pub.publish(plan_message(TO_THE_GOAL))
+    assert ros.spin_until(lambda: len(trajectories) == 1, 10.0)
+    start, first = timer.current
+    assert isinstance(first.pieces[-1], TurnInPlace)
+    at = {'braking': first.starts_s[-2] - 0.1, 'turning': first.starts_s[-2] + 0.5,
+          'ended': first.duration_s + 0.5}[when]
+    present = first.sample(at)
+    moved = timer.get_clock().now().nanoseconds - int(at * 1e9)
+    timer.current = (moved, first)
+    if when == 'braking':
+        assert present.v_m_s > 0.1 and abs(present.x_m - 0.5) < 0.1
+    # Nav2's replan: from where the robot is to the goal.
+    plan_pub.publish(plan_message([(present.x_m, present.y_m)] + replan))
+    assert ros.spin_until(lambda: timer.kept + timer.plans + timer.refused == 2, 10.0)
+    if kept:
+        assert timer.kept == 1 and timer.current[1] is first and len(trajectories) == 1
+        return
+    assert timer.plans == 2 and ros.spin_until(lambda: len(trajectories) == 2, 10.0)
+    goal = replan[-1]
+    end = timer.current[1].sample(timer.current[1].duration_s)
+    assert (end.x_m, end.y_m) == pytest.approx(goal[:2], abs=1e-4)
+    if len(goal) == 3:
+        assert math.remainder(end.theta_rad - goal[2], 2.0 * math.pi) == pytest.approx(0.0,
+                                                                                       abs=1e-9)
+    # From where the reference was when the plan came, at rest there (no lead-in to leave
+    # the goal by), facing its way (no step in heading).
+    begin = timer.current[1].sample(0.0)
+    then = first.sample(min((timer.current[0] - moved) * 1e-9, first.duration_s))
+    assert (begin.x_m, begin.y_m) == pytest.approx((then.x_m, then.y_m), abs=1e-4)
+    assert (begin.theta_rad, begin.v_m_s) == pytest.approx((then.theta_rad, 0.0), abs=1e-9)
 
 
 @pytest.mark.parametrize('plan, message', [

@@ -51,7 +51,7 @@ Pure: numpy and the standard library.
 
 from dataclasses import dataclass, replace
 import math
-from typing import List, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -62,7 +62,7 @@ from wmr_control.core.shaping import MotorEnvelope
 from wmr_control.core.trajectories import (Backward, read_csv_rows, ReferenceSample,
                                            Trajectory, TurnInPlace)
 from wmr_control.core.validation import check_non_negative, check_positive, check_range
-from wmr_control.errors import TrajectoryError
+from wmr_control.errors import InvalidParameterError, TrajectoryError
 
 
 @dataclass(frozen=True)
@@ -601,7 +601,7 @@ class TimedPlan(Trajectory):
     @property
     def peak_speed_m_s(self) -> float:
         """The highest speed along the plan, forward or backing [m/s]."""
-        return max(path.peak_speed_m_s for path in self.paths())
+        return max((path.peak_speed_m_s for path in self.paths()), default=0.0)
 
     def paths(self) -> List['TimedPath']:
         """Give the timed paths of the pieces (the turns on the spot at cusps left out)."""
@@ -623,18 +623,23 @@ def turned_around(robot: RobotParams) -> RobotParams:
 def timed_plan(poses: Sequence[Tuple[float, float, float]], robot: RobotParams,
                motor: MotorParams, corner_m: float = 0.3, margin: float = 0.25,
                max_v_m_s: float = 0.0, v_start_m_s: float = 0.0, source: str = 'plan',
-               max_accel_m_s2: float = MAX_ACCEL_M_S2, backing: bool = False) -> Trajectory:
+               max_accel_m_s2: float = MAX_ACCEL_M_S2, backing: bool = False,
+               start_heading_rad: float = math.nan) -> Trajectory:
     """Give the fastest trajectory along a plan of poses, backing where its cusps say.
 
     ``v_start_m_s`` is the speed (>= 0) the first piece starts at, in its own direction;
     ``backing``: how a plan without cusps is driven (plan_pieces). Where the last pose has
     a heading (not nan), the robot ends facing it: it turns on the spot at the goal by what
-    the path's end leaves (rounding, or a goal heading across the approach). A plan without
-    headings, or one driven forward and ending at the heading its path ends with, gives
-    what timed_path gives for its points.
+    the path's end leaves (rounding, or a goal heading across the approach). A robot at
+    rest facing ``start_heading_rad`` (not nan) first turns on the spot to the plan's
+    start. A plan without headings, or one driven forward and ending at the heading its
+    path ends with, gives what timed_path gives for its points.
     """
     pieces = plan_pieces(poses, source, backing)
     timed: List[Trajectory] = []
+    if math.isfinite(start_heading_rad) and v_start_m_s != 0.0:
+        raise InvalidParameterError('timed_plan: a start heading is for a robot at rest (it '
+                                    f'turns on the spot first), got v_start_m_s={v_start_m_s}')
     for index, piece in enumerate(pieces):
         model = turned_around(robot) if piece.backing else robot
         path = timed_path(piece.points, model, motor, corner_m, margin, max_v_m_s,
@@ -642,11 +647,15 @@ def timed_plan(poses: Sequence[Tuple[float, float, float]], robot: RobotParams,
                           f'{source}, piece {index + 1}' if len(pieces) > 1 else source,
                           max_accel_m_s2)
         piece_trajectory = Backward(path) if piece.backing else path
+        begin = piece_trajectory.sample(0.0)
         if timed:
             # Rounding each piece's end moves its heading a little (an arc that starts at
             # the cusp): the robot turns that much on the spot rather than meet a step.
-            _turn_on_the_spot(timed, piece_trajectory.sample(0.0).theta_rad, robot, motor,
-                              max_accel_m_s2, margin)
+            _turn_on_the_spot(timed, begin.theta_rad, robot, motor, max_accel_m_s2, margin)
+        elif math.isfinite(start_heading_rad):
+            turn = turn_to(begin.x_m, begin.y_m, start_heading_rad, begin.theta_rad, robot,
+                           motor, max_accel_m_s2, margin)
+            timed.extend([turn] if turn is not None else [])
         timed.append(piece_trajectory)
     goal_heading_rad = float(poses[-1][2])
     if math.isfinite(goal_heading_rad):
@@ -658,16 +667,27 @@ def timed_plan(poses: Sequence[Tuple[float, float, float]], robot: RobotParams,
     return TimedPlan(timed)
 
 
+def turn_to(x_m: float, y_m: float, from_rad: float, to_rad: float, robot: RobotParams,
+            motor: MotorParams, max_accel_m_s2: float = MAX_ACCEL_M_S2,
+            margin: float = 0.25) -> Optional[TurnInPlace]:
+    """Give the turn on the spot at (x, y) from one heading to another the shorter way.
+
+    Timed by turn_time_s; None where the headings are within TURN_TOLERANCE_RAD.
+    """
+    turn = math.remainder(to_rad - from_rad, 2.0 * math.pi)
+    if abs(turn) <= TURN_TOLERANCE_RAD:
+        return None
+    return TurnInPlace(x_m, y_m, from_rad, from_rad + turn,
+                       turn_time_s(robot, motor, abs(turn), max_accel_m_s2, margin))
+
+
 def _turn_on_the_spot(timed: List[Trajectory], heading_rad: float, robot: RobotParams,
                       motor: MotorParams, max_accel_m_s2: float, margin: float) -> None:
     """Append to ``timed`` a turn at rest from where its last piece ends to ``heading_rad``."""
     before = timed[-1].sample(timed[-1].duration_s)
-    turn = math.remainder(heading_rad - before.theta_rad, 2.0 * math.pi)
-    if abs(turn) > TURN_TOLERANCE_RAD:
-        timed.append(TurnInPlace(before.x_m, before.y_m, before.theta_rad,
-                                 before.theta_rad + turn,
-                                 turn_time_s(robot, motor, abs(turn), max_accel_m_s2,
-                                             margin)))
+    turn = turn_to(before.x_m, before.y_m, before.theta_rad, heading_rad, robot, motor,
+                   max_accel_m_s2, margin)
+    timed.extend([turn] if turn is not None else [])
 
 
 def turn_time_s(robot: RobotParams, motor: MotorParams, angle_rad: float,

@@ -18,11 +18,17 @@ the end to face it; a plan of identities only ends facing where its path leads.
 A new plan replaces the trajectory from where the reference is now, at its speed: the new
 one starts at the present reference point with a straight along its direction of travel
 (1.4 ``corner`` long, behind the robot if it is backing), so the robot's reference does
-not jump; the plan's poses up to the one
-nearest the present point, and those within the straight (or ``rejoin``) of it, are
-dropped (a planner's plan starts where the robot is). A plan in a frame other than
-``frame_id`` is refused (this node does no TF lookup: give the plan in the odometry's
-frame), as is an empty one.
+not jump; the plan's poses up to the one nearest the present point, and those after it
+within the straight (or ``rejoin``) of it, are dropped (a planner's plan starts where the
+robot is). Where the reference is at rest (turning on the spot, or at the end of the last
+plan where the new one starts) the plan starts there, the robot turned to it first. A plan
+in a frame other than ``frame_id`` is refused (this node does no TF lookup: give the plan
+in the odometry's frame), as is an empty one.
+
+A replan on arrival (a planner replans on the way, Nav2's navigator once a second: near the
+goal its plan leads from the robot to the goal the trajectory already ends at, every pose of
+it within the lead-in's reach of that goal, the robot too) is not timed anew, whose lead-in
+straight would overshoot the goal: the trajectory held is kept to, and said.
 """
 
 import math
@@ -33,7 +39,7 @@ from nav_msgs.msg import Path
 from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from wmr_control.core.path_timing import MAX_ACCEL_M_S2, timed_plan
+from wmr_control.core.path_timing import MAX_ACCEL_M_S2, timed_plan, TimedPlan, turn_to
 from wmr_control.core.trajectories import ReferenceSample, Trajectory
 from wmr_control.errors import TrajectoryError
 from wmr_control.ros import params as ros_params
@@ -42,6 +48,8 @@ from wmr_control.ros.runtime import LATCHED_QOS, lean_publisher, lean_subscripti
 
 #: How long the trajectory holds the goal at rest after its end [s].
 REST_TAIL_S = 1.0
+#: A replan's goal heading within this of the trajectory's end is the same goal [rad].
+SAME_HEADING_RAD = 0.01
 
 SPECS = [
     ros_params.Spec('corner', 0.3, 'corners are rounded within this distance [m]', 1e-3, 10.0),
@@ -72,6 +80,7 @@ class PathToTrajectory(Node):
         self.current: Optional[Tuple[int, Trajectory]] = None  # (start stamp, trajectory)
         self.plans = 0
         self.refused = 0
+        self.kept = 0                   # replans on arrival: the trajectory held kept to
         self.add_on_set_parameters_callback(ros_params.validating_callback(
             self, SPECS, self._check_change, lambda _: None))
 
@@ -89,12 +98,13 @@ class PathToTrajectory(Node):
         """Time the plan from where the reference is now and publish it."""
         now = self.get_clock().now().nanoseconds
         try:
-            poses, v_start = self._poses(msg, now)
-            trajectory = timed_plan(poses, self.robot, self.motor,
-                                    float(self.values['corner']), float(self.values['margin']),
-                                    float(self.values['max_v']), abs(v_start), source='plan',
-                                    max_accel_m_s2=float(self.values['max_accel']),
-                                    backing=v_start < 0.0)
+            if self._arriving(self._plan_poses(msg), now):
+                self.kept += 1
+                self.get_logger().info(
+                    f'plan of {len(msg.poses)} poses kept to: it ends where the trajectory '
+                    'does, and the robot is nearly there')
+                return
+            trajectory = self._timed(msg, now)
         except TrajectoryError as error:
             self.refused += 1
             self.get_logger().error(f'plan refused: {error}')
@@ -108,9 +118,27 @@ class PathToTrajectory(Node):
             f'plan of {len(msg.poses)} poses: {trajectory.length_m:.2f} m in '
             f'{trajectory.duration_s:.2f} s, up to {trajectory.peak_speed_m_s:.2f} m/s')
 
-    def _poses(self, msg: Path,
-               now_ns: int) -> Tuple[List[Tuple[float, float, float]], float]:
-        """Give the plan's (x, y, heading), led by the present reference, and its speed."""
+    def _timed(self, msg: Path, now_ns: int) -> Trajectory:
+        """Time the plan from the present reference: led in if moving, turned if at rest."""
+        poses, v_start, start_heading = self._poses(msg, now_ns)
+        if len(poses) == 1:
+            # At rest on the plan's goal: only its heading is left to turn to.
+            x, y, heading = poses[0]
+            turn = turn_to(x, y, start_heading, heading, self.robot, self.motor,
+                           float(self.values['max_accel']), float(self.values['margin'])
+                           ) if math.isfinite(heading) else None
+            if turn is None:
+                raise TrajectoryError('the plan ends where the robot stands (within rejoin), '
+                                      'facing its way or with no heading: nothing to drive')
+            return TimedPlan([turn])
+        return timed_plan(poses, self.robot, self.motor, float(self.values['corner']),
+                          float(self.values['margin']), float(self.values['max_v']),
+                          abs(v_start), source='plan',
+                          max_accel_m_s2=float(self.values['max_accel']),
+                          backing=v_start < 0.0, start_heading_rad=start_heading)
+
+    def _plan_poses(self, msg: Path) -> List[Tuple[float, float, float]]:
+        """Give the plan's (x, y, heading) as it is, headings nan where it gives none."""
         frame = msg.header.frame_id or self.frame_id
         if frame != self.frame_id:
             raise TrajectoryError(f"the plan is in frame '{frame}', not '{self.frame_id}': "
@@ -126,11 +154,67 @@ class PathToTrajectory(Node):
             headings[:-1] = [math.nan] * (len(headings) - 1)
             if not _turned(msg.poses[-1].pose.orientation):
                 headings[-1] = math.nan
-        poses = [(pose.pose.position.x, pose.pose.position.y, heading)
-                 for pose, heading in zip(msg.poses, headings)]
-        present = self._present(now_ns)
+        return [(pose.pose.position.x, pose.pose.position.y, heading)
+                for pose, heading in zip(msg.poses, headings)]
+
+    def _reach_m(self) -> float:
+        """Give how near the present point a new plan's poses are passed [m]: the lead-in."""
+        return max(1.4 * float(self.values['corner']), float(self.values['rejoin']))
+
+    def _arriving(self, plan: List[Tuple[float, float, float]], now_ns: int) -> bool:
+        """Tell whether ``plan`` is a replan on arrival at the goal the trajectory ends at.
+
+        A planner replans on the way (Nav2's navigator once a second), and arriving its plan
+        leads from the robot to the goal the trajectory held already ends at (within
+        ``rejoin``, the same heading if it gives one): every pose of it, and the present
+        reference, within the lead-in's reach of that end. Timed anew from the present
+        reference, its lead-in straight would overshoot the goal; the trajectory held is
+        kept instead. (A plan that goes elsewhere first, a loop back to where the robot
+        stands, is no such replan.)
+        """
+        if self.current is None:
+            return False
+        start, trajectory = self.current
+        end = trajectory.sample(trajectory.duration_s)
+        x, y, heading = plan[-1]
+        if math.hypot(x - end.x_m, y - end.y_m) > float(self.values['rejoin']):
+            return False
+        if math.isfinite(heading) and abs(math.remainder(
+                heading - end.theta_rad, 2.0 * math.pi)) > SAME_HEADING_RAD:
+            return False
+        reach = self._reach_m()
+        present = trajectory.sample(min(max((now_ns - start) * 1e-9, 0.0),
+                                        trajectory.duration_s))
+        return all(math.hypot(px - end.x_m, py - end.y_m) <= reach
+                   for px, py in [(present.x_m, present.y_m)] + [pose[:2] for pose in plan])
+
+    def _poses(self, msg: Path, now_ns: int
+               ) -> Tuple[List[Tuple[float, float, float]], float, float]:
+        """Give the plan's (x, y, heading) from the present reference, its speed and heading.
+
+        The heading is nan unless the reference is at rest (turning on the spot at a cusp or
+        the goal, or at the end of the last plan where the new one starts): then the plan
+        starts there, turned to first.
+        """
+        poses = self._plan_poses(msg)
+        present = self._present(now_ns, poses[0])
         if present is None:
-            return poses, 0.0
+            return poses, 0.0, math.nan
+        rejoin = float(self.values['rejoin'])
+        # The plan's poses up to the one nearest the present point are behind the robot, and
+        # those within the lead-in (or `rejoin`) of it are passed by it.
+        distances = [math.hypot(x - present.x_m, y - present.y_m) for x, y, _ in poses]
+        nearest = distances.index(min(distances))
+        if abs(present.v_m_s) < 1e-9:
+            # At rest (turning on the spot): no lead-in, which would leave the goal; on from
+            # the present point, turned to the plan first. Its heading there is the robot's
+            # where the plan gives headings on the way (for plan_pieces), else none.
+            ahead = _beyond(poses[nearest + 1:], distances[nearest + 1:], rejoin)
+            given = all(math.isfinite(heading) for _, _, heading in poses[:-1])
+            here = (present.x_m, present.y_m, present.theta_rad if given else math.nan)
+            if not ahead:
+                return [(present.x_m, present.y_m, poses[-1][2])], 0.0, present.theta_rad
+            return [here] + ahead, 0.0, present.theta_rad
         # On from the present reference point, along its direction of travel (no jump in
         # position or heading), at its speed; the plan's poses it has already reached are
         # dropped. The lead-in straight is long enough that the smoothing keeps its heading
@@ -142,25 +226,30 @@ class PathToTrajectory(Node):
         lead = [(present.x_m, present.y_m, present.theta_rad),
                 (present.x_m + step * math.cos(travel), present.y_m + step * math.sin(travel),
                  present.theta_rad)]
-        # The plan's poses up to the one nearest the present point are behind the robot, and
-        # those within the lead-in (or `rejoin`) of it are passed by it.
-        distances = [math.hypot(x - present.x_m, y - present.y_m) for x, y, _ in poses]
-        nearest = distances.index(min(distances))
-        reach = max(step, float(self.values['rejoin']))
-        ahead = [pose for pose, distance in zip(poses[nearest + 1:], distances[nearest + 1:])
-                 if distance > reach]
-        if not ahead and distances[-1] > float(self.values['rejoin']):
+        reach = self._reach_m()
+        ahead = _beyond(poses[nearest + 1:], distances[nearest + 1:], reach)
+        if not ahead and distances[-1] > rejoin:
             ahead = [poses[-1]]                  # the goal itself, nearer than the lead-in
-        return lead + ahead, present.v_m_s
+        return lead + ahead, present.v_m_s, math.nan
 
-    def _present(self, now_ns: int) -> Optional[ReferenceSample]:
+    def _present(self, now_ns: int,
+                 first: Tuple[float, float, float]) -> Optional[ReferenceSample]:
+        """Give the reference now, None if there is none to go on from.
+
+        Once the last plan is done its end, at rest, where the new plan starts (``first``
+        within ``rejoin`` of it); else None: the robot may have been driven away since (a
+        teleop), and the plan, a planner's from where the robot is, starts from rest.
+        """
         if self.current is None:
             return None
         start, trajectory = self.current
         t = (now_ns - start) * 1e-9
-        if t >= trajectory.duration_s:
-            return None                  # the last plan is done: start from rest
-        return trajectory.sample(t)
+        if t < trajectory.duration_s:
+            return trajectory.sample(t)
+        end = trajectory.sample(trajectory.duration_s)
+        if math.hypot(first[0] - end.x_m, first[1] - end.y_m) > float(self.values['rejoin']):
+            return None
+        return end._replace(v_m_s=0.0, w_rad_s=0.0)
 
     def _samples(self, trajectory: Trajectory) -> List[ReferenceSample]:
         period = 1.0 / float(self.values['rate'])
@@ -173,6 +262,19 @@ class PathToTrajectory(Node):
                                          w_dot_rad_s2=0.0)
             samples.append(sample)
         return samples
+
+
+def _beyond(poses: List[Tuple[float, float, float]], distances: List[float],
+            reach_m: float) -> List[Tuple[float, float, float]]:
+    """Give the poses from the first beyond ``reach_m`` of the present point on.
+
+    Those before it are passed; a later one as near (a plan that loops back to where the
+    robot is) is kept.
+    """
+    for index, distance in enumerate(distances):
+        if distance > reach_m:
+            return poses[index:]
+    return []
 
 
 def _turned(orientation) -> bool:
