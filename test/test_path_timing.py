@@ -23,7 +23,7 @@ from wmr_control.core.path_timing import (constant_speed, MAX_ACCEL_M_S2, plan_p
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.shaping import MotorEnvelope
 from wmr_control.core.trajectories import Backward, make_trajectory, TurnInPlace
-from wmr_control.errors import TrajectoryError
+from wmr_control.errors import InvalidParameterError, TrajectoryError
 from wmr_sim.closed_loop import LoopConfig, simulate
 
 ROBOT, MOTOR = RobotParams(), MotorParams()
@@ -208,6 +208,23 @@ def test_a_plan_ends_facing_its_goals_heading_turned_on_the_spot(goal_rad):
     # turn was timed to the grip alone and saturated).
     assert log.column('theta')[-1] == pytest.approx(goal_rad, abs=1e-3)
     assert not np.any(log.column('saturated'))
+
+
+def test_a_plan_for_a_robot_at_rest_facing_elsewhere_turns_to_it_first():
+    way = [(0.0, 0.0, math.nan), (1.0, 0.0, math.nan), (1.0, 1.0, math.nan)]
+    plan = timed_plan(way, ROBOT, MOTOR, start_heading_rad=-2.0)
+    assert [type(piece) for piece in plan.pieces] == [TurnInPlace, TimedPath]
+    begin = plan.sample(0.0)
+    assert (begin.x_m, begin.y_m, begin.theta_rad, begin.v_m_s, begin.w_rad_s) == \
+        pytest.approx((0.0, 0.0, -2.0, 0.0, 0.0), abs=1e-12)
+    assert plan.sample(plan.starts_s[1]).theta_rad == pytest.approx(0.0, abs=1e-9)
+    headings = np.unwrap([plan.sample(t).theta_rad
+                          for t in np.linspace(0.0, plan.duration_s, 2001)])
+    assert np.max(np.abs(np.diff(headings))) < 0.01                    # no step
+    # Facing its way already: what timed_path gives.
+    assert isinstance(timed_plan(way, ROBOT, MOTOR, start_heading_rad=0.0), TimedPath)
+    with pytest.raises(InvalidParameterError, match='a start heading is for a robot at rest'):
+        timed_plan(way, ROBOT, MOTOR, v_start_m_s=0.2, start_heading_rad=0.0)
 
 
 @pytest.mark.parametrize('grip', [MAX_ACCEL_M_S2, 1.0])
