@@ -17,6 +17,7 @@ from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -764,6 +765,59 @@ def test_a_planners_path_drives_the_simulated_robot_within_a_millimetre(ros, nam
     speeds = [msg.twist.twist.linear.x for msg in odometry.messages]
     if name == 'reversing':
         assert min(speeds) < -0.3 and max(speeds) > 0.3             # forward, then backing
+    x, y, theta = odometry_pose(odometry.last)
+    assert (x, y) == pytest.approx(goal[:2], abs=0.01)
+    assert math.remainder(theta - goal[2], 2.0 * math.pi) == pytest.approx(0.0, abs=0.01)
+
+
+def test_a_planner_replanning_once_a_second_brings_the_robot_to_its_goal_pose(ros):
+    """Nav2's navigator replans once a second, from the robot to the goal, all the way in.
+
+    NavFn's kind of plan on an open floor (a straight line, poses every 5 cm, the identity
+    on the way, the goal's heading across it) from the robot's odometry pose; the pipeline
+    as in the test above. Replans come while it drives, brakes, turns to the goal's heading
+    and stands there: it stays on its reference (no jump), ends at the goal pose, and the
+    replans on arrival are kept to (their lead-in once drove the robot off the goal).
+    """
+    from nav_msgs.msg import Path as PathMessage
+    from wmr_control.nodes.path_to_trajectory import PathToTrajectory
+    goal = (2.0, 0.0, 0.5 * math.pi)
+    sim_time = [Parameter('use_sim_time', value=True)]
+    ros.add(SimPlant(context=ros.context, parameter_overrides=[
+        Parameter('real_time_factor', value=0.0)]))
+    ros.add(KinematicController(context=ros.context, parameter_overrides=sim_time))
+    controller = ros.add(DynamicController(context=ros.context, parameter_overrides=sim_time))
+    timer = ros.add(PathToTrajectory(context=ros.context, parameter_overrides=sim_time))
+    planner = ros.add(Node('planner_server', context=ros.context,
+                           parameter_overrides=sim_time))
+    plan_pub = planner.create_publisher(PathMessage, 'plan', 10)
+    errors = Collector(planner, Vector3Stamped, 'tracking_error', 10000)
+    odometry = Collector(planner, Odometry, 'odom', 10000)
+
+    def replan_callback():
+        if not odometry.messages:
+            return
+        x, y, _ = odometry_pose(odometry.last)
+        count = max(1, int(math.hypot(goal[0] - x, goal[1] - y) / 0.05))
+        points = [(x + (goal[0] - x) * k / count, y + (goal[1] - y) * k / count)
+                  for k in range(count)]
+        plan_pub.publish(plan_message(points + [goal]))
+    planner.create_timer(1.0, replan_callback)
+    assert ros.spin_until(lambda: timer.current is not None, 20.0)
+    start = timer.current[0]
+
+    def settled():
+        begin, trajectory = timer.current
+        end = begin + int((trajectory.duration_s + 0.5) * 1e9)
+        return len(errors) and stamp_to_ns(errors.last.header.stamp) >= end
+    assert ros.spin_until(settled, 120.0)
+    during = [math.hypot(e.vector.x, e.vector.y) for e in errors.messages
+              if stamp_to_ns(e.header.stamp) >= start]
+    assert math.sqrt(sum(e * e for e in during) / len(during)) <= 1e-3
+    # No jump: 3.2 mm at most, the start from rest (a lead-in off the goal went 0.42 m).
+    assert max(during) <= 5e-3, max(during)
+    assert controller.counters['saturated'] == 0
+    assert timer.plans >= 2 and timer.kept >= 2 and timer.refused == 0   # taken, then kept
     x, y, theta = odometry_pose(odometry.last)
     assert (x, y) == pytest.approx(goal[:2], abs=0.01)
     assert math.remainder(theta - goal[2], 2.0 * math.pi) == pytest.approx(0.0, abs=0.01)
