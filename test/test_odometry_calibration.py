@@ -285,6 +285,28 @@ def _calibrate_through_firmware(tmp_path, domain, ends):
             return _drive_calibrate(harness, out, source, ends)
 
 
+def _at_rest(harness, still_s=0.5, timeout_s=30.0):
+    """Give the harness's true pose once the robot has stood still for ``still_s``.
+
+    By the harness's own clock: its poses over the last ``still_s`` of simulated time, all
+    newer than when this was asked, within 0.05 mm and 0.1 mrad of each other. (The end
+    read 0.5 s of the host's clock after the prompt was once 1 to 2 mm from where the robot
+    came to rest, on a busy host: the fit's residual 1.2 mm.)
+    """
+    asked_us = harness.poses[-1].sim_us if harness.poses else 0.0
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        poses = [pose for pose in list(harness.poses) if pose.sim_us > asked_us]
+        if poses and poses[-1].sim_us - poses[0].sim_us >= still_s * 1e6:
+            recent = [pose for pose in poses if pose.sim_us >= poses[-1].sim_us - still_s * 1e6]
+            last = recent[-1]
+            if all(math.hypot(pose.x - last.x, pose.y - last.y) < 5e-5
+                   and abs(pose.theta - last.theta) < 1e-4 for pose in recent):
+                return last
+        time.sleep(0.05)
+    raise AssertionError(f'the robot did not come to rest within {timeout_s} s')
+
+
 def _drive_calibrate(harness, out, source, ends):
     process = subprocess.Popen(
         [sys.executable, '-u', '-m', 'wmr_control.cli.calibrate', '--out', str(out),
@@ -310,14 +332,13 @@ def _drive_calibrate(harness, out, source, ends):
         while process.poll() is None and time.monotonic() < deadline:
             text = ''.join(shown)
             if text.count('Enter to drive') > placed:
-                start = harness.poses[-1]          # the robot is placed: where it stands
+                start = _at_rest(harness)          # the robot is placed: where it stands
                 starts.append(start)
                 process.stdin.write('\n')
                 process.stdin.flush()
                 placed += 1
             elif text.count('Where did the robot end') > measured:
-                time.sleep(0.5)                    # at rest (the watchdog stopped it)
-                end = harness.poses[-1]
+                end = _at_rest(harness)            # the watchdog stopped it
                 dx, dy = end.x - start.x, end.y - start.y
                 along = math.cos(start.theta) * dx + math.sin(start.theta) * dy
                 across = -math.sin(start.theta) * dx + math.cos(start.theta) * dy
@@ -340,7 +361,9 @@ def _drive_calibrate(harness, out, source, ends):
         dx, dy = end.x - begin.x, end.y - begin.y
         truth.append(f'run {run} truly ended at '
                      f'{1e3 * (math.cos(begin.theta) * dx + math.sin(begin.theta) * dy):.1f} '
-                     f'{1e3 * (-math.sin(begin.theta) * dx + math.cos(begin.theta) * dy):.1f} mm')
+                     f'{1e3 * (-math.sin(begin.theta) * dx + math.cos(begin.theta) * dy):.1f} mm'
+                     + (f', typed {typed[run - 1][0] * 1e3:.0f} {typed[run - 1][1] * 1e3:.0f}'
+                        if run <= len(typed) else ''))
     out.mkdir(parents=True, exist_ok=True)
     (out / 'test_transcript.txt').write_text(text + '\n' + '\n'.join(truth) + '\n')
     assert process.returncode == 0, text[-2000:] + process.stderr.read()[-3000:]
