@@ -374,8 +374,19 @@ def _power_cycles(tmp_path, image, count):
     for _ in range(count):
         harness, link = _start(tmp_path, eeprom=image)
         try:
-            link.send(protocol.HelloRequest(1))
-            counts.append(link.first(protocol.Hello).boot_count)
+            # Asked once the board has booted, and again each second: a request sent before
+            # its UART was up was lost once beside the other worker's tests (no HELLO in 1 s).
+            deadline = time.monotonic() + 10.0
+            while not harness.boots and time.monotonic() < deadline:
+                time.sleep(0.01)
+            hello = None
+            for attempt in range(5):
+                link.send(protocol.HelloRequest(1 + attempt))
+                hello = link.first(protocol.Hello)
+                if hello is not None:
+                    break
+            assert hello is not None, 'the board never answered HELLO'
+            counts.append(hello.boot_count)
         finally:
             link.port.close()
             harness.stop()
