@@ -718,6 +718,21 @@ def test_a_plan_it_cannot_time_is_refused_and_said(ros, capfd, plan, message):
     assert message in capfd.readouterr().err and timer.plans == 0
 
 
+def _simulated_path_pipeline(ros):
+    """Start path_to_trajectory, the controllers and a lockstep sim_plant: (controller, timer).
+
+    Lockstep with its default timeout: a loaded machine slows the run, never the loop.
+    """
+    from wmr_control.nodes.path_to_trajectory import PathToTrajectory
+    sim_time = [Parameter('use_sim_time', value=True)]
+    ros.add(SimPlant(context=ros.context, parameter_overrides=[
+        Parameter('real_time_factor', value=0.0)]))
+    ros.add(KinematicController(context=ros.context, parameter_overrides=sim_time))
+    controller = ros.add(DynamicController(context=ros.context, parameter_overrides=sim_time))
+    timer = ros.add(PathToTrajectory(context=ros.context, parameter_overrides=sim_time))
+    return controller, timer
+
+
 #: The pipeline's plans: NavFn's kind (positions only, the identity everywhere), NavFn's with
 #: the goal's heading in its last pose (facing -y, across the approach), and Smac's kind that
 #: reverses (a cusp, then backing round an arc into a bay facing +y); where each ends.
@@ -737,15 +752,8 @@ def test_a_planners_path_drives_the_simulated_robot_within_a_millimetre(ros, nam
     the plan gives one (turned on the spot there), else where the path leads.
     """
     from nav_msgs.msg import Path as PathMessage
-    from wmr_control.nodes.path_to_trajectory import PathToTrajectory
     points, goal = PIPELINE_PLANS[name]
-    sim_time = [Parameter('use_sim_time', value=True)]
-    # Lockstep with its default timeout: a loaded machine slows the run, never the loop.
-    ros.add(SimPlant(context=ros.context, parameter_overrides=[
-        Parameter('real_time_factor', value=0.0)]))
-    ros.add(KinematicController(context=ros.context, parameter_overrides=sim_time))
-    controller = ros.add(DynamicController(context=ros.context, parameter_overrides=sim_time))
-    timer = ros.add(PathToTrajectory(context=ros.context, parameter_overrides=sim_time))
+    controller, timer = _simulated_path_pipeline(ros)
     planner = ros.node('planner_server')
     plan_pub = planner.create_publisher(PathMessage, 'plan', 10)
     errors = Collector(planner, Vector3Stamped, 'tracking_error', 5000)
@@ -780,16 +788,10 @@ def test_a_planner_replanning_once_a_second_brings_the_robot_to_its_goal_pose(ro
     replans on arrival are kept to (their lead-in once drove the robot off the goal).
     """
     from nav_msgs.msg import Path as PathMessage
-    from wmr_control.nodes.path_to_trajectory import PathToTrajectory
     goal = (2.0, 0.0, 0.5 * math.pi)
-    sim_time = [Parameter('use_sim_time', value=True)]
-    ros.add(SimPlant(context=ros.context, parameter_overrides=[
-        Parameter('real_time_factor', value=0.0)]))
-    ros.add(KinematicController(context=ros.context, parameter_overrides=sim_time))
-    controller = ros.add(DynamicController(context=ros.context, parameter_overrides=sim_time))
-    timer = ros.add(PathToTrajectory(context=ros.context, parameter_overrides=sim_time))
+    controller, timer = _simulated_path_pipeline(ros)
     planner = ros.add(Node('planner_server', context=ros.context,
-                           parameter_overrides=sim_time))
+                           parameter_overrides=[Parameter('use_sim_time', value=True)]))
     plan_pub = planner.create_publisher(PathMessage, 'plan', 10)
     errors = Collector(planner, Vector3Stamped, 'tracking_error', 10000)
     odometry = Collector(planner, Odometry, 'odom', 10000)
