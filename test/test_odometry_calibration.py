@@ -4,8 +4,10 @@ Pure tests, then calibrate through the firmware in simavr with the ends typed at
 """
 
 import contextlib
+import functools
 import json
 import math
+from pathlib import Path
 import subprocess
 import sys
 import threading
@@ -161,6 +163,64 @@ def test_a_tape_measured_end_is_read_in_mm_and_bad_lines_are_named():
     wait_for_placement('run', io.StringIO('\n'), io.StringIO())
     with pytest.raises(InvalidParameterError, match='stdin ended'):
         wait_for_placement('run', io.StringIO(''), io.StringIO())
+
+
+def _lagging_robot(lag_s, recorded):
+    """Give a stand-in for the tracker and its bag: wheels that stop ``lag_s`` after a square.
+
+    Counts at 100 Hz for as long as the tracker is asked to run (``duration``), both wheels
+    turning 400 counts/s until the square's end plus ``lag_s``, then standing. Each run's
+    arguments go to ``recorded``.
+    """
+    def run_tracker(arguments, label):
+        recorded.append(arguments)
+
+    def read_telemetry(bag):
+        duration = float(next(argument for argument in recorded[-1]
+                              if argument.startswith('duration:=')).split(':=')[1])
+        times = np.arange(0.0, duration + 1e-9, 0.01)
+        turning = np.minimum(times, UmbmarkSquare(0.5).duration_s + lag_s) * 400.0
+        return times, np.round(np.column_stack([turning, turning])), None, COUNTS
+    return run_tracker, read_telemetry
+
+
+@pytest.mark.parametrize('lag_s, refused', [(0.3, False), (1.4, False), (3.0, True)])
+def test_a_square_is_held_at_rest_and_refused_if_its_wheels_still_turn(monkeypatch, lag_s,
+                                                                       refused):
+    """Each square runs 2 s past its end; wheels still turning then refuse it, unasked.
+
+    The counts must end where the robot comes to rest, where its end is measured: a robot
+    that stops 0.3 s or 1.4 s after the square ends is measured as usual; one still turning
+    in the recording's last 0.5 s is refused before anyone is asked to measure it.
+    """
+    import io
+    from wmr_control.cli import calibrate_odometry
+    from wmr_control.errors import MeasurementError
+    recorded = []
+    run_tracker, read_telemetry = _lagging_robot(lag_s, recorded)
+    monkeypatch.setattr(calibrate_odometry, 'read_telemetry', read_telemetry)
+    shown = io.StringIO()
+    drive = functools.partial(
+        calibrate_odometry.drive_squares, run_tracker, ['-p', 'backend:=serial'], 0.5, 1,
+        NOMINAL, Path('/nonexistent'), False, 'nominal', io.StringIO('\n0 0\n\n0 0\n'), shown)
+    if refused:
+        with pytest.raises(MeasurementError, match=r'nominal square cw 1/1: the wheels had '
+                           r'not stopped in the last 0.5 s .* \(right 200, left 200 counts'):
+            drive()
+        assert 'Where did the robot end' not in shown.getvalue()
+    else:
+        squares = drive()
+        assert len(squares.runs) == 2 and shown.getvalue().count('Where did the robot end') == 2
+    assert f'duration:={UmbmarkSquare(0.5).duration_s + 2.0!r}' in recorded[0]
+
+
+def test_a_recording_too_short_to_show_the_robot_at_rest_is_refused():
+    from wmr_control.cli.calibrate_odometry import check_at_rest
+    from wmr_control.errors import MeasurementError
+    times = np.array([0.0, 0.2, 0.4])
+    with pytest.raises(MeasurementError, match='square ccw 1/2: .*its recording is shorter'):
+        check_at_rest('square ccw 1/2', Path('bag'), times, np.zeros((3, 2)))
+    check_at_rest('square ccw 1/2', Path('bag'), np.append(times, 0.6), np.zeros((4, 2)))
 
 
 @pytest.mark.parametrize('seed', [0, 1, 2])

@@ -1,8 +1,9 @@
 """calibrate's odometry step: UMBmark's squares driven, their true ends taken, the geometry fitted.
 
 Each run drives ``umbmark_cw:SIDE`` or ``umbmark_ccw:SIDE`` with the tracker (configuration c,
-following the robot's own encoder odometry, as on the floor) and records it; its encoder
-counts come from the bag's wheel_telemetry. Where the robot really ended comes from the
+following the robot's own encoder odometry, as on the floor) and records it, held at rest
+past the square's end until the robot stands; its encoder counts come from the bag's
+wheel_telemetry. Where the robot really ended comes from the
 simulator's ground_truth (``--backend sim``) or, on a robot, from the user: a tape measure
 from the start mark, typed in millimetres at the prompt (or piped in, a line a run), or
 from an external pose source (``--external-pose TOPIC``: motion capture, a localizer), its
@@ -18,13 +19,16 @@ from pathlib import Path
 import sys
 from typing import Callable, Dict, List, Optional, Sequence, TextIO, Tuple
 
+import numpy as np
+
 from wmr_control.cli.analyze import read_run
 from wmr_control.cli.identify import read_telemetry
-from wmr_control.core.odometry_calibration import (end_in_start_frame, fit_geometry,
-                                                   GeometryFit, OdometryRun, replay,
-                                                   umbmark_error_m)
+from wmr_control.core.odometry_calibration import (counts_moved_at_end, end_in_start_frame,
+                                                   fit_geometry, GeometryFit, OdometryRun,
+                                                   replay, umbmark_error_m)
 from wmr_control.core.robot import RobotParams
-from wmr_control.errors import InvalidParameterError
+from wmr_control.core.trajectories import UmbmarkSquare
+from wmr_control.errors import InvalidParameterError, MeasurementError
 from wmr_control.ros.params import ROBOT_SPECS
 
 #: What the odometry counts with, and what this step calibrates (the first stays nominal).
@@ -32,6 +36,16 @@ GEOMETRY = ('robot.wheel_radius', 'robot.half_track', 'robot.wheel_diameter_rati
 START_POSE = (0.0, 0.0, 0.0)     # UMBmark's squares start at their first corner, along +x
 DIRECTIONS = ('cw', 'ccw')
 RunTracker = Callable[[List[str], str], None]
+#: Each square is run this long past its end, its reference at rest on the start mark, so
+#: that its recording goes on until the robot stands, as the end measured on the floor is
+#: where it stands. (Stopped at the square's end, a run through the firmware on a busy host
+#: ended its counts with the wheels still turning: the fit's residual 1 mm, on ends typed to
+#: the millimetre.)
+REST_HOLD_S = 2.0
+#: Over the last STILL_WINDOW_S of a run's recording, the wheels may turn at most
+#: STILL_COUNTS counts (an encoder flickering at an edge): more, and the run is refused.
+STILL_WINDOW_S = 0.5
+STILL_COUNTS = 2
 
 
 @dataclass(frozen=True)
@@ -129,8 +143,10 @@ def drive_squares(run_tracker: RunTracker, arguments: Sequence[str], side_m: flo
                     start = poses.take(f'the start of {label}')
             run_tracker(list(arguments) + [
                 '-p', f'trajectory:=umbmark_{direction}:{side_m!r}', '-p', f'record:={bag}',
+                '-p', f'duration:={UmbmarkSquare(side_m).duration_s + REST_HOLD_S!r}',
                 '-p', 'settle_time:=0.0'], label)
-            _, counts, _, counts_per_rev = read_telemetry(bag)
+            times, counts, _, counts_per_rev = read_telemetry(bag)
+            check_at_rest(label, bag, times, counts)
             if simulated:
                 truth = read_run(bag).truth
                 end = truth[max(truth)][:2]
@@ -145,6 +161,20 @@ def drive_squares(run_tracker: RunTracker, arguments: Sequence[str], side_m: flo
             errors[direction].append((end[0] - believed[0], end[1] - believed[1]))
             runs.append(OdometryRun(counts, START_POSE, tuple(end)))
     return Squares(runs, umbmark_error_m(errors['cw'], errors['ccw']), counts_per_rev)
+
+
+def check_at_rest(label: str, bag: Path, times_s: np.ndarray, counts: np.ndarray) -> None:
+    """Refuse a run whose recorded counts end before the wheels stopped (MeasurementError)."""
+    moved = counts_moved_at_end(times_s, counts, STILL_WINDOW_S)
+    if moved is None or max(moved) > STILL_COUNTS:
+        turned = ('its recording is shorter than that' if moved is None else
+                  f'right {moved[0]:.0f}, left {moved[1]:.0f} counts')
+        raise MeasurementError(
+            f'{label}: the wheels had not stopped in the last {STILL_WINDOW_S:g} s of {bag} '
+            f'({turned}; at most {STILL_COUNTS}), though the square was held at rest '
+            f'{REST_HOLD_S:g} s past its end: its counts would not end where the robot did. '
+            'Check that the robot stands still on its own (a slope, a wheel off the floor, '
+            'a motor driven with no command), then run calibrate again')
 
 
 def fit(squares: Squares, nominal: RobotParams, tape_m: float) -> GeometryFit:

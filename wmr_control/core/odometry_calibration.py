@@ -19,7 +19,7 @@ and no small-angle approximation. The mean wheel radius is not observable on a c
 
 from dataclasses import dataclass, replace
 import math
-from typing import Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -163,3 +163,20 @@ def end_in_start_frame(start_pose: Pose, end_pose: Pose) -> Tuple[float, float]:
     # transform_between(start, origin) is the start's inverse: it takes the frame to the start.
     x, y, _ = compose(transform_between(start_pose, IDENTITY), end_pose)
     return x, y
+
+
+def counts_moved_at_end(times_s: np.ndarray, counts: np.ndarray,
+                        window_s: float) -> Optional[np.ndarray]:
+    """Give how far each wheel turned over the last ``window_s`` of a run [counts], (2,).
+
+    ``times_s`` (N,) and ``counts`` (N, 2), as read from a run's bag; the net change from the
+    last sample at least ``window_s`` before the end to the end. None if the run is shorter.
+    A run's counts that still change there end before the robot stopped: an end measured
+    where it came to rest is not the end they count to.
+    """
+    times_s = np.asarray(times_s, dtype=float)
+    counts = np.asarray(counts, dtype=float)
+    before = np.flatnonzero(times_s <= times_s[-1] - window_s)
+    if before.size == 0:
+        return None
+    return np.abs(counts[-1] - counts[before[-1]])
