@@ -8,6 +8,7 @@ import functools
 import json
 import math
 from pathlib import Path
+import re
 import subprocess
 import sys
 import threading
@@ -165,11 +166,12 @@ def test_a_tape_measured_end_is_read_in_mm_and_bad_lines_are_named():
         wait_for_placement('run', io.StringIO(''), io.StringIO())
 
 
-def _lagging_robot(lag_s, recorded):
+def _lagging_robot(lag_s, hunt_counts, recorded):
     """Give a stand-in for the tracker and its bag: wheels that stop ``lag_s`` after a square.
 
     Counts at 100 Hz for as long as the tracker is asked to run (``duration``), both wheels
-    turning 400 counts/s until the square's end plus ``lag_s``, then standing. Each run's
+    turning 400 counts/s until the square's end plus ``lag_s``, then standing, hunting
+    ``hunt_counts`` either way at 2 Hz (a controller holding the robot at rest). Each run's
     arguments go to ``recorded``.
     """
     def run_tracker(arguments, label):
@@ -179,34 +181,43 @@ def _lagging_robot(lag_s, recorded):
         duration = float(next(argument for argument in recorded[-1]
                               if argument.startswith('duration:=')).split(':=')[1])
         times = np.arange(0.0, duration + 1e-9, 0.01)
-        turning = np.minimum(times, UmbmarkSquare(0.5).duration_s + lag_s) * 400.0
+        stop = UmbmarkSquare(0.5).duration_s + lag_s
+        turning = np.minimum(times, stop) * 400.0 + np.where(
+            times > stop, hunt_counts * np.sin(2.0 * math.pi * 2.0 * (times - stop)), 0.0)
         return times, np.round(np.column_stack([turning, turning])), None, COUNTS
     return run_tracker, read_telemetry
 
 
-@pytest.mark.parametrize('lag_s, refused', [(0.3, False), (1.4, False), (3.0, True)])
-def test_a_square_is_held_at_rest_and_refused_if_its_wheels_still_turn(monkeypatch, lag_s,
-                                                                       refused):
+@pytest.mark.parametrize('lag_s, hunt_counts, refused', [
+    (0.3, 0, False), (1.4, 0, False), (0.3, 8, False), (3.0, 0, True), (1.85, 0, True)])
+def test_a_square_is_held_at_rest_and_refused_if_its_wheels_still_turn(
+        monkeypatch, lag_s, hunt_counts, refused):
     """Each square runs 2 s past its end; wheels still turning then refuse it, unasked.
 
     The counts must end where the robot comes to rest, where its end is measured: a robot
-    that stops 0.3 s or 1.4 s after the square ends is measured as usual; one still turning
-    in the recording's last 0.5 s is refused before anyone is asked to measure it.
+    that stops 0.3 s or 1.4 s after the square ends, or hunts 8 counts (0.8 mm) about where
+    it stopped, is measured as usual; one whose wheels still travel more than 5 mm in the
+    recording's last 0.5 s is refused before anyone is asked to measure it.
     """
     import io
     from wmr_control.cli import calibrate_odometry
     from wmr_control.errors import MeasurementError
     recorded = []
-    run_tracker, read_telemetry = _lagging_robot(lag_s, recorded)
+    run_tracker, read_telemetry = _lagging_robot(lag_s, hunt_counts, recorded)
     monkeypatch.setattr(calibrate_odometry, 'read_telemetry', read_telemetry)
     shown = io.StringIO()
     drive = functools.partial(
         calibrate_odometry.drive_squares, run_tracker, ['-p', 'backend:=serial'], 0.5, 1,
         NOMINAL, Path('/nonexistent'), False, 'nominal', io.StringIO('\n0 0\n\n0 0\n'), shown)
     if refused:
-        with pytest.raises(MeasurementError, match=r'nominal square cw 1/1: the wheels had '
-                           r'not stopped in the last 0.5 s .* \(right 200, left 200 counts'):
+        with pytest.raises(MeasurementError, match=(
+                r'nominal square cw 1/1: the wheels had not stopped in the last 0.5 s .* '
+                r'\(right (\d+\.\d) mm, left \1 mm; at most 5 mm\)')) as refusal:
             drive()
+        # What they travelled then: 400 counts/s of 3200 a turn, until they stopped.
+        travelled_mm = 400.0 * min(lag_s - 1.5, 0.5) * 2.0 * math.pi * 0.05 / COUNTS * 1e3
+        said = re.search(r'right (\d+\.\d) mm', str(refusal.value)).group(1)
+        assert float(said) == pytest.approx(travelled_mm, rel=0.05)
         assert 'Where did the robot end' not in shown.getvalue()
     else:
         squares = drive()
@@ -219,8 +230,9 @@ def test_a_recording_too_short_to_show_the_robot_at_rest_is_refused():
     from wmr_control.errors import MeasurementError
     times = np.array([0.0, 0.2, 0.4])
     with pytest.raises(MeasurementError, match='square ccw 1/2: .*its recording is shorter'):
-        check_at_rest('square ccw 1/2', Path('bag'), times, np.zeros((3, 2)))
-    check_at_rest('square ccw 1/2', Path('bag'), np.append(times, 0.6), np.zeros((4, 2)))
+        check_at_rest('square ccw 1/2', Path('bag'), times, np.zeros((3, 2)), COUNTS, NOMINAL)
+    check_at_rest('square ccw 1/2', Path('bag'), np.append(times, 0.6), np.zeros((4, 2)),
+                  COUNTS, NOMINAL)
 
 
 @pytest.mark.parametrize('seed', [0, 1, 2])

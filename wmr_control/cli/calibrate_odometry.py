@@ -42,10 +42,13 @@ RunTracker = Callable[[List[str], str], None]
 #: ended its counts with the wheels still turning: the fit's residual 1 mm, on ends typed to
 #: the millimetre.)
 REST_HOLD_S = 2.0
-#: Over the last STILL_WINDOW_S of a run's recording, the wheels may turn at most
-#: STILL_COUNTS counts (an encoder flickering at an edge): more, and the run is refused.
+#: Over the last STILL_WINDOW_S of a run's recording, each wheel's net travel may be at
+#: most STILL_TRAVEL_M: more, and the run is refused. A robot held at rest may hunt about it
+#: (through the firmware on a busy host, 7 counts of 1600 a turn, 1.4 mm, back and forth);
+#: a run that ended still turning, before the hold, did 2 and 4 counts every 10 ms (20 and
+#: 40 mm in 0.5 s).
 STILL_WINDOW_S = 0.5
-STILL_COUNTS = 2
+STILL_TRAVEL_M = 0.005
 
 
 @dataclass(frozen=True)
@@ -146,7 +149,7 @@ def drive_squares(run_tracker: RunTracker, arguments: Sequence[str], side_m: flo
                 '-p', f'duration:={UmbmarkSquare(side_m).duration_s + REST_HOLD_S!r}',
                 '-p', 'settle_time:=0.0'], label)
             times, counts, _, counts_per_rev = read_telemetry(bag)
-            check_at_rest(label, bag, times, counts)
+            check_at_rest(label, bag, times, counts, counts_per_rev, robot)
             if simulated:
                 truth = read_run(bag).truth
                 end = truth[max(truth)][:2]
@@ -163,18 +166,28 @@ def drive_squares(run_tracker: RunTracker, arguments: Sequence[str], side_m: flo
     return Squares(runs, umbmark_error_m(errors['cw'], errors['ccw']), counts_per_rev)
 
 
-def check_at_rest(label: str, bag: Path, times_s: np.ndarray, counts: np.ndarray) -> None:
-    """Refuse a run whose recorded counts end before the wheels stopped (MeasurementError)."""
+def check_at_rest(label: str, bag: Path, times_s: np.ndarray, counts: np.ndarray,
+                  counts_per_rev: int, robot: RobotParams) -> None:
+    """Refuse a run whose recorded counts end before the wheels stopped (MeasurementError).
+
+    ``times_s`` (N,) and ``counts`` (N, 2) right/left, as read from the run's bag; each
+    wheel's travel from its counts with ``robot``'s radius for it.
+    """
     moved = counts_moved_at_end(times_s, counts, STILL_WINDOW_S)
-    if moved is None or max(moved) > STILL_COUNTS:
-        turned = ('its recording is shorter than that' if moved is None else
-                  f'right {moved[0]:.0f}, left {moved[1]:.0f} counts')
-        raise MeasurementError(
-            f'{label}: the wheels had not stopped in the last {STILL_WINDOW_S:g} s of {bag} '
-            f'({turned}; at most {STILL_COUNTS}), though the square was held at rest '
-            f'{REST_HOLD_S:g} s past its end: its counts would not end where the robot did. '
-            'Check that the robot stands still on its own (a slope, a wheel off the floor, '
-            'a motor driven with no command), then run calibrate again')
+    if moved is not None:
+        per_count = 2.0 * math.pi / counts_per_rev
+        travel = (moved[0] * per_count * robot.right_wheel_radius_m,
+                  moved[1] * per_count * robot.left_wheel_radius_m)
+        if max(travel) <= STILL_TRAVEL_M:
+            return
+    turned = ('its recording is shorter than that' if moved is None else
+              f'right {travel[0] * 1e3:.1f} mm, left {travel[1] * 1e3:.1f} mm')
+    raise MeasurementError(
+        f'{label}: the wheels had not stopped in the last {STILL_WINDOW_S:g} s of {bag} '
+        f'({turned}; at most {STILL_TRAVEL_M * 1e3:g} mm), though the square was held at '
+        f'rest {REST_HOLD_S:g} s past its end: its counts would not end where the robot did. '
+        'Check that the robot stands still on its own (a slope, a wheel off the floor, '
+        'a motor driven with no command), then run calibrate again')
 
 
 def fit(squares: Squares, nominal: RobotParams, tape_m: float) -> GeometryFit:
