@@ -476,7 +476,7 @@ def test_a_hidden_robot_is_identified_through_the_firmware_from_duty_and_counts(
         assert holds.sum() >= 4 and holds[0], (fit.theta / theta - 1, fit.theta_ci95 / theta)
 
 
-#: The hidden robot's encoders [counts per wheel turn] (the harness's default).
+#: The hidden robot's encoders [quadrature states per wheel turn] (the harness's default).
 HIDDEN_COUNTS_PER_REV = 3200
 
 
@@ -504,13 +504,19 @@ def _encoder_floor_m(trajectory: str, settle_s: float, duration_s: float) -> flo
     """
     from wmr_control.core.robot import RobotParams
     from wmr_control.core.trajectories import make_trajectory
+    from wmr_control.nodes.serial_bridge import SPECS
     robot = RobotParams()
+    # What the odometry counts: the firmware decodes two of the four states (x2), as the
+    # bridge's encoder.counts_per_rev says by default: 1600 a turn.
+    counted_per_rev = next(spec.default for spec in SPECS
+                           if spec.name == 'encoder.counts_per_rev')
+    assert counted_per_rev == HIDDEN_COUNTS_PER_REV // 2
     reference = make_trajectory(trajectory)
     start = reference.sample(0.0)
     distances = [math.hypot(reference.sample(t).x_m - start.x_m,
                             reference.sample(t).y_m - start.y_m)
                  for t in np.arange(settle_s, duration_s, 0.01)]
-    count_m = 2.0 * math.pi * robot.wheel_radius_m / HIDDEN_COUNTS_PER_REV
+    count_m = 2.0 * math.pi * robot.wheel_radius_m / counted_per_rev
     return count_m * (1.0 + math.sqrt(float(np.mean(np.square(distances)))) / robot.half_track_m)
 
 
@@ -570,7 +576,7 @@ def test_calibrate_through_the_firmware_then_c_beats_b_fivefold_within_2_mm(
     assert errors['c'] <= 0.002 and errors['b'] >= 5 * errors['c'], errors
     assert errors['before'] > errors['c'], errors
     # On the floor (the motion capture's pose) c's error is its odometry's plus what the
-    # encoders resolve: 0.46 mm at most here, against c's 0.14 to 0.16 mm. Measured
+    # encoders resolve: 0.92 mm at most here, against c's 0.14 to 0.16 mm. Measured
     # 2026-12-22: 0.00 to 0.2 mm above it, so b's true error (1.35 mm) came out 3.9 to 8.6
     # times c's true one; fivefold c's own error, always.
     floor = _encoder_floor_m('figure8', 5.0, 20.0)
