@@ -43,16 +43,6 @@ def make_lock() -> 'contextlib.AbstractContextManager[None]':
     return _held('.make.lock')
 
 
-def long_run_lock() -> 'contextlib.AbstractContextManager[None]':
-    """Hold the host for a minutes-long firmware run: one such run at a time across workers.
-
-    Two firmware calibrations at once on the two cores failed both (2026-12-22: the host could
-    not keep up with two boards in real time); the second waits for the first. (xdist's
-    loadgroup would do it, but under pytest 9.2 it no longer groups.)
-    """
-    return _held('.long_run.lock')
-
-
 def build(build_dir: Optional[Path] = None, **options: str) -> dict:
     """Make the firmware (and the harness); return {'flash': bytes, 'ram': bytes, 'elf': path}.
 

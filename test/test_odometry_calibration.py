@@ -20,7 +20,7 @@ import pytest
 import yaml
 
 from calibration_helpers import assert_calibration_meets_issue_21
-from firmware_helpers import build, Harness, long_run_lock, motion_capture, REPO, write_robot
+from firmware_helpers import build, Harness, motion_capture, REPO, write_robot
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.odometry import EncoderOdometry
 from wmr_control.core.odometry_calibration import (end_in_start_frame, fit_geometry,
@@ -349,12 +349,11 @@ def _calibrate_through_firmware(tmp_path, domain, ends):
     source = ['--odometry-only', '--tape', '0.002'] if ends == 'typed' else [
         '--odometry', '--external-pose', 'mocap', '--mass', '10.0', '--excitation-duration',
         '40']
-    with long_run_lock():           # never beside the other calibration through the firmware
-        harness = Harness(tmp_path / 'link', robot=write_robot(
-            tmp_path / 'robot.txt', RobotParams(), MotorParams(), truth=HIDDEN)).start()
-        mocap = motion_capture(harness, domain) if ends == 'mocap' else contextlib.nullcontext()
-        with mocap:
-            return _drive_calibrate(harness, out, source, ends)
+    harness = Harness(tmp_path / 'link', robot=write_robot(
+        tmp_path / 'robot.txt', RobotParams(), MotorParams(), truth=HIDDEN)).start()
+    mocap = motion_capture(harness, domain) if ends == 'mocap' else contextlib.nullcontext()
+    with mocap:
+        return _drive_calibrate(harness, out, source, ends)
 
 
 def _at_rest(harness, still_s=0.5, timeout_s=30.0):
@@ -446,15 +445,20 @@ def _drive_calibrate(harness, out, source, ends):
     return json.loads((out / 'odometry.json').read_text()), typed, out
 
 
+# Alone (tools/test.sh's serial phase), as every run of the host's pipeline through the
+# firmware at real time: beside the other worker's tests (a suite run on 2026-12-22, at
+# 790f78a) the host answered the odometry 90 to 290 ms late for the last 5 s of a square, and
+# the loop, which holds still under at most about 100 ms of delay (docs/BENCHMARKS.md),
+# rocked the robot back and forth 0.2 m where it should have stood: calibrate refused the
+# square, rightly.
+@pytest.mark.serial
 def test_calibrate_odometry_through_the_firmware_with_the_ends_typed_in(tmp_path, ros_domain):
     """Issue 21 through the firmware in simavr: UMBmark's squares, ends typed at the prompt.
 
     The hidden robot's wheels (0.5 % diameters, 2 % track) in the harness; the "tape" is the
     harness's true pose, typed in mm in the frame of each run's start (the robot stays where
     a run left it: every run starts there, as its odometry does), rounded to 1 mm, and
-    calibrate told the ends are read to 2 mm (--tape 0.002). Not a
-    serial test (test_hil.py's): the fit compares where the robot ended with what its
-    odometry counted, whatever the host's timing made of the path.
+    calibrate told the ends are read to 2 mm (--tape 0.002).
     """
     odometry, typed, out = _calibrate_through_firmware(tmp_path, ros_domain, 'typed')
     # The truth within the stated intervals (a 1 mm tape: 1e-3 and 2e-4 m wide, about).
