@@ -59,8 +59,9 @@ def publish_odometry(ros, node, publisher, stamps_ns=None, count=1, pose=(0.0, -
 
 
 def _publish_measurement_and_command(node, odom_pub, accel_pub, cmd_pub, v_c=0.2, w_c=0.1,
-                                     v_c_dot=0.0):
-    stamp = node.get_clock().now().nanoseconds
+                                     v_c_dot=0.0, age_s=0.0):
+    """Publish an odometry and the kinematic controller's answer, both stamped age_s ago."""
+    stamp = node.get_clock().now().nanoseconds - int(age_s * 1e9)
     odom_pub.publish(fill_odometry(Odometry(), stamp, 'odom', 'base_link', (0.0, 0.0, 0.0),
                                    0.0, 0.0))
     accel = AccelStamped()
@@ -120,6 +121,49 @@ def test_non_finite_commands_are_refused_and_counted(ros, dynamic_setup):
         status.message
     level, problems = controller.health(controller.counters)
     assert level == DiagnosticStatus.OK and problems == []
+
+
+@pytest.mark.parametrize('late_command, age_s, late', [
+    (None, 0.15, True), (0.2, 0.15, False), (None, 0.0, False)],
+    ids=['150 ms late at the default 50', '150 ms within 200', 'on time'])
+def test_commands_that_leave_long_after_their_odometry_are_counted_and_warned(
+        ros, late_command, age_s, late):
+    # A loaded host: the odometry and its answer reach the dynamic controller age_s after
+    # the sample (their stamp), as they did for 5 s on a suite run that rocked the robot.
+    overrides = [Parameter('cmd_timeout', value=5.0)] + (   # no stop while the test reads
+        [] if late_command is None else [Parameter('late_command', value=late_command)])
+    controller = ros.add(DynamicController(context=ros.context,
+                                           parameter_overrides=overrides))
+    controller.diagnostics_timer.cancel()       # reported when the test says, below
+    driver = ros.node('test_driver')
+    publishers = (driver.create_publisher(Odometry, 'odom', 10),
+                  driver.create_publisher(AccelStamped, 'cmd_accel', 10),
+                  driver.create_publisher(TwistStamped, 'cmd_vel', 10))
+    duty = Collector(driver, Float64MultiArray, 'wheel_duty')
+    diagnostics = Collector(driver, DiagnosticArray, '/diagnostics')
+    assert ros.spin_until(lambda: all(p.get_subscription_count() for p in publishers)
+                          and controller.duty_publisher.get_subscription_count())
+    controller.diagnostics_callback()           # the report before: nothing answered yet
+    assert ros.spin_until(lambda: len(diagnostics) >= 1)
+    before = {value.key: value.value for value in diagnostics.last.status[0].values}
+    assert before['worst_lateness_ms'] == 'no command answered an odometry'
+    for count in range(1, 6):
+        _publish_measurement_and_command(driver, *publishers, age_s=age_s)
+        assert ros.spin_until(lambda: len(duty) >= count)
+    assert controller.counters['commands'] == 5
+    assert controller.counters['late'] == (5 if late else 0)
+    controller.diagnostics_callback()
+    assert ros.spin_until(lambda: len(diagnostics) >= 2)
+    status = diagnostics.last.status[0]
+    values = {value.key: value.value for value in status.values}
+    assert float(values['worst_lateness_ms']) >= age_s * 1e3
+    assert values['late'] == ('5' if late else '0')
+    if late:
+        assert status.level == DiagnosticStatus.WARN
+        assert '5 of 5 commands left more than 50 ms after their odometry' in status.message
+    else:
+        assert status.level == DiagnosticStatus.OK and 'late' not in status.message, \
+            status.message
 
 
 def test_speed_limits_clamp_and_count(ros, dynamic_setup):

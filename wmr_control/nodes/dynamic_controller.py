@@ -24,7 +24,10 @@ convention of ros2_control), plus counters on ``/diagnostics``.
 Safety: no fresh cmd_vel for ``cmd_timeout`` seconds or no fresh odometry -> zero torque and
 duty, and a warning once. Non-finite commands are refused and counted (the last good one
 stands until the timeout). Speed and acceleration limits clamp commands (and count them);
-``max_torque`` clips torques; duty saturates at the driver's limit. 0 means no limit.
+``max_torque`` clips torques; duty saturates at the driver's limit. 0 means no limit. A
+wheel command that leaves more than ``late_command`` after the odometry it answers is counted
+late (a loaded host: past about 0.1 s the default loop rocks the robot where it should stand),
+and a second of mostly late ones is a warning.
 """
 
 import math
@@ -104,6 +107,11 @@ SPECS = [
                     '(widens that dead zone)', 0.0, 10.0),
     ros_params.Spec('odom_rate', 100.0, 'odometry messages per second: the period encoder '
                     'speeds are counted over (for that dead zone) [Hz]', 0.1, 10000.0),
+    ros_params.Spec('late_command', 0.05, 'a wheel command published more than this long '
+                    'after the odometry it answers is counted late, and more than half of a '
+                    "second's commands late is a warning on /diagnostics: with the default "
+                    'gains the loop holds still only while a command acts within about 0.1 s '
+                    'of its sample [s]', 1e-3, 10.0),
     ros_params.Spec('feedforward_wait', 0.1,
                     'how long a command waits for its cmd_accel (one stamped at an odometry, '
                     'or any while they come in pairs) before going without [s]', 0.0, 1.0),
@@ -158,6 +166,7 @@ class Settings:
         self.cmd_timeout_ns = int(float(values['cmd_timeout']) * 1e9)
         self.odom_timeout_ns = int(float(values['odom_timeout']) * 1e9)
         self.feedforward_wait_ns = int(float(values['feedforward_wait']) * 1e9)
+        self.late_command_ns = int(float(values['late_command']) * 1e9)
 
 
 class DynamicController(Node):
@@ -170,8 +179,10 @@ class DynamicController(Node):
         self.limiter = SpeedLimiter(self.settings.limits)
         use_stamped = bool(self.get_parameter('use_stamped').value)
         self.counters = {'commands': 0, 'saturated': 0, 'rejected_non_finite': 0, 'limited': 0,
-                         'timeouts': 0, 'missing_feedforward': 0}
+                         'timeouts': 0, 'missing_feedforward': 0, 'late': 0}
         self._reported_counters = dict(self.counters)   # at the last /diagnostics
+        # The most a wheel command has left after its odometry since the last report [ns].
+        self._worst_lateness_ns: Optional[int] = None
         self._odom: Dict[int, Tuple[float, float]] = {}
         self._newest_odom_ns = -1
         self._latest_odom: Optional[Tuple[int, float, float]] = None  # (received_ns, v, w)
@@ -411,6 +422,12 @@ class DynamicController(Node):
         self.counters['commands'] += 1
         self.counters['saturated'] += int(command.saturated)
         self._publish(stamp, command)
+        if stamp in self._odom:
+            # It answers that odometry: the host's share of the loop's delay, which past about
+            # 0.1 s rocks the robot where it should stand (a loaded host, docs/INTERFACES.md).
+            lateness = self.get_clock().now().nanoseconds - stamp
+            self._worst_lateness_ns = max(lateness, self._worst_lateness_ns or lateness)
+            self.counters['late'] += int(lateness > self.settings.late_command_ns)
         if self._stopped:         # after the command is out: a log call takes a while
             self.get_logger().info('commands and odometry present: driving')
             self._stopped = False
@@ -468,6 +485,10 @@ class DynamicController(Node):
             status.message += ': ' + ', '.join(problems)
         status.values = [KeyValue(key=key, value=str(value))
                          for key, value in self.counters.items()]
+        status.values.append(KeyValue(
+            key='worst_lateness_ms', value='no command answered an odometry' if
+            self._worst_lateness_ns is None else f'{self._worst_lateness_ns * 1e-6:.1f}'))
+        self._worst_lateness_ns = None
         status.values.append(KeyValue(key='battery_V', value='not measured (motor.'
                                       'battery_voltage)' if self.battery_V is None
                                       else f'{self.battery_V:.3f}'))
@@ -483,7 +504,8 @@ class DynamicController(Node):
         """Give the diagnostic level and what is wrong, from the counters' growth since before.
 
         ERROR: commands refused (non-finite) or timeouts (the motors were stopped by them);
-        WARN: more than half of the commands saturated, or commands without feedforward.
+        WARN: more than half of the commands saturated or late (``late_command``), or
+        commands without feedforward.
         """
         grown = {key: value - before.get(key, 0) for key, value in self.counters.items()}
         level, problems = DiagnosticStatus.OK, []
@@ -495,6 +517,11 @@ class DynamicController(Node):
         if grown['commands'] and grown['saturated'] > grown['commands'] / 2:
             level = max(level, DiagnosticStatus.WARN)
             problems.append(f"{grown['saturated']} of {grown['commands']} commands saturated")
+        if grown['commands'] and grown['late'] > grown['commands'] / 2:
+            level = max(level, DiagnosticStatus.WARN)
+            problems.append(f"{grown['late']} of {grown['commands']} commands left more than "
+                            f'{self.settings.late_command_ns * 1e-6:g} ms after their odometry '
+                            '(the host is late: the robot may rock where it should stand)')
         if grown['missing_feedforward'] > 0 and self.settings.mode != 'inversion':
             level = max(level, DiagnosticStatus.WARN)
             problems.append(f"{grown['missing_feedforward']} commands without cmd_accel")
