@@ -59,25 +59,30 @@ def test_the_bootstrap_interval_holds_the_median_of_a_known_population(rng):
     assert low < 1.0 < high and low < median < high and high - low < 0.1
 
 
-@pytest.mark.parametrize('delay_steps, rocks', [(10, False), (12, True)],
-                         ids=['100 ms: at rest', '120 ms: rocking'])
-def test_the_default_loop_comes_to_rest_under_100_ms_of_delay_and_rocks_under_120(
-        delay_steps, rocks):
-    """The host's deadline the README states: a command acting 100 ms after its sample at most.
+@pytest.mark.parametrize('k_x, delay_steps, rocks', [
+    (10.0, 10, False), (10.0, 12, True), (5.0, 15, False), (5.0, 25, True)],
+    ids=['default, 100 ms: at rest', 'default, 120 ms: rocking', 'k_x 5, 150 ms: at rest',
+         'k_x 5, 250 ms: rocking'])
+def test_the_loop_comes_to_rest_under_the_delay_the_readme_states_and_rocks_past_it(
+        k_x, delay_steps, rocks):
+    """The host's deadline the README states: how late a command may act after its sample.
 
-    Configuration c at 100 Hz with the default gains on calibrate's 0.5 m UMBmark square,
-    4 s past its end, the wheel command applied ``delay_steps`` periods after it was computed
-    (a host late by as much). A suite run through the firmware on a loaded host, its odometry
-    answered 90 to 290 ms late, rocked the robot 0.2 m where it should have stood.
+    Configuration c at 100 Hz (the other gains the defaults) on calibrate's 0.5 m UMBmark
+    square, 4 s past its end, the wheel command applied ``delay_steps`` periods after it was
+    computed (a host late by as much). A suite run through the firmware on a loaded host,
+    its odometry answered 90 to 290 ms late, rocked the robot 0.2 m where it should have
+    stood. Half the default k_x doubles the delay it stands.
     """
+    from wmr_control.core.kanayama import KanayamaGains
     from wmr_control.core.trajectories import make_trajectory
     from wmr_sim.closed_loop import LoopConfig, simulate
     square = make_trajectory('umbmark_cw:0.5')
     log = simulate(square, LoopConfig(config='c', command_delay_steps=delay_steps,
+                                      kanayama=KanayamaGains(k_x_1_s=k_x),
                                       duration_s=square.duration_s + 4.0))
     at_the_end = np.hypot(log.column('e_x'), log.column('e_y'))[-200:]     # its last 2 s
     rms = float(np.sqrt(np.mean(np.square(at_the_end))))
     if rocks:
-        assert rms > 0.01, rms            # measured 24 mm
+        assert rms > 0.01, rms            # measured 24 mm (default) and 108 mm (k_x 5)
     else:
         assert rms < 1e-4, rms            # at rest on its end
