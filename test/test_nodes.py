@@ -74,10 +74,9 @@ def _publish_measurement_and_command(node, odom_pub, accel_pub, cmd_pub, v_c=0.2
     cmd_pub.publish(command)
 
 
-@pytest.fixture
-def dynamic_setup(ros):
-    controller = ros.add(DynamicController(context=ros.context, parameter_overrides=[
-        Parameter('cmd_timeout', value=0.2)]))
+def _dynamic_controller_and_driver(ros, overrides):
+    """Give (controller, driver, (odom, cmd_accel, cmd_vel publishers), duty, torque)."""
+    controller = ros.add(DynamicController(context=ros.context, parameter_overrides=overrides))
     driver = ros.node('test_driver')
     publishers = (driver.create_publisher(Odometry, 'odom', 10),
                   driver.create_publisher(AccelStamped, 'cmd_accel', 10),
@@ -87,6 +86,11 @@ def dynamic_setup(ros):
     outputs = (controller.duty_publisher, controller.torque_publisher)
     assert ros.spin_until(lambda: all(p.get_subscription_count() for p in publishers + outputs))
     return controller, driver, publishers, duty, torque
+
+
+@pytest.fixture
+def dynamic_setup(ros):
+    return _dynamic_controller_and_driver(ros, [Parameter('cmd_timeout', value=0.2)])
 
 
 def test_stale_cmd_vel_gives_zero_torque_once(ros, dynamic_setup):
@@ -132,17 +136,10 @@ def test_commands_that_leave_long_after_their_odometry_are_counted_and_warned(
     # the sample (their stamp), as they did for 5 s on a suite run that rocked the robot.
     overrides = [Parameter('cmd_timeout', value=5.0)] + (   # no stop while the test reads
         [] if late_command is None else [Parameter('late_command', value=late_command)])
-    controller = ros.add(DynamicController(context=ros.context,
-                                           parameter_overrides=overrides))
+    controller, driver, publishers, duty, _ = _dynamic_controller_and_driver(ros, overrides)
     controller.diagnostics_timer.cancel()       # reported when the test says, below
-    driver = ros.node('test_driver')
-    publishers = (driver.create_publisher(Odometry, 'odom', 10),
-                  driver.create_publisher(AccelStamped, 'cmd_accel', 10),
-                  driver.create_publisher(TwistStamped, 'cmd_vel', 10))
-    duty = Collector(driver, Float64MultiArray, 'wheel_duty')
     diagnostics = Collector(driver, DiagnosticArray, '/diagnostics')
-    assert ros.spin_until(lambda: all(p.get_subscription_count() for p in publishers)
-                          and controller.duty_publisher.get_subscription_count())
+    assert ros.spin_until(lambda: controller.diagnostics_publisher.get_subscription_count())
     controller.diagnostics_callback()           # the report before: nothing answered yet
     assert ros.spin_until(lambda: len(diagnostics) >= 1)
     before = {value.key: value.value for value in diagnostics.last.status[0].values}
