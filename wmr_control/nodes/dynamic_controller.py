@@ -426,7 +426,8 @@ class DynamicController(Node):
             # It answers that odometry: the host's share of the loop's delay, which past about
             # 0.1 s rocks the robot where it should stand (a loaded host, docs/INTERFACES.md).
             lateness = self.get_clock().now().nanoseconds - stamp
-            self._worst_lateness_ns = max(lateness, self._worst_lateness_ns or lateness)
+            if self._worst_lateness_ns is None or lateness > self._worst_lateness_ns:
+                self._worst_lateness_ns = lateness
             self.counters['late'] += int(lateness > self.settings.late_command_ns)
         if self._stopped:         # after the command is out: a log call takes a while
             self.get_logger().info('commands and odometry present: driving')
