@@ -59,7 +59,12 @@ class Collector:
 
     def __init__(self, node: Node, msg_type, topic: str, qos=100):
         self.messages = []
-        node.create_subscription(msg_type, topic, self.messages.append, qos)
+        self.subscription = node.create_subscription(msg_type, topic, self.messages.append, qos)
+
+    def hears(self, publisher) -> bool:
+        """Whether both ends have matched: only then is the publisher's next message kept."""
+        return publisher.get_subscription_count() > 0 and \
+            self.subscription.get_publisher_count() > 0
 
     def __len__(self) -> int:
         return len(self.messages)

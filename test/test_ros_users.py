@@ -254,9 +254,14 @@ def expected_driver_duties(controller, stamps_ns, v_c, w_c, v, w):
 def test_cmd_vel_of_either_type_drives_the_dynamic_controller_unconfigured(teleop, msg_type):
     """teleop_twist_keyboard sends Twist; a TwistStamped driver may leave the stamp zero."""
     controller, driver, cmd_pub, odom_pub, duty = teleop_setup(teleop, msg_type)
+    # Every answer from the first is compared: both collectors must hear the controller
+    # before the first command (a torque collector matched late, on a loaded host, missed the
+    # first answer and the duties were compared with the stamps one answer on).
+    torques = Collector(driver, JointState, 'wheel_torque', 1000)
     assert teleop.spin_until(lambda: cmd_pub.get_subscription_count() > 0
                              and odom_pub.get_subscription_count() > 0
-                             and controller.duty_publisher.get_subscription_count() > 0,
+                             and duty.hears(controller.duty_publisher)
+                             and torques.hears(controller.torque_publisher),
                              10.0), "the controller never subscribed to the publisher's type"
     assert controller.cmd_vel_subscription.msg_type is msg_type
     command = msg_type()
@@ -267,7 +272,6 @@ def test_cmd_vel_of_either_type_drives_the_dynamic_controller_unconfigured(teleo
         odom_pub.publish(fill_odometry(Odometry(), driver.get_clock().now().nanoseconds, 'odom',
                                        'base_link', (0.0, 0.0, 0.0), 0.15, 0.1))
     driver.create_timer(0.01, odometry_callback)
-    torques = Collector(driver, JointState, 'wheel_torque', 1000)
     for _ in range(10):      # 10 Hz, as teleop sends
         count = len(duty)
         cmd_pub.publish(command)
@@ -891,7 +895,8 @@ def test_the_cmd_vel_parameters_reach_the_shaping_and_the_driver_gains(teleop):
     torques = Collector(driver, JointState, 'wheel_torque', 1000)
     assert teleop.spin_until(lambda: cmd_pub.get_subscription_count() > 0
                              and odom_pub.get_subscription_count() > 0
-                             and controller.duty_publisher.get_subscription_count() > 0, 10.0)
+                             and duty.hears(controller.duty_publisher)
+                             and torques.hears(controller.torque_publisher), 10.0)
     driver.create_timer(0.01, lambda: odom_pub.publish(fill_odometry(
         Odometry(), driver.get_clock().now().nanoseconds, 'odom', 'base_link', (0.0, 0.0, 0.0),
         0.1, 0.05)))
