@@ -8,7 +8,7 @@ from wmr_control.core.adaptive import (AdaptationGains, AdaptiveComputedTorque,
 from wmr_control.core.metrics import position_figure
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
-from wmr_control.core.trajectories import make_trajectory
+from wmr_control.core.trajectory_catalog import make_trajectory
 from wmr_sim.closed_loop import LoopConfig, simulate
 from wmr_sim.plant import EncoderParams, Plant, PlantParams
 

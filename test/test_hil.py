@@ -503,7 +503,7 @@ def _encoder_floor_m(trajectory: str, settle_s: float, duration_s: float) -> flo
     error is the encoders' resolution, whatever the controller.
     """
     from wmr_control.core.robot import RobotParams
-    from wmr_control.core.trajectories import make_trajectory
+    from wmr_control.core.trajectory_catalog import make_trajectory
     from wmr_control.nodes.serial_bridge import SPECS
     robot = RobotParams()
     # What the odometry counts: the firmware decodes two of the four states (x2), as the

@@ -26,7 +26,8 @@ from wmr_control.core.odometry import EncoderOdometry
 from wmr_control.core.odometry_calibration import (end_in_start_frame, fit_geometry,
                                                    OdometryRun, replay, umbmark_error_m)
 from wmr_control.core.robot import RobotParams
-from wmr_control.core.trajectories import FigureEight, make_trajectory, UmbmarkSquare
+from wmr_control.core.trajectories import FigureEight, UmbmarkSquare
+from wmr_control.core.trajectory_catalog import make_trajectory
 from wmr_control.errors import InvalidParameterError, TrajectoryError
 from wmr_sim.closed_loop import LoopConfig, simulate
 from wmr_sim.plant import EncoderParams, TrueGeometry

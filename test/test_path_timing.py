@@ -22,7 +22,8 @@ from wmr_control.core.path_timing import (constant_speed, MAX_ACCEL_M_S2, plan_p
                                           TimingModel, turn_time_s, turned_around)
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.shaping import MotorEnvelope
-from wmr_control.core.trajectories import Backward, make_trajectory, TurnInPlace
+from wmr_control.core.trajectories import Backward, TurnInPlace
+from wmr_control.core.trajectory_catalog import make_trajectory
 from wmr_control.errors import InvalidParameterError, TrajectoryError
 from wmr_sim.closed_loop import LoopConfig, simulate
 

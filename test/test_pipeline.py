@@ -190,7 +190,7 @@ def test_tracker_agrees_with_the_study_when_the_model_is_not_the_robot(
     """
     import dataclasses
     from wmr_control.core.robot import RobotParams
-    from wmr_control.core.trajectories import make_trajectory
+    from wmr_control.core.trajectory_catalog import make_trajectory
     from wmr_sim.closed_loop import LoopConfig, simulate
     plant = RobotParams(mass_kg=float(rng.uniform(8, 16)),
                         inertia_kg_m2=float(rng.uniform(3, 7)),

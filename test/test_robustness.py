@@ -74,7 +74,7 @@ def test_the_loop_comes_to_rest_under_the_delay_the_readme_states_and_rocks_past
     stood. Half the default k_x doubles the delay it stands.
     """
     from wmr_control.core.kanayama import KanayamaGains
-    from wmr_control.core.trajectories import make_trajectory
+    from wmr_control.core.trajectory_catalog import make_trajectory
     from wmr_sim.closed_loop import LoopConfig, simulate
     square = make_trajectory('umbmark_cw:0.5')
     log = simulate(square, LoopConfig(config='c', command_delay_steps=delay_steps,

@@ -865,7 +865,7 @@ def test_path_to_trajectory_takes_its_parameters(ros):
 
 def test_trajectory_publisher_times_a_path_file_to_its_robot_parameters(ros, tmp_path):
     from wmr_control.core.robot import RobotParams
-    from wmr_control.core.trajectories import make_trajectory
+    from wmr_control.core.trajectory_catalog import make_trajectory
     from wmr_control.nodes.trajectory_publisher import TrajectoryPublisher
     file = tmp_path / 'plan.csv'
     file.write_text('x,y\n0,0\n2,0\n2,2\n')

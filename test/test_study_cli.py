@@ -71,7 +71,7 @@ def test_seed_and_encoder_noise_change_the_run_and_a_negative_start_pose_is_take
 
 
 def test_the_settle_time_is_derived_unless_given_and_reported():
-    from wmr_control.core.trajectories import make_trajectory
+    from wmr_control.core.trajectory_catalog import make_trajectory
     from wmr_sim.closed_loop import LoopConfig, simulate
     loop = LoopConfig(config='c', duration_s=60.0)
     metrics = simulate(make_trajectory('square'), loop).metrics()

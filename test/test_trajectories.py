@@ -7,8 +7,8 @@ from numpy.testing import assert_allclose
 import pytest
 
 from wmr_control.core.robot import wrap_angle
-from wmr_control.core.trajectories import (Circle, CsvWaypoints, FigureEight, make_trajectory,
-                                           Square)
+from wmr_control.core.trajectories import Circle, CsvWaypoints, FigureEight, Square
+from wmr_control.core.trajectory_catalog import make_trajectory
 from wmr_control.errors import TrajectoryError
 
 WAYPOINTS = [(0.0, 0.0, 0.0), (4.0, 1.0, 0.5), (9.0, 1.5, 2.0), (15.0, 0.0, 2.5),

@@ -45,7 +45,7 @@ from wmr_control.cli import calibrate_odometry, identify
 from wmr_control.cli.pipeline import load_params_file
 from wmr_control.cli.study import check_writable
 from wmr_control.core.robot import RobotParams
-from wmr_control.core.trajectories import make_trajectory
+from wmr_control.core.trajectory_catalog import make_trajectory
 from wmr_control.errors import InvalidParameterError, WmrError
 from wmr_control.ros.params import MOTOR_SPECS, ROBOT_SPECS
 

@@ -27,7 +27,7 @@ from wmr_control.core.identification import fit_from_counts, to_params_from_duty
 from wmr_control.core.metrics import position_figure
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
-from wmr_control.core.trajectories import make_trajectory
+from wmr_control.core.trajectory_catalog import make_trajectory
 from wmr_sim.closed_loop import fastest_engine, LoopConfig, simulate
 from wmr_sim.plant import counts_for_duties, EncoderParams, PlantParams
 

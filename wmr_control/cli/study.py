@@ -23,7 +23,8 @@ from wmr_control.cli.report import (condition_table, metrics_table, plot_estimat
                                     signals_from_columns, write_figures, write_report)
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams, TRACKED_POINTS
-from wmr_control.core.trajectories import make_trajectory, Trajectory, TRAJECTORY_NAMES
+from wmr_control.core.trajectories import Trajectory
+from wmr_control.core.trajectory_catalog import make_trajectory, TRAJECTORY_NAMES
 from wmr_control.errors import InvalidParameterError, WmrError
 from wmr_sim.closed_loop import (CONFIGS, fastest_engine, LOG_COLUMNS, LoopConfig, MEASUREMENTS,
                                  simulate)

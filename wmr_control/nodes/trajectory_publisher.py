@@ -19,7 +19,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from wmr_control.core.trajectories import make_trajectory, Trajectory
+from wmr_control.core.trajectories import Trajectory
+from wmr_control.core.trajectory_catalog import make_trajectory
 from wmr_control.ros import params as ros_params
 from wmr_control.ros.convert import path_message, reference_messages, trajectory_message
 from wmr_control.ros.runtime import lean_publisher, run_node
