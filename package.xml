@@ -11,10 +11,11 @@
   <maintainer email="wmr-control@example.com">wmr_control developers</maintainer>
   <license>Apache-2.0</license>
 
-  <!-- Every key resolves with `rosdep install --from-paths . --simulate` (docs/INTERFACES.md,
-       "Installing with rosdep", lists them; a test checks this file against that list).
+  <!-- Every key resolves with rosdep (docs/INTERFACES.md, "Installing with rosdep", lists
+       them and the command; a test checks this file against that list).
        python3-foxglove-sdk-pip has no rosdistro key yet: rosdep/wmr_control.yaml gives it a
-       pip rule (add that file to rosdep's sources as INTERFACES.md shows). -->
+       pip rule (add that file to rosdep's sources as INTERFACES.md shows).
+       XML forbids two hyphens in a row inside a comment: write no command options here. -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>

@@ -7,7 +7,10 @@ import re
 import shutil
 import subprocess
 import sys
+from xml.dom import minidom
 
+from ament_index_python.packages import get_package_prefix, get_package_share_directory
+from catkin_pkg.package import parse_package
 import pytest
 import yaml
 
@@ -69,6 +72,36 @@ def test_colcon_install_tree_is_what_ros2_run_expects(install_tree):
         assert (install_tree / 'share' / 'wmr_control' / 'launch' / launch.name).is_file()
 
 
+def _sourced_environment(install_base: Path) -> dict:
+    """Return the environment after `. install/setup.sh`, from one where ROS knew no package."""
+    clean = {key: value for key, value in os.environ.items()
+             if key not in ('AMENT_PREFIX_PATH', 'COLCON_PREFIX_PATH', 'PYTHONPATH')}
+    result = subprocess.run(['sh', '-c', '. "$0/setup.sh" && env -0', str(install_base)],
+                            capture_output=True, text=True, timeout=60, env=clean)
+    assert result.returncode == 0, result.stderr
+    return dict(line.split('=', 1) for line in result.stdout.split('\0') if '=' in line)
+
+
+def test_a_sourced_install_finds_the_package_as_ros2_run_and_ros2_launch_do(
+        install_tree, monkeypatch):
+    """ros2 run looks the package up on AMENT_PREFIX_PATH, then lists lib/<package>/."""
+    environment = _sourced_environment(install_tree.parent)
+    assert str(install_tree) in environment.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
+    monkeypatch.setenv('AMENT_PREFIX_PATH', environment['AMENT_PREFIX_PATH'])
+    prefix = Path(get_package_prefix('wmr_control'))
+    assert prefix == install_tree
+    executables = {path.name for path in (prefix / 'lib' / 'wmr_control').iterdir()
+                   if path.is_file() and os.access(path, os.X_OK)}
+    assert set(_console_scripts()) <= executables
+    share = Path(get_package_share_directory('wmr_control'))
+    assert (share / 'launch' / 'sim.launch.xml').is_file()
+    # What ros2 run then executes finds the package's code on the sourced PYTHONPATH alone.
+    result = subprocess.run([str(prefix / 'lib' / 'wmr_control' / 'study'), '--help'],
+                            capture_output=True, text=True, timeout=120, env=environment)
+    assert result.returncode == 0, result.stderr
+    assert 'usage' in result.stdout
+
+
 # Third-party imports and the rosdep key of package.xml that brings each.
 IMPORT_KEYS = {'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'serial': 'python3-serial',
                'matplotlib': 'python3-matplotlib', 'mcap': 'mcap-ros2-support',
@@ -78,8 +111,31 @@ IMPORT_KEYS = {'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'serial': 'pyth
 
 
 def _depends(kind: str):
-    package = (REPO / 'package.xml').read_text()
-    return set(re.findall(rf'<{kind}>([\w-]+)</{kind}>', package))
+    """Read package.xml's dependencies of one kind as colcon-ros and rosdep read them."""
+    package = parse_package(str(REPO / 'package.xml'))
+    return {dependency.name for dependency in getattr(package, f'{kind}s')}
+
+
+def test_package_xml_is_xml_and_a_format_3_manifest_colcon_and_rosdep_read():
+    """A manifest that is not well-formed makes colcon build a plain Python package."""
+    minidom.parse(str(REPO / 'package.xml'))      # raises on e.g. two hyphens in a comment
+    package = parse_package(str(REPO / 'package.xml'))
+    assert package.name == 'wmr_control' and package.package_format == 3
+    assert package.get_build_type() == 'ament_python'
+    warnings = []
+    package.validate(warnings=warnings)                # raises InvalidPackage on an error
+    assert not warnings, warnings
+
+
+def test_colcon_lists_the_package_as_ament_python(install_tree):
+    colcon = Path(sys.executable).with_name('colcon')
+    source = install_tree.parents[1] / 'src'
+    result = subprocess.run([str(colcon), 'list', '--base-paths', str(source)],
+                            capture_output=True, text=True, timeout=120,
+                            env=dict(os.environ, PATH=f'{colcon.parent}:{os.environ["PATH"]}'))
+    assert result.returncode == 0, result.stderr
+    fields = result.stdout.strip().split('\t')
+    assert fields[0] == 'wmr_control' and fields[-1] == '(ros.ament_python)', result.stdout
 
 
 def test_package_xml_names_every_import_of_the_installed_code():
@@ -153,3 +209,46 @@ def test_every_declared_parameter_is_in_the_interfaces_table(module):
     declared = {spec.name for value in vars(loaded).values() if isinstance(value, list)
                 for spec in value if hasattr(spec, 'descriptor')}
     assert declared and not declared - names, sorted(declared - names)
+
+
+def _imports_of_the_package():
+    """Map each module of the package to the package's modules it imports, anywhere in it."""
+    modules = {}
+    for folder in ('wmr_control', 'wmr_sim'):
+        for path in sorted((REPO / folder).rglob('*.py')):
+            parts = path.relative_to(REPO).with_suffix('').parts
+            name = '.'.join(parts[:-1] if parts[-1] == '__init__' else parts)
+            imported = set()
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.Import):
+                    imported |= {alias.name for alias in node.names}
+                elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                    imported |= {node.module} | {f'{node.module}.{alias.name}'
+                                                 for alias in node.names}
+            modules[name] = imported
+    return {name: {other for other in imported if other in modules and other != name}
+            for name, imported in modules.items()}
+
+
+def test_no_two_modules_import_each_other_even_inside_a_function():
+    """A circle (trajectories <-> path_timing was one) breaks on the first top-level import."""
+    graph = _imports_of_the_package()
+    assert 'wmr_control.core.path_timing' in graph['wmr_control.core.trajectory_catalog']
+    finished, path = set(), []
+
+    def circle_from(module):
+        path.append(module)
+        for other in sorted(graph[module]):
+            if other in path:
+                return path[path.index(other):] + [other]
+            if other not in finished:
+                found = circle_from(other)
+                if found:
+                    return found
+        finished.add(path.pop())
+        return None
+
+    for module in sorted(graph):
+        if module not in finished:
+            circle = circle_from(module)
+            assert circle is None, ' -> '.join(circle)
