@@ -269,30 +269,42 @@ def test_a_line_rate_flood_neither_starves_the_telemetry_nor_resets_the_board(ro
               'garbage': bytes(range(1, 256)),
               'telemetry': protocol.encode(protocol.Telemetry(3, micros=5, flags=1))}
     link.telemetry(0.2)
+    received_before = len(harness.snapshot()[2])
+    start_us = harness.clock_starts[-1]
     done = threading.Event()
     writer = threading.Thread(target=_flood, args=(link, frames[kind], done))
     writer.start()
+    # The window opens when the flood's first frame is off the wire (garbage has no frames:
+    # at the first telemetry), in the firmware's own time: neither the writer thread's start
+    # nor simavr's pace on a loaded host moves it.
+    window_us = 1_500_000
+    begin_us = None
     telemetry = []
-    deadline = time.monotonic() + 20.0   # simavr runs slower than real time here: all the
-    try:                                 # measures are in the firmware's own (simulated) time
-        while not telemetry or telemetry[-1].micros - telemetry[0].micros < 1_500_000:
+    deadline = time.monotonic() + 20.0
+    try:
+        while begin_us is None or not telemetry or telemetry[-1].micros < begin_us + window_us:
             assert time.monotonic() < deadline, 'the telemetry stopped'
             telemetry += link.telemetry(0.05)
+            flooded = harness.snapshot()[2][received_before:]
+            if begin_us is None and kind == 'garbage' and telemetry:
+                begin_us = telemetry[0].micros
+            elif begin_us is None and flooded:
+                begin_us = flooded[0].sim_us - start_us
     finally:
         done.set()
         writer.join()
     link.telemetry(0.3)
     boots, _, received = harness.snapshot()
-    span_s = (telemetry[-1].micros - telemetry[0].micros) * 1e-6
+    end_us = begin_us + window_us
     # The flood really ran at the wire's rate, and the firmware took each frame off the wire
     # in time: the UART holds one byte while the next arrives, so within one byte time.
     if kind != 'garbage':
-        start_us = harness.clock_starts[-1]
-        during = [frame for frame in received
-                  if telemetry[0].micros <= frame.sim_us - start_us <= telemetry[-1].micros]
-        assert len(during) * len(frames[kind]) * WIRE_BYTE_S >= 0.99 * span_s
+        during = [frame for frame in received[received_before:]
+                  if begin_us <= frame.sim_us - start_us <= end_us]
+        assert len(during) * len(frames[kind]) * WIRE_BYTE_S >= 0.99 * window_us * 1e-6
         assert max(frame.taken_us - frame.sim_us for frame in during) < WIRE_BYTE_S * 1e6
-    assert len(telemetry) - 1 >= 0.95 * 100 * span_s
+    in_window = [record for record in telemetry if begin_us <= record.micros <= end_us]
+    assert len(in_window) - 1 >= 0.95 * 100 * window_us * 1e-6
     assert all((b.seq - a.seq) & 0xFF == 1 for a, b in zip(telemetry, telemetry[1:]))
     assert len(boots) == 1, 'the hardware watchdog reset the board'
 
