@@ -206,6 +206,43 @@ def test_firmware_clock_stamps_keep_the_firmware_period_and_the_true_time(rng):
     assert clock.reanchors == 0
 
 
+def _uart_link(rng, seconds, latency_s, drift=300e-6):
+    """Simulate the firmware's one UART: a PONG waits behind the telemetry frame being sent.
+
+    Telemetry (35 bytes) every 10 ms, a ping 4 times a second, each way the host's latency
+    0.1 ms plus an exponential of mean ``latency_s``. Give the published stamps and the
+    firmware's micros of every frame.
+    """
+    byte_s = 86.806e-6
+    clock, published = protocol.FirmwareClock(), protocol.MonotonicStamps()
+    offset_ns = 5_000_000_000
+    stamps, micros = [], []
+    next_ping, uart_free = 0.05, 0.0
+    for k in range(int(seconds * 100)):
+        read = k * 0.01 + 0.004
+        uart_free = max(read, uart_free) + 35 * byte_s
+        arrival = uart_free + 1e-4 + rng.exponential(latency_s)
+        if next_ping < read + 0.01:
+            sent, next_ping = next_ping, next_ping + 0.25
+            answered = sent + 1e-4 + rng.exponential(latency_s) + 15 * byte_s
+            uart_free = max(answered, uart_free) + 19 * byte_s
+            clock.on_pong(offset_ns + int(sent * 1e9),
+                          offset_ns + int((uart_free + 1e-4 + rng.exponential(latency_s))
+                                          * 1e9),
+                          int(answered / (1 + drift) * 1e6))
+        micros.append(int(read / (1 + drift) * 1e6))
+        stamps.append(published(clock.stamp_ns(micros[-1], offset_ns + int(arrival * 1e9))))
+    return np.array(stamps, dtype=float), np.array(micros, dtype=float)
+
+
+@pytest.mark.parametrize('latency_s', [3e-4, 1e-3, 3e-3])
+def test_published_steps_are_the_firmware_steps_to_half_a_millisecond(rng, latency_s):
+    """A PONG late behind a frame must not make the mapping late, then clamped back."""
+    stamps, micros = _uart_link(rng, 30.0, latency_s)
+    errors_ms = np.abs(np.diff(stamps) * 1e-6 - np.diff(micros) * 1e-3)
+    assert errors_ms[100:].max() <= 0.5         # after the first second
+
+
 def test_firmware_clock_survives_the_micros_wrap(rng):
     clock, stamps, truths = _simulated_link(rng, 12.0, start_us=0xFFFFFFFF - 5_000_000)
     steps_ms = np.diff(stamps) * 1e-6

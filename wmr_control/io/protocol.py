@@ -14,10 +14,12 @@ CRC come from kept libraries (the `cobs` package, zlib); the firmware's C codec
 firmware/protocol_vectors.txt and the same fuzzer.
 """
 
+from collections import deque
 from dataclasses import dataclass, fields
+import itertools
 import math
 import struct
-from typing import ClassVar, Dict, Iterable, List, Tuple, Type
+from typing import ClassVar, Deque, Dict, Iterable, List, Tuple, Type
 import zlib
 
 from cobs import cobs
@@ -389,13 +391,17 @@ class FirmwareClock:
     Pure: fed each answered ping (host send and receive times, the firmware's micros in the
     PONG) and each telemetry frame's micros, it gives host-clock stamps [ns] for the moments
     the firmware read its counts. The 32-bit micros is unwrapped. The model is host =
-    offset + (1 + drift) * firmware, fitted by least squares to the fastest round trips: the
-    firmware read its clock after the PING's last byte reached it and before the PONG's
+    offset + (1 + drift) * firmware. The offset is the mean over the fastest round trips:
+    the firmware read its clock after the PING's last byte reached it and before the PONG's
     first byte left, so between send + PING's wire time and receipt - PONG's wire time (the
     frames' lengths are fixed; ``byte_ns`` is one byte's time on the wire), and the middle of
-    that window is the estimate. The drift is held within the tolerance of an Uno's ceramic
-    resonator (0.5 %, ``MAX_DRIFT``). A new fit reaches the stamps gradually, at most
-    ``max_slew_ns`` per stamp, so consecutive stamps keep the firmware's own intervals.
+    that window is the estimate; but never later than the last ``bound_frames`` telemetry
+    frames allow (each was read by its arrival less its wire time), as a PONG queued behind
+    a frame would make it. The drift is the slope of those frames' tightest arrivals (see
+    ``_envelope_drift``), or of the round trips before the frames span a second, held within
+    the tolerance of an Uno's ceramic resonator (0.5 %, ``MAX_DRIFT``). A new fit reaches
+    the stamps gradually, at most ``max_slew_ns`` per stamp, so consecutive stamps keep the
+    firmware's own intervals.
 
     Two bounds hold every stamp: a telemetry frame was read at least its own wire time
     before it arrived (a later stamp is moved back to that, counted in ``clamped``), and not
@@ -407,8 +413,9 @@ class FirmwareClock:
     MAX_DRIFT = 0.005
 
     def __init__(self, byte_ns: int = 86_806, max_slew_ns: int = 100_000,
-                 max_lag_ns: int = 50_000_000, samples: int = 16):
+                 max_lag_ns: int = 50_000_000, samples: int = 16, bound_frames: int = 400):
         self.max_slew_ns = max_slew_ns
+        self.bound_frames = bound_frames
         self.max_lag_ns = max_lag_ns
         self.samples = samples
         self._ping_wire_ns = len(encode(Ping(0))) * byte_ns
@@ -421,6 +428,8 @@ class FirmwareClock:
         self._last_raw: 'int | None' = None
         self._unwrapped = 0
         self._pings: List[Tuple[int, int, int]] = []   # (firmware us, host ns, rtt ns)
+        # (firmware us, host ns it was read by at the latest) of the recent telemetry frames
+        self._read_by: Deque[Tuple[int, int]] = deque(maxlen=self.bound_frames)
         self._offset_ns = 0.0                           # host = offset + (1 + drift) * fw
         self._drift = 0.0
         self._bias_ns = 0.0                             # still to be slewed away
@@ -445,6 +454,23 @@ class FirmwareClock:
     def _base_ns(self, firmware_us: int) -> float:
         return self._offset_ns + (1.0 + self._drift) * firmware_us * 1000.0
 
+    def _envelope_drift(self) -> 'float | None':
+        """Give the drift the frames' arrivals show, or None before they span a second.
+
+        Each frame was read by its arrival less its wire time, later by the host's latency;
+        the least latency of many frames hardly varies, so the line through the tightest
+        frame of the oldest quarter and that of the newest is the firmware's rate.
+        """
+        frames = self._read_by
+        if len(frames) < 8 or frames[-1][0] - frames[0][0] < 1_000_000:
+            return None
+        quarter = len(frames) // 4
+        old = min(itertools.islice(frames, quarter), key=lambda f: f[1] - f[0] * 1000.0)
+        new = min(itertools.islice(frames, len(frames) - quarter, None),
+                  key=lambda f: f[1] - f[0] * 1000.0)
+        return ((new[1] - new[0] * 1000.0) - (old[1] - old[0] * 1000.0)) / (
+            (new[0] - old[0]) * 1000.0)
+
     def on_pong(self, sent_ns: int, received_ns: int, micros: int) -> None:
         """Take an answered ping: the host's send and receive times, the PONG's micros."""
         firmware_us = self._unwrap(micros)
@@ -454,18 +480,21 @@ class FirmwareClock:
         self._pings = self._pings[-self.samples:]
         fastest = min(rtt for _, _, rtt in self._pings)
         best = [(f, h) for f, h, rtt in self._pings if rtt <= fastest + 500_000]
-        if len(best) >= 2 and best[-1][0] - best[0][0] > 200_000:
+        drift = self._envelope_drift()
+        if drift is None and len(best) >= 2 and best[-1][0] - best[0][0] > 200_000:
             f0 = best[0][0]
             xs = [(f - f0) * 1000.0 for f, _ in best]
             ys = [h - f * 1000.0 for f, h in best]     # offset + drift * fw, per sample
             mean_x, mean_y = sum(xs) / len(xs), sum(ys) / len(ys)
-            slope = (sum((x - mean_x) * (y - mean_y) for x, y in zip(xs, ys))
+            drift = (sum((x - mean_x) * (y - mean_y) for x, y in zip(xs, ys))
                      / sum((x - mean_x) ** 2 for x in xs))
-            drift = min(max(slope, -self.MAX_DRIFT), self.MAX_DRIFT)
-            offset = mean_y - drift * mean_x - drift * f0 * 1000.0
-        else:
-            drift = self._drift
-            offset = best[-1][1] - best[-1][0] * 1000.0 * (1.0 + drift)
+        drift = self._drift if drift is None else min(max(drift, -self.MAX_DRIFT),
+                                                      self.MAX_DRIFT)
+        offset = sum(h - (1.0 + drift) * f * 1000.0 for f, h in best) / len(best)
+        # No later than the recent frames' arrivals allow: a PONG that waited behind a frame
+        # makes the fit late, and a clamp would then step the stamps back.
+        offset = min([offset] + [latest - (1.0 + drift) * firmware_us * 1000.0
+                                 for firmware_us, latest in self._read_by])
         if self.anchored:
             # Keep the stamps continuous: what the new fit moves is slewed in gradually.
             now_us = self._unwrapped
@@ -477,6 +506,7 @@ class FirmwareClock:
         """Give the host time [ns] of a telemetry frame's micros, given when it arrived."""
         firmware_us = self._unwrap(micros)
         latest = received_ns - self._telemetry_wire_ns
+        self._read_by.append((firmware_us, latest))
         if self.anchored:
             step = min(max(-self._bias_ns, -self.max_slew_ns), self.max_slew_ns)
             self._bias_ns += step

@@ -442,6 +442,20 @@ class SerialBridge(Node):
             self.link.send(protocol.HelloRequest(self._next_seq()))
         self.monitor.configuration_sent()
 
+    def _on_node_clock(self, monotonic_ns: int) -> int:
+        """Move a time of the host's monotonic clock [ns] onto the node's clock [ns].
+
+        The node's clock is read between two monotonic reads, the tightest pair of three: a
+        thread switch between two bare reads would shift the stamp by its length (ms).
+        """
+        pairs = []
+        for _ in range(3):
+            before = time.monotonic_ns()
+            now_ns = self.get_clock().now().nanoseconds
+            pairs.append((time.monotonic_ns() - before, now_ns - before))
+        spread_ns, since_ns = min(pairs)
+        return monotonic_ns + since_ns - spread_ns // 2
+
     def _telemetry(self, record: protocol.Telemetry, received_ns: int) -> None:
         monitor = self.monitor
         step = monitor.on_telemetry(record)
@@ -453,7 +467,7 @@ class SerialBridge(Node):
         self.stats['clock_reanchors'] = self.clock.reanchors
         self.stats['clock_clamped'] = self.clock.clamped
         # Never back, whatever the mapping or the host clock did: a correction is slewed in.
-        stamp = self.stamps(self.get_clock().now().nanoseconds - (time.monotonic_ns() - read_ns))
+        stamp = self.stamps(self._on_node_clock(read_ns))
         self.stats['stamps_corrected'] = self.stamps.corrected
         stats = self.stats
         stats['telemetry'] += 1
