@@ -12,7 +12,7 @@
 <launch>
   <arg name="port" default="/dev/ttyACM0" description="the Arduino's serial port"/>
   <arg name="trajectory" default="figure8"
-       description="square, figure8, circle, excitation (for identify) or csv:FILE"/>
+       description="square, figure8, circle, excitation (for identify), umbmark_cw:SIDE, umbmark_ccw:SIDE, csv:FILE (timed waypoints) or path:FILE (a planner's untimed path, timed to the motors)"/>
   <arg name="params_file" default="$(find-pkg-share wmr_control)/config/wmr_control.yaml"
        description="the robot's parameters (calibrate writes one)"/>
   <arg name="mode" default="computed_torque"

@@ -23,6 +23,7 @@ import yaml
 from launch_helpers import full_namespace, launch_arguments, launch_nodes, ros_arguments
 from ros_helpers import Collector, interrupt, RosHarness
 from wmr_control.cli.pipeline import load_params_file
+from wmr_control.core.trajectory_catalog import TRAJECTORY_NAMES
 from wmr_control.nodes import dynamic_controller, kinematic_controller, path_to_trajectory
 from wmr_control.nodes import serial_bridge
 from wmr_control.nodes import trajectory_publisher
@@ -130,7 +131,9 @@ def test_every_launch_argument_is_described_and_tested(path):
     for name, spec in launch_arguments(path).items():
         assert spec['description'], f'{path.name}: argument {name} has no description'
         assert name in NON_DEFAULT, f'{name}: give it a non-default value in this test'
-    assert 'excitation' in launch_arguments(path)['trajectory']['description']
+    described = launch_arguments(path)['trajectory']['description']
+    for name in TRAJECTORY_NAMES:          # every trajectory the publisher takes, by name
+        assert name in described, f'{path.name}: the trajectory argument omits {name}'
 
 
 CASES = [(path, name) for path in LAUNCH_FILES for name in launch_arguments(path)]
@@ -165,6 +168,35 @@ def test_a_launch_argument_with_a_non_default_value_takes_effect(path, argument,
             close_node(context, started)
         changed |= node != default
     assert changed, f'{argument}={value} changed nothing the nodes are given'
+
+
+# What users type for a double: YAML makes each an integer.
+INTEGERS = {'real_time_factor': '2', 'start_x': '1', 'start_y': '-1', 'start_theta': '1'}
+
+
+@pytest.mark.parametrize('path', LAUNCH_FILES, ids=lambda path: path.name)
+def test_integers_typed_for_doubles_are_taken_as_doubles(path, tmp_path, ros_domain):
+    """`real_time_factor:=2` and a file's `mass: 10`: rclpy alone refuses an int for a double."""
+    users_file = tmp_path / 'integers.yaml'
+    users_file.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'robot': {'mass': 10}}}}),
+                          encoding='utf-8')
+    given = {name: text for name, text in INTEGERS.items() if name in launch_arguments(path)}
+    checked = []
+    for node in launch_nodes(path, params_file=str(users_file), **given):
+        doubles = {spec.name for spec in SPECS[node['exec']] if isinstance(spec.default, float)}
+        context, started = start_node(node['exec'], ros_arguments(node, tmp_path), ros_domain)
+        try:
+            for kind, item in node['params']:
+                if kind == 'value' and item[0] in doubles and type(item[1]) is int:
+                    value = started.get_parameter(item[0]).value
+                    assert type(value) is float and value == item[1], (node['exec'], item)
+                    checked.append(item[0])
+            if 'robot.mass' in doubles:
+                assert started.get_parameter('robot.mass').value == 10.0
+                checked.append('robot.mass')
+        finally:
+            close_node(context, started)
+    assert {'start.x', 'robot.mass'} <= set(checked), checked
 
 
 def documented_ros2_run_lines():

@@ -210,6 +210,26 @@ def test_good_parameter_change_takes_effect(ros, dynamic_setup):
     assert controller.settings.mode == 'adaptive'
 
 
+def test_an_integer_is_taken_for_a_double_from_p_a_file_and_param_set(ros, tmp_path):
+    """As users type them: `-p real_time_factor:=2`, `mass: 10`, `ros2 param set ... 4`."""
+    params = tmp_path / 'robot.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    robot:\n      mass: 10\n', encoding='utf-8')
+    plant = ros.add(SimPlant(context=ros.context, cli_args=[
+        '--ros-args', '-p', 'real_time_factor:=2', '-p', 'start.x:=1',
+        '--params-file', str(params)]))
+    for name, value in (('real_time_factor', 2.0), ('start.x', 1.0), ('robot.mass', 10.0)):
+        assert plant.get_parameter(name).type_ == Parameter.Type.DOUBLE, name
+        assert plant.get_parameter(name).value == value, name
+    controller = ros.add(DynamicController(context=ros.context, parameter_overrides=[
+        Parameter('robot.mass', value=9)]))
+    assert controller.get_parameter('robot.mass').value == 9.0
+    assert controller.set_parameters([Parameter('k_p_v', value=4)])[0].successful
+    assert controller.get_parameter('k_p_v').type_ == Parameter.Type.DOUBLE
+    assert controller.settings.computed_torque.gains.k_p_v_1_s == 4.0
+    # A string stays refused: only an integer is a double's value too.
+    assert not controller.set_parameters([Parameter('k_p_v', value='4')])[0].successful
+
+
 @pytest.mark.parametrize('node_class, name, value', [
     (KinematicController, 'use_stamped', False), (KinematicController, 'frame_id', 'x'),
     (DynamicController, 'use_stamped', False),

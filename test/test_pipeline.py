@@ -263,7 +263,8 @@ def test_a_signal_during_a_run_commands_zero_and_exits_0(ros_domain, signum, tmp
     (['params_file:=/nonexistent.yaml'], 'params_file /nonexistent.yaml'),
     (['backend:=serial', 'config:=a'], 'config a is the ideal velocity plant'),
     (['start_pose:=[1.0, 2.0]'], 'start_pose must be [x, y, theta]'),
-    (['rate:=-5'], "parameter 'rate' to '-5' of type 'INTEGER', expecting type 'DOUBLE'"),
+    (['rate:=fast'], "parameter 'rate' to 'fast' of type 'STRING', expecting type 'DOUBLE'"),
+    (['rate:=-5'], 'Parameter rate out of range Min: 1.0'),     # an integer is a double too
     (['rate:=-5.0'], 'Parameter rate out of range Min: 1.0'),
     (['robot.mass:=.nan'], 'Parameter robot.mass out of range'),
 ])

@@ -128,10 +128,45 @@ GEOMETRY_SPECS = [spec for spec in ROBOT_SPECS
                                    'robot.wheel_diameter_ratio')]
 
 
+def _as_double(spec: Spec, parameter: Parameter) -> Optional[Parameter]:
+    """Give an integer value of a double parameter as a double (None: no integer for one)."""
+    default = spec.default
+    if isinstance(default, float) and parameter.type_ == Parameter.Type.INTEGER:
+        return Parameter(parameter.name, Parameter.Type.DOUBLE, float(parameter.value))
+    if isinstance(default, list) and default and all(isinstance(x, float) for x in default) \
+            and parameter.type_ == Parameter.Type.INTEGER_ARRAY:
+        return Parameter(parameter.name, Parameter.Type.DOUBLE_ARRAY,
+                         [float(x) for x in parameter.value])
+    return None
+
+
 def declare(node: Node, specs: Iterable[Spec]) -> None:
-    """Declare every parameter of ``specs`` on ``node`` with its descriptor."""
+    """Declare every parameter of ``specs`` on ``node`` with its descriptor.
+
+    A double takes an integer too, as users type it (``real_time_factor:=2``, ``-p
+    start_x:=1``, ``mass: 10`` in a params file, ``ros2 param set ... 2``): rclpy would
+    refuse it for the type of the default.
+    """
+    specs = list(specs)
+    overrides = getattr(node, '_parameter_overrides', None) or {}
     for spec in specs:
-        node.declare_parameter(spec.name, spec.default, spec.descriptor())
+        given = overrides.get(spec.name)
+        double = None if given is None else _as_double(spec, given)
+        if double is None:
+            node.declare_parameter(spec.name, spec.default, spec.descriptor())
+        else:
+            node.declare_parameter(spec.name, double.value, spec.descriptor(),
+                                   ignore_override=True)
+    by_name = {spec.name: spec for spec in specs}
+
+    def doubles(changes: List[Parameter]) -> List[Parameter]:
+        changed = []
+        for change in changes:
+            spec = by_name.get(change.name)
+            double = None if spec is None else _as_double(spec, change)
+            changed.append(change if double is None else double)
+        return changed
+    node.add_pre_set_parameters_callback(doubles)
 
 
 def unknown_overrides(node: Node) -> List[Tuple[str, Optional[str]]]:
