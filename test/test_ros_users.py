@@ -531,6 +531,60 @@ def test_teleop_on_a_robot_the_model_does_not_know_settles_without_overshoot(tel
     assert controller.counters['saturated'] == 0 and controller.counters['commands'] > 250
 
 
+@pytest.mark.parametrize('rate_hz, driver_clock', [(10.0, 'sim'), (20.0, 'sim'),
+                                                   (10.0, 'wall'), (20.0, 'wall')])
+def test_a_driver_stamping_with_its_clocks_now_is_a_drivers_whichever_clock(
+        teleop, capfd, rate_hz, driver_clock):
+    """Nav2's controller server: TwistStamped stamped now(), on the sim clock or the wrong one.
+
+    On the sim clock each stamp is an odometry's (the plant's /clock and odom share the
+    step): no coincidence may make them the kinematic controller's. On the wall clock in a
+    sim-time graph the stamp is decades off: said once, taken as unstamped. Either way the
+    wheels reach 0.3 m/s without reversing, as teleop's would.
+    """
+    ros = teleop.ros
+    ros.add(SimPlant(context=ros.context, parameter_overrides=[
+        Parameter('lockstep', value=False), Parameter('cmd_timeout', value=60.0)]))
+    controller = ros.add(DynamicController(context=ros.context, parameter_overrides=[
+        Parameter('use_sim_time', value=True)]))
+    driver = teleop.driver_ros.add(Node('controller_server', context=teleop.driver_ros.context,
+                                        parameter_overrides=[Parameter(
+                                            'use_sim_time', value=driver_clock == 'sim')]))
+    cmd_pub = driver.create_publisher(TwistStamped, 'cmd_vel', 10)
+    joints = Collector(driver, JointState, 'joint_states', 1000)
+    odometry = Collector(driver, Odometry, 'odom', 1000)
+    assert teleop.spin_until(lambda: cmd_pub.get_subscription_count() > 0 and len(joints), 10.0)
+    sent = []
+
+    def command_callback():
+        command = TwistStamped()
+        command.header.stamp = driver.get_clock().now().to_msg()
+        command.twist.linear.x = 0.3
+        sent.append(stamp_to_ns(command.header.stamp))
+        cmd_pub.publish(command)
+    driver.create_timer(1.0 / rate_hz, command_callback)
+    start = stamp_to_ns(joints.last.header.stamp)
+    assert teleop.spin_until(
+        lambda: stamp_to_ns(joints.last.header.stamp) - start >= 3 * 10**9, 30.0)
+    odometry_stamps = {stamp_to_ns(message.header.stamp) for message in odometry.messages}
+    coinciding = sum(stamp in odometry_stamps for stamp in sent)
+    if driver_clock == 'sim':
+        assert coinciding >= len(sent) // 2, (coinciding, len(sent))   # the trap is real
+    else:
+        assert coinciding == 0
+    samples = [(stamp_to_ns(message.header.stamp) - start, list(message.velocity))
+               for message in joints.messages if stamp_to_ns(message.header.stamp) > start]
+    speeds = [0.05 * sum(wheels) / 2 for _, wheels in samples]
+    tail = [0.05 * sum(wheels) / 2 for t, wheels in samples if t >= samples[-1][0] - 5 * 10**8]
+    assert min(min(wheels) for _, wheels in samples) > -1e-3      # no wheel reversed
+    assert max(speeds) <= 0.3 * 1.05
+    assert sum(tail) / len(tail) == pytest.approx(0.3, rel=0.03)
+    assert controller.counters['missing_feedforward'] == 0
+    assert controller.counters['saturated'] == 0
+    told = capfd.readouterr().err.count('its publisher is on another clock')
+    assert told == (1 if driver_clock == 'wall' else 0)
+
+
 def plan_message(points, frame='odom'):
     """Give a nav_msgs/Path of (x, y) points, as a planner sends it (no timing).
 

@@ -6,8 +6,11 @@ inversion, no dynamic loop). The measured (v, w) come from ``odom``, taken at th
 stamp when there is one. ``cmd_vel`` is read as Twist or TwistStamped, whichever its
 publishers send (teleop_twist_keyboard's Twist as the kinematic controller's TwistStamped);
 an unstamped command (Twist, or a zero stamp) is taken at its arrival and waits for no
-``cmd_accel``. A command that answers no odometry of its own (teleop's, Nav2's: any but the
-kinematic controller's, whose stamps are the odometry's) is a driver's: it is held and answers
+``cmd_accel``; one stamped more than ``cmd_timeout`` from the node's clock (another clock)
+is said once and taken as unstamped. A command that comes without its cmd_accel (teleop's,
+Nav2's: any but the kinematic controller's, which sends each with a cmd_accel of its stamp,
+an odometry's; a stamp that merely equals an odometry's tells nothing) is a driver's: it is
+held and answers
 every odometry message until a newer one or ``cmd_timeout`` (the loop runs at the odometry's
 rate), and its steps are shaped (core/shaping.py): speeds held to what the motors sustain,
 acceleration within what they give at (1 - ``cmd_vel.margin``) of the battery voltage, jerk
@@ -195,6 +198,7 @@ class DynamicController(Node):
         self._last_applied_stamp: Optional[int] = None
         self._held: Optional[Tuple[float, float]] = None   # (v, w) answering each odometry
         self._matched_ns: Optional[int] = None  # when a command last matched an odometry
+        self._foreign_clock_told = False        # a cmd_vel stamped on another clock, said
         self._stopped = True
         self._saturated = False           # the last wheel command's (the integral's guard)
         self.shutting_down = False
@@ -258,8 +262,9 @@ class DynamicController(Node):
         self._latest_odom = (self.get_clock().now().nanoseconds, v, w)
         if self._try_pending() or self._pending is not None or self._held is None:
             return
-        if not self.shutting_down and not self._stopped:
-            # The held command answers this odometry: at its stamp, with its measurement.
+        if not self.shutting_down:
+            # The held command answers this odometry: at its stamp, with its measurement (a
+            # stop clears it: one held is a command since, maybe not answered yet).
             self._command(stamp, self._held[0], self._held[1], (0.0, 0.0), (v, w), driver=True)
 
     def cmd_accel_callback(self, msg: AccelStamped) -> None:
@@ -285,6 +290,8 @@ class DynamicController(Node):
         # unless it answers an odometry of stamp 0 (simulated time starts there).
         stamped = isinstance(msg, TwistStamped) and (stamp_to_ns(msg.header.stamp) > 0
                                                      or 0 in self._odom)
+        if stamped and self._on_another_clock(stamp_to_ns(msg.header.stamp)):
+            stamped = False
         stamp = (stamp_to_ns(msg.header.stamp) if stamped
                  else self.get_clock().now().nanoseconds)
         v_c, w_c = twist.linear.x, twist.angular.z
@@ -297,15 +304,35 @@ class DynamicController(Node):
             return
         self._last_cmd_ns = self.get_clock().now().nanoseconds
         if self._pending is not None:
-            if self._pending[0] not in self._accels and self._accel_stream:
+            if self._pending[0] not in self._accels and self._accel_stream is not False:
                 # A newer command came before this one's cmd_accel: they do not come in
-                # pairs (any more). Until a pair shows again, none waits.
+                # pairs (any more, or not yet: a 20 Hz driver's, stamped at odometries, had
+                # each wait for the next). Until a pair shows, none waits.
                 self._accel_stream = False
             self._answer(force=True)
         self._pending = (stamp, v_c, w_c, stamped)
         self._try_pending()
         if self._pending is not None and self._feedforward_expected(stamp):
             self.feedforward_timer.reset()
+
+    def _on_another_clock(self, stamp: int) -> bool:
+        """Whether a command's stamp is more than cmd_timeout from this node's clock.
+
+        Then its publisher stamps on another clock (the wall clock on a simulated-time graph,
+        say): said once, and its commands are taken as unstamped, at their arrival. Under
+        simulated time before the first /clock, nothing can be told.
+        """
+        now = self.get_clock().now().nanoseconds
+        if now == 0 or abs(stamp - now) <= self.settings.cmd_timeout_ns:
+            return False
+        if not self._foreign_clock_told:
+            self._foreign_clock_told = True
+            clock = 'simulated' if self.get_parameter('use_sim_time').value else 'system'
+            self.get_logger().warning(
+                f"cmd_vel is stamped {(stamp - now) * 1e-9:+.3g} s from this node's "
+                f'({clock}) clock, more than cmd_timeout: its publisher is on another clock '
+                '(use_sim_time differs?); its commands are taken as unstamped, at arrival')
+        return True
 
     def feedforward_timer_callback(self) -> None:
         """Answer a command whose cmd_accel is late (one shot)."""
@@ -326,7 +353,7 @@ class DynamicController(Node):
         (Waiting, a 20 Hz driver's command was answered only when the next one came: the
         loop ran at the driver's rate, each command 50 ms late.)
         """
-        if self.settings.mode == 'inversion' or self._accel_stream is False:
+        if self._accel_stream is False:
             return False
         return self._accel_stream is True or stamp in self._odom
 
@@ -364,8 +391,12 @@ class DynamicController(Node):
             self._stop('no fresh odometry')
             return
         now = self.get_clock().now().nanoseconds
-        if stamped and stamp in self._odom:
-            self._matched_ns = now         # a controller answering each odometry (ours)
+        accel = self._accels.get(stamp)
+        if stamped and stamp in self._odom and accel is not None:
+            # A controller answering each odometry (ours): told by its cmd_accel of the same
+            # stamp, never by the stamp alone (a driver stamping with its clock's now() under
+            # simulated time hits an odometry's stamp too).
+            self._matched_ns = now
         # A command that answers no odometry of its own (teleop, Nav2: a rate of their own)
         # is a driver's: held, it answers every odometry from here until a newer one or
         # cmd_timeout (the loop runs at the odometry's rate, not the driver's), shaped into a
@@ -374,7 +405,13 @@ class DynamicController(Node):
         matching = (self._matched_ns is not None
                     and now - self._matched_ns <= self.settings.cmd_timeout_ns)
         self._held = None if matching else (v_c, w_c)
-        accel = self._accels.get(stamp)
+        if self._held is not None and stamped and stamp in self._odom and (
+                stamp < self._newest_odom_ns or (self._last_applied_stamp is not None
+                                                 and stamp <= self._last_applied_stamp)):
+            # A driver's stamped at an odometry that is past or answered (its clock's now()
+            # under simulated time; one that waited for a cmd_accel): held, it answers the
+            # next odometry. At its own stamp it would come late, or step that one twice.
+            return
         if accel is not None:
             self._accel_stream = True      # commands and their cmd_accel come in pairs
         if accel is None:
