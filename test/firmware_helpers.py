@@ -43,11 +43,19 @@ def make_lock() -> 'contextlib.AbstractContextManager[None]':
     return _held('.make.lock')
 
 
+def refuse_in_the_quick_tier() -> None:
+    """Fail a test that runs the firmware unmarked: the quick tier must not need it."""
+    if os.environ.get('WMR_TEST_TIER') == 'quick':
+        raise RuntimeError('this test builds or runs the firmware: mark it '
+                           '@pytest.mark.firmware (setup.cfg) so the quick tier leaves it out')
+
+
 def build(build_dir: Optional[Path] = None, **options: str) -> dict:
     """Make the firmware (and the harness); return {'flash': bytes, 'ram': bytes, 'elf': path}.
 
     ``options`` are make variables, e.g. DRIVER='TB6612', ENCODER='X4'.
     """
+    refuse_in_the_quick_tier()
     command = ['make', '-C', str(FIRMWARE), 'all', 'sim']
     with make_lock():
         if build_dir is not None:
@@ -134,6 +142,7 @@ class Harness:
 
     def start(self) -> 'Harness':
         """Start it and wait (bounded) for the link to appear."""
+        refuse_in_the_quick_tier()
         command = [str(HARNESS), str(self.elf), str(self.link), '--driver', self.driver]
         if self.robot is not None:
             command += ['--robot', str(self.robot)]

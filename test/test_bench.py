@@ -29,6 +29,9 @@ TINY = {
     'bench_serial': ['--pings', '20', '--seconds', '0.3'],
     'bench_viewer': ['--seconds', '4'],
 }
+# Those that build or run the firmware (simavr, or its C on the host).
+FIRMWARE = {'bench_base_firmware', 'bench_firmware', 'bench_fuzz', 'bench_identification',
+            'bench_serial'}
 
 
 def test_every_bench_script_has_a_tiny_run_here():
@@ -36,7 +39,9 @@ def test_every_bench_script_has_a_tiny_run_here():
     assert scripts == set(TINY), scripts ^ set(TINY)
 
 
-@pytest.mark.parametrize('name', sorted(TINY))
+@pytest.mark.parametrize('name', [
+    pytest.param(name, marks=[pytest.mark.firmware] * (name in FIRMWARE))
+    for name in sorted(TINY)])
 def test_a_bench_script_runs_at_a_tiny_size(name, ros_domain):
     result = subprocess.run([sys.executable, '-m', f'bench.{name}'] + TINY[name], cwd=REPO,
                             capture_output=True, text=True, timeout=300)

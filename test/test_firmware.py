@@ -20,6 +20,8 @@ from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.io import protocol
 
+pytestmark = pytest.mark.firmware
+
 # 115200 baud as the Uno makes it (HardwareSerial: U2X, UBRR 16): 117 647 baud, 10 bits a byte.
 WIRE_BYTE_S = 10 * 8 * (16 + 1) / 16e6
 

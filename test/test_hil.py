@@ -29,7 +29,7 @@ from wmr_control.nodes.serial_bridge import SerialBridge
 
 # simavr paces itself against the host's clock: a second test on the other core makes it
 # fall behind (issue 19), so these run alone (tools/test.sh).
-pytestmark = pytest.mark.serial
+pytestmark = [pytest.mark.serial, pytest.mark.firmware]
 
 
 @pytest.fixture(scope='module', autouse=True)

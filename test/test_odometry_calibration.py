@@ -453,6 +453,7 @@ def _drive_calibrate(harness, out, source, ends):
 # rocked the robot back and forth 0.2 m where it should have stood: calibrate refused the
 # square, rightly.
 @pytest.mark.serial
+@pytest.mark.firmware
 def test_calibrate_odometry_through_the_firmware_with_the_ends_typed_in(tmp_path, ros_domain):
     """Issue 21 through the firmware in simavr: UMBmark's squares, ends typed at the prompt.
 
@@ -488,6 +489,7 @@ def test_calibrate_odometry_through_the_firmware_with_the_ends_typed_in(tmp_path
 # process that follows the harness's events, so a busy host delays the poses it gives;
 # beside the other worker's tests it failed once (2026-12-22), alone it has not.
 @pytest.mark.serial
+@pytest.mark.firmware
 def test_calibrate_odometry_through_the_firmware_from_a_motion_capture(tmp_path, ros_domain):
     """Issue 21 through the firmware, the whole calibration, the truth from a pose topic.
 

@@ -129,6 +129,7 @@ def test_noise_is_seeded():
     assert ticks(3) != ticks(4)
 
 
+@pytest.mark.firmware
 @pytest.mark.parametrize('truth', [TrueGeometry(), TrueGeometry(0.0482, 0.0479, 0.2142)],
                          ids=['nominal wheels', 'true wheels'])
 def test_the_harness_plant_in_c_equals_this_plant(tmp_path, rng, truth):
