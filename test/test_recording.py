@@ -180,13 +180,60 @@ def test_mcap_ros2_decoder_reads_every_message_with_both_times(recorded):
     assert duty_times == sorted(duty_times) and set(duty_times) <= torque_stamps
 
 
-def test_the_bag_carries_rosbag2s_metadata_record_equal_to_metadata_yaml(recorded):
+def test_the_bag_carries_rosbag2s_metadata_record_as_rosbag2_jazzy_writes_it(recorded):
+    """Its MCAP storage: serialized_metadata alone, the bare BagMetadata, at open and close.
+
+    read_metadata decodes each record named rosbag2 in turn (the last one stands) and reads
+    version etc. at the map's root: a root key would leave a lone .mcap unreadable.
+    """
     bag, _ = recorded
     with open(next(bag.glob('*.mcap')), 'rb') as stream:
         records = [record for record in make_reader(stream).iter_metadata()
                    if record.name == 'rosbag2']
-    assert len(records) == 1 and records[0].metadata['ROS_DISTRO'] == 'jazzy'
-    assert records[0].metadata['serialized_metadata'] == (bag / 'metadata.yaml').read_text()
+    assert len(records) == 2                          # at open, and at close
+    assert all(set(record.metadata) == {'serialized_metadata'} for record in records)
+    at_open, at_close = (yaml.safe_load(record.metadata['serialized_metadata'])
+                         for record in records)
+    assert at_open['version'] == 9 and at_open['message_count'] == 0
+    info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert at_close == info and at_close['ros_distro'] == 'jazzy'
+    assert at_close['message_count'] == sum(read_summary(bag).values())
+
+
+def _bag_with_errors(path: Path, run_record: bool) -> BagWriter:
+    """Start a bag of five /tracking_error messages, with the run record or not; not closed."""
+    from geometry_msgs.msg import Vector3Stamped
+    from rclpy.serialization import serialize_message
+    writer = BagWriter(path)
+    topic = writer.add_topic('/tracking_error', 'geometry_msgs/msg/Vector3Stamped', '', [])
+    for k in range(5):
+        message = Vector3Stamped()
+        message.header.stamp.nanosec = k * 10_000_000
+        message.vector.x = 0.001 * k
+        writer.write(topic, serialize_message(message), k * 10_000_000, k * 10_000_000)
+    if run_record:
+        writer.add_run_metadata({'duration_s': json.dumps(0.02), 'backend': json.dumps('sim')})
+    writer.flush()
+    return writer
+
+
+def test_a_recovered_bag_keeps_the_run_record_and_analyze_says_when_one_has_none(
+        tmp_path, capsys):
+    writer = _bag_with_errors(tmp_path / 'cut', run_record=True)   # killed: never closed
+    with pytest.raises(RecordingError, match='no summary'):
+        read_summary(tmp_path / 'cut')
+    recover(tmp_path / 'cut', tmp_path / 'recovered')
+    with open(next((tmp_path / 'recovered').glob('*.mcap')), 'rb') as stream:
+        runs = [record.metadata for record in make_reader(stream).iter_metadata()
+                if record.name == 'wmr_control.run']
+    assert runs == [{'duration_s': '0.02', 'backend': '"sim"'}]
+    assert analyze.main([str(tmp_path / 'recovered')]) == 0
+    assert 'no wmr_control.run record' not in capsys.readouterr().err
+    assert analyze.read_run(tmp_path / 'recovered').run['duration_s'] == 0.02
+    writer.close()
+    _bag_with_errors(tmp_path / 'bare', run_record=False).close()
+    assert analyze.main([str(tmp_path / 'bare')]) == 0
+    assert 'has no wmr_control.run record' in capsys.readouterr().err
 
 
 @pytest.mark.parametrize('where, named', [
@@ -406,6 +453,26 @@ def test_foxglove_layout_shows_only_what_the_pipeline_publishes():
     for topic in ('/reference_path', '/tracking_error', '/cmd_vel', '/odom', '/wheel_torque',
                   '/wheel_telemetry', '/diagnostics'):
         assert topic in referenced
+
+
+def test_an_x_y_plot_pairs_each_point_within_one_message_in_foxglove_and_lichtblick():
+    """A custom x axis pairs points by index with xAxisPath (Lichtblick ignores a series' own).
+
+    So each such panel plots the fields of one topic only: paired within one message, the
+    same points in both apps (the robot's y against the reference's x was not).
+    """
+    layout = layout_helpers.load()
+    custom = {panel_id: config for panel_id, config in layout['configById'].items()
+              if config.get('xAxisVal') == 'custom'}
+    assert len(custom) == 2
+    plotted = set()
+    for panel_id, config in custom.items():
+        x_topic = config['xAxisPath']['value'].split('.')[0]
+        for path in config['paths']:
+            assert 'xValuePath' not in path, panel_id
+            assert path['value'].split('.')[0] == x_topic, panel_id
+        plotted.add(x_topic)
+    assert plotted == {'/odom', '/reference'}
 
 
 def test_every_plot_of_the_layout_finds_its_field_and_its_stamp_in_a_bag(recorded):

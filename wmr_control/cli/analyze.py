@@ -192,6 +192,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         results = {name: metrics(run, args.settle_time) for name, run in zip(names, runs)}
     except WmrError as error:
         parser.exit(2, f'analyze: error: {error}\n')
+    for bag, run in zip(args.bags, runs):
+        if not run.run:
+            sys.stderr.write(
+                f'analyze: warning: {bag} has no {RUN_METADATA} record (the tracker writes '
+                'it; a bag of the recorder alone has none): the duration, tracked point, '
+                'offset and settle time of the run are taken as the defaults\n')
     if len(runs) == 1:
         print_metrics(results[names[0]])
     else:

@@ -21,7 +21,7 @@ import zlib
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader, McapReader
-from mcap.records import Channel, Message, Schema
+from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from mcap_ros2.decoder import DecoderFactory
@@ -180,6 +180,7 @@ class BagWriter:
         self.first_ns: Optional[int] = None
         self.last_ns: Optional[int] = None
         self.closed = False
+        self._write_rosbag2_record()     # at open, as rosbag2 Jazzy's writer does
         self._guard(self.flush)  # the header is on disk: a full disk shows up now, not later
 
     def _guard(self, action):
@@ -226,7 +227,23 @@ class BagWriter:
 
     def add_run_metadata(self, data: Dict[str, str]) -> None:
         """Add an MCAP metadata record about the run (what analyze needs beyond the topics)."""
-        self._guard(lambda: self._writer.add_metadata(RUN_METADATA, data))
+        self.add_metadata(RUN_METADATA, data)
+
+    def add_metadata(self, name: str, data: Dict[str, str]) -> None:
+        """Add an MCAP metadata record (a recovered bag's are copied so)."""
+        self._guard(lambda: self._writer.add_metadata(name, data))
+
+    def _write_rosbag2_record(self) -> None:
+        """Write the bag's metadata into the MCAP as rosbag2 Jazzy's MCAP storage does.
+
+        Its update_metadata writes a record named rosbag2 holding only serialized_metadata,
+        the bare BagMetadata map (no rosbag2_bagfile_information root, ros_distro inside),
+        at open and again at close; read_metadata takes the last, version and all.
+        """
+        information = bag_information(self.file_path.name, list(self.topics.values()),
+                                      self.first_ns, self.last_ns)
+        self.add_metadata(ROSBAG2_METADATA, {
+            'serialized_metadata': yaml.safe_dump(information, sort_keys=False)})
 
     def flush(self) -> None:
         """Close the current chunk and push it to the file."""
@@ -237,12 +254,8 @@ class BagWriter:
         if self.closed:
             return
         self.closed = True
-        # As rosbag2's MCAP storage does at close: the metadata inside the file too, so a
-        # lone .mcap still says what metadata.yaml says.
-        text = metadata_text(self.file_path.name, list(self.topics.values()), self.first_ns,
-                             self.last_ns)
-        self._guard(lambda: self._writer.add_metadata(ROSBAG2_METADATA, {
-            'serialized_metadata': text, 'ROS_DISTRO': 'jazzy'}))
+        # Again at close: a lone .mcap still says what metadata.yaml says.
+        self._write_rosbag2_record()
         self._guard(self._writer.finish)
         self._guard(self._stream.close)
         self._guard(lambda: write_metadata(self.path, self.file_path.name,
@@ -259,7 +272,14 @@ def write_metadata(folder: Path, file_name: str, topics: List[TopicRecord],
 
 def metadata_text(file_name: str, topics: List[TopicRecord], first_ns: Optional[int],
                   last_ns: Optional[int]) -> str:
-    """Give the bag's metadata as rosbag2 writes it (metadata.yaml, and in the MCAP)."""
+    """Give metadata.yaml's text as rosbag2 writes it (under rosbag2_bagfile_information)."""
+    information = bag_information(file_name, topics, first_ns, last_ns)
+    return yaml.safe_dump({'rosbag2_bagfile_information': information}, sort_keys=False)
+
+
+def bag_information(file_name: str, topics: List[TopicRecord], first_ns: Optional[int],
+                    last_ns: Optional[int]) -> Dict:
+    """Give rosbag2's BagMetadata (version 9) of the bag as a map."""
     start = first_ns or 0
     duration = max(0, (last_ns or start) - start)
     count = sum(topic.count for topic in topics)
@@ -283,7 +303,7 @@ def metadata_text(file_name: str, topics: List[TopicRecord], first_ns: Optional[
         'custom_data': None,
         'ros_distro': 'jazzy',
     }
-    return yaml.safe_dump({'rosbag2_bagfile_information': information}, sort_keys=False)
+    return information
 
 
 def mcap_file(bag: Path) -> Path:
@@ -374,7 +394,9 @@ def _readable_records(stream) -> Iterator:
 def recover(source: Path, destination: Path) -> Dict[str, int]:
     """Copy every readable message of a bag cut short (no summary) into a complete bag.
 
-    Returns messages recovered per topic. Reading stops at the first damaged record.
+    Its metadata records come too (the tracker's run record, which analyze reads; rosbag2's
+    is written anew). Returns messages recovered per topic. Reading stops at the first
+    damaged record.
     """
     source_file = mcap_file(source)
     if Path(destination).exists():
@@ -384,10 +406,13 @@ def recover(source: Path, destination: Path) -> Dict[str, int]:
     writer: Optional[BagWriter] = None
     topics: Dict[int, TopicRecord] = {}
     counts: Dict[str, int] = {}
+    kept: List[Metadata] = []         # the run's record and any other, rosbag2's apart
     try:
         with open(source_file, 'rb') as stream:
             for record in _readable_records(stream):
-                if isinstance(record, Schema):
+                if isinstance(record, Metadata) and record.name != ROSBAG2_METADATA:
+                    kept.append(record)
+                elif isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Channel):
                     channels[record.id] = record
@@ -411,6 +436,8 @@ def recover(source: Path, destination: Path) -> Dict[str, int]:
         raise RecordingError(f'cannot read {source_file}: {error.strerror}') from None
     if writer is None:
         raise RecordingError(f'{source_file}: no message could be read')
+    for record in kept:
+        writer.add_metadata(record.name, dict(record.metadata))
     writer.close()
     return counts
 
