@@ -19,6 +19,7 @@ import time
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from nav_msgs.msg import Odometry
 import pytest
+from rclpy.parameter import Parameter
 import websockets
 
 from bench import foxglove_client
@@ -239,3 +240,48 @@ def test_the_viewer_speaks_foxglove_sdk_v1_and_says_so_of_older_clients(ros_doma
         viewer.communicate(timeout=30)
     interfaces = (REPO / 'docs' / 'INTERFACES.md').read_text()
     assert 'foxglove.sdk.v1' in interfaces and 'foxglove.websocket.v1' in interfaces
+
+
+class _Logged:
+    """A channel stand-in that keeps each log time."""
+
+    def __init__(self):
+        self.times = []
+
+    def log(self, message, log_time=None):
+        self.times.append(log_time)
+
+
+def test_nothing_is_logged_before_the_first_odometry_then_the_scene_at_its_stamp(ros_domain):
+    """The latched reference path arrives first: logged at time 0 it sat apart from the run."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Path as PathMessage
+    from std_msgs.msg import Float64MultiArray
+    from wmr_control.nodes.viewer import Viewer
+    from wmr_control.ros.convert import fill_odometry
+    ros = RosHarness(ros_domain)
+    try:
+        viewer = ros.add(Viewer(context=ros.context, parameter_overrides=[
+            Parameter('port', value=_free_port())]))
+        channels = {name: _Logged() for name in ('tf_channel', 'robot_channel', 'paths_channel')}
+        channels.update({topic: _Logged() for topic in viewer.json_channels})
+        for name in ('tf_channel', 'robot_channel', 'paths_channel'):
+            setattr(viewer, name, channels[name])
+        viewer.json_channels = {topic: channels[topic] for topic in viewer.json_channels}
+        path = PathMessage()
+        path.poses = [PoseStamped(), PoseStamped()]
+        path.poses[1].pose.position.x = 1.0
+        viewer.reference_path_callback(path)
+        viewer.scene_timer_callback()
+        viewer.diagnostics_callback(DiagnosticArray())
+        viewer.wheel_duty_callback(Float64MultiArray(data=[0.1, 0.1]))
+        assert all(not channel.times for channel in channels.values())
+        assert viewer.messages_sent == 0
+        viewer.odom_callback(fill_odometry(Odometry(), 7 * 10**9, 'odom', 'base_link',
+                                           (0.0, 0.0, 0.0), 0.0, 0.0))
+        assert channels['robot_channel'].times == [7 * 10**9]
+        assert channels['paths_channel'].times == [7 * 10**9]
+        assert channels['tf_channel'].times == [7 * 10**9]
+    finally:
+        ros.close()

@@ -219,6 +219,9 @@ class Viewer(Node):
                           100)
         lean_subscription(self, DiagnosticArray, '/diagnostics', self.diagnostics_callback, 10)
         self._latest_ns = 0
+        # The time line begins at the first odometry: nothing is logged before it (a latched
+        # path comes first, and at time 0 it would sit apart from the run in a client).
+        self._timed = False
         # The scene again every second of wall time: a client that joins late gets it.
         self.scene_timer = self.create_timer(1.0, self.scene_timer_callback,
                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -239,6 +242,8 @@ class Viewer(Node):
         """Move the robot (/tf), extend the driven path, and forward the odometry."""
         stamp = stamp_to_ns(msg.header.stamp)
         self._latest_ns = stamp
+        first = not self._timed
+        self._timed = True
         self.frames = (msg.header.frame_id or 'odom', msg.child_frame_id or 'base_link')
         position = msg.pose.pose.position
         self.driven.append((position.x, position.y))
@@ -254,6 +259,8 @@ class Viewer(Node):
             rotation=Quaternion(x=rotation.x, y=rotation.y, z=rotation.z, w=rotation.w))]),
             log_time=stamp)
         self._send_json('/odom', _odometry_json(msg), stamp)
+        if first:
+            self.scene_timer_callback()     # the robot and a path that came before, now
 
     def reference_callback(self, msg: Odometry) -> None:
         """Forward the reference sample (for the v, w and x-y plots)."""
@@ -299,7 +306,7 @@ class Viewer(Node):
         which is what the layout's receiveTime reads in a bag and live alike.
         """
         stamp = self._latest_ns
-        if self._due('/wheel_duty', stamp):
+        if self._timed and self._due('/wheel_duty', stamp):
             self._send_json('/wheel_duty', {'header': header_json(stamp),
                                             'data': [float(d) for d in msg.data]}, stamp)
 
@@ -315,6 +322,8 @@ class Viewer(Node):
     def diagnostics_callback(self, msg: DiagnosticArray) -> None:
         """Forward /diagnostics as it is (the layout's diagnostics panel reads it)."""
         stamp = stamp_to_ns(msg.header.stamp) or self._latest_ns
+        if not self._timed:
+            return
         self._send_json('/diagnostics', {
             'header': header_json(stamp, msg.header.frame_id),
             'status': [{'level': _level(status.level), 'name': status.name,
@@ -324,6 +333,8 @@ class Viewer(Node):
 
     def scene_timer_callback(self) -> None:
         """Send the robot and the paths (again: a client that joined late gets them)."""
+        if not self._timed:
+            return
         odom, base = self.frames
         stamp = self._latest_ns
         self.robot_channel.log(SceneUpdate(entities=[robot_entity(self.robot, base, stamp)]),
