@@ -9,6 +9,7 @@ import gc
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -362,6 +363,53 @@ def test_kill_9_of_the_bridge_while_driving_stops_the_motors_within_200_ms(tmp_p
     finally:
         if bridge.poll() is None:
             bridge.kill()
+        ros.close()
+        harness.stop()
+
+
+def test_ctrl_c_of_the_bridge_beside_two_busy_processes_stops_the_motors_with_its_zero(
+        tmp_path, ros_domain):
+    """The stop's zero reaches the firmware, which acts on it, before the port closes.
+
+    Under ros2 launch beside two busy processes no zero reached the firmware (its last
+    SET_DUTY was 0.76/0.68; its watchdog braked 197 ms later). The driver goes on publishing
+    while the bridge stops, as a planner would.
+    """
+    harness = Harness(tmp_path / 'link').start()
+    bridge = subprocess.Popen([sys.executable, '-m', 'wmr_control.nodes.serial_bridge',
+                               '--ros-args', '-p', f'port:={harness.link}'], cwd=REPO,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    busy = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(2)]
+    ros = RosHarness(ros_domain)
+    try:
+        driver, duty = _duty_driver(ros)
+        deadline = time.monotonic() + 30.0
+        while not any(change.left > 0.3 for change in harness.snapshot()[1]):
+            assert time.monotonic() < deadline, 'the bridge never drove the motors'
+            _drive(ros, duty, 0.1, (0.76, 0.68))
+        _drive(ros, duty, 0.5, (0.76, 0.68))
+        bridge.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + 10.0
+        while bridge.poll() is None and time.monotonic() < deadline:
+            _drive(ros, duty, 0.05, (0.76, 0.68))
+        _, err = bridge.communicate(timeout=10)
+        assert bridge.returncode == 0, err[-2000:]
+        assert 'did not confirm the zero duty' not in err
+        _, pwm, received = harness.snapshot()
+        duties = [frame for frame in received if isinstance(frame.record, protocol.SetDuty)]
+        moving = [frame for frame in duties if frame.record.left or frame.record.right]
+        zeros = [frame for frame in duties if frame.sim_us > moving[-1].sim_us]
+        assert zeros and all(frame.record.left == frame.record.right == 0 for frame in zeros)
+        assert zeros[0].taken_us is not None               # read off the wire, not lost
+        stop = first_stop_after(pwm, moving[-1].sim_us)
+        # At zero by the bridge's command, not by the watchdog (200 ms): as fast as the slew
+        # limit takes 0.76 down (0.1 of full duty a millisecond), plus one 1 kHz tick.
+        assert stop is not None and (stop.sim_us - zeros[0].sim_us) / 1000 <= 0.76 / 0.1 + 1.0
+    finally:
+        for process in busy + [bridge]:
+            if process.poll() is None:
+                process.kill()
+            process.wait(timeout=10)
         ros.close()
         harness.stop()
 

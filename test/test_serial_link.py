@@ -113,10 +113,28 @@ def test_stop_discards_what_is_still_to_go_and_sends_zero_last():
     link.send_duty(duty(1, 0.8))
     link.send_duty(duty(2, 0.9))              # waiting for the wire
     port.out_waiting = 30
-    link.stop(protocol.SetDuty(3, 0, 0))
+    started = time.monotonic()
+    # No telemetry says the firmware acted on it: sent again and again, for 0.5 s only.
+    assert not link.stop(protocol.SetDuty(3, 0, 0))
+    assert 0.5 <= time.monotonic() - started < 1.0
     assert port.discarded == 1 and link._pending_duty is None
-    assert [(frame.left, frame.right) for frame in port.frames] == [
-        (duty(0, 0.8).left, duty(0, 0.8).right), (0, 0)]
+    sent = [(frame.left, frame.right) for frame in port.frames]
+    assert sent[0] == (duty(0, 0.8).left, duty(0, 0.8).right)
+    assert len(sent) >= 5 and set(sent[1:]) == {(0, 0)}
+
+
+def test_stop_closes_the_port_once_the_firmware_says_it_acted_on_the_zero():
+    """A write the OS took is not one the firmware read: its telemetry's last_duty_seq is."""
+    port = FakePort()
+    link = connected_link(port)
+    link.heard_acted(2)                            # an earlier duty's
+    confirm = threading.Timer(0.3, lambda: link.heard_acted(3))
+    confirm.start()
+    started = time.monotonic()
+    assert link.stop(protocol.SetDuty(3, 0, 0))
+    assert time.monotonic() - started >= 0.3          # not closed before it was confirmed
+    sent = [(frame.seq, frame.left, frame.right) for frame in port.frames]
+    assert len(sent) >= 2 and set(sent) == {(3, 0, 0)}   # sent again while unconfirmed
 
 
 # The bridge node over a link fed by the test ---------------------------------------------

@@ -19,7 +19,8 @@ for ``link_timeout``) it reports, keeps the node alive, and reopens the port eve
 ``reconnect_period`` until it answers. A firmware reset (a new boot count in HELLO, or
 telemetry that says UNCONFIGURED) is logged, counted at WARN and answered by sending the
 settings again; the odometry re-baselines on the new counts, so the pose does not jump. On
-shutdown it sends zero duty. The firmware's own watchdog stops the motors no later than
+shutdown it sends zero duty until the firmware says it acted on it (0.5 s at most), and only
+then closes the port. The firmware's own watchdog stops the motors no later than
 ``watchdog_ms`` after the last wheel_duty, whatever else the bridge keeps sending.
 """
 
@@ -95,7 +96,8 @@ class SerialLink:
     counted in ``dropped_duties``) and a writer thread sends it when its time comes. A write
     can then not block. Other records (pings, settings) are skipped, and counted in
     ``skipped_writes``, when the buffer holds more than ``OUTPUT_BACKLOG`` bytes. The output
-    is discarded on every (re)connection and before the last zero duty at stop.
+    is discarded on every (re)connection and before the last zero duty at stop, which goes
+    out until the firmware's telemetry says it acted on it (bounded) before the port closes.
     """
 
     OUTPUT_BACKLOG = 64
@@ -123,6 +125,9 @@ class SerialLink:
         self.skipped_writes = 0
         self._write_lock = threading.Lock()
         self._duty_waiting = threading.Condition(self._write_lock)
+        # The seq of the last SET_DUTY the firmware says it acted on (its telemetry's).
+        self._acted = threading.Condition()
+        self.acted_duty_seq: Optional[int] = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name='serial-link', daemon=True)
         self._writer = threading.Thread(target=self._write_pending, name='serial-duty',
@@ -259,16 +264,31 @@ class SerialLink:
                 if records:
                     now = time.monotonic_ns()
                     self.inbox.extend((now, record) for record in records)
-                    if any(isinstance(record, protocol.Telemetry) for record in records):
+                    telemetry = [record for record in records
+                                 if isinstance(record, protocol.Telemetry)]
+                    if telemetry:
                         last_heard = time.monotonic()
+                        self.heard_acted(telemetry[-1].last_duty_seq)
             # Whatever else comes (pongs, garbage), only telemetry keeps the link up.
             if time.monotonic() - last_heard > self.link_timeout_s:
                 raise OSError(f'no telemetry for {self.link_timeout_s:g} s')
         if not self._stop.is_set():
             raise OSError(self.last_error or 'link lost')
 
-    def stop(self, last: Optional[protocol.Record] = None) -> None:
-        """Discard what is still to go out, send ``last`` if the link is up, end the thread."""
+    def heard_acted(self, duty_seq: int) -> None:
+        """Take the seq of the last SET_DUTY the firmware acted on, from its telemetry."""
+        with self._acted:
+            self.acted_duty_seq = duty_seq
+            self._acted.notify_all()
+
+    def stop(self, last: Optional[protocol.Record] = None, confirm_s: float = 0.5) -> bool:
+        """Discard what is still to go out, send ``last`` if the link is up, end the threads.
+
+        A SET_DUTY ``last`` (the stop's zero) is sent again every 50 ms until the firmware's
+        telemetry says it acted on it, for ``confirm_s`` at most, and only then is the port
+        closed: a write the OS took is not one the firmware read (a busy host, a pty).
+        Give whether the firmware confirmed it.
+        """
         with self._write_lock:
             self._pending_duty = None
             port = self._port if self.connected else None
@@ -279,11 +299,30 @@ class SerialLink:
                     pass                       # closed under us: nothing is queued then
                 if last is not None:
                     self._write(port, last)
+        confirmed = port is not None and isinstance(last, protocol.SetDuty) and \
+            self._confirm(last, confirm_s)
+        with self._write_lock:
             self._stop.set()
             self._duty_waiting.notify()
         for thread in (self._thread, self._writer):
             if thread.is_alive():
                 thread.join(timeout=2.0)
+        return confirmed
+
+    def _confirm(self, duty: protocol.SetDuty, timeout_s: float) -> bool:
+        """Wait for the firmware to act on ``duty``, sending it again every 50 ms; bounded."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            with self._acted:
+                if self._acted.wait_for(lambda: self.acted_duty_seq == duty.seq,
+                                        min(0.05, max(deadline - time.monotonic(), 0.0))):
+                    return True
+            if time.monotonic() >= deadline:
+                return False
+            with self._write_lock:
+                if not self.connected or self._port is None:
+                    return False
+                self._write(self._port, duty)
 
 
 class SerialBridge(Node):
@@ -560,8 +599,12 @@ class SerialBridge(Node):
         self.diagnostics_publisher.publish(array)
 
     def stop(self) -> None:
-        """On shutdown: zero duty to the motors, then close the port."""
-        self.link.stop(protocol.SetDuty(self._next_seq(), 0, 0))
+        """On shutdown: zero duty to the motors, confirmed by the firmware, then close the port."""
+        connected = self.link.connected
+        if not self.link.stop(protocol.SetDuty(self._next_seq(), 0, 0)) and connected:
+            self.get_logger().warning(
+                'the firmware did not confirm the zero duty within 0.5 s: its watchdog stops '
+                f'the motors within watchdog_ms ({self.values["watchdog_ms"]} ms)')
 
 
 def main(args=None) -> int:
