@@ -883,6 +883,81 @@ def test_a_planner_replanning_once_a_second_brings_the_robot_to_its_goal_pose(ro
     assert math.remainder(theta - goal[2], 2.0 * math.pi) == pytest.approx(0.0, abs=0.01)
 
 
+def _planned_run(domain, monkeypatch, timing_s):
+    """Drive two plans at real time, each timed in ``timing_s`` more: give the largest error.
+
+    The first from rest; the second, turning off earlier, while the robot drives (its x at
+    0.3 m). path_to_trajectory spins on a thread of its own, as a process of its own would
+    (in one executor with the plant, its timing would stop the simulation too). The robot's
+    own time (the simulated clock) measures the error.
+    """
+    import threading
+    from nav_msgs.msg import Path as PathMessage
+    from wmr_control.nodes import path_to_trajectory
+    original = path_to_trajectory.timed_plan
+
+    def slow(*args, **kwargs):
+        time.sleep(timing_s)           # a long path, a busy host
+        return original(*args, **kwargs)
+    monkeypatch.setattr(path_to_trajectory, 'timed_plan', slow)
+    sim_time = [Parameter('use_sim_time', value=True)]
+    ros, own = RosHarness(domain), RosHarness(domain)
+    stop = threading.Event()
+
+    def spin():
+        while not stop.is_set():
+            own.executor.spin_once(timeout_sec=0.01)
+    spinner = threading.Thread(target=spin)
+    try:
+        ros.add(SimPlant(context=ros.context, parameter_overrides=[
+            Parameter('real_time_factor', value=1.0)]))
+        ros.add(KinematicController(context=ros.context, parameter_overrides=sim_time))
+        ros.add(DynamicController(context=ros.context, parameter_overrides=sim_time))
+        timer = own.add(path_to_trajectory.PathToTrajectory(
+            context=own.context, parameter_overrides=sim_time + [
+                Parameter('max_v', value=0.3)]))
+        spinner.start()
+        planner = ros.node('planner_server')
+        plan_pub = planner.create_publisher(PathMessage, 'plan', 10)
+        errors = Collector(planner, Vector3Stamped, 'tracking_error', 10000)
+        odometry = Collector(planner, Odometry, 'odom', 10000)
+        assert ros.spin_until(lambda: plan_pub.get_subscription_count() > 0 and len(odometry))
+        plan_pub.publish(plan_message([(0.0, 0.0), (2.0, 0.0), (2.0, 0.6)]))
+        assert ros.spin_until(lambda: odometry_pose(odometry.last)[0] >= 0.3, 30.0)
+        x = odometry_pose(odometry.last)[0]
+        plan_pub.publish(plan_message([(x, 0.0), (1.6, 0.0), (1.6, 0.6)]))
+        assert ros.spin_until(lambda: timer.plans == 2, 10.0)
+
+        def done():
+            start, trajectory = timer.current
+            end = start + int((trajectory.duration_s + 0.3) * 1e9)
+            return len(errors) and stamp_to_ns(errors.last.header.stamp) >= end
+        assert ros.spin_until(done, 60.0)
+        assert timer.late == 0 and timer.refused == 0
+        if timing_s:
+            assert timer._timing_ns >= 0.9e9 * timing_s    # the robot's clock went on meanwhile
+        return max(math.hypot(e.vector.x, e.vector.y) for e in errors.messages)
+    finally:
+        stop.set()
+        if spinner.is_alive():
+            spinner.join(timeout=10.0)
+        own.close()
+        ros.close()
+        monkeypatch.setattr(path_to_trajectory, 'timed_plan', original)
+
+
+def test_a_plan_that_takes_a_second_to_time_is_followed_as_if_timed_at_once(
+        ros_domain, monkeypatch):
+    """The reference never jumps whatever the timing costs: its t = 0, or its join, is later.
+
+    Each plan's t = 0 was fixed before its timing: at real time a 10.9 m path's first plan
+    came 1.0 s late (742 mm at most), a replan 0.28 s late (91 mm).
+    """
+    at_once = _planned_run(ros_domain, monkeypatch, 0.0)
+    in_a_second = _planned_run(ros_domain, monkeypatch, 1.0)
+    assert in_a_second <= at_once + 5e-3, (at_once, in_a_second)
+
+
 def test_path_to_trajectory_takes_its_parameters(ros):
     """Every parameter with a value other than its default: the plan timed accordingly."""
     from nav_msgs.msg import Path as PathMessage

@@ -15,15 +15,19 @@ headings along the way: it is driven in one piece, corners rounded, a turn back 
 refused. Where the last pose has a heading (the goal's), the robot turns on the spot at
 the end to face it; a plan of identities only ends facing where its path leads.
 
-A new plan replaces the trajectory from where the reference is now, at its speed: the new
-one starts at the present reference point with a straight along its direction of travel
-(1.4 ``corner`` long, behind the robot if it is backing), so the robot's reference does
-not jump; the plan's poses up to the one nearest the present point, and those after it
-within the straight (or ``rejoin``) of it, are dropped (a planner's plan starts where the
-robot is). Where the reference is at rest (turning on the spot, or at the end of the last
-plan where the new one starts) the plan starts there, the robot turned to it first. A plan
-in a frame other than ``frame_id`` is refused (this node does no TF lookup: give the plan
-in the odometry's frame), as is an empty one.
+A new plan replaces the trajectory from where the reference is when the plan is out, at its
+speed (timing takes a while, and the reference moves on meanwhile: the plan joins it ahead,
+by twice what the last timing cost, and a little more; the first plan, or one after the last
+is done, starts a little after it is out; the timing runs on a thread of its own, a plan
+that comes meanwhile is timed next, the newest only): the new one starts at that reference
+point with a straight along its direction of travel (1.4 ``corner`` long, behind the robot
+if it is backing), so the robot's reference does not jump; the plan's poses up to the one
+nearest the present point, and those after it within the straight (or ``rejoin``) of it, are
+dropped (a planner's plan starts where the robot is). Where the reference is at rest
+(turning on the spot, or at the end of the last plan where the new one starts) the plan
+starts there, the robot turned to it first. A plan in a frame other than ``frame_id`` is
+refused (this node does no TF lookup: give the plan in the odometry's frame), as is an empty
+one.
 
 A replan on arrival (a planner replans on the way, Nav2's navigator once a second: near the
 goal its plan leads from the robot to the goal the trajectory already ends at, every pose of
@@ -31,11 +35,13 @@ it within the lead-in's reach of that goal, the robot too) is not timed anew, wh
 straight would overshoot the goal: the trajectory held is kept to, and said.
 """
 
+from concurrent.futures import Future, ThreadPoolExecutor
 import math
 import sys
 from typing import List, Optional, Tuple
 
 from nav_msgs.msg import Path
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
@@ -50,6 +56,10 @@ from wmr_control.ros.runtime import LATCHED_QOS, lean_publisher, lean_subscripti
 REST_TAIL_S = 1.0
 #: A replan's goal heading within this of the trajectory's end is the same goal [rad].
 SAME_HEADING_RAD = 0.01
+#: A replan joins the reference twice the last timing's cost ahead and this much more, and
+#: a plan from rest starts this long after it is out: the way of the trajectory to the
+#: kinematic controller [ns].
+JOIN_MARGIN_NS = 50_000_000
 
 SPECS = [
     ros_params.Spec('corner', 0.3, 'corners are rounded within this distance [m]', 1e-3, 10.0),
@@ -78,6 +88,10 @@ class PathToTrajectory(Node):
         self.motor = ros_params.motor_params(self.values)
         self.frame_id = self.values['frame_prefix'] + self.values['frame_id']
         self.current: Optional[Tuple[int, Trajectory]] = None  # (start stamp, trajectory)
+        # The one before, still what the robot follows until the current one's start.
+        self._before: Optional[Tuple[int, Trajectory]] = None
+        self._timing_ns = 0           # what timing the last plan cost, on the node's clock
+        self.late = 0                 # replans out after the point they join at
         self.plans = 0
         self.refused = 0
         self.kept = 0                   # replans on arrival: the trajectory held kept to
@@ -88,6 +102,13 @@ class PathToTrajectory(Node):
                                                    LATCHED_QOS)
         self.path_publisher = lean_publisher(self, Path, 'reference_path', LATCHED_QOS)
         lean_subscription(self, Path, 'plan', self.plan_callback, 10)
+        # Plans are timed on a thread of their own: meanwhile the executor goes on, and with
+        # it the node's clock (simulated time comes in on /clock, through the executor).
+        self._timing = ThreadPoolExecutor(max_workers=1, thread_name_prefix='plan-timing')
+        self._job: Optional[Tuple[Future, Path]] = None
+        self._next: Optional[Path] = None   # the newest plan that came during a timing
+        self.timed_timer = self.create_timer(0.005, self.timed_callback,
+                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     @staticmethod
     def _check_change(values) -> None:
@@ -95,7 +116,10 @@ class PathToTrajectory(Node):
                          'to change them')
 
     def plan_callback(self, msg: Path) -> None:
-        """Time the plan from where the reference is now and publish it."""
+        """Take a plan: timed at once on the timing thread, or after the one being timed."""
+        if self._job is not None:
+            self._next = msg                  # the newest wins: a planner replans anyway
+            return
         now = self.get_clock().now().nanoseconds
         try:
             if self._arriving(self._plan_poses(msg), now):
@@ -104,19 +128,81 @@ class PathToTrajectory(Node):
                     f'plan of {len(msg.poses)} poses kept to: it ends where the trajectory '
                     'does, and the robot is nearly there')
                 return
-            trajectory = self._timed(msg, now)
         except TrajectoryError as error:
-            self.refused += 1
-            self.get_logger().error(f'plan refused: {error}')
+            self._refuse(error)
             return
-        self.plans += 1
-        self.current = (now, trajectory)
-        self.trajectory_publisher.publish(trajectory_message(
-            self._samples(trajectory), now, self.frame_id))
-        self.path_publisher.publish(path_message(trajectory.path(0.1), now, self.frame_id))
-        self.get_logger().info(
-            f'plan of {len(msg.poses)} poses: {trajectory.length_m:.2f} m in '
-            f'{trajectory.duration_s:.2f} s, up to {trajectory.peak_speed_m_s:.2f} m/s')
+        self._job = (self._timing.submit(self._timed_on_time, msg, now), msg)
+
+    def _refuse(self, error: TrajectoryError) -> None:
+        self.refused += 1
+        self.get_logger().error(f'plan refused: {error}')
+
+    def timed_callback(self) -> None:
+        """Publish a plan once timed: at its join, or from now (t = 0) if none moved."""
+        if self._job is None or not self._job[0].done():
+            return
+        (job, msg), self._job = self._job, None
+        try:
+            start, trajectory = job.result()
+        except TrajectoryError as error:
+            self._refuse(error)
+        else:
+            if start is None:        # from rest: t = 0 once it has reached the controller
+                start = self.get_clock().now().nanoseconds + JOIN_MARGIN_NS
+            self.plans += 1
+            self._before, self.current = self.current, (start, trajectory)
+            self.trajectory_publisher.publish(trajectory_message(
+                self._samples(trajectory), start, self.frame_id))
+            self.path_publisher.publish(path_message(trajectory.path(0.1), start,
+                                                     self.frame_id))
+            self.get_logger().info(
+                f'plan of {len(msg.poses)} poses: {trajectory.length_m:.2f} m in '
+                f'{trajectory.duration_s:.2f} s, up to {trajectory.peak_speed_m_s:.2f} m/s')
+        if self._next is not None:
+            waiting, self._next = self._next, None
+            self.plan_callback(waiting)
+
+    def stop(self) -> None:
+        """On shutdown: drop what waits to be timed (the thread ends with the timing)."""
+        self._timing.shutdown(wait=False, cancel_futures=True)
+
+    def _timed_on_time(self, msg: Path, received_ns: int
+                       ) -> Tuple[Optional[int], Trajectory]:
+        """Time the plan so that the reference never jumps: give (start stamp, trajectory).
+
+        On the timing thread. Timing takes a while (a long path, a busy host), and the
+        reference moves on meanwhile. Where none moves (the first plan, or the last one
+        done), t = 0 is JOIN_MARGIN_NS after the plan is out (start None). Else the plan joins the
+        reference where it will be twice the last timing's cost ahead, and starts there; if
+        the timing took longer, it is done again from further ahead, once.
+        """
+        clock = self.get_clock()
+        if not self._moving(received_ns):
+            trajectory = self._timed(msg, received_ns)
+            self._timing_ns = clock.now().nanoseconds - received_ns
+            return None, trajectory
+        ahead_ns = 2 * self._timing_ns + JOIN_MARGIN_NS
+        for attempt in range(2):
+            begun = clock.now().nanoseconds
+            join = begun + ahead_ns
+            trajectory = self._timed(msg, join)
+            done = clock.now().nanoseconds
+            self._timing_ns = done - begun
+            if done + JOIN_MARGIN_NS <= join:
+                return join, trajectory
+            ahead_ns = 2 * self._timing_ns + JOIN_MARGIN_NS
+        self.late += 1
+        self.get_logger().warning(
+            f'timing the plan took {self._timing_ns * 1e-9:.2f} s, longer than foreseen '
+            'twice: it joins the reference late, which jumps')
+        return join, trajectory
+
+    def _moving(self, now_ns: int) -> bool:
+        """Tell whether a trajectory is under way at ``now_ns`` (not done, or not yet begun)."""
+        if self.current is None:
+            return False
+        start, trajectory = self.current
+        return (now_ns - start) * 1e-9 < trajectory.duration_s
 
     def _timed(self, msg: Path, now_ns: int) -> Trajectory:
         """Time the plan from the present reference: led in if moving, turned if at rest."""
@@ -243,7 +329,9 @@ class PathToTrajectory(Node):
         if self.current is None:
             return None
         start, trajectory = self.current
-        t = (now_ns - start) * 1e-9
+        if now_ns < start and self._before is not None:
+            start, trajectory = self._before     # a replan joins later: the robot is on this
+        t = max((now_ns - start) * 1e-9, 0.0)
         if t < trajectory.duration_s:
             return trajectory.sample(t)
         end = trajectory.sample(trajectory.duration_s)
