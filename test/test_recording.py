@@ -1,6 +1,7 @@
 """Recording: what the bag holds, who can read it, and what survives faults."""
 
 import json
+import math
 import os
 from pathlib import Path
 import resource
@@ -115,27 +116,51 @@ def test_the_recorded_tf_is_the_odometry_pose_at_the_same_stamps(recorded):
     from wmr_control.ros.convert import quaternion_to_yaw
     bag, _ = recorded
     odometry, transforms = {}, {}
+    angles, turns = {}, {}         # the wheels: joint_states' angles, their transforms'
     with open(next(bag.glob('*.mcap')), 'rb') as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
-        for _, channel, _, msg in reader.iter_decoded_messages(topics=['/odom', '/tf']):
+        for _, channel, _, msg in reader.iter_decoded_messages(
+                topics=['/odom', '/tf', '/joint_states']):
             if channel.topic == '/odom':
                 pose = msg.pose.pose
                 odometry[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = (
                     msg.header.frame_id, msg.child_frame_id, pose.position.x, pose.position.y,
                     quaternion_to_yaw(pose.orientation))
+            elif channel.topic == '/joint_states':
+                for name, angle in zip(msg.name, msg.position):
+                    side = name.replace('_joint', '')
+                    angles[(msg.header.stamp.sec, msg.header.stamp.nanosec, side)] = angle
             else:
                 (transform,) = msg.transforms
                 moved = transform.transform
-                transforms[(transform.header.stamp.sec, transform.header.stamp.nanosec)] = (
+                stamp = (transform.header.stamp.sec, transform.header.stamp.nanosec)
+                if transform.child_frame_id.startswith('base_link_'):
+                    # A wheel, as robot_state_publisher would give it: at +-L, r up, turned
+                    # about y by its angle.
+                    side = transform.child_frame_id[len('base_link_'):]
+                    assert transform.header.frame_id == 'base_link'
+                    assert (moved.translation.y, moved.translation.z) == (
+                        0.5 if side == 'left_wheel' else -0.5, 0.05)
+                    assert moved.rotation.x == moved.rotation.z == 0.0
+                    turns[stamp + (side,)] = 2.0 * math.atan2(moved.rotation.y,
+                                                              moved.rotation.w)
+                    continue
+                transforms[stamp] = (
                     transform.header.frame_id, transform.child_frame_id, moved.translation.x,
                     moved.translation.y, quaternion_to_yaw(moved.rotation))
     assert len(transforms) > 900 and transforms == odometry
+    assert len(turns) > 1800 and set(turns) <= set(angles)
+    for key, turned in turns.items():
+        assert math.remainder(turned - angles[key], 2.0 * math.pi) == pytest.approx(0.0,
+                                                                                    abs=1e-9)
     with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
         connections = [c for c in reader.connections if c.topic == '/tf']
         assert connections[0].msgtype == TF_TYPE
         through_rosbags = {}
         for _, _, raw in reader.messages(connections=connections):
             (transform,) = reader.deserialize(raw, TF_TYPE).transforms
+            if transform.child_frame_id != 'base_link':
+                continue
             moved = transform.transform
             through_rosbags[(transform.header.stamp.sec, transform.header.stamp.nanosec)] = (
                 transform.header.frame_id, transform.child_frame_id, moved.translation.x,

@@ -111,6 +111,9 @@ def test_the_robot_description_is_latched_and_names_the_joints_of_joint_states(r
     assert set(joints.last.name) <= joint_names
     wheels = [joint for joint in robot.iter('joint') if joint.get('name') in joints.last.name]
     for joint in wheels:
+        # Continuous about y: robot_state_publisher turns the wheels by joint_states.
+        assert joint.get('type') == 'continuous'
+        assert joint.find('axis').get('xyz') == '0 1 0'
         assert joint.find('parent').get('link') == 'robot1/base_link'
         child = joint.find('child').get('link')
         cylinder = next(link for link in robot.iter('link') if link.get('name') == child) \

@@ -117,13 +117,13 @@ def tf_encoder():
 
 
 def transform_message(stamp_ns: int, parent: str, child: str, x: float, y: float,
-                      quaternion) -> Dict:
+                      quaternion, z: float = 0.0) -> Dict:
     """Give a one-transform TFMessage as a dict (what tf_encoder takes)."""
     return {'transforms': [{
         'header': {'stamp': {'sec': stamp_ns // 1_000_000_000,
                              'nanosec': stamp_ns % 1_000_000_000}, 'frame_id': parent},
         'child_frame_id': child,
-        'transform': {'translation': {'x': float(x), 'y': float(y), 'z': 0.0},
+        'transform': {'translation': {'x': float(x), 'y': float(y), 'z': float(z)},
                       'rotation': {'x': float(quaternion.x), 'y': float(quaternion.y),
                                    'z': float(quaternion.z), 'w': float(quaternion.w)}}}]}
 

@@ -16,23 +16,26 @@ tracker stops the robot).
 """
 
 import importlib
+import math
 import struct
 import sys
 from typing import Callable, Dict, List, Optional, Tuple
 
+from geometry_msgs.msg import Quaternion
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from wmr_control.errors import RecordingError, WmrError
 from wmr_control.io.bag import (BagWriter, qos_dict, STRING_TYPE_HASH, tf_encoder, TF_TEXT,
                                 TF_TYPE, TF_TYPE_HASH, TopicRecord, transform_message)
 from wmr_control.ros import params as ros_params
-from wmr_control.ros.convert import robot_urdf, stamp_to_ns
+from wmr_control.ros.convert import robot_urdf, stamp_to_ns, WHEEL_JOINTS
 from wmr_control.ros.runtime import (BackgroundSpinner, init_context, lean_subscription,
                                      signals_stop, spin_nodes, start_error_message, StopRequest)
 
@@ -125,6 +128,7 @@ class Recorder(Node):
         self._want_tf = bool(values['tf']) and any(
             topic.lstrip('/') == 'odom' for topic in self._topics)
         self._geometry = ros_params.geometry(values)
+        self._base_frame = 'base_link'    # the odometry's child frame, once one came
         self.get_logger().info(f'recording {len(self._topics)} topics into {self.bag.path}')
 
     def _callback_for(self, topic: str):
@@ -170,6 +174,8 @@ class Recorder(Node):
             self.bag.write(record, data, *self._times(topic, data, info))
             if self._want_tf and topic.lstrip('/') == 'odom':
                 self._write_tf(data, info)
+            elif self._want_tf and topic.lstrip('/') == 'joint_states' and self._tf:
+                self._write_wheels(data, info)
         except RecordingError as error:
             self._fail(str(error))
 
@@ -212,10 +218,31 @@ class Recorder(Node):
                            *self._times('odom', data, info))
         record, encode = self._tf
         pose = odometry.pose.pose
+        self._base_frame = odometry.child_frame_id or 'base_link'
         message = transform_message(stamp_to_ns(odometry.header.stamp),
                                     odometry.header.frame_id, odometry.child_frame_id,
                                     pose.position.x, pose.position.y, pose.orientation)
         self.bag.write(record, encode(message), *self._times('odom', data, info))
+
+    def _write_wheels(self, data: bytes, info) -> None:
+        """Write each wheel's turn (joint_states' angle) as /tf: what robot_state_publisher would.
+
+        The URDF's wheel joints are continuous; without their transforms a viewer of the
+        bag (Foxglove) has no frame for the wheels.
+        """
+        joints = deserialize_message(data, JointState)
+        record, encode = self._tf
+        geometry, base = self._geometry, self._base_frame
+        for name, angle in zip(joints.name, joints.position):
+            side = {WHEEL_JOINTS[0]: 1.0, WHEEL_JOINTS[1]: -1.0}.get(name)
+            if side is None or not math.isfinite(angle):
+                continue
+            turn = Quaternion(y=math.sin(0.5 * angle), w=math.cos(0.5 * angle))
+            message = transform_message(
+                stamp_to_ns(joints.header.stamp), base,
+                f'{base}_{name.replace("_joint", "")}', 0.0, side * geometry.half_track_m,
+                turn, z=geometry.wheel_radius_m)
+            self.bag.write(record, encode(message), *self._times('joint_states', data, info))
 
     def flush_callback(self) -> None:
         """Close and write the current chunk."""

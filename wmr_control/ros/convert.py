@@ -202,8 +202,9 @@ def robot_urdf(robot, base_frame: str = 'base_link') -> str:
 
     ``base_frame`` is the axle midpoint P on the ground; the body is a box spanning the wheel
     track, the wheels are cylinders of the wheel radius at +-L, and two spheres mark P (blue)
-    and the centre of mass C, ``com_offset`` ahead (red). Every joint is fixed: the wheels
-    do not turn in the picture, so the odometry's transform alone places the robot.
+    and the centre of mass C, ``com_offset`` ahead (red). The wheel joints are continuous
+    about y, named as joint_states names them: robot_state_publisher turns the wheels in
+    RViz, and the recorder writes their transforms into a bag; the rest is fixed.
     """
     r, half_track, offset = robot.wheel_radius_m, robot.half_track_m, robot.com_offset_m
     length = max(2.0 * abs(offset) + 4.0 * r, 1.2 * half_track)
@@ -216,9 +217,9 @@ def robot_urdf(robot, base_frame: str = 'base_link') -> str:
                      f'<geometry><cylinder radius="{r:.6g}" length="{0.4 * r:.6g}"/></geometry>'
                      '<material name="wheel"><color rgba="0.1 0.1 0.1 1"/></material></visual>'
                      '</link>')
-        parts.append(f'<joint name="{side}_wheel_joint" type="fixed"><parent link="{base_frame}"/>'
-                     f'<child link="{base_frame}_{side}_wheel"/>'
-                     f'<origin xyz="0 {y:.6g} {r:.6g}"/></joint>')
+        parts.append(f'<joint name="{side}_wheel_joint" type="continuous">'
+                     f'<parent link="{base_frame}"/><child link="{base_frame}_{side}_wheel"/>'
+                     f'<origin xyz="0 {y:.6g} {r:.6g}"/><axis xyz="0 1 0"/></joint>')
     for name, x, color in (('P', 0.0, '0.1 0.3 0.9 1'), ('C', offset, '0.9 0.1 0.1 1')):
         parts.append(f'<link name="{base_frame}_point_{name}"><visual><geometry>'
                      f'<sphere radius="{0.3 * r:.6g}"/></geometry><material name="point_{name}">'
