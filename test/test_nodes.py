@@ -26,7 +26,7 @@ from wmr_control.errors import InvalidParameterError
 from wmr_control.nodes.dynamic_controller import DynamicController
 from wmr_control.nodes.kinematic_controller import KinematicController
 from wmr_control.nodes.trajectory_publisher import TrajectoryPublisher
-from wmr_control.ros.convert import fill_odometry, ns_to_stamp, trajectory_message
+from wmr_control.ros.convert import fill_odometry, ns_to_stamp, stamp_to_ns, trajectory_message
 from wmr_sim.sim_plant import SimPlant
 
 
@@ -515,6 +515,39 @@ def test_a_robots_trajectory_starts_its_delay_after_the_pipeline_is_built(ros, m
     assert tracker.t0_ns == publisher.start_ns
     # What follows the publisher's start (the other nodes) is quick.
     assert 1.5 - 0.5 <= (tracker.t0_ns - built_ns) * 1e-9 <= 1.5
+
+
+def test_a_robots_run_starts_half_a_second_after_the_link_is_up_if_that_is_sooner(
+        ros, monkeypatch):
+    """start_delay (3 s) is the most a robot waits: once all is heard and up, 0.5 s."""
+    from wmr_control.cli.tracker import START_MARGIN_S, Tracker
+    tracker = ros.add(Tracker(context=ros.context, parameter_overrides=[
+        Parameter('backend', value='serial'), Parameter('port', value='/nonexistent/tty'),
+        Parameter('trajectory', value='circle'), Parameter('start_delay', value=5.0)]))
+    for node in tracker.build_pipeline():
+        ros.add(node)
+    pipeline = tracker.pipeline
+    publisher = pipeline.trajectory_publisher
+    paths = Collector(ros.node('viewer'), Path, 'reference_path', QoSProfile(
+        depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        reliability=ReliabilityPolicy.RELIABLE))
+    first_t0 = tracker.t0_ns
+    monkeypatch.setattr(pipeline, 'connected', lambda: True)
+    tracker.start_callback()                          # the link is not up: no change
+    assert tracker.t0_ns == publisher.start_ns == first_t0
+    pipeline.bridge.link.connected = True
+    pipeline.bridge.stats['telemetry'] = 1
+    now = tracker.get_clock().now().nanoseconds
+    tracker.start_callback()
+    assert tracker.t0_ns == publisher.start_ns == pipeline.t0_ns
+    assert now + START_MARGIN_S * 1e9 <= tracker.t0_ns < first_t0 - 4e9
+    assert ros.spin_until(lambda: len(paths) and stamp_to_ns(paths.last.header.stamp)
+                          == tracker.t0_ns)
+    assert tracker.start_timer.is_canceled()
+    pipeline.bridge.link.connected = False
+    # Once its samples are out, t = 0 stays where it is.
+    assert ros.spin_until(lambda: publisher._next_index > 0, 5.0)
+    assert not publisher.start_at(tracker.t0_ns - 10**8)
 
 
 def test_trajectory_publisher_starts_its_delay_after_it_has_started(ros):

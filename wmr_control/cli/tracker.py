@@ -54,6 +54,9 @@ from wmr_sim.closed_loop import MEASUREMENTS
 BACKENDS = ('sim', 'serial')
 #: An external true pose may have gaps up to this long [s]; beyond it no true_* metrics.
 TRUE_POSE_GAP_S = 0.25
+#: On a robot, t = 0 this long after every node hears the others and the link is up [s]
+#: (the first samples go out `lookahead` before it), when that is sooner than start_delay.
+START_MARGIN_S = 0.5
 
 SPECS = [
     ros_params.Spec('trajectory', 'figure8', 'square, figure8, circle, excitation (for '
@@ -70,7 +73,8 @@ SPECS = [
                     'serial_bridge', choices=BACKENDS),
     ros_params.Spec('port', '/dev/ttyACM0', "backend serial: the Arduino's serial port"),
     ros_params.Spec('start_delay', 3.0, "backend serial: seconds from the trajectory's build "
-                    'to its t = 0 (time to connect)', 0.0, 600.0),
+                    'to its t = 0 at most (time to connect); 0.5 s after every node hears the '
+                    'others and the serial link is up, if that is sooner', 0.0, 600.0),
     ros_params.Spec('json', '', 'write {config, metrics} to this file; empty: do not'),
     ros_params.Spec('viewer', 0, 'serve a live view for Foxglove on this port '
                     '(ws://localhost:PORT, with config/foxglove_layout.json); 0: none', 0, 65535),
@@ -200,10 +204,24 @@ class Tracker(Node):
     # Running ----------------------------------------------------------------------------
 
     def start_callback(self) -> None:
-        """Start the simulation once every node hears the others (bounded wait)."""
+        """Start the run once every node hears the others (bounded wait).
+
+        On a robot (real time) the trajectory starts start_delay after its build whatever
+        happens, or START_MARGIN_S after every node hears the others and the serial link is
+        up with telemetry coming in, if that is sooner.
+        """
         if self.serial:
-            self.start_timer.cancel()
-            return  # real time: the trajectory starts at t0 whatever happens
+            pipeline = self.pipeline
+            now = self.get_clock().now().nanoseconds
+            heard = not self.values['true_pose'] or self.true_subscription.matched()
+            if now >= self.t0_ns - int(START_MARGIN_S * 1e9):
+                self.start_timer.cancel()      # too late to start any sooner
+            elif (heard and pipeline.bridge.link.connected
+                  and pipeline.bridge.stats['telemetry'] > 0 and pipeline.connected()):
+                self.start_timer.cancel()
+                if pipeline.trajectory_publisher.start_at(now + int(START_MARGIN_S * 1e9)):
+                    self.t0_ns = pipeline.t0_ns = pipeline.trajectory_publisher.start_ns
+            return
         if self.pipeline.sim is None or self.pipeline.sim.started:
             self.start_timer.cancel()
             return

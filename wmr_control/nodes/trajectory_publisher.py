@@ -103,7 +103,8 @@ class TrajectoryPublisher(Node):
                              reliability=ReliabilityPolicy.RELIABLE)
         self.path_publisher = lean_publisher(self, Path, 'reference_path', latched)
 
-        self.publish_path(float(current['path_spacing']))
+        self._path_spacing_s = float(current['path_spacing'])
+        self.publish_path(self._path_spacing_s)
         self.publish_due_callback()
         self.timer = self.create_timer(self._period_ns * 1e-9, self.publish_due_callback)
         self.get_logger().info(
@@ -119,6 +120,18 @@ class TrajectoryPublisher(Node):
     def start_ns(self) -> int:
         """Clock time of the trajectory's t = 0 [ns]."""
         return self._start_ns
+
+    def start_at(self, start_ns: int) -> bool:
+        """Move t = 0 earlier, to ``start_ns`` [ns], while no sample has gone out yet.
+
+        For a robot whose start waits on something that may come sooner than its delay (the
+        tracker: every node heard and the serial link up). Give whether it moved.
+        """
+        if self._next_index or start_ns >= self._start_ns:
+            return False
+        self._start_ns = start_ns
+        self.publish_path(self._path_spacing_s)
+        return True
 
     def _last_index(self) -> int:
         return int(math.floor(self.trajectory.duration_s * 1e9 / self._period_ns + 1e-9))
