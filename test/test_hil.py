@@ -334,6 +334,15 @@ def test_bad_wheel_duty_is_counted_and_never_reaches_the_firmware(board):
         for message in diagnostics.messages for status in message.status), 5.0)
 
 
+def _drive_until_the_motors_turn(harness, ros, publisher, duty=(0.5, 0.5)):
+    """Publish ``duty`` until the bridge process drives the motors, then half a second more."""
+    deadline = time.monotonic() + 30.0
+    while not any(change.left > 0.3 for change in harness.snapshot()[1]):
+        assert time.monotonic() < deadline, 'the bridge never drove the motors'
+        _drive(ros, publisher, 0.1, duty)
+    _drive(ros, publisher, 0.5, duty)
+
+
 def test_kill_9_of_the_bridge_while_driving_stops_the_motors_within_200_ms(tmp_path, ros_domain):
     harness = Harness(tmp_path / 'link').start()
     bridge = subprocess.Popen([sys.executable, '-m', 'wmr_control.nodes.serial_bridge',
@@ -342,11 +351,7 @@ def test_kill_9_of_the_bridge_while_driving_stops_the_motors_within_200_ms(tmp_p
     ros = RosHarness(ros_domain)
     try:
         driver, duty = _duty_driver(ros)
-        deadline = time.monotonic() + 30.0
-        while not any(change.left > 0.3 for change in harness.snapshot()[1]):
-            assert time.monotonic() < deadline, 'the bridge never drove the motors'
-            _drive(ros, duty, 0.1)
-        _drive(ros, duty, 0.5)
+        _drive_until_the_motors_turn(harness, ros, duty)
         bridge.kill()                                  # SIGKILL: no shutdown code runs
         bridge.wait(timeout=10)
         _drive(ros, duty, 1.0)                         # the planner keeps publishing
@@ -383,11 +388,7 @@ def test_ctrl_c_of_the_bridge_beside_two_busy_processes_stops_the_motors_with_it
     ros = RosHarness(ros_domain)
     try:
         driver, duty = _duty_driver(ros)
-        deadline = time.monotonic() + 30.0
-        while not any(change.left > 0.3 for change in harness.snapshot()[1]):
-            assert time.monotonic() < deadline, 'the bridge never drove the motors'
-            _drive(ros, duty, 0.1, (0.76, 0.68))
-        _drive(ros, duty, 0.5, (0.76, 0.68))
+        _drive_until_the_motors_turn(harness, ros, duty, (0.76, 0.68))
         bridge.send_signal(signal.SIGINT)
         deadline = time.monotonic() + 10.0
         while bridge.poll() is None and time.monotonic() < deadline:
