@@ -9,7 +9,7 @@ from wmr_control.core.metrics import position_figure
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.trajectory_catalog import make_trajectory
-from wmr_sim.closed_loop import LoopConfig, simulate
+from wmr_sim.closed_loop import fastest_engine, LoopConfig, simulate
 from wmr_sim.plant import EncoderParams, Plant, PlantParams
 
 # The hidden robot of the issue; its motor's k_t is 15 % above the model's, so every
@@ -23,7 +23,9 @@ MISMATCH = dict(robot=HIDDEN, motor=HIDDEN_MOTOR, controller_robot=RobotParams()
 
 
 def _steady_rms(trajectory, config, **loop):
-    log = simulate(make_trajectory(trajectory), LoopConfig(config=config, **loop))
+    config = LoopConfig(config=config, **loop)
+    # c's baseline on the compiled engine where it runs (equal to 1e-9: test_compiled.py).
+    log = simulate(make_trajectory(trajectory), config, engine=fastest_engine(config))
     return position_figure(log.metrics(), 'rms_position_error_m'), log
 
 
