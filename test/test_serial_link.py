@@ -251,3 +251,70 @@ def test_the_link_is_down_when_no_telemetry_comes_whatever_else_does(tmp_path):
         thread.join(timeout=2)
         os.close(master)
         os.close(slave)
+
+
+def test_a_wheel_counting_against_its_duty_stops_the_motors_until_clear_fault(ros_domain):
+    """The bridge's supervisor, fed the telemetry of a robot whose left encoder is reversed.
+
+    The zero goes out at once, the fault is on /diagnostics (ERROR, naming the wheel), every
+    wheel_duty after it is held back, and ~/clear_fault lets them through again.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from std_msgs.msg import Float64MultiArray
+    from std_srvs.srv import Trigger
+    from ros_helpers import Collector
+    from wmr_sim.plant import EncoderParams, Plant, PlantParams, WiringFault
+
+    ros = RosHarness(ros_domain)
+    try:
+        node = ros.add(SerialBridge(context=ros.context, parameter_overrides=[
+            Parameter('port', value='/nonexistent/tty'),
+            Parameter('reconnect_period', value=60.0)]))
+        sent = []
+        node.link.send_duty = sent.append          # what would go to the firmware
+        probe = ros.node('probe')
+        diagnostics = Collector(probe, DiagnosticArray, '/diagnostics')
+        clear = probe.create_client(Trigger, '/serial_bridge/clear_fault')
+        assert ros.spin_until(lambda: clear.service_is_ready(), 10.0)
+        firmware = Firmware(node)
+        firmware.connect(1)
+        plant = Plant(PlantParams(), encoder=EncoderParams(1600),
+                      faults=[WiringFault('encoder_reversed', 'left')])
+
+        def drive(duty, frames, until_a_fault=False):
+            for _ in range(frames):
+                if until_a_fault and node.fault is not None:
+                    return
+                node.wheel_duty_callback(Float64MultiArray(data=[duty, duty]))
+                plant.step(0.01, duty, duty)
+                right, left = plant.encoder_ticks()
+                firmware.seq = (firmware.seq + 1) & 0xFF
+                firmware.micros += 10_000
+                scaled = int(round(duty * protocol.DUTY_SCALE))
+                firmware.feed(protocol.Telemetry(
+                    firmware.seq, micros=firmware.micros, left_count=left, right_count=right,
+                    left_duty=scaled, right_duty=scaled))
+        drive(0.5, 30, until_a_fault=True)
+        assert node.fault is not None and (node.fault.kind, node.fault.wheel) == \
+            ('reversed', 'left')
+        assert node.fault.t_s - 5.0 <= 0.1                  # 100 ms of firmware time at most
+        zero = sent[-1]
+        assert isinstance(zero, protocol.SetDuty) and zero.left == zero.right == 0
+        held = len(sent)
+        drive(0.5, 10)
+        assert len(sent) == held and node.latch.held == 10
+
+        def error_named():
+            return any(status.level == DiagnosticStatus.ERROR and 'left wheel: reversed'
+                       in status.message for message in diagnostics.messages
+                       for status in message.status)
+        assert ros.spin_until(error_named, 5.0)
+        answer = clear.call_async(Trigger.Request())
+        assert ros.spin_until(answer.done, 5.0)
+        assert answer.result().success and 'left wheel' in answer.result().message
+        assert node.fault is None
+        plant.faults = ()                                   # rewired
+        drive(0.5, 30)
+        assert len(sent) > held and node.fault is None
+    finally:
+        ros.close()

@@ -15,7 +15,7 @@ Configurations (the study's):
 import collections
 from dataclasses import asdict, dataclass, field
 import math
-from typing import Callable, Dict, Optional
+from typing import Callable, Dict, Optional, Tuple
 
 import numpy as np
 
@@ -29,10 +29,11 @@ from wmr_control.core.motor import MotorParams
 from wmr_control.core.odometry import EncoderOdometry
 from wmr_control.core.pose_fusion import FusionParams, PoseCorrection
 from wmr_control.core.robot import offset_pose, point_offset_m, Pose, RobotParams, wrap_angle
+from wmr_control.core.supervisor import FeedbackSupervisor, WheelFault
 from wmr_control.core.trajectories import Trajectory
 from wmr_control.core.validation import check_non_negative, check_positive
 from wmr_control.errors import InvalidParameterError
-from wmr_sim.plant import EncoderParams, Plant, PlantParams, TrueGeometry
+from wmr_sim.plant import EncoderParams, Plant, PlantParams, TrueGeometry, WiringFault
 
 CONFIGS = ('a', 'b', 'c', 'd')
 MEASUREMENTS = ('truth', 'encoders')
@@ -110,6 +111,11 @@ class LoopConfig:
     period_jitter: float = 0.0
     # With measurement encoders: an external pose fused with the odometry (None: none).
     external_pose: Optional[ExternalPose] = None
+    # The robot's wiring faults (none: wired right), and whether the feedback supervisor
+    # (core/supervisor.py) watches the encoders and stops the motors on a fault, as the
+    # robot's nodes do.
+    faults: Tuple[WiringFault, ...] = ()
+    supervisor: bool = True
 
     def __post_init__(self):
         if self.config not in CONFIGS:
@@ -152,6 +158,8 @@ class RunLog:
     #: With measurement encoders: the (right, left) counts the odometry read at each
     #: period, shape (N, 2); None otherwise.
     encoder_ticks: Optional[np.ndarray] = None
+    #: The fault the supervisor found (the motors at zero from the next period on), if any.
+    fault: Optional[WheelFault] = None
 
     def column(self, name: str) -> np.ndarray:
         """One signal by its LOG_COLUMNS name, shape (N,)."""
@@ -247,7 +255,7 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
         plant = plant_factory(PlantParams(robot, loop.motor, truth=loop.truth), start_p)
     else:
         plant = Plant(PlantParams(robot, loop.motor, truth=loop.truth), start_p, loop.encoder,
-                      loop.max_substep_s, seed=loop.seed)
+                      loop.max_substep_s, seed=loop.seed, faults=loop.faults)
     computed_torque = ComputedTorqueController(model_robot, model_motor, loop.dynamic,
                                                loop.torque_limit_N_m)
     inversion = SteadyStateInversion(model_robot, model_motor)
@@ -258,6 +266,11 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
         resolution=SpeedResolution(loop.encoder.counts_per_rev, dt,
                                    loop.encoder.angle_noise_std_rad) if encoders else None)
     estimates = []
+    # It reads the encoders whatever the controllers feed back, as a robot's bridge does.
+    supervisor = None if ideal or not loop.supervisor else FeedbackSupervisor(
+        model_robot, model_motor, loop.encoder.counts_per_rev)
+    per_count = 2.0 * math.pi / loop.encoder.counts_per_rev
+    applied = (0.0, 0.0)
     odometry = None
     if loop.measurement == 'encoders' and not ideal:
         odometry = EncoderOdometry(robot, loop.encoder.counts_per_rev, start_p)
@@ -300,6 +313,10 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
         else:
             pose_p = plant.pose_p
             v, w = plant.x[3], plant.x[4]
+        if supervisor is not None and supervisor.fault is None:
+            counts = ticks if odometry is not None else plant.encoder_ticks()
+            supervisor.update(plant.t_s, applied, (counts[0] * per_count,
+                                                   counts[1] * per_count))
         pose = offset_pose(pose_p, offset) if offset else pose_p
         reference = trajectory.sample(t)
         error = tracking_error(pose, reference.pose)
@@ -326,7 +343,11 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
             else:
                 command = inversion.command(v_c, w_c, v, w)
             delayed.append((command[2], command[3]))
-            plant.step(period, *delayed.popleft())
+            applied = delayed.popleft()
+            if supervisor is not None and supervisor.fault is not None:
+                applied = (0.0, 0.0)              # latched: the motors stay at zero
+                command = (0.0, 0.0, 0.0, 0.0, False)
+            plant.step(period, *applied)
             delivered = plant.last_drive_torques_N_m
         rows.append((t, reference.x_m, reference.y_m, reference.theta_rad, reference.v_m_s,
                      reference.w_rad_s, true_pose[0], true_pose[1], true_pose[2], true_v,
@@ -338,7 +359,8 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
         progress(1.0)
     return RunLog(np.array(rows, dtype=float), loop,
                   np.array(estimates, dtype=float) if estimates else None,
-                  np.array(read_ticks, dtype=np.int64) if odometry is not None else None)
+                  np.array(read_ticks, dtype=np.int64) if odometry is not None else None,
+                  supervisor.fault if supervisor is not None else None)
 
 
 def compiled_support(loop: LoopConfig) -> Optional[str]:
@@ -353,6 +375,8 @@ def compiled_support(loop: LoopConfig) -> Optional[str]:
         return 'period jitter'
     if loop.external_pose is not None:
         return 'an external pose'
+    if loop.faults:
+        return 'wiring faults (it has no feedback supervisor)'
     return None
 
 

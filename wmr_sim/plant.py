@@ -22,7 +22,7 @@ on a real robot. Where both wheels are equal the expressions are those of eq. 38
 
 from dataclasses import dataclass, field
 import math
-from typing import Callable, Optional, Sequence, Tuple
+from typing import Callable, Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -32,6 +32,11 @@ from wmr_control.core.validation import check_non_negative, check_positive
 from wmr_control.errors import InvalidCommandError, InvalidParameterError
 
 ACTUATIONS = ('duty', 'torque')
+#: The wiring faults a simulated robot can be given (WiringFault.kind).
+WIRING_FAULTS = ('motor_reversed', 'encoder_reversed', 'encoder_dead', 'motors_swapped',
+                 'encoders_swapped', 'counts_doubled')
+#: Those that concern one wheel (the swaps take both).
+ONE_WHEEL_FAULTS = ('motor_reversed', 'encoder_reversed', 'encoder_dead', 'counts_doubled')
 
 
 @dataclass(frozen=True)
@@ -92,6 +97,31 @@ class PlantParams:
         if self.actuation not in ACTUATIONS:
             raise InvalidParameterError(
                 f'PlantParams.actuation must be one of {ACTUATIONS}, got {self.actuation!r}')
+
+
+@dataclass(frozen=True)
+class WiringFault:
+    """A robot as users really wire it: one fault, from ``from_s`` of the plant's time on.
+
+    ``motor_reversed``: that motor's leads swapped (it turns against its duty);
+    ``encoder_reversed``: its encoder's A and B swapped (it counts backwards);
+    ``encoder_dead``: its counts stop (unplugged, broken); ``counts_doubled``: it gives
+    twice the counts per turn configured (x4 decoding where x2 was set); ``motors_swapped``
+    and ``encoders_swapped``: left and right exchanged (``wheel`` is ignored).
+    """
+
+    kind: str
+    wheel: str = 'left'
+    from_s: float = 0.0
+
+    def __post_init__(self):
+        if self.kind not in WIRING_FAULTS:
+            raise InvalidParameterError(f'WiringFault.kind must be one of {WIRING_FAULTS}, '
+                                        f'got {self.kind!r}')
+        if self.wheel not in ('right', 'left'):
+            raise InvalidParameterError("WiringFault.wheel must be 'right' or 'left', got "
+                                        f'{self.wheel!r}')
+        check_non_negative('WiringFault', 'from_s', self.from_s)
 
 
 class PlantModel:
@@ -228,9 +258,11 @@ class Plant:
 
     def __init__(self, params: PlantParams = PlantParams(), start_pose_p: Pose = (0.0, 0.0, 0.0),
                  encoder: EncoderParams = EncoderParams(), max_substep_s: float = 1e-3,
-                 seed: Optional[int] = None):
+                 seed: Optional[int] = None, faults: Sequence[WiringFault] = ()):
         check_positive('Plant', 'max_substep_s', max_substep_s)
         self.params = params
+        self.faults = tuple(faults)
+        self._pivots: Dict[int, Tuple[int, int]] = {}   # the counts where a fault began
         self.encoder = encoder
         self.max_substep_s = max_substep_s
         self._model = PlantModel(params)
@@ -254,6 +286,9 @@ class Plant:
                 f'plant input must be finite, got right={u_right!r}, left={u_left!r}')
         if not dt_s > 0.0:
             raise InvalidParameterError(f'Plant.step: dt_s must be > 0, got {dt_s!r}')
+        if self.faults:
+            u_right, u_left, coast_right, coast_left = self._miswired(
+                u_right, u_left, coast_right, coast_left)
         model = self._model
         sagging = model.battery_resistance > 0.0
         tau0_right, tau0_left, slope_right, slope_left = model.drive(
@@ -291,6 +326,21 @@ class Plant:
             self.battery_V = terminal_voltage(model, self.battery_V, (u_right, u_left),
                                               self.wheel_speeds_rad_s, (coast_right, coast_left))
 
+    def _miswired(self, u_right, u_left, coast_right, coast_left):
+        """Give the inputs as the motors of a miswired robot receive them."""
+        for fault in self.faults:
+            if self.t_s < fault.from_s:
+                continue
+            if fault.kind == 'motors_swapped':
+                u_right, u_left = u_left, u_right
+                coast_right, coast_left = coast_left, coast_right
+            elif fault.kind == 'motor_reversed':
+                if fault.wheel == 'right':
+                    u_right = -u_right
+                else:
+                    u_left = -u_left
+        return u_right, u_left, coast_right, coast_left
+
     @property
     def pose_p(self) -> Pose:
         """Pose of the axle midpoint P, heading wrapped to (-pi, pi]."""
@@ -326,7 +376,19 @@ class Plant:
         if noise:
             right += self._rng.normal(0.0, noise)
             left += self._rng.normal(0.0, noise)
-        return math.floor(right * scale), math.floor(left * scale)
+        counts = [math.floor(right * scale), math.floor(left * scale)]
+        for index, fault in enumerate(self.faults):
+            if self.t_s < fault.from_s or fault.kind in ('motor_reversed', 'motors_swapped'):
+                continue
+            pivot = self._pivots.setdefault(index, (counts[0], counts[1]))
+            if fault.kind == 'encoders_swapped':
+                counts.reverse()
+                continue
+            side = 0 if fault.wheel == 'right' else 1
+            moved = counts[side] - pivot[side]
+            counts[side] = pivot[side] + {'encoder_reversed': -moved, 'encoder_dead': 0,
+                                          'counts_doubled': 2 * moved}[fault.kind]
+        return counts[0], counts[1]
 
 
 def counts_for_duties(params: PlantParams, t_s: Sequence[float], duty_right: Sequence[float],

@@ -26,6 +26,7 @@ import math
 import sys
 from typing import Any, Dict, Optional
 
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
@@ -35,13 +36,16 @@ from sensor_msgs.msg import JointState, TimeReference
 from std_msgs.msg import Float64MultiArray
 
 from wmr_control.core.odometry import encoder_covariances, EncoderOdometry
+from wmr_control.core.supervisor import FeedbackSupervisor
 from wmr_control.errors import InvalidParameterError
 from wmr_control.ros import params as ros_params
 from wmr_control.ros.convert import fill_odometry, ns_to_stamp, robot_urdf, WHEEL_JOINTS
 from wmr_control.ros.runtime import (lean_publisher, lean_subscription, OdometryOutputs, run_node,
                                      TwistSubscription)
+from wmr_control.ros.supervision import FaultLatch
 from wmr_sim.closed_loop import IdealVelocityPlant, MEASUREMENTS
-from wmr_sim.plant import EncoderParams, Plant, PlantParams, TrueGeometry
+from wmr_sim.plant import (EncoderParams, Plant, PlantParams, TrueGeometry, WIRING_FAULTS,
+                           WiringFault)
 
 MODELS = ('dynamic', 'kinematic')
 
@@ -81,6 +85,13 @@ SPECS = [
     ros_params.Spec('base_frame', 'base_link', 'frame of the robot'),
     ros_params.FRAME_PREFIX,
     ros_params.ENABLE_ODOM_TF,
+    ros_params.Spec('supervisor', True, 'the model watches each wheel, as serial_bridge does: '
+                    'a fault stops the motors until ~/clear_fault'),
+    # A robot as users wire it: one fault of wmr_sim.plant.WiringFault.
+    ros_params.Spec('fault.kind', 'none', 'a wiring fault of the simulated robot',
+                    choices=('none',) + WIRING_FAULTS),
+    ros_params.Spec('fault.wheel', 'left', 'the wheel it concerns', choices=('right', 'left')),
+    ros_params.Spec('fault.from', 0.0, 'simulated time it begins at [s]', 0.0, 1e9),
 ] + ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS
 
 
@@ -107,6 +118,10 @@ class SimPlant(Node):
         self.joint_publisher = lean_publisher(self, JointState, 'joint_states', 10)
         self.telemetry_publisher = lean_publisher(self, JointState, 'wheel_telemetry', 10)
         self.firmware_time_publisher = lean_publisher(self, TimeReference, 'firmware_time', 10)
+        self.diagnostics_publisher = lean_publisher(self, DiagnosticArray, '/diagnostics', 10)
+        self.latch = FaultLatch(self, FeedbackSupervisor(
+            self.robot, self.motor, self.encoder.counts_per_rev)
+            if values['supervisor'] and not self.kinematic else None, self._fault_changed)
         if self.kinematic:
             self.cmd_vel_subscription = TwistSubscription(self, 'cmd_vel',
                                                           self.cmd_vel_callback, 10)
@@ -158,9 +173,11 @@ class SimPlant(Node):
             truth = TrueGeometry(float(values['truth.right_wheel_radius']),
                                  float(values['truth.left_wheel_radius']),
                                  float(values['truth.half_track']))
+            faults = () if values['fault.kind'] == 'none' else (WiringFault(
+                values['fault.kind'], values['fault.wheel'], float(values['fault.from'])),)
             self.plant = Plant(PlantParams(self.robot, self.motor, truth=truth), start,
                                self.encoder, float(values['max_substep']),
-                               seed=int(values['seed']))
+                               seed=int(values['seed']), faults=faults)
         self.odometry: Optional[EncoderOdometry] = None
         self._applied = (0.0, 0.0)
         self._ticks = (0, 0) if self.kinematic else self.plant.encoder_ticks()
@@ -211,7 +228,8 @@ class SimPlant(Node):
         self._take((v, w))
 
     def _take(self, command) -> None:
-        self.command = command
+        # After a fault the motors stay at zero; the clock still steps on each answer.
+        self.command = (0.0, 0.0) if self.latch.hold() else command
         self._command_sim_ns = self.now_ns
         self._answered = True
         if self.started and self.lockstep and not self.real_time:
@@ -262,6 +280,9 @@ class SimPlant(Node):
         self._applied = self.command
         if not self.kinematic:
             self._ticks = self.plant.encoder_ticks()   # one reading a step, noise included
+            scale = 2.0 * math.pi / self.encoder.counts_per_rev
+            self.latch.update(self.now_ns * 1e-9, self._applied,
+                              (self._ticks[0] * scale, self._ticks[1] * scale))
         if self.odometry is not None:
             self.odometry.update(self._ticks, dt)
         self._publish_state()
@@ -313,6 +334,14 @@ class SimPlant(Node):
                 header=raw.header, time_ref=stamp, source='sim_plant'))
         self._answered = False
         self._waiting_since_ns = self._steady.now().nanoseconds
+
+    def _fault_changed(self) -> None:
+        """At a fault the motors at zero at once; at a fault and a clear, /diagnostics."""
+        if self.latch.fault is not None:
+            self.command = (0.0, 0.0)
+        array = DiagnosticArray(status=[self.latch.status('sim_plant: supervisor')])
+        array.header.stamp = ns_to_stamp(self.now_ns)
+        self.diagnostics_publisher.publish(array)
 
     def stop(self) -> None:
         """On shutdown the simulated motors get zero."""

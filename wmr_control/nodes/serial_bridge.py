@@ -41,11 +41,13 @@ from std_msgs.msg import Float64MultiArray
 
 from wmr_control.core.odometry import encoder_covariances, EncoderOdometry
 from wmr_control.core.robot import body_to_wheels
+from wmr_control.core.supervisor import FeedbackSupervisor, WheelFault
 from wmr_control.errors import InvalidCommandError
 from wmr_control.io import protocol
 from wmr_control.ros import params as ros_params
 from wmr_control.ros.convert import fill_odometry, ns_to_stamp, robot_urdf, WHEEL_JOINTS
 from wmr_control.ros.runtime import lean_publisher, lean_subscription, OdometryOutputs, run_node
+from wmr_control.ros.supervision import FaultLatch
 
 SPECS = [
     ros_params.Spec('port', '/dev/ttyACM0', 'serial port of the Arduino'),
@@ -74,8 +76,11 @@ SPECS = [
     ros_params.ENABLE_ODOM_TF,
     ros_params.Spec('warn_hold', 10.0, '/diagnostics stays at WARN this long after a reset, a '
                     'refused command, a NACK or lost telemetry [s]', 0.0, 3600.0),
+    ros_params.Spec('supervisor', True, 'the model watches each wheel: feedback that cannot be '
+                    'true (reversed, no counts, too fast) stops the motors until ~/clear_fault'),
 ]
-SPECS += ros_params.GEOMETRY_SPECS
+# The whole model: the odometry counts with the geometry, the supervisor predicts with all.
+SPECS += ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS
 
 
 @dataclass(frozen=True)
@@ -368,6 +373,9 @@ class SerialBridge(Node):
         self.diagnostics_publisher = lean_publisher(self, DiagnosticArray, '/diagnostics', 10)
         # Each one is checked (a refused one counted); the link keeps only the newest to send.
         lean_subscription(self, Float64MultiArray, 'wheel_duty', self.wheel_duty_callback, 10)
+        self.latch = FaultLatch(self, FeedbackSupervisor(
+            ros_params.robot_params(values), ros_params.motor_params(values),
+            self.counts_per_rev) if values['supervisor'] else None, self._fault_changed)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.inbox_timer = self.create_timer(0.002, self.inbox_callback, clock=steady)
         self.diagnostics_timer = self.create_timer(1.0, self.diagnostics_callback, clock=steady)
@@ -434,7 +442,20 @@ class SerialBridge(Node):
             self.get_logger().warning(f'wheel_duty {list(msg.data)!r} refused, not sent: '
                                       f'{error}', throttle_duration_sec=5.0)
             return
+        if self.latch.hold():
+            return                               # latched: the motors stay at zero
         self.link.send_duty(record)
+
+    @property
+    def fault(self) -> Optional[WheelFault]:
+        """The wheel fault that holds the motors at zero, if any."""
+        return self.latch.fault
+
+    def _fault_changed(self) -> None:
+        """At a fault: zero duty at once. At a fault and a clear: /diagnostics at once."""
+        if self.fault is not None:
+            self.link.send_duty(protocol.SetDuty(self._next_seq(), 0, 0))
+        self.diagnostics_callback()
 
     def inbox_callback(self) -> None:
         """Turn what the link thread received into messages."""
@@ -518,6 +539,7 @@ class SerialBridge(Node):
         stats['flags'] = record.flags
         if step.continuous and step.dt_us > 0:
             self.odometry.advance(step.d_right, step.d_left, step.dt_us * 1e-6)
+        self._supervise(record, step)
         covariances = None
         if step.continuous and step.dt_us > 0:
             covariances = encoder_covariances(self.odometry.robot, self.counts_per_rev, 0.0,
@@ -557,6 +579,17 @@ class SerialBridge(Node):
             battery.design_capacity = battery.percentage = float('nan')
             self.battery_publisher.publish(battery)
 
+    def _supervise(self, record: protocol.Telemetry, step: protocol.TelemetryStep) -> None:
+        """Give the frame's duties and counts to the supervisor, on the firmware's clock."""
+        if not step.continuous:
+            self.latch.rebase()              # no step from the frame before to judge
+        scale = 2.0 * math.pi / self.counts_per_rev
+        self.latch.update(
+            self.clock.firmware_us * 1e-6,
+            (record.right_duty / protocol.DUTY_SCALE, record.left_duty / protocol.DUTY_SCALE),
+            (record.right_count * scale, record.left_count * scale),
+            record.battery_mv * 1e-3 if record.battery_mv else None)
+
     def ping_callback(self) -> None:
         """Ping four times a second: the round trips map the firmware's clock to ours."""
         token = self._next_seq()
@@ -572,7 +605,9 @@ class SerialBridge(Node):
         hold = float(self.values['warn_hold'])
         recent = [name for name, when in self._last_trouble.items()
                   if time.monotonic() - when <= hold]
-        if not self.link.connected:
+        if self.fault is not None:
+            status = self.latch.status(status.name, status.hardware_id)
+        elif not self.link.connected:
             status.level, status.message = DiagnosticStatus.ERROR, 'link down: ' + \
                 (self.link.last_error or 'connecting')
         elif flags & protocol.FLAG_ESTOP:
@@ -589,7 +624,7 @@ class SerialBridge(Node):
         values = dict(self.stats, dropped_duties=self.link.dropped_duties,
                       skipped_writes=self.link.skipped_writes, connected=self.link.connected,
                       connections=self.link.connections,
-                      host_frame_errors=self.link.decoder.errors)
+                      host_frame_errors=self.link.decoder.errors, held_by_fault=self.latch.held)
         if self.monitor is not None:
             values.update(boot_count=self.monitor.boot_count,
                           reset_cause=','.join(protocol.reset_causes(self.monitor.reset_cause)))
