@@ -27,6 +27,8 @@ TINY = {
     'bench_pipeline': ['--seconds', '1', '--jitter-seconds', '1'],
     'bench_recorder': ['--seconds', '0.5', '--rates', '200', '--tracker-seconds', '2'],
     'bench_serial': ['--pings', '20', '--seconds', '0.3'],
+    'bench_supervisor': ['--onsets', '1', '--trajectories', 'circle', '--healthy-seconds',
+                         '0.5', '--configs', 'c', '--rates', '100'],
     'bench_viewer': ['--seconds', '4'],
 }
 # Those that build or run the firmware (simavr, or its C on the host).

@@ -733,3 +733,51 @@ def test_kill_9_of_the_bridge_under_a_1_khz_publisher_stops_the_motors_within_th
             bridge.kill()
         ros.close()
         harness.stop()
+
+
+FAULT_ONSET_S = 12.0     # of the board's time: the tracker has been driving for seconds
+
+
+@pytest.mark.parametrize('kind, named', [('encoder_dead', 'no_counts'),
+                                         ('encoder_reversed', 'reversed'),
+                                         ('motor_reversed', 'reversed')])
+def test_a_wiring_fault_mid_run_through_the_firmware_stops_the_motors_within_150_ms_and_5_cm(
+        tmp_path, kind, named):
+    """The figure-eight through the firmware; the harness's robot gets the fault at 12 s.
+
+    The bridge's supervisor finds it in the telemetry, the motors are at zero within 150 ms
+    of the onset and stay there, the true pose moves at most 5 cm after it, and the log
+    names the wheel and the fault.
+    """
+    robot = tmp_path / 'robot.txt'
+    robot.write_text(f'fault {kind} left {FAULT_ONSET_S!r}\n')
+    harness = Harness(tmp_path / 'link', robot=robot).start()
+    try:
+        result = subprocess.run(
+            [sys.executable, '-m', 'wmr_control.cli.tracker', '--ros-args',
+             '-p', 'backend:=serial', '-p', f'port:={harness.link}',
+             '-p', 'trajectory:=figure8', '-p', 'duration:=14.0', '-p', 'settle_time:=4.0'],
+            cwd=REPO, capture_output=True, text=True, timeout=120)
+    finally:
+        harness.stop()
+    assert f'motors stopped: left wheel: {named}' in result.stderr, result.stderr[-3000:]
+    onset_us = FAULT_ONSET_S * 1e6
+    pwm = harness.pwm
+    moving = [change for change in pwm if change.left or change.right]
+    assert moving[0].sim_us < onset_us - 2e6           # it was driving for 2 s at least
+    stop = first_stop_after(pwm, onset_us)
+    assert stop is not None and stop.sim_us - onset_us <= 150e3
+    assert not [change for change in pwm if change.sim_us > stop.sim_us and
+                (change.left or change.right)]         # latched: zero to the end
+    after = [pose for pose in harness.poses if pose.sim_us >= onset_us]
+    assert after[-1].sim_us > onset_us + 1e6
+    assert max(math.hypot(pose.x - after[0].x, pose.y - after[0].y) for pose in after) <= 0.05
+
+
+def test_a_bad_fault_line_is_refused_by_the_harness(tmp_path):
+    robot = tmp_path / 'robot.txt'
+    robot.write_text('fault encoder_flipped left 1.0\n')
+    harness = Harness(tmp_path / 'link', robot=robot)
+    with pytest.raises(AssertionError, match='did not create its link'):
+        harness.start()
+    assert 'bad or unknown entry fault' in harness.process.stderr.read()

@@ -161,3 +161,41 @@ def test_the_compiled_engine_refuses_faults_it_would_not_stop():
 def test_bad_fault_and_supervisor_settings_are_named(make, named):
     with pytest.raises(InvalidParameterError, match=named):
         make()
+
+
+# Teleop at the motors' limit, a key every 0.1 s: full ahead, full turn both ways, full back.
+LIMIT_KEYS = [(0.1, 1.0, 0.0), (0.1, 0.0, 4.0), (0.1, -1.0, 0.0), (0.1, 0.0, -4.0)] * 15
+
+
+@pytest.mark.parametrize('robot', sorted(UNKNOWN_ROBOTS))
+def test_no_false_alarm_under_10_hz_teleop_at_the_motors_limit(robot):
+    from wmr_sim.base_loop import ENCODER_LAG_S, ModelBase, run_base, teleop_driver
+    unknown = UNKNOWN_ROBOTS[robot]
+    run = run_base(PlantParams(unknown['robot'], unknown['motor']),
+                   ModelBase(RobotParams(), MotorParams(), measurement_lag_s=ENCODER_LAG_S),
+                   teleop_driver(LIMIT_KEYS), 7.0, nominal_robot=RobotParams(),
+                   encoder=EncoderParams(1600, 0.005))
+    duties = np.abs(np.concatenate([run.column('duty_right'), run.column('duty_left')]))
+    assert duties.max() >= 0.99                          # the motors at their limit
+    assert run.fault is None, run.fault.message
+
+
+def test_teleop_on_a_dead_encoder_stops_within_150_ms_and_5_cm():
+    """At 0.3 m/s, the figure-eight's speed.
+
+    Zero duty brakes the motors (their back-EMF shorted): from v the robot rolls about
+    v x 0.13 s more, so 5 cm holds up to about 0.3 m/s (7.6 cm from 0.5 m/s).
+    """
+    from wmr_sim.base_loop import ENCODER_LAG_S, ModelBase, run_base, teleop_driver
+    run = run_base(PlantParams(), ModelBase(RobotParams(), MotorParams(),
+                                            measurement_lag_s=ENCODER_LAG_S),
+                   teleop_driver([(4.0, 0.3, 0.3)]), 4.0, encoder=EncoderParams(1600),
+                   faults=[WiringFault('encoder_dead', 'right', 2.0)])
+    assert run.fault is not None and (run.fault.kind, run.fault.wheel) == ('no_counts', 'right')
+    t = run.column('t')
+    zero = (run.column('duty_right') == 0.0) & (run.column('duty_left') == 0.0)
+    assert np.all(zero[t > run.fault.t_s + 1e-9])          # from the period it was found in
+    assert run.fault.t_s - 2.0 <= 0.150
+    at = int(np.searchsorted(t, 2.0))
+    x, y = run.column('x'), run.column('y')
+    assert np.hypot(x[at:] - x[at], y[at:] - y[at]).max() <= 0.05

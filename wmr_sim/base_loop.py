@@ -7,7 +7,9 @@ command, as dynamic_controller does with a held command. The odometry is that of
 encoders (speeds = counts over the last period, what serial_bridge reports) or the truth.
 
 The plant is sampled every ``max_substep_s`` (1 ms): rise time and overshoot are measured on
-what the plant did, not on what was asked of it.
+what the plant did, not on what was asked of it. The feedback supervisor
+(core/supervisor.py) watches the encoders at each control period, as the robot's nodes do,
+and holds the motors at zero from a fault on (``BaseRun.fault``).
 
 A *base controller* is a callable ``(v_cmd, w_cmd, v_meas, w_meas, dt_s) -> (duty_right,
 duty_left, saturated)``; ``ModelBase`` is this package's (shaped reference, integral,
@@ -27,9 +29,10 @@ from wmr_control.core.odometry import EncoderOdometry
 from wmr_control.core.robot import Pose, RobotParams, wrap_angle
 from wmr_control.core.shaping import (BASE_GAINS, BASE_K_I, CmdVelReference, CmdVelShaper,
                                       counted_speed_lag_s, ShapingParams, VelocityIntegral)
+from wmr_control.core.supervisor import FeedbackSupervisor, WheelFault
 from wmr_control.core.validation import check_positive
 from wmr_control.errors import InvalidParameterError
-from wmr_sim.plant import EncoderParams, Plant, PlantParams
+from wmr_sim.plant import EncoderParams, Plant, PlantParams, WiringFault
 
 #: A driver: (t_s, pose_p of the robot) -> (v [m/s], w [rad/s]).
 Driver = Callable[[float, Pose], Tuple[float, float]]
@@ -55,6 +58,7 @@ class ModelBase:
                  gains: DynamicGains = BASE_GAINS, k_i: Tuple[float, float] = BASE_K_I,
                  shaping: ShapingParams = ShapingParams(),
                  limits: CommandLimits = CommandLimits(), measurement_lag_s: float = 0.0):
+        self.model = (robot, motor)       # what it believes (the supervisor's model too)
         shaper = CmdVelShaper(robot, motor, shaping, limits)
         self.reference = CmdVelReference(
             shaper, VelocityIntegral(k_i[0], k_i[1], shaper.standstill_accelerations()),
@@ -80,6 +84,7 @@ class BaseRun:
 
     samples: np.ndarray
     control_period_s: float
+    fault: Optional[WheelFault] = None     # what the supervisor found, if anything
 
     def column(self, name: str) -> np.ndarray:
         """One column of ``samples`` by name."""
@@ -90,11 +95,14 @@ def run_base(plant_params: PlantParams, controller: BaseController, driver: Driv
              duration_s: float, control_rate_hz: float = 100.0, driver_rate_hz: float = 10.0,
              measurement: str = 'encoders', encoder: EncoderParams = EncoderParams(),
              nominal_robot: Optional[RobotParams] = None, max_substep_s: float = 1e-3,
-             start_pose_p: Pose = (0.0, 0.0, 0.0), seed: int = 0) -> BaseRun:
+             start_pose_p: Pose = (0.0, 0.0, 0.0), seed: int = 0,
+             faults: Sequence[WiringFault] = (), supervisor: bool = True) -> BaseRun:
     """Drive the plant with ``driver`` through ``controller`` for ``duration_s`` seconds.
 
     The odometry uses ``nominal_robot``'s geometry (the robot's own parameters; default:
-    the plant's). The control period must be a whole number of plant samples.
+    the plant's); the supervisor the controller's ``model`` (robot, motor) where it has one,
+    as the robot's nodes share one params file. The control period must be a whole number
+    of plant samples.
     """
     check_positive('run_base', 'duration_s', duration_s)
     check_positive('run_base', 'control_rate_hz', control_rate_hz)
@@ -108,10 +116,16 @@ def run_base(plant_params: PlantParams, controller: BaseController, driver: Driv
             f'run_base: the control period 1/{control_rate_hz:g} s must be a whole number of '
             f'plant samples of {max_substep_s:g} s')
     period = ticks_per_period * max_substep_s
-    plant = Plant(plant_params, start_pose_p, encoder, max_substep_s=max_substep_s, seed=seed)
+    plant = Plant(plant_params, start_pose_p, encoder, max_substep_s=max_substep_s, seed=seed,
+                  faults=faults)
     odometry = EncoderOdometry(nominal_robot or plant_params.robot, encoder.counts_per_rev,
                                start_pose_p)
     odometry.reset(start_pose_p, plant.encoder_ticks())
+    model = getattr(controller, 'model', (nominal_robot or plant_params.robot,
+                                          plant_params.motor))
+    watch = FeedbackSupervisor(model[0], model[1], encoder.counts_per_rev) \
+        if supervisor else None
+    per_count = 2.0 * math.pi / encoder.counts_per_rev
     driver_period = 1.0 / driver_rate_hz
     next_driver_t = 0.0
     command = (0.0, 0.0)
@@ -124,20 +138,26 @@ def run_base(plant_params: PlantParams, controller: BaseController, driver: Driv
             command = driver(t, plant.pose_p)
             next_driver_t += driver_period
         if k % ticks_per_period == 0:
+            ticks = plant.encoder_ticks() if k and (measurement == 'encoders' or watch) \
+                else None
             if measurement == 'encoders':
                 if k:
-                    odometry.update(plant.encoder_ticks(), period)
+                    odometry.update(ticks, period)
                 v_meas, w_meas = odometry.v, odometry.w
             else:
                 v_meas, w_meas = plant.body_velocity
+            if watch is not None and ticks is not None and watch.fault is None:
+                watch.update(t, duties[:2], (ticks[0] * per_count, ticks[1] * per_count))
             duties = controller(command[0], command[1], v_meas, w_meas, period)
+            if watch is not None and watch.fault is not None:
+                duties = (0.0, 0.0, False)         # latched: the motors stay at zero
         plant.step(max_substep_s, duties[0], duties[1])
         v, w = plant.body_velocity
         right, left = plant.wheel_speeds_rad_s
         x, y, theta = plant.pose_p
         rows.append((t + max_substep_s, command[0], command[1], v, w, right, left,
                      duties[0], duties[1], float(duties[2]), x, y, theta))
-    return BaseRun(np.array(rows), period)
+    return BaseRun(np.array(rows), period, watch.fault if watch is not None else None)
 
 
 # Drivers -----------------------------------------------------------------------------------

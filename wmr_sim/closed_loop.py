@@ -226,7 +226,8 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
     """Run the closed loop over the trajectory; ``progress(fraction)`` is called now and then.
 
     ``plant_factory(params, start_pose_p)`` replaces the dynamic plant by another with the same
-    interface (``step``, ``pose_p``, ``x``): the benchmark uses it to swap the integrator.
+    interface (``step``, ``pose_p``, ``x``): the benchmark uses it to swap the integrator;
+    such a plant has no encoders, so the feedback supervisor is off then.
     ``engine='numba'`` runs the same loop compiled (the same log to 1e-9), for the settings
     that ``compiled_support`` accepts; it refuses the others.
     """
@@ -266,9 +267,10 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
         resolution=SpeedResolution(loop.encoder.counts_per_rev, dt,
                                    loop.encoder.angle_noise_std_rad) if encoders else None)
     estimates = []
-    # It reads the encoders whatever the controllers feed back, as a robot's bridge does.
-    supervisor = None if ideal or not loop.supervisor else FeedbackSupervisor(
-        model_robot, model_motor, loop.encoder.counts_per_rev)
+    # It reads the encoders whatever the controllers feed back, as a robot's bridge does
+    # (a plant_factory's plant, another integrator, has none: it runs without).
+    supervisor = None if ideal or not loop.supervisor or plant_factory is not None else \
+        FeedbackSupervisor(model_robot, model_motor, loop.encoder.counts_per_rev)
     per_count = 2.0 * math.pi / loop.encoder.counts_per_rev
     applied = (0.0, 0.0)
     odometry = None

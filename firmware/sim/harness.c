@@ -37,7 +37,10 @@
  * default; "encoder.noise STD" [rad] and "encoder.seed N", a Gaussian error on the wheel
  * angles before they are quantised; "truth.right_wheel_radius R", "truth.left_wheel_radius R"
  * and "truth.half_track L" [m], the true wheels the robot moves on where they are not the
- * nominal robot.* ones the host's odometry counts with) over the project's defaults. The duty is read from Timer1's registers (simavr
+ * nominal robot.* ones the host's odometry counts with; "fault KIND WHEEL FROM_S", a wiring
+ * fault as wmr_sim.plant.WiringFault's from simulated second FROM_S on: motor_reversed,
+ * encoder_reversed, encoder_dead, counts_doubled of WHEEL (left or right), motors_swapped,
+ * encoders_swapped) over the project's defaults. The duty is read from Timer1's registers (simavr
  * 1.6 does not drive the pins for every PWM mode, and the registers are exact anyway) and
  * the driver's direction pins, held over each 50 us step; a coasting channel carries no
  * current. Quadrature phases of the wheel angles go to the encoder pins, at most one phase
@@ -126,6 +129,15 @@ static double phases_per_rev = 3200.0;   /* quadrature states per wheel turn: 64
 static double encoder_noise_rad = 0.0;   /* std of a Gaussian error on each wheel angle */
 static uint64_t noise_state = 20261213;  /* the noise's seed ("encoder.seed" in --robot) */
 
+/* A wiring fault ("fault KIND WHEEL FROM_S" in --robot), as wmr_sim.plant.WiringFault. */
+enum fault_kind { FAULT_NONE, FAULT_MOTOR_REVERSED, FAULT_ENCODER_REVERSED, FAULT_ENCODER_DEAD,
+                  FAULT_COUNTS_DOUBLED, FAULT_MOTORS_SWAPPED, FAULT_ENCODERS_SWAPPED };
+static const char *FAULT_NAMES[] = {"none", "motor_reversed", "encoder_reversed", "encoder_dead",
+                                    "counts_doubled", "motors_swapped", "encoders_swapped"};
+#define FAULT_KINDS (sizeof(FAULT_NAMES) / sizeof(FAULT_NAMES[0]))
+static int fault_kind = FAULT_NONE, fault_on_left = 1, fault_pivoted = 0;
+static double fault_from_us = 0.0, fault_pivot = 0.0;
+
 /* A standard normal number (splitmix64, Box-Muller): the same sequence for the same seed. */
 static double gaussian(void) {
   double u[2];
@@ -179,6 +191,29 @@ static void on_signal(int signum) {
 }
 
 static double sim_us(void) { return avr->cycle / (avr->frequency / 1e6); }
+
+static int fault_active(void) { return fault_kind != FAULT_NONE && sim_us() >= fault_from_us; }
+
+/* What the encoders of a miswired robot see of the wheel angles (a fault's counts go on from
+ * where they were at its onset). */
+static void miswire_encoders(double *right_angle, double *left_angle) {
+  if (fault_kind == FAULT_ENCODERS_SWAPPED) {
+    double swapped = *left_angle;
+    *left_angle = *right_angle;
+    *right_angle = swapped;
+    return;
+  }
+  if (fault_kind != FAULT_ENCODER_REVERSED && fault_kind != FAULT_ENCODER_DEAD &&
+      fault_kind != FAULT_COUNTS_DOUBLED) return;
+  double *angle = fault_on_left ? left_angle : right_angle;
+  if (!fault_pivoted) {
+    fault_pivot = *angle;
+    fault_pivoted = 1;
+  }
+  double moved = *angle - fault_pivot;
+  *angle = fault_pivot + (fault_kind == FAULT_ENCODER_REVERSED ? -moved
+                          : fault_kind == FAULT_COUNTS_DOUBLED ? 2.0 * moved : 0.0);
+}
 
 static long long wall_ns(void) {
   struct timespec now;
@@ -345,9 +380,21 @@ static avr_cycle_count_t motors(struct avr_t *a, avr_cycle_count_t when, void *p
     last_right = out_right;
     last_hz = hz;
   }
-  plant_step(&plant, STEP_US * 1e-6, out_right.duty, out_left.duty,
-             out_right.mode == MODE_COAST, out_left.mode == MODE_COAST);
+  double duty_right = out_right.duty, duty_left = out_left.duty;
+  int coast_right = out_right.mode == MODE_COAST, coast_left = out_left.mode == MODE_COAST;
+  int miswired = fault_active();
+  if (miswired && fault_kind == FAULT_MOTOR_REVERSED) {
+    if (fault_on_left) duty_left = -duty_left;
+    else duty_right = -duty_right;
+  } else if (miswired && fault_kind == FAULT_MOTORS_SWAPPED) {
+    double duty = duty_left;
+    int coast = coast_left;
+    duty_left = duty_right, coast_left = coast_right;
+    duty_right = duty, coast_right = coast;
+  }
+  plant_step(&plant, STEP_US * 1e-6, duty_right, duty_left, coast_right, coast_left);
   plant_wheel_angles(&plant, &right.angle, &left.angle);
+  if (miswired) miswire_encoders(&right.angle, &left.angle);
   uint32_t battery_mv = (uint32_t)(plant.battery_V * 1000.0 / BATTERY_DIVIDER);
   if (battery_mv != last_battery_mv) {   /* only on a change: the raise is not free */
     avr_raise_irq(battery_adc, battery_mv);
@@ -469,6 +516,18 @@ static int load_robot(const char *path) {
       int ok;
       if (strcmp(name, "start") == 0) {
         ok = fscanf(file, "%lf %lf %lf", &start[0], &start[1], &start[2]) == 3;
+      } else if (strcmp(name, "fault") == 0) {
+        char kind[32], wheel[16];
+        double from_s;
+        ok = fscanf(file, "%31s %15s %lf", kind, wheel, &from_s) == 3 && from_s >= 0 &&
+             (strcmp(wheel, "left") == 0 || strcmp(wheel, "right") == 0);
+        fault_kind = FAULT_NONE;
+        for (size_t k = 1; ok && k < FAULT_KINDS; ++k) {
+          if (strcmp(kind, FAULT_NAMES[k]) == 0) fault_kind = (int)k;
+        }
+        ok = ok && fault_kind != FAULT_NONE;
+        fault_on_left = strcmp(wheel, "left") == 0;
+        fault_from_us = from_s * 1e6;
       } else if (fscanf(file, "%lf", &value) != 1) {
         ok = 0;
       } else if (strcmp(name, "encoder.counts_per_rev") == 0) {

@@ -51,10 +51,10 @@ class SupervisorLimits:
     ``reversed``: over the last ``window_s`` the model's predicted change of the wheel's
     speed reaches ``min_predicted_rad_s`` one way while the measured one goes
     ``min_against_rad_s`` the other, the wheel seen turning against its duty, for
-    ``confirm_s``. ``no_counts``: for ``min_silent_samples`` samples or more
-    since the wheel's last count, the model run from its speed over the window before says
-    it turned ``min_counts`` counts at least and still turns at ``min_speed_fraction`` of its
-    no-load speed or more, driven by its duty.
+    ``confirm_s``. ``no_counts``: for ``min_silent_s`` and ``min_silent_samples``
+    samples or more since the wheel's last count, the model run on from its speed then (a
+    line fitted to the window's speeds) says it turned ``min_counts`` counts at least and
+    still turns at ``min_speed_fraction`` of its no-load speed or more, driven by its duty.
     ``overspeed``: over the window, faster than ``overspeed_factor`` times the motor's
     no-load speed at the battery's voltage.
     """
@@ -64,13 +64,14 @@ class SupervisorLimits:
     min_predicted_rad_s: float = 1.0
     min_against_rad_s: float = 1.5
     min_counts: float = 5.0
+    min_silent_s: float = 0.02
     min_silent_samples: int = 2
     min_speed_fraction: float = 0.15
     overspeed_factor: float = 1.3
 
     def __post_init__(self):
         for name in ('window_s', 'min_predicted_rad_s', 'min_against_rad_s', 'min_counts',
-                     'min_speed_fraction'):
+                     'min_silent_s', 'min_speed_fraction'):
             check_positive('SupervisorLimits', name, getattr(self, name))
         if not (math.isfinite(self.confirm_s) and self.confirm_s >= 0.0):
             raise InvalidParameterError('SupervisorLimits.confirm_s must be >= 0 s, got '
@@ -134,6 +135,7 @@ class FeedbackSupervisor:
         self._against_since = [math.inf, math.inf]
         # Since each wheel's last count: how many samples, and the model's speed and travel
         # from the wheel's speed over the window before.
+        self._silent_s = [0.0, 0.0]
         self._silent_samples = [0, 0]
         self._silent_speed = [0.0, 0.0]
         self._silent_travel = [0.0, 0.0]
@@ -173,33 +175,49 @@ class FeedbackSupervisor:
                              (speeds[0] - before[0], speeds[1] - before[1]), duties, speeds))
         while self._window and self._window[0][0] <= t_s - self.limits.window_s:
             self._window.popleft()
-        self._follow_silence(dt, duties, speeds, (angles[0] != angles_last[0],
-                                                  angles[1] != angles_last[1]))
+        self._follow_silence(dt, duties, speeds, before, (angles[0] != angles_last[0],
+                                                          angles[1] != angles_last[1]))
         self.fault = self._judge(t_s, battery_V)
         return self.fault
 
     def _follow_silence(self, dt: float, duties: Tuple[float, float],
-                        speeds: Tuple[float, float], moved: Tuple[bool, bool]) -> None:
+                        speeds: Tuple[float, float], before: Tuple[float, float],
+                        moved: Tuple[bool, bool]) -> None:
         """Run the model on for a wheel that gave no count, from its speed before."""
-        window = self._window
-        span = sum(sample[1] for sample in window)
         for i in (0, 1):
             if moved[i]:
+                self._silent_s[i] = 0.0
                 self._silent_samples[i] = 0
             elif self._silent_samples[i] == 0:
-                # Over the window before this sample: one period's speed is too noisy.
-                earlier = list(window)[:-1]
-                earlier_span = span - dt
-                self._silent_speed[i] = sum(s[5][i] * s[1] for s in earlier) / earlier_span \
-                    if earlier_span > 0.0 else speeds[i]
+                self._silent_speed[i] = self._speed_before(i, before[i])
                 self._silent_travel[i] = 0.0
         model_speeds = [speeds[i] if moved[i] else self._silent_speed[i] for i in (0, 1)]
         accelerations = self.predicted_accelerations(duties, model_speeds)
         for i in (0, 1):
             if not moved[i]:
+                self._silent_s[i] += dt
                 self._silent_samples[i] += 1
                 self._silent_speed[i] += accelerations[i] * dt
                 self._silent_travel[i] += self._silent_speed[i] * dt
+
+    def _speed_before(self, wheel: int, last_period: float) -> float:
+        """Give a wheel's speed at the end of the samples before the newest [rad/s].
+
+        A line through the window's period-mean speeds (each at its period's middle): one
+        period's speed is too noisy, their mean lags a wheel that slows down. With no
+        earlier sample in the window (a slow loop), ``last_period``'s.
+        """
+        earlier = list(self._window)[:-1]
+        if not earlier:
+            return last_period
+        times = [sample[0] - 0.5 * sample[1] for sample in earlier]
+        speeds = [sample[5][wheel] for sample in earlier]
+        mean_t, mean_speed = sum(times) / len(times), sum(speeds) / len(speeds)
+        spread = sum((t - mean_t) ** 2 for t in times)
+        if spread == 0.0:
+            return mean_speed
+        slope = sum((t - mean_t) * (v - mean_speed) for t, v in zip(times, speeds)) / spread
+        return mean_speed + slope * (earlier[-1][0] - mean_t)
 
     def _judge(self, t_s: float, battery_V: Optional[float]) -> Optional[WheelFault]:
         limits = self.limits
@@ -215,7 +233,8 @@ class FeedbackSupervisor:
                 return WheelFault(wheel, 'overspeed', t_s,
                                   f'{abs(speed):.1f} rad/s, the motor gives {no_load:.1f} at most')
             silent_speed = self._silent_speed[index]
-            if self._silent_samples[index] >= limits.min_silent_samples and \
+            if self._silent_s[index] >= limits.min_silent_s - 1e-9 and \
+                    self._silent_samples[index] >= limits.min_silent_samples and \
                     abs(self._silent_travel[index]) >= limits.min_counts * self.count_rad and \
                     abs(silent_speed) >= limits.min_speed_fraction * no_load and \
                     duty * silent_speed > 0.0:
