@@ -758,9 +758,12 @@ def test_a_wiring_fault_mid_run_through_the_firmware_stops_the_motors_within_150
              '-p', 'backend:=serial', '-p', f'port:={harness.link}',
              '-p', 'trajectory:=figure8', '-p', 'duration:=14.0', '-p', 'settle_time:=4.0'],
             cwd=REPO, capture_output=True, text=True, timeout=120)
+        time.sleep(1.5)                   # the board runs on: the robot rolls out, at rest
     finally:
         harness.stop()
+    assert result.returncode == 1, result.stderr[-3000:]
     assert f'motors stopped: left wheel: {named}' in result.stderr, result.stderr[-3000:]
+    assert 'tracker: error: the motors were stopped' in result.stderr
     onset_us = FAULT_ONSET_S * 1e6
     pwm = harness.pwm
     moving = [change for change in pwm if change.left or change.right]

@@ -430,26 +430,26 @@ def test_a_simulated_robot_whose_encoder_dies_mid_run_stops_and_says_which(
         ros_domain, tmp_path):
     """sim_plant's supervisor, as serial_bridge's, under the tracker on encoder odometry.
 
-    The figure-eight, the left encoder dead from 3 s: the robot stops within 5 cm and stays
-    stopped, and the log names the wheel and the fault.
+    The figure-eight, the left encoder dead from 3 s: the run ends there (exit 1), the
+    robot went at most 5 cm after the onset, and the log names the wheel and the fault.
     """
     from wmr_control.cli.analyze import read_run
     params = tmp_path / 'miswired.yaml'
-    params.write_text('sim_plant:\n  ros__parameters:\n    measurement: encoders\n'
+    params.write_text('sim_plant:\n  ros__parameters:\n'
                       '    fault:\n      kind: encoder_dead\n      wheel: left\n'
                       '      from: 3.0\n')
     bag = tmp_path / 'run'
     code, _, err = _finish(_start('wmr_control.cli.tracker', 'duration:=5.0',
                                   'real_time_factor:=0.0', f'params_file:={params}',
-                                  'trajectory:=figure8', f'record:={bag}'), 90.0)
-    assert code == 0, err[-2000:]
+                                  'trajectory:=figure8', 'measurement:=encoders',
+                                  f'record:={bag}'), 90.0)
+    assert code == 1, err[-2000:]
     assert 'motors stopped: left wheel: no_counts' in err
+    assert 'tracker: error: the motors were stopped: left wheel: no_counts' in err
     truth = read_run(bag).truth
     times = sorted(truth)
     onset = next(t for t in times if t >= 3_000_000_000)
     after = [truth[t] for t in times if t >= onset]
+    assert times[-1] < onset + 1_000_000_000              # it ended at the fault
     moved = max(math.hypot(x - after[0][0], y - after[0][1]) for x, y, *_ in after)
     assert moved <= 0.05
-    # At rest well before the end: the last 1.5 s moved less than a millimetre.
-    resting = [truth[t] for t in times if t >= onset + 500_000_000]
-    assert math.hypot(resting[-1][0] - resting[0][0], resting[-1][1] - resting[0][1]) < 1e-3

@@ -4,10 +4,10 @@ The faults are the plant's (wmr_sim.plant.WiringFault), the loop the study's
 (closed_loop.simulate, where the supervisor is on by default, as on the robot's nodes).
 """
 
-
 import numpy as np
 import pytest
 
+from bench.bench_supervisor import ROBOTS as BENCH_ROBOTS
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.supervisor import FeedbackSupervisor, SupervisorLimits
@@ -18,16 +18,8 @@ from wmr_sim.plant import EncoderParams, Plant, PlantParams, WiringFault
 
 ONSET_S = 3.0
 # The robots of the issue's no-false-alarm target: 25 % off the model either way, a dead
-# band and friction the model lacks, a weaker motor.
-UNKNOWN_ROBOTS = {
-    'heavy, dead band 6 %': dict(
-        robot=RobotParams(mass_kg=12.5, inertia_kg_m2=RobotParams().inertia_kg_m2 * 1.25,
-                          viscous_friction_N_m_s=0.02, coulomb_friction_N_m=0.08),
-        motor=MotorParams(deadband_duty=0.06)),
-    'light, k_t -15 %': dict(
-        robot=RobotParams(mass_kg=7.5, inertia_kg_m2=RobotParams().inertia_kg_m2 * 0.75),
-        motor=MotorParams(torque_constant_N_m_per_A=0.01104 * 0.85)),
-}
+# band and friction the model lacks, a weaker motor (the bench's, too).
+UNKNOWN_ROBOTS = {name: robot for name, robot in BENCH_ROBOTS.items() if name != 'exact'}
 
 
 def _run(faults=(), trajectory='figure8', duration_s=ONSET_S + 2.0, **loop):

@@ -7,7 +7,8 @@ the back end (``backend: sim``: sim_plant, on simulated time) on one executor (m
 shows progress, stops by itself at the end of the trajectory, prints the metrics of
 ``study run`` (computed from the topics: tracking_error, wheel_torque, and the dynamic
 controller's counters) and optionally writes the same JSON. SIGINT or SIGTERM stop it early:
-zero torque is commanded first, and it exits 0.
+zero torque is commanded first, and it exits 0. A wheel fault that the back end's feedback
+supervisor finds ends the run too (the motors already at zero), and it exits 1 naming it.
 
 Parameters of the pipeline's nodes come from ``params_file`` (or ``--ros-args --params-file``)
 in the usual ``/**`` or ``node_name: ros__parameters:`` form; the tracker's own parameters win.
@@ -484,6 +485,7 @@ def main(args=None) -> int:
         if recorder is not None:
             # A recording that fails stops the robot: no driving on while data is lost.
             recorder.on_failure = lambda reason: stop.set('a recording failure')
+        latch = _stop_on_a_wheel_fault(tracker.pipeline, stop)
         background = ([recording_spinner(context, recorder)]
                       if recorder is not None else [])
         spin_nodes(context, order, stop=stop, until=tracker.finished, background=background)
@@ -501,6 +503,9 @@ def main(args=None) -> int:
     if recorder is not None and recorder.failed:
         sys.stderr.write(f'tracker: error: {recorder.failed}\n')
         return 1
+    if latch is not None and latch.fault is not None:
+        sys.stderr.write(f'tracker: error: the motors were stopped: {latch.fault.message}\n')
+        return 1
     if tracker.timed_out and not tracker.serial:
         sys.stderr.write('tracker: error: the simulation went 2 s past the end of the run '
                          "without the last step's tracking error, torque and delivered torque "
@@ -514,6 +519,21 @@ def main(args=None) -> int:
                          f'{"up" if link.connected else "down: " + (link.last_error or "?")}\n')
         return 1
     return 0
+
+
+def _stop_on_a_wheel_fault(pipeline, stop: StopRequest):
+    """End the run when the back end's supervisor stops the motors; give its FaultLatch."""
+    latch = getattr(pipeline.bridge or pipeline.sim, 'latch', None)
+    if latch is None:
+        return None
+    said = latch.on_change
+
+    def on_change():
+        said()
+        if latch.fault is not None:
+            stop.set('a wheel fault')
+    latch.on_change = on_change
+    return latch
 
 
 if __name__ == '__main__':
