@@ -762,6 +762,65 @@ def test_a_replan_on_arrival_keeps_the_trajectory_and_the_robot_at_the_goal(
     assert (begin.theta_rad, begin.v_m_s) == pytest.approx((then.theta_rad, 0.0), abs=1e-9)
 
 
+@pytest.mark.parametrize('distance, kept', [(0.3, True), (0.4, True), (0.415, True),
+                                            (0.43, False), (0.5, False), (0.7, False)])
+def test_a_replan_joining_nearer_the_goal_than_the_lead_in_is_kept_to(ros, distance, kept):
+    """Nav2's replan from the robot on the last leg, at speed, joining ``distance`` before it.
+
+    A replan joins the reference later than it came (here 50 ms, 4 cm: the clock stands
+    while it is timed). Where it joins nearer the goal than the lead-in straight (0.42 m),
+    the lead-in passed the goal and came back (1 cm off it) or turned back on itself
+    (refused): kept to there, like a replan on arrival. From further away it is timed, to
+    the goal, never backing.
+    """
+    from nav_msgs.msg import Path as PathMessage
+    from rclpy.time import Time
+    from rosgraph_msgs.msg import Clock as ClockMessage
+    from wmr_control.nodes.path_to_trajectory import JOIN_MARGIN_NS, PathToTrajectory
+    goal = TO_THE_GOAL[-1]
+    timer = ros.add(PathToTrajectory(context=ros.context, parameter_overrides=[
+        Parameter('use_sim_time', value=True)]))
+    planner = ros.node('planner_server')
+    clock_pub = planner.create_publisher(ClockMessage, '/clock', 10)
+    plan_pub = planner.create_publisher(PathMessage, 'plan', 10)
+    trajectories = Collector(planner, MultiDOFJointTrajectory, 'trajectory', 10)
+
+    def set_clock(ns):
+        clock_pub.publish(ClockMessage(clock=Time(nanoseconds=ns).to_msg()))
+        assert ros.spin_until(lambda: timer.get_clock().now().nanoseconds == ns, 10.0)
+    assert ros.spin_until(lambda: plan_pub.get_subscription_count() > 0
+                          and timer.trajectory_publisher.get_subscription_count() > 0
+                          and clock_pub.get_subscription_count() > 0)
+    set_clock(10**9)
+    plan_pub.publish(plan_message(TO_THE_GOAL))
+    assert ros.spin_until(lambda: len(trajectories) == 1, 10.0)
+    start, first = timer.current
+    join = next(t for t in np.arange(0.0, first.duration_s, 1e-3)
+                if math.hypot(first.sample(t).x_m - goal[0], first.sample(t).y_m - goal[1])
+                <= distance)
+    assert first.sample(join).v_m_s > 0.5
+    planned = join - JOIN_MARGIN_NS * 1e-9
+    robot = first.sample(planned)
+    set_clock(start + int(round(planned * 1e9)))
+    count = int(math.hypot(goal[0] - robot.x_m, goal[1] - robot.y_m) / 0.05)
+    plan_pub.publish(plan_message(      # NavFn's: a pose every 5 cm, the goal's heading last
+        [(robot.x_m + (goal[0] - robot.x_m) * k / count, robot.y_m) for k in range(count)]
+        + [goal]))
+    assert ros.spin_until(lambda: timer.kept + timer.plans + timer.refused == 2, 10.0)
+    assert timer.refused == 0
+    assert timer.kept == int(kept)
+    if kept:
+        assert timer.current[1] is first and len(trajectories) == 1
+        return
+    assert ros.spin_until(lambda: len(trajectories) == 2, 10.0)
+    second = timer.current[1]
+    assert (timer.current[0] - start) * 1e-9 == pytest.approx(join, abs=1e-6)
+    end = second.sample(second.duration_s)
+    assert (end.x_m, end.y_m, end.theta_rad) == pytest.approx(goal, abs=1e-4)
+    speeds = [second.sample(t).v_m_s for t in np.linspace(0.0, second.duration_s, 400)]
+    assert min(speeds) >= -1e-9                                   # never backs to the goal
+
+
 @pytest.mark.parametrize('plan, message', [
     (plan_message([(0.0, 0.0), (1.0, 0.0)], frame='map'), "in frame 'map'"),
     (plan_message([]), 'no poses'),

@@ -123,10 +123,7 @@ class PathToTrajectory(Node):
         now = self.get_clock().now().nanoseconds
         try:
             if self._arriving(self._plan_poses(msg), now):
-                self.kept += 1
-                self.get_logger().info(
-                    f'plan of {len(msg.poses)} poses kept to: it ends where the trajectory '
-                    'does, and the robot is nearly there')
+                self._keep(msg)
                 return
         except TrajectoryError as error:
             self._refuse(error)
@@ -137,54 +134,72 @@ class PathToTrajectory(Node):
         self.refused += 1
         self.get_logger().error(f'plan refused: {error}')
 
+    def _keep(self, msg: Path) -> None:
+        self.kept += 1
+        self.get_logger().info(
+            f'plan of {len(msg.poses)} poses kept to: it ends where the trajectory does, '
+            'and the robot is nearly there')
+
     def timed_callback(self) -> None:
-        """Publish a plan once timed: at its join, or from now (t = 0) if none moved."""
+        """Publish a plan once timed (at its join, or from now if none moved), or keep to one."""
         if self._job is None or not self._job[0].done():
             return
         (job, msg), self._job = self._job, None
         try:
-            start, trajectory = job.result()
+            timed = job.result()
         except TrajectoryError as error:
             self._refuse(error)
         else:
-            if start is None:        # from rest: t = 0 once it has reached the controller
-                start = self.get_clock().now().nanoseconds + JOIN_MARGIN_NS
-            self.plans += 1
-            self._before, self.current = self.current, (start, trajectory)
-            self.trajectory_publisher.publish(trajectory_message(
-                self._samples(trajectory), start, self.frame_id))
-            self.path_publisher.publish(path_message(trajectory.path(0.1), start,
-                                                     self.frame_id))
-            self.get_logger().info(
-                f'plan of {len(msg.poses)} poses: {trajectory.length_m:.2f} m in '
-                f'{trajectory.duration_s:.2f} s, up to {trajectory.peak_speed_m_s:.2f} m/s')
+            if timed is None:
+                self._keep(msg)
+            else:
+                self._publish(msg, *timed)
         if self._next is not None:
             waiting, self._next = self._next, None
             self.plan_callback(waiting)
+
+    def _publish(self, msg: Path, start: Optional[int], trajectory: Trajectory) -> None:
+        """Publish a timed plan: from ``start``, or (None) once it has reached the controller."""
+        if start is None:        # from rest
+            start = self.get_clock().now().nanoseconds + JOIN_MARGIN_NS
+        self.plans += 1
+        self._before, self.current = self.current, (start, trajectory)
+        self.trajectory_publisher.publish(trajectory_message(
+            self._samples(trajectory), start, self.frame_id))
+        self.path_publisher.publish(path_message(trajectory.path(0.1), start,
+                                                 self.frame_id))
+        self.get_logger().info(
+            f'plan of {len(msg.poses)} poses: {trajectory.length_m:.2f} m in '
+            f'{trajectory.duration_s:.2f} s, up to {trajectory.peak_speed_m_s:.2f} m/s')
 
     def stop(self) -> None:
         """On shutdown: drop what waits to be timed (the thread ends with the timing)."""
         self._timing.shutdown(wait=False, cancel_futures=True)
 
     def _timed_on_time(self, msg: Path, received_ns: int
-                       ) -> Tuple[Optional[int], Trajectory]:
+                       ) -> Optional[Tuple[Optional[int], Trajectory]]:
         """Time the plan so that the reference never jumps: give (start stamp, trajectory).
 
         On the timing thread. Timing takes a while (a long path, a busy host), and the
         reference moves on meanwhile. Where none moves (the first plan, or the last one
         done), t = 0 is JOIN_MARGIN_NS after the plan is out (start None). Else the plan joins the
         reference where it will be twice the last timing's cost ahead, and starts there; if
-        the timing took longer, it is done again from further ahead, once.
+        the timing took longer, it is done again from further ahead, once. None: where it
+        joins, the plan is a replan on arrival (the robot is nearly at its goal), kept to.
         """
         clock = self.get_clock()
         if not self._moving(received_ns):
             trajectory = self._timed(msg, received_ns)
             self._timing_ns = clock.now().nanoseconds - received_ns
             return None, trajectory
+        plan = self._plan_poses(msg)
         ahead_ns = 2 * self._timing_ns + JOIN_MARGIN_NS
         for attempt in range(2):
             begun = clock.now().nanoseconds
             join = begun + ahead_ns
+            # Joined later than it came, the lead-in may reach the goal: kept to, then.
+            if self._arriving(plan, join):
+                return None
             trajectory = self._timed(msg, join)
             done = clock.now().nanoseconds
             self._timing_ns = done - begun
@@ -252,11 +267,12 @@ class PathToTrajectory(Node):
 
         A planner replans on the way (Nav2's navigator once a second), and arriving its plan
         leads from the robot to the goal the trajectory held already ends at (within
-        ``rejoin``, the same heading if it gives one): every pose of it, and the present
-        reference, within the lead-in's reach of that end. Timed anew from the present
-        reference, its lead-in straight would overshoot the goal; the trajectory held is
-        kept instead. (A plan that goes elsewhere first, a loop back to where the robot
-        stands, is no such replan.)
+        ``rejoin``, the same heading if it gives one): the present reference within the
+        lead-in's reach of that end, and so every pose of the plan from the one nearest the
+        present reference on (those before it the robot has passed since it was planned).
+        Timed anew from the present reference, its lead-in straight would pass the goal; the
+        trajectory held is kept instead. (A plan that goes elsewhere first, a loop back to
+        where the robot stands, is no such replan.)
         """
         if self.current is None:
             return False
@@ -271,8 +287,11 @@ class PathToTrajectory(Node):
         reach = self._reach_m()
         present = trajectory.sample(min(max((now_ns - start) * 1e-9, 0.0),
                                         trajectory.duration_s))
-        return all(math.hypot(px - end.x_m, py - end.y_m) <= reach
-                   for px, py in [(present.x_m, present.y_m)] + [pose[:2] for pose in plan])
+        if math.hypot(present.x_m - end.x_m, present.y_m - end.y_m) > reach:
+            return False
+        distances = [math.hypot(x - present.x_m, y - present.y_m) for x, y, _ in plan]
+        ahead = plan[distances.index(min(distances)):]
+        return all(math.hypot(x - end.x_m, y - end.y_m) <= reach for x, y, _ in ahead)
 
     def _poses(self, msg: Path, now_ns: int
                ) -> Tuple[List[Tuple[float, float, float]], float, float]:
