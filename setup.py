@@ -21,6 +21,7 @@ console_scripts = [
     'serial_bridge = wmr_control.nodes.serial_bridge:main',
     'identify = wmr_control.cli.identify:main',
     'calibrate = wmr_control.cli.calibrate:main',
+    'bringup = wmr_control.cli.bringup:main',
     'viewer = wmr_control.nodes.viewer:main',
 ]
 

@@ -11,6 +11,7 @@ string. This module does the same, so the tests start nodes with exactly those a
 
 from pathlib import Path
 import re
+import sys
 from typing import Any, Dict, List, Optional
 import xml.etree.ElementTree as ElementTree
 
@@ -103,3 +104,15 @@ def ros_arguments(node: Dict[str, Any], folder: Path) -> List[str]:
     for source, target in node['remaps']:
         arguments += ['-r', f'{source}:={target}']
     return arguments
+
+
+def console_scripts() -> Dict[str, str]:
+    """Give {executable: 'module:function'} as setup.py installs them."""
+    text = (REPO / 'setup.py').read_text()
+    return dict(re.findall(r"'(\w+) = ([\w.]+:\w+)'", text))
+
+
+def node_command(node: Dict[str, Any], folder: Path) -> List[str]:
+    """Give the command line that runs ``node`` as `ros2 launch` does (python -m its module)."""
+    module = console_scripts()[node['exec']].split(':')[0]
+    return [sys.executable, '-m', module] + ros_arguments(node, folder)

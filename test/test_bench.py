@@ -17,6 +17,7 @@ TINY = {
     'bench_base_firmware': ['--robots', '1.25', '--models', 'default', '--scenarios',
                             'step_v', '--short'],
     'bench_batch': ['--robots', '3', '--seconds', '0.2'],
+    'bench_bringup': ['--robots', 'exact', '--faults', 'motor_reversed'],
     'bench_calibrate': ['--robots', '1', '--backend', 'sim', '--excitation-duration', '20'],
     'bench_path': ['--paths', 'hidden', '--levels', '40', '--repeats', '1'],
     'bench_closed_loop': ['--horizon', '0.02', '--repeats', '1', '--full', '0.05'],
@@ -34,6 +35,9 @@ TINY = {
 # Those that build or run the firmware (simavr, or its C on the host).
 FIRMWARE = {'bench_base_firmware', 'bench_firmware', 'bench_fuzz', 'bench_identification',
             'bench_serial'}
+# Those that run a pipeline at real time (real_time_factor 1): they take the time they
+# simulate, and a second test beside them would slow what they measure.
+REAL_TIME = {'bench_pipeline', 'bench_recorder', 'bench_viewer'}
 
 
 def test_every_bench_script_has_a_tiny_run_here():
@@ -42,7 +46,8 @@ def test_every_bench_script_has_a_tiny_run_here():
 
 
 @pytest.mark.parametrize('name', [
-    pytest.param(name, marks=[pytest.mark.firmware] * (name in FIRMWARE))
+    pytest.param(name, marks=[pytest.mark.firmware] * (name in FIRMWARE)
+                 + [pytest.mark.serial] * (name in REAL_TIME))
     for name in sorted(TINY)])
 def test_a_bench_script_runs_at_a_tiny_size(name, ros_domain):
     result = subprocess.run([sys.executable, '-m', f'bench.{name}'] + TINY[name], cwd=REPO,

@@ -415,6 +415,61 @@ def test_ctrl_c_of_the_bridge_beside_two_busy_processes_stops_the_motors_with_it
         harness.stop()
 
 
+def test_ctrl_c_of_robot_launch_beside_two_busy_processes_ends_on_the_bridges_zero(
+        tmp_path, ros_domain):
+    """`ros2 launch wmr_control robot.launch.xml`, driving, then Ctrl-C beside two busy processes.
+
+    Ctrl-C in the terminal signals every process of the launch at once, and launch then sends
+    each its own SIGINT. The last duty the firmware reads is a zero, and it stops the motors,
+    not the watchdog (200 ms later): whatever the controllers still publish meanwhile.
+    """
+    from launch_helpers import launch_nodes, node_command
+    harness = Harness(tmp_path / 'link').start()
+    processes, logs, busy = [], [], []
+    try:
+        for node in launch_nodes(REPO / 'launch' / 'robot.launch.xml', port=str(harness.link)):
+            logs.append(tmp_path / f'{node["exec"]}.log')
+            with logs[-1].open('w') as log:        # a file: a full pipe would block a node
+                processes.append(subprocess.Popen(node_command(node, tmp_path), cwd=REPO,
+                                                  stdout=log, stderr=subprocess.STDOUT))
+        deadline = time.monotonic() + 60.0
+        while not any(abs(change.left) > 0.1 for change in harness.snapshot()[1]):
+            assert time.monotonic() < deadline, 'the launch never drove the motors'
+            assert all(process.poll() is None for process in processes), \
+                [log.read_text()[-1500:] for log in logs]
+            time.sleep(0.1)
+        busy = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(2)]
+        time.sleep(2.0)
+        for process in processes:                     # the terminal's, to the process group
+            process.send_signal(signal.SIGINT)
+        time.sleep(0.02)
+        for process in processes:                     # launch's own, to each process
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        for process in processes:
+            process.wait(timeout=10)
+    finally:
+        for process in busy + processes:
+            if process.poll() is None:
+                process.kill()
+            process.wait(timeout=10)
+        harness.stop()
+    outputs = {log.stem: log.read_text() for log in logs}
+    assert all(process.returncode == 0 for process in processes), \
+        {name: text[-1500:] for name, text in outputs.items()}
+    assert 'did not confirm the zero duty' not in outputs['serial_bridge']
+    _, pwm, received = harness.snapshot()
+    duties = [frame for frame in received if isinstance(frame.record, protocol.SetDuty)]
+    moving = [frame for frame in duties if frame.record.left or frame.record.right]
+    zeros = [frame for frame in duties if frame.sim_us > moving[-1].sim_us]
+    assert zeros and all(frame.record.left == frame.record.right == 0 for frame in zeros)
+    assert zeros[0].taken_us is not None                    # read off the wire, not lost
+    stop = first_stop_after(pwm, moving[-1].sim_us)
+    # By the zero, as fast as the slew limit (0.1 of full duty a millisecond) and one tick.
+    fastest = max(abs(change.left) for change in pwm) / 0.1 + 1.0
+    assert stop is not None and (stop.sim_us - zeros[0].sim_us) / 1000 <= fastest
+
+
 @pytest.mark.parametrize('setting, named', [('watchdog_ms:=5000', 'watchdog_ms out of range'),
                                             ('watchdog_ms:=19', 'Min: 20, Max: 1000'),
                                             ('stop_mode:=float', 'stop_mode must be one of')])
@@ -775,6 +830,73 @@ def test_a_wiring_fault_mid_run_through_the_firmware_stops_the_motors_within_150
     after = [pose for pose in harness.poses if pose.sim_us >= onset_us]
     assert after[-1].sim_us > onset_us + 1e6
     assert max(math.hypot(pose.x - after[0].x, pose.y - after[0].y) for pose in after) <= 0.05
+
+
+def _eye(faults, wiring):
+    """Answer bringup's questions as a user watching the lifted wheels of a robot so wired.
+
+    ``faults``: the harness's (kind, wheel) wiring faults; ``wiring``: what the check drives
+    through (serial_bridge's mapping). Each wheel forwards, then backwards, left first.
+    """
+    answers = []
+    for wheel, sign in ((w, s) for w in ('left', 'right') for s in (1, -1)):
+        channels = wiring.channel_duties(*((sign, 0.0) if wheel == 'left' else (0.0, sign)))
+        channel = 'left' if channels[0] else 'right'
+        physical = channel
+        if ('motors_swapped', 'left') in faults:
+            physical = 'right' if channel == 'left' else 'left'
+        direction = (channels[0] or channels[1]) * (
+            -1 if ('motor_reversed', physical) in faults else 1)
+        answers.append(physical[0] + ('f' if direction > 0 else 'b'))
+    return answers
+
+
+@pytest.mark.parametrize('faults, code, named', [
+    ([], 0, 'the robot passes'),
+    ([('motor_reversed', 'left')], 0, 'left wheel: a forward duty turns it backwards'),
+    ([('motors_swapped', 'left')], 0, 'the left motor channel drives the right wheel'),
+    ([('encoder_reversed', 'right')], 0, 'right wheel: turning forwards it counts down'),
+    ([('encoder_dead', 'right')], 1, 'right wheel: it turned'),
+], ids=['wired right', 'left motor reversed', 'motors swapped', 'right encoder reversed',
+        'right encoder dead'])
+def test_bringup_through_the_firmware_names_the_fault_and_its_fix_passes(
+        tmp_path, faults, code, named):
+    """The robot in simavr, its wiring fault in the harness (one: it takes one), and a user.
+
+    The user's answers are what a robot so wired does; bringup names the fault, corrects
+    it and checks again (or refuses, writing nothing), in under a minute.
+    """
+    from wmr_control.core.wiring import Wiring
+    robot = tmp_path / 'robot.txt'
+    robot.write_text(''.join(f'fault {kind} {wheel} 0.0\n' for kind, wheel in faults))
+    found = Wiring(motors_swapped=('motors_swapped', 'left') in faults,
+                   left_motor_reversed=('motor_reversed', 'left') in faults,
+                   right_encoder_reversed=('encoder_reversed', 'right') in faults)
+    answers = _eye(faults, Wiring()) + _eye(faults, found)
+    harness = Harness(tmp_path / 'link', robot=robot).start()
+    out = tmp_path / 'bringup.yaml'
+    try:
+        started = time.monotonic()
+        result = subprocess.run(
+            [sys.executable, '-m', 'wmr_control.cli.bringup', '--port', str(harness.link),
+             '--yes', '--write', str(out)], cwd=REPO, capture_output=True, text=True,
+            timeout=120, input=''.join(f'{answer}\n' for answer in answers))
+        took = time.monotonic() - started
+        time.sleep(0.5)
+    finally:
+        harness.stop()
+    assert result.returncode == code, result.stderr[-3000:]
+    assert named in result.stderr, result.stderr[-3000:]
+    assert took < 60.0                                       # under a minute
+    turned = [float(line.split('turned ')[1].split(' ')[0])
+              for line in result.stderr.splitlines() if 'turns at most' in line]
+    assert turned and max(turned) <= 2.0                     # by its counts, each check
+    assert harness.pwm[-1].left == 0 and harness.pwm[-1].right == 0     # stopped at its end
+    if code == 0:
+        section = yaml.safe_load(out.read_text())['/**/serial_bridge']['ros__parameters']
+        assert section['wiring'] == {name: getattr(found, name) for name in section['wiring']}
+    else:
+        assert not out.exists()
 
 
 def test_a_bad_fault_line_is_refused_by_the_harness(tmp_path):

@@ -9,7 +9,6 @@ the simulated pipeline, as processes.
 
 import math
 from pathlib import Path
-import re
 import shlex
 import signal
 import subprocess
@@ -20,7 +19,8 @@ from geometry_msgs.msg import Vector3Stamped
 import pytest
 import yaml
 
-from launch_helpers import full_namespace, launch_arguments, launch_nodes, ros_arguments
+from launch_helpers import (console_scripts, full_namespace, launch_arguments, launch_nodes,
+                            node_command, ros_arguments)
 from ros_helpers import Collector, interrupt, RosHarness
 from wmr_control.cli.pipeline import load_params_file
 from wmr_control.core.trajectory_catalog import TRAJECTORY_NAMES
@@ -47,12 +47,6 @@ NODE_CLASSES = {
     'serial_bridge': serial_bridge.SerialBridge,
     'path_to_trajectory': path_to_trajectory.PathToTrajectory,
 }
-
-
-def console_scripts():
-    """Give {executable: 'module:function'} as setup.py installs them."""
-    text = (REPO / 'setup.py').read_text()
-    return dict(re.findall(r"'(\w+) = ([\w.]+:\w+)'", text))
 
 
 def start_node(executable: str, arguments, domain: int):
@@ -250,15 +244,12 @@ def test_the_documented_ros2_run_lines_cover_every_simulated_node():
 
 def test_the_simulated_pipeline_runs_as_its_launch_file_says_and_tracks(ros_domain, tmp_path):
     """One process per <node>, as ros2 launch would start it, namespaced, as fast as it goes."""
-    scripts = console_scripts()
     ros = RosHarness(ros_domain)
     errors = Collector(ros.node('observer'), Vector3Stamped, '/robot1/tracking_error', 1000)
     processes = []
     for node in launch_nodes(REPO / 'launch' / 'sim.launch.xml', real_time_factor='0.0',
                              namespace='robot1', frame_prefix='robot1/'):
-        module = scripts[node['exec']].split(':')[0]
-        command = [sys.executable, '-m', module] + ros_arguments(node, tmp_path)
-        processes.append(subprocess.Popen(command, stdout=subprocess.PIPE,
+        processes.append(subprocess.Popen(node_command(node, tmp_path), stdout=subprocess.PIPE,
                                           stderr=subprocess.PIPE, text=True))
     try:
         def reached(seconds):
@@ -279,16 +270,14 @@ def test_every_node_exits_within_2_s_of_sigint_under_load_zero_commanded_first(r
                                                                                tmp_path):
     """As `ros2 launch` ends: SIGINT to every process at once, both cores busy meanwhile."""
     from std_msgs.msg import Float64MultiArray
-    scripts = console_scripts()
     ros = RosHarness(ros_domain)
     duties = Collector(ros.node('observer'), Float64MultiArray, 'wheel_duty', 1000)
     processes, hogs = [], []
     try:
         for node in launch_nodes(REPO / 'launch' / 'sim.launch.xml'):
-            module = scripts[node['exec']].split(':')[0]
-            processes.append(subprocess.Popen(
-                [sys.executable, '-m', module] + ros_arguments(node, tmp_path),
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+            processes.append(subprocess.Popen(node_command(node, tmp_path),
+                                              stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                              text=True))
         assert ros.spin_until(lambda: len(duties) > 100, 90.0), \
             ('the pipeline never drove', [process.poll() for process in processes])
         assert any(any(duty.data) for duty in duties.messages)

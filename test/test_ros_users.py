@@ -1008,6 +1008,7 @@ def _planned_run(domain, monkeypatch, timing_s):
         monkeypatch.setattr(path_to_trajectory, 'timed_plan', original)
 
 
+@pytest.mark.serial   # at real time: a loaded core would slow the loop it measures
 def test_a_plan_that_takes_a_second_to_time_is_followed_as_if_timed_at_once(
         ros_domain, monkeypatch):
     """The reference never jumps whatever the timing costs: its t = 0, or its join, is later.

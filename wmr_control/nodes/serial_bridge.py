@@ -3,8 +3,8 @@
 Subscribes to ``wheel_duty`` (std_msgs/Float64MultiArray, [left, right]) and sends it to the
 firmware; publishes, at the telemetry rate, ``odom`` (nav_msgs/Odometry, from the encoder
 counts; its pose also on ``/tf`` with ``enable_odom_tf``), ``robot_description`` (latched
-URDF), ``joint_states`` and ``wheel_telemetry`` (sensor_msgs/JointState: position = the
-raw encoder counts, effort = the mean duty applied over the interval, in [-1, 1]), stamped
+URDF), ``joint_states`` and ``wheel_telemetry`` (sensor_msgs/JointState: position = each wheel's
+encoder counts, effort = the mean duty applied over the interval, in [-1, 1]), stamped
 with the time the firmware read its counts (its clock mapped onto the host's),
 ``firmware_time`` (sensor_msgs/TimeReference: the same stamp, and time_ref = the firmware's
 own clock since its boot), ``battery`` (sensor_msgs/BatteryState: voltage, when the firmware
@@ -12,6 +12,8 @@ measures it), and ``/diagnostics`` (link state, firmware resets, refused
 commands, frame errors on both ends, lost telemetry, ping round-trip time, clock mapping).
 
 A wheel_duty that is not two finite numbers in [-1, 1] is refused, counted and never sent.
+The ``wiring.*`` parameters (what `bringup` finds) undo a robot's wiring: a reversed motor or
+encoder, swapped motors or encoders; everything above is by wheel, never by channel.
 A good one is written to the port at once, on the thread that received it (the port has a
 lock), so it reaches the UART within a couple of milliseconds. Reading runs on a thread of
 its own, so the executor never waits for the port. On a dead link (unplugged, no telemetry
@@ -25,6 +27,7 @@ then closes the port. The firmware's own watchdog stops the motors no later than
 """
 
 import collections
+import dataclasses
 from dataclasses import dataclass
 import math
 import sys
@@ -42,6 +45,7 @@ from std_msgs.msg import Float64MultiArray
 from wmr_control.core.odometry import encoder_covariances, EncoderOdometry
 from wmr_control.core.robot import body_to_wheels
 from wmr_control.core.supervisor import FeedbackSupervisor, WheelFault
+from wmr_control.core.wiring import Wiring
 from wmr_control.errors import InvalidCommandError
 from wmr_control.io import protocol
 from wmr_control.ros import params as ros_params
@@ -79,8 +83,24 @@ SPECS = [
     ros_params.Spec('supervisor', True, 'the model watches each wheel: feedback that cannot be '
                     'true (reversed, no counts, too fast) stops the motors until ~/clear_fault'),
 ]
+#: How the wheels are wired to the firmware's channels (`bringup` finds it and writes these):
+#: undone here, so the controllers, the odometry and the supervisor see the wheels.
+WIRING_SPECS = [
+    ros_params.Spec('wiring.motors_swapped', False, 'the left motor channel drives the right '
+                    'wheel and the right channel the left'),
+    ros_params.Spec('wiring.encoders_swapped', False, 'the left encoder channel counts the '
+                    'right wheel and the right channel the left'),
+    ros_params.Spec('wiring.left_motor_reversed', False, 'a positive duty turns the left wheel '
+                    'backwards (its motor leads reversed)'),
+    ros_params.Spec('wiring.right_motor_reversed', False, 'a positive duty turns the right '
+                    'wheel backwards (its motor leads reversed)'),
+    ros_params.Spec('wiring.left_encoder_reversed', False, 'the left wheel turning forwards '
+                    'counts down (its encoder A and B reversed)'),
+    ros_params.Spec('wiring.right_encoder_reversed', False, 'the right wheel turning forwards '
+                    'counts down (its encoder A and B reversed)'),
+]
 # The whole model: the odometry counts with the geometry, the supervisor predicts with all.
-SPECS += ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS
+SPECS += WIRING_SPECS + ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS
 
 
 @dataclass(frozen=True)
@@ -341,6 +361,8 @@ class SerialBridge(Node):
         self.values = values
         self.robot = ros_params.geometry(values)
         self.counts_per_rev = int(values['encoder.counts_per_rev'])
+        self.wiring = Wiring(**{spec.name.split('.', 1)[1]: bool(values[spec.name])
+                                for spec in WIRING_SPECS})
         self.odometry = EncoderOdometry(self.robot, self.counts_per_rev,
                                         ros_params.pose_param(values, 'start'))
         self.monitor: Optional[protocol.LinkMonitor] = None
@@ -444,6 +466,9 @@ class SerialBridge(Node):
             return
         if self.latch.hold():
             return                               # latched: the motors stay at zero
+        if not self.wiring.identity:
+            record = protocol.SetDuty.from_duty(record.seq, *self.wiring.channel_duties(
+                msg.data[0], msg.data[1]))
         self.link.send_duty(record)
 
     @property
@@ -466,7 +491,7 @@ class SerialBridge(Node):
             elif self.monitor is None:
                 continue                     # nothing is known of the firmware yet
             elif isinstance(record, protocol.Telemetry):
-                self._telemetry(record, received_ns)
+                self._telemetry(wheel_telemetry(self.wiring, record), received_ns)
             elif isinstance(record, protocol.Hello):
                 if self.monitor.on_hello(record):
                     self._firmware_reset(record)
@@ -640,6 +665,16 @@ class SerialBridge(Node):
             self.get_logger().warning(
                 'the firmware did not confirm the zero duty within 0.5 s: its watchdog stops '
                 f'the motors within watchdog_ms ({self.values["watchdog_ms"]} ms)')
+
+
+def wheel_telemetry(wiring: Wiring, record: protocol.Telemetry) -> protocol.Telemetry:
+    """Give a telemetry frame by wheel: its channels' counts and duties through ``wiring``."""
+    if wiring.identity:
+        return record
+    left_count, right_count = wiring.wheel_counts(record.left_count, record.right_count)
+    left_duty, right_duty = wiring.wheel_duties(record.left_duty, record.right_duty)
+    return dataclasses.replace(record, left_count=left_count, right_count=right_count,
+                               left_duty=int(left_duty), right_duty=int(right_duty))
 
 
 def main(args=None) -> int:
