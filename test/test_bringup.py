@@ -255,3 +255,30 @@ def test_the_bridge_with_what_bringup_wrote_drives_a_miswired_robot_straight(ros
                 assert node.fault is not None
         finally:
             ros.close()
+
+
+def test_the_wiring_picture_is_what_its_description_draws_and_its_pins_are_the_firmwares(
+        tmp_path):
+    """docs/figures/wiring.svg comes from firmware/wiring.yaml; each Uno pin is config.h's."""
+    description = yaml.safe_load((REPO / 'firmware' / 'wiring.yaml').read_text())
+    config = (REPO / 'firmware' / 'wmr_firmware' / 'config.h').read_text()
+    defines = dict(re.findall(r'#define (PIN_\w+) (\d+)', config))
+    named = {pin: macro for pin, macro in description['parts']['uno']['right'].items() if macro}
+    assert set(named.values()) == {'PIN_LEFT_PWM', 'PIN_LEFT_IN1', 'PIN_RIGHT_PWM',
+                                   'PIN_RIGHT_IN1', 'PIN_LEFT_ENC_A', 'PIN_LEFT_ENC_B',
+                                   'PIN_RIGHT_ENC_A', 'PIN_RIGHT_ENC_B'}
+    for pin, macro in named.items():
+        number = int(pin[1:]) + (14 if pin.startswith('A') else 0)     # A0 is pin 14
+        assert int(defines[macro]) == number, (pin, macro)
+    # Every wire ends at a pin the description gives its part.
+    for start, end, _ in description['wires']:
+        for reference in (start, end):
+            part, _, pin = reference.partition('.')
+            sides = description['parts'][part]
+            assert any(pin in (sides.get(side) or ()) for side in ('left', 'right')), reference
+    drawn = tmp_path / 'wiring.svg'
+    result = subprocess.run([sys.executable, 'tools/draw_wiring.py', '--out', str(drawn)],
+                            cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert drawn.read_bytes() == (REPO / 'docs' / 'figures' / 'wiring.svg').read_bytes(), \
+        'docs/figures/wiring.svg is stale: run python tools/draw_wiring.py'

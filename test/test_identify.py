@@ -268,13 +268,30 @@ def test_calibrate_reads_the_simulated_robot_as_rcl_gives_it_to_sim_plant(tmp_pa
     from wmr_control.errors import InvalidParameterError
     params = tmp_path / 'robot.yaml'
     params.write_text('/**:\n  ros__parameters:\n    robot:\n      mass: 14.3\n'
-                      '      inertia: 3.1\n    k_x: 5.0\n'
+                      '      inertia: 3.1\n    truth:\n      half_track: 0.51\n'
                       'sim_plant:\n  ros__parameters:\n    robot:\n      inertia: 2.9\n')
-    # The layout config/wmr_control.yaml uses: the robot under /**, a node section winning.
-    assert simulated_robot(str(params)) == {'robot.mass': 14.3, 'robot.inertia': 2.9}
-    params.write_text('sim_plant:\n  ros__parameters:\n    robot:\n      mas: 14.3\n')
-    with pytest.raises(InvalidParameterError, match='sim_plant declares no robot.mas'):
-        simulated_robot(str(params))
+    # The layout config/wmr_control.yaml uses: the robot under /**, a node section winning;
+    # every key sim_plant declares is used, truth.* under /** too.
+    assert simulated_robot(str(params)) == {'robot.mass': 14.3, 'robot.inertia': 2.9,
+                                            'truth.half_track': 0.51}
+    # Every other key is refused, naming it: a typo under either, another node's key, a
+    # section for another node.
+    for text, named in [
+            ('sim_plant:\n  ros__parameters:\n    robot:\n      mas: 14.3\n',
+             "under sim_plant: 'robot.mas' is not a parameter of sim_plant; did you mean "
+             "'robot.mass'?"),
+            ('/**:\n  ros__parameters:\n    robot:\n      mas: 11.5\n',
+             "under /**: 'robot.mas' is not a parameter of sim_plant; did you mean "
+             "'robot.mass'?"),
+            ('/**:\n  ros__parameters:\n    k_x: 5.0\n',
+             "under /**: 'k_x' is not a parameter of sim_plant"),
+            ('kinematic_controller:\n  ros__parameters:\n    k_x: 5.0\n',
+             'a section for kinematic_controller: the simulated robot takes /** and sim_plant '
+             'only')]:
+        params.write_text(text)
+        with pytest.raises(InvalidParameterError) as refused:
+            simulated_robot(str(params))
+        assert named in str(refused.value)
 
 
 def test_calibrate_odometry_finds_the_hidden_wheels_and_cuts_the_true_error(tmp_path):

@@ -186,8 +186,8 @@ def test_installed_study_runs(install_tree, tmp_path):
 
 def test_code_follows_ament_flake8_settings():
     result = subprocess.run([sys.executable, '-m', 'flake8', 'wmr_control', 'wmr_sim', 'test',
-                             'bench', 'setup.py'], cwd=REPO, capture_output=True, text=True,
-                            timeout=300)
+                             'bench', 'tools', 'setup.py'], cwd=REPO, capture_output=True,
+                            text=True, timeout=300)
     assert result.returncode == 0, result.stdout + result.stderr
 
 

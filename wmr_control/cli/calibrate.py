@@ -71,25 +71,31 @@ def _params_file(path: Path, sections: dict) -> Path:
 def simulated_robot(path: str) -> dict:
     """Give sim_plant's robot from a params file as rcl would: ``/**``, then ``sim_plant``.
 
-    From ``/**`` (the layout config/wmr_control.yaml uses) the robot.*, motor.* and encoder.*
-    keys; the ``sim_plant`` section wins, and a key there that sim_plant does not declare is
-    refused (it would be ignored: a typo).
+    Every key is used or refused: under ``/**`` (the layout config/wmr_control.yaml uses)
+    and in the ``sim_plant`` section, each must be one sim_plant declares (robot.*, motor.*,
+    encoder.*, truth.*, ...; a typo is refused with the closest name), and a section for
+    any other node is refused (the file is the simulated robot, nothing else).
     """
+    from wmr_control.cli.pipeline import not_declared
     from wmr_sim.sim_plant import SPECS    # rclpy only when a simulated robot is asked for
-    declared = {spec.name for spec in SPECS}
+    declared = sorted(spec.name for spec in SPECS)
     try:
         sections = load_params_file(path)
     except InvalidParameterError as error:
         raise InvalidParameterError(str(error).replace('params_file', '--plant-params', 1)) \
             from None
-    robot = {name: value for name, value in sections.get('**', {}).items()
-             if name in declared and name.split('.', 1)[0] in ('robot', 'motor', 'encoder')}
-    own = sections.get('sim_plant', {})
-    unknown = sorted(set(own) - declared)
-    if unknown:
-        raise InvalidParameterError(f'--plant-params {path}: sim_plant declares no '
-                                    f'{", ".join(unknown)}')
-    robot.update(own)
+    others = sorted(set(sections) - {'**', 'sim_plant'})
+    if others:
+        raise InvalidParameterError(f'--plant-params {path}: a section for {", ".join(others)}'
+                                    ': the simulated robot takes /** and sim_plant only')
+    robot = {}
+    for section in ('**', 'sim_plant'):
+        for name, value in sections.get(section, {}).items():
+            if name not in declared:
+                raise InvalidParameterError(f'--plant-params {path}: under '
+                                            f'{"/**" if section == "**" else section}: '
+                                            + not_declared(name, declared, 'sim_plant'))
+            robot[name] = value
     return robot
 
 

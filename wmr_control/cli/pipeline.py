@@ -72,7 +72,7 @@ def _flatten(tree: Dict[str, Any], prefix: str = '') -> Dict[str, Any]:
     return flat
 
 
-def _not_declared(name: str, known: List[str], where: str) -> str:
+def not_declared(name: str, known: List[str], where: str) -> str:
     """Say that ``name`` is no parameter of ``where``, with the closest known one."""
     close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
     hint = f"; did you mean '{close[0]}'?" if close else ''
@@ -91,8 +91,8 @@ def check_overrides(nodes: List[Node]) -> None:
     for name in sorted({name for node in nodes
                         for name, _ in ros_params.unknown_overrides(node)}):
         if name not in everyone:
-            problems.append(_not_declared(name, everyone,
-                                          'the tracker or of any node of its pipeline'))
+            problems.append(not_declared(name, everyone,
+                                         'the tracker or of any node of its pipeline'))
     if problems:
         raise InvalidParameterError('; '.join(problems))
 
@@ -243,7 +243,7 @@ class Pipeline:
             for key in sorted(keys):
                 if key not in known:
                     problems.append(f"under {section or '/**'}: "
-                                    + _not_declared(key, known, where))
+                                    + not_declared(key, known, where))
         if problems:
             raise InvalidParameterError(f"params_file {self.values['params_file']}: "
                                         + '; '.join(problems))
