@@ -372,6 +372,23 @@ def test_kill_9_of_the_bridge_while_driving_stops_the_motors_within_200_ms(tmp_p
         harness.stop()
 
 
+def _assert_it_ends_on_a_zero_the_firmware_read(harness) -> None:
+    """Every duty after the last that moved is a zero, read off the wire, and it stops them.
+
+    At zero by that command, not by the watchdog (200 ms later): as fast as the slew limit
+    (0.1 of full duty a millisecond) takes the largest duty down, plus one 1 kHz tick.
+    """
+    _, pwm, received = harness.snapshot()
+    duties = [frame for frame in received if isinstance(frame.record, protocol.SetDuty)]
+    moving = [frame for frame in duties if frame.record.left or frame.record.right]
+    zeros = [frame for frame in duties if frame.sim_us > moving[-1].sim_us]
+    assert zeros and all(frame.record.left == frame.record.right == 0 for frame in zeros)
+    assert zeros[0].taken_us is not None                    # read off the wire, not lost
+    stop = first_stop_after(pwm, moving[-1].sim_us)
+    fastest = max(max(abs(change.left), abs(change.right)) for change in pwm) / 0.1 + 1.0
+    assert stop is not None and (stop.sim_us - zeros[0].sim_us) / 1000 <= fastest
+
+
 def test_ctrl_c_of_the_bridge_beside_two_busy_processes_stops_the_motors_with_its_zero(
         tmp_path, ros_domain):
     """The stop's zero reaches the firmware, which acts on it, before the port closes.
@@ -396,16 +413,7 @@ def test_ctrl_c_of_the_bridge_beside_two_busy_processes_stops_the_motors_with_it
         _, err = bridge.communicate(timeout=10)
         assert bridge.returncode == 0, err[-2000:]
         assert 'did not confirm the zero duty' not in err
-        _, pwm, received = harness.snapshot()
-        duties = [frame for frame in received if isinstance(frame.record, protocol.SetDuty)]
-        moving = [frame for frame in duties if frame.record.left or frame.record.right]
-        zeros = [frame for frame in duties if frame.sim_us > moving[-1].sim_us]
-        assert zeros and all(frame.record.left == frame.record.right == 0 for frame in zeros)
-        assert zeros[0].taken_us is not None               # read off the wire, not lost
-        stop = first_stop_after(pwm, moving[-1].sim_us)
-        # At zero by the bridge's command, not by the watchdog (200 ms): as fast as the slew
-        # limit takes 0.76 down (0.1 of full duty a millisecond), plus one 1 kHz tick.
-        assert stop is not None and (stop.sim_us - zeros[0].sim_us) / 1000 <= 0.76 / 0.1 + 1.0
+        _assert_it_ends_on_a_zero_the_firmware_read(harness)
     finally:
         for process in busy + [bridge]:
             if process.poll() is None:
@@ -458,16 +466,7 @@ def test_ctrl_c_of_robot_launch_beside_two_busy_processes_ends_on_the_bridges_ze
     assert all(process.returncode == 0 for process in processes), \
         {name: text[-1500:] for name, text in outputs.items()}
     assert 'did not confirm the zero duty' not in outputs['serial_bridge']
-    _, pwm, received = harness.snapshot()
-    duties = [frame for frame in received if isinstance(frame.record, protocol.SetDuty)]
-    moving = [frame for frame in duties if frame.record.left or frame.record.right]
-    zeros = [frame for frame in duties if frame.sim_us > moving[-1].sim_us]
-    assert zeros and all(frame.record.left == frame.record.right == 0 for frame in zeros)
-    assert zeros[0].taken_us is not None                    # read off the wire, not lost
-    stop = first_stop_after(pwm, moving[-1].sim_us)
-    # By the zero, as fast as the slew limit (0.1 of full duty a millisecond) and one tick.
-    fastest = max(abs(change.left) for change in pwm) / 0.1 + 1.0
-    assert stop is not None and (stop.sim_us - zeros[0].sim_us) / 1000 <= fastest
+    _assert_it_ends_on_a_zero_the_firmware_read(harness)
 
 
 @pytest.mark.parametrize('setting, named', [('watchdog_ms:=5000', 'watchdog_ms out of range'),

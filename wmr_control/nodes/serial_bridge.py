@@ -90,15 +90,11 @@ WIRING_SPECS = [
                     'wheel and the right channel the left'),
     ros_params.Spec('wiring.encoders_swapped', False, 'the left encoder channel counts the '
                     'right wheel and the right channel the left'),
-    ros_params.Spec('wiring.left_motor_reversed', False, 'a positive duty turns the left wheel '
-                    'backwards (its motor leads reversed)'),
-    ros_params.Spec('wiring.right_motor_reversed', False, 'a positive duty turns the right '
+] + [spec for wheel in ('left', 'right') for spec in (
+    ros_params.Spec(f'wiring.{wheel}_motor_reversed', False, f'a positive duty turns the {wheel} '
                     'wheel backwards (its motor leads reversed)'),
-    ros_params.Spec('wiring.left_encoder_reversed', False, 'the left wheel turning forwards '
-                    'counts down (its encoder A and B reversed)'),
-    ros_params.Spec('wiring.right_encoder_reversed', False, 'the right wheel turning forwards '
-                    'counts down (its encoder A and B reversed)'),
-]
+    ros_params.Spec(f'wiring.{wheel}_encoder_reversed', False, f'the {wheel} wheel turning '
+                    'forwards counts down (its encoder A and B reversed)'))]
 # The whole model: the odometry counts with the geometry, the supervisor predicts with all.
 SPECS += WIRING_SPECS + ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS
 
