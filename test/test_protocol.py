@@ -289,3 +289,11 @@ def test_monotonic_stamps_pass_good_stamps_through_unchanged():
     stamps = protocol.MonotonicStamps()
     raw = [10**9 + 10_000_000 * k for k in range(100)]
     assert [stamps(value) for value in raw] == raw and stamps.corrected == 0
+
+
+@pytest.mark.parametrize('before, after, boots', [
+    (5, 6, 1), (5, 8, 3), (0xFFFFFFFF, 1, 2),          # one, three, across the wrap
+    (7, 7, 1), (9, 2, 1), (3, 500_000, 1),              # none seen, back, a leap: one at least
+])
+def test_boots_between_counts_the_resets_a_boot_count_says(before, after, boots):
+    assert protocol.boots_between(before, after) == boots

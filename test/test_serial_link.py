@@ -172,7 +172,8 @@ class Firmware:
             skip = 0
 
 
-COUNTERS = ('telemetry', 'lost_telemetry', 'firmware_resets')
+COUNTERS = ('telemetry', 'lost_telemetry', 'firmware_resets', 'clock_reanchors',
+            'clock_clamped')
 
 
 def test_counters_count_every_event_across_connections_and_never_go_down(bridge):
@@ -194,11 +195,32 @@ def test_counters_count_every_event_across_connections_and_never_go_down(bridge)
     step(lambda: firmware.telemetry(4))
     step(lambda: firmware.telemetry(1, flags=protocol.FLAG_UNCONFIGURED))   # reset, seen first
     step(lambda: firmware.feed(protocol.Hello(0, boot_count=4)))            # ... in telemetry
+    step(lambda: firmware.telemetry(2))
+    step(lambda: firmware.connect(6))          # two resets while the link was down
+    step(lambda: firmware.telemetry(2))
     for earlier, later in zip(seen, seen[1:]):
         assert all(b >= a for a, b in zip(earlier, later)), (earlier, later)
-    assert bridge.stats['firmware_resets'] == 3
+    assert bridge.stats['firmware_resets'] == 5
     assert bridge.stats['lost_telemetry'] == 2 + 3
-    assert bridge.stats['telemetry'] == 10 + 1 + 5 + 5 + 3 + 4 + 1
+    assert bridge.stats['telemetry'] == 10 + 1 + 5 + 5 + 3 + 4 + 1 + 2 + 2
+
+
+def test_the_clock_counters_carry_on_across_resets(bridge):
+    """clock_reanchors and clock_clamped count every boot's, not the last one's (383 -> 3)."""
+    firmware = Firmware(bridge)
+    firmware.connect(1)
+    firmware.telemetry(3)
+    bridge.clock.reanchors, bridge.clock.clamped = 383, 7     # what a long boot counted
+    firmware.telemetry(1)
+    counted = (bridge.stats['clock_reanchors'], bridge.stats['clock_clamped'])
+    assert counted == (383, 7)
+    firmware.feed(protocol.Hello(0, boot_count=2))            # a reset: a new clock mapping
+    firmware.telemetry(2)
+    firmware.connect(4)                                       # two more, the link down
+    firmware.telemetry(2)
+    assert (bridge.stats['clock_reanchors'], bridge.stats['clock_clamped']) >= counted
+    assert bridge.stats['clock_reanchors'] >= 383 and bridge.stats['clock_clamped'] >= 7
+    assert bridge.stats['firmware_resets'] == 3
 
 
 def test_time_ref_is_the_firmware_clock_continuous_across_a_reconnect_of_one_boot(bridge):

@@ -54,6 +54,16 @@ def crc32(data: bytes) -> int:
     return zlib.crc32(data)
 
 
+def boots_between(before: int, after: int) -> int:
+    """Give how many times the board booted from boot count ``before`` to ``after``.
+
+    The count is the HELLO's 32 bits, wrapping; one that went back or leapt (a wiped
+    EEPROM, another board) is one boot at least.
+    """
+    jump = (after - before) & 0xFFFFFFFF
+    return jump if 0 < jump < 1000 else 1
+
+
 def reset_causes(cause: int) -> List[str]:
     """Names of the reset-cause bits of a HELLO (the AVR's MCUSR), 'unknown' if none."""
     names = [name for bit, name in ((RESET_POWER_ON, 'power-on'), (RESET_EXTERNAL, 'external'),

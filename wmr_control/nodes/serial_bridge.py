@@ -364,6 +364,7 @@ class SerialBridge(Node):
         self.monitor: Optional[protocol.LinkMonitor] = None
         self._counted = {'resets': 0, 'lost_telemetry': 0}
         self.clock = protocol.FirmwareClock()
+        self._clock_counted = (0, 0)    # reanchors and clamps of the boots before this one
         self.stamps = protocol.MonotonicStamps()    # one for the node's life: across reconnects
         self._seq = 0
         self.stats: Dict[str, Any] = {'telemetry': 0, 'lost_telemetry': 0, 'firmware_resets': 0,
@@ -431,9 +432,11 @@ class SerialBridge(Node):
         self._ping_sent.clear()
         if previous is not None and hello.boot_count == previous.boot_count:
             return     # the same boot: its clock ran on, and time_ref with it
-        self.clock.reset()
+        self._reset_clock()
         if previous is not None:
-            self._trouble('firmware_resets')
+            # Every reset while the link was down: the boot count says how many.
+            self._trouble('firmware_resets', protocol.boots_between(previous.boot_count,
+                                                                    hello.boot_count))
             self.get_logger().warning(
                 f'the firmware has reset while the link was down (boot {previous.boot_count} '
                 f'-> {hello.boot_count}, {", ".join(protocol.reset_causes(hello.reset_cause))} '
@@ -443,6 +446,12 @@ class SerialBridge(Node):
     def _next_seq(self) -> int:
         self._seq = (self._seq + 1) & 0xFF
         return self._seq
+
+    def _reset_clock(self) -> None:
+        """Start the clock mapping again (a new boot), its counters carried on in stats."""
+        self._clock_counted = (self._clock_counted[0] + self.clock.reanchors,
+                               self._clock_counted[1] + self.clock.clamped)
+        self.clock.reset()
 
     def _trouble(self, counter: str, amount: int = 1) -> None:
         self.stats[counter] += amount
@@ -515,7 +524,7 @@ class SerialBridge(Node):
                  f'{hello.boot_count}')
         self.get_logger().warning(f'the firmware has reset ({cause}): sending the settings '
                                   'again; the odometry continues from its last pose')
-        self.clock.reset()   # its micros() started again
+        self._reset_clock()   # its micros() started again
         self._ping_sent.clear()
         for record in self._configuration():
             self.link.send(record)
@@ -545,8 +554,8 @@ class SerialBridge(Node):
         # When the firmware read the counts, on the host's monotonic clock, then on the
         # node's clock (system or simulated time).
         read_ns = self.clock.stamp_ns(record.micros, received_ns)
-        self.stats['clock_reanchors'] = self.clock.reanchors
-        self.stats['clock_clamped'] = self.clock.clamped
+        self.stats['clock_reanchors'] = self._clock_counted[0] + self.clock.reanchors
+        self.stats['clock_clamped'] = self._clock_counted[1] + self.clock.clamped
         # Never back, whatever the mapping or the host clock did: a correction is slewed in.
         stamp = self.stamps(self._on_node_clock(read_ns))
         self.stats['stamps_corrected'] = self.stamps.corrected
