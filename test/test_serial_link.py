@@ -275,6 +275,75 @@ def test_the_link_is_down_when_no_telemetry_comes_whatever_else_does(tmp_path):
         os.close(slave)
 
 
+def test_one_drop_is_one_line_with_its_true_cause_however_fast_duties_come(monkeypatch):
+    """The firmware falls silent while duties stream at 1 kHz: the drop is said once.
+
+    The port is closed only after the link is marked down, so no duty reaches a closed port
+    ("write failed: ... Bad file descriptor" once followed each drop). A close that takes a
+    while (a busy host) holds that window open for 50 ms here.
+    """
+    import serial
+    closing = threading.Event()
+
+    class SlowToClose(serial.Serial):
+        def close(self):
+            super().close()
+            if self.fd is None and not closing.is_set():
+                closing.set()
+                time.sleep(0.05)
+    monkeypatch.setattr(serial, 'Serial', SlowToClose)
+    master, slave = pty.openpty()
+    tty.setraw(slave)
+    said = []
+
+    class Said(logging.Handler):
+        def emit(self, record):
+            said.append(record.getMessage())
+    logger = logging.getLogger('test.one_drop')
+    logger.addHandler(Said())
+    logger.propagate = False
+    link = SerialLink(os.ttyname(slave), 115200, 2.0, 0.3, 60.0, lambda hello: [], logger)
+    done, silent = threading.Event(), threading.Event()
+
+    def firmware():
+        decoder, seq = protocol.FrameDecoder(), 0
+        while not done.is_set():
+            ready, _, _ = select.select([master], [], [], 0.005)
+            if ready:
+                for record in decoder.feed(os.read(master, 4096)):
+                    if isinstance(record, protocol.HelloRequest):
+                        os.write(master, protocol.encode(protocol.Hello(0)))
+            if not silent.is_set():
+                seq = (seq + 1) & 0xFF
+                os.write(master, protocol.encode(protocol.Telemetry(seq)))
+    thread = threading.Thread(target=firmware, daemon=True)
+    thread.start()
+    link.start()
+    try:
+        deadline = time.monotonic() + 5.0
+        while not link.connected and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert link.connected, link.last_error
+        silent.set()
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and not (closing.is_set() and not link.connected):
+            link.send_duty(duty(1, 0.2))
+            time.sleep(0.001)
+        for _ in range(100):                 # on through the close and after it
+            link.send_duty(duty(1, 0.2))
+            time.sleep(0.001)
+    finally:
+        done.set()
+        link.stop()
+        thread.join(timeout=2)
+        os.close(master)
+        os.close(slave)
+    assert closing.is_set()
+    drops = [line for line in said if 'retrying' in line or 'reconnecting' in line]
+    assert len(drops) == 1 and 'no telemetry for 0.3 s' in drops[0], said
+    assert not [line for line in said if 'write failed' in line], said
+
+
 def test_a_wheel_counting_against_its_duty_stops_the_motors_until_clear_fault(ros_domain):
     """The bridge's supervisor, fed the telemetry of a robot whose left encoder is reversed.
 

@@ -230,7 +230,14 @@ class SerialLink:
         while not self._stop.is_set():
             try:
                 with serial.Serial(self.port, self.baud, timeout=0.01, write_timeout=0.1) as port:
-                    self._session(port)
+                    try:
+                        self._session(port)
+                    finally:
+                        # Down before the port closes: no write may reach a closed port (it
+                        # would say the drop a second time, with a false cause).
+                        with self._write_lock:
+                            self.connected = False
+                            self._port = None
             except (serial.SerialException, OSError) as error:
                 if self.connected or self.last_error != str(error):
                     self.logger.warning(f'serial link {self.port}: {error}; retrying every '
