@@ -223,6 +223,30 @@ def test_the_clock_counters_carry_on_across_resets(bridge):
     assert bridge.stats['firmware_resets'] == 3
 
 
+def test_a_reconnect_is_a_warning_and_a_flapping_link_an_error(bridge):
+    """A device that answers HELLO but sends no telemetry comes up every 0.5 s: not OK."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    published = []
+    bridge.diagnostics_publisher.publish = published.append
+    bridge.link.connected = True                   # the test is the link: it is up
+    firmware = Firmware(bridge)
+
+    def status():
+        bridge.diagnostics_callback()
+        return published[-1].status[0]
+    firmware.connect(1)
+    firmware.telemetry(3)
+    assert (status().level, status().message) == (DiagnosticStatus.OK, 'link up')
+    firmware.connect(1)                            # down and up again, the same boot
+    firmware.telemetry(1)
+    assert status().level == DiagnosticStatus.WARN and 'reconnections' in status().message
+    for _ in range(4):
+        firmware.connect(1)
+    assert status().level == DiagnosticStatus.ERROR
+    assert status().message.startswith('link flapping: up 6 times in the last 60 s')
+    assert {pair.key: pair.value for pair in status().values}['reconnections'] == '5'
+
+
 def test_time_ref_is_the_firmware_clock_continuous_across_a_reconnect_of_one_boot(bridge):
     firmware = Firmware(bridge)
     firmware.connect(7)

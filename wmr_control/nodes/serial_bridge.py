@@ -33,7 +33,7 @@ import math
 import sys
 import threading
 import time
-from typing import Any, Dict, Optional
+from typing import Any, Dict, List, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
@@ -95,6 +95,9 @@ WIRING_SPECS = [
                     'wheel backwards (its motor leads reversed)'),
     ros_params.Spec(f'wiring.{wheel}_encoder_reversed', False, f'the {wheel} wheel turning '
                     'forwards counts down (its encoder A and B reversed)'))]
+#: A link that came up more than FLAPPING_UPS times in FLAPPING_WINDOW_S [s] is an ERROR.
+FLAPPING_UPS = 5
+FLAPPING_WINDOW_S = 60.0
 # The whole model: the odometry counts with the geometry, the supervisor predicts with all.
 SPECS += WIRING_SPECS + ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS
 
@@ -379,8 +382,10 @@ class SerialBridge(Node):
                                       'rejected_commands': 0, 'nacks': 0, 'rtt_ms': None,
                                       'clock_reanchors': 0, 'clock_clamped': 0,
                                       'stamps_corrected': 0,
-                                      'firmware_frame_errors': 0, 'flags': 0}
+                                      'firmware_frame_errors': 0, 'flags': 0,
+                                      'reconnections': 0}
         self._last_trouble: Dict[str, float] = {}
+        self._ups: List[float] = []      # when the link came up, over the last minute
         self._ping_sent: Dict[int, int] = {}
         self.link = SerialLink(values['port'], int(values['baud']),
                                float(values['hello_timeout']), float(values['link_timeout']),
@@ -437,6 +442,10 @@ class SerialBridge(Node):
         self.monitor.configuration_sent()
         self._counted = {'resets': 0, 'lost_telemetry': 0}   # of this monitor, in stats
         self._ping_sent.clear()
+        now = time.monotonic()
+        if previous is not None:
+            self._trouble('reconnections')      # WARN for warn_hold, as a reset is
+        self._ups = [up for up in self._ups if now - up <= FLAPPING_WINDOW_S] + [now]
         if previous is not None and hello.boot_count == previous.boot_count:
             return     # the same boot: its clock ran on, and time_ref with it
         self._reset_clock()
@@ -642,8 +651,14 @@ class SerialBridge(Node):
         hold = float(self.values['warn_hold'])
         recent = [name for name, when in self._last_trouble.items()
                   if time.monotonic() - when <= hold]
+        ups = [up for up in self._ups if time.monotonic() - up <= FLAPPING_WINDOW_S]
         if self.fault is not None:
             status = self.latch.status(status.name, status.hardware_id)
+        elif len(ups) > FLAPPING_UPS:
+            status.level = DiagnosticStatus.ERROR
+            status.message = (f'link flapping: up {len(ups)} times in the last '
+                              f'{FLAPPING_WINDOW_S:g} s (a loose cable, a device that '
+                              'answers HELLO but sends no telemetry, a host too busy to read)')
         elif not self.link.connected:
             status.level, status.message = DiagnosticStatus.ERROR, 'link down: ' + \
                 (self.link.last_error or 'connecting')
