@@ -422,6 +422,29 @@ def test_the_boot_count_survives_power_cycles_and_each_boot_writes_another_cell(
     assert image.read_bytes()[256:] == b'\xff' * (1024 - 256)
 
 
+def test_a_board_killed_after_its_boot_keeps_the_boot_count_a_real_one_would(sizes, tmp_path):
+    """SIGKILL, no clean exit: the boot count the firmware wrote is in the image (boot 2 next).
+
+    A real EEPROM write survives a power cut; the harness once saved its image only at a
+    clean exit, so a killed one came back as boot 1, the count the bridge last saw.
+    """
+    image = tmp_path / 'eeprom.bin'
+    harness, link = _start(tmp_path, eeprom=image)
+    try:
+        deadline = time.monotonic() + 10.0
+        while not harness.boots and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.2)                           # the boot's EEPROM write, and 1 ms more
+        harness.process.kill()
+        harness.process.wait(timeout=10)
+    finally:
+        link.port.close()
+        harness.stop()
+    assert _slots(image.read_bytes())[0] == 1
+    (tmp_path / 'again').mkdir()
+    assert _power_cycles(tmp_path / 'again', image, 1) == [2]
+
+
 @pytest.mark.parametrize('slots, expected_count, written_slot', [
     ({0: 41}, 42, 1),                        # the one-slot firmware's EEPROM counts on
     ({k: 100 + k for k in range(64)}, 164, 0),   # a full ring wraps to slot 0

@@ -634,9 +634,13 @@ static avr_uart_t *find_uart(void) {
 }
 
 /* --eeprom FILE: the EEPROM survives the run, as a board's does a power cycle. Read at the
- * start (a missing file is an erased EEPROM), written at the end. */
+ * start (a missing file is an erased EEPROM), written again within a millisecond of the
+ * firmware's time whenever it changes (a real EEPROM write survives any power cut: so does
+ * this one a SIGKILL), through a file of its own renamed over it (never half written). */
 static const char *eeprom_file = NULL;
 #define EEPROM_BYTES 1024
+static uint8_t eeprom_saved[EEPROM_BYTES];   /* what the file holds */
+static avr_cycle_count_t next_eeprom_check = 0;
 
 static int load_eeprom(void) {
   if (!eeprom_file) return 0;
@@ -659,10 +663,25 @@ static void save_eeprom(void) {
   if (!eeprom_file) return;
   avr_eeprom_desc_t image = {.ee = NULL, .offset = 0, .size = EEPROM_BYTES};
   avr_ioctl(avr, AVR_IOCTL_EEPROM_GET, &image);
-  FILE *file = fopen(eeprom_file, "wb");
-  if (!file || fwrite(image.ee, 1, EEPROM_BYTES, file) != EEPROM_BYTES)
+  char partial[4096];
+  snprintf(partial, sizeof(partial), "%s.partial", eeprom_file);
+  FILE *file = fopen(partial, "wb");
+  int written = file && fwrite(image.ee, 1, EEPROM_BYTES, file) == EEPROM_BYTES;
+  if (file && fclose(file) != 0) written = 0;
+  if (!written || rename(partial, eeprom_file) != 0) {
     fprintf(stderr, "wmr_harness: cannot write %s\n", eeprom_file);
-  if (file) fclose(file);
+    return;
+  }
+  memcpy(eeprom_saved, image.ee, EEPROM_BYTES);
+}
+
+/* Save the EEPROM if the firmware has changed it (looked at once a millisecond). */
+static void keep_eeprom(void) {
+  if (!eeprom_file || avr->cycle < next_eeprom_check) return;
+  next_eeprom_check = avr->cycle + avr->frequency / 1000;
+  avr_eeprom_desc_t image = {.ee = NULL, .offset = 0, .size = EEPROM_BYTES};
+  avr_ioctl(avr, AVR_IOCTL_EEPROM_GET, &image);
+  if (memcmp(image.ee, eeprom_saved, EEPROM_BYTES) != 0) save_eeprom();
 }
 
 int main(int argc, char **argv) {
@@ -721,6 +740,11 @@ int main(int argc, char **argv) {
   avr_load_firmware(avr, &firmware);
   avr->log = LOG_ERROR;
   if (load_eeprom() != 0) return 2;
+  if (eeprom_file) {                      /* what the file holds now: the start's image */
+    avr_eeprom_desc_t image = {.ee = NULL, .offset = 0, .size = EEPROM_BYTES};
+    avr_ioctl(avr, AVR_IOCTL_EEPROM_GET, &image);
+    memcpy(eeprom_saved, image.ee, EEPROM_BYTES);
+  }
 
   uint32_t flags = 0;
   avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags); /* no echo to stdout */
@@ -802,6 +826,7 @@ int main(int argc, char **argv) {
       reset_profile();
     }
     note_taken_bytes();
+    keep_eeprom();
     if (avr->cycle < next_poll) continue;
     avr_cycle_count_t frame = byte_cycles();
     uart->cycles_per_byte = frame;   /* simavr's own count has a parity bit too many */
