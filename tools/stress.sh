@@ -17,6 +17,7 @@ FRAGILE=(
   'test/test_ros_users.py::test_a_planner_replanning_once_a_second_brings_the_robot_to_its_goal_pose'
   'test/test_ros_users.py::test_a_plan_that_takes_a_second_to_time_is_followed_as_if_timed_at_once'
   'test/test_ros_users.py::test_teleop_drives_the_simulated_base_started_as_the_readme_says'
+  'test/test_serial_link.py::test_stop_closes_the_port_once_the_firmware_says_it_acted_on_the_zero'
   'test/test_hil.py::test_stamps_follow_the_firmware_clock_and_wheel_telemetry_has_counts_and_duty'
 )
 if [ "$#" -gt 0 ]; then FRAGILE=("$@"); fi
