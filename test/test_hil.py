@@ -898,6 +898,32 @@ def test_bringup_through_the_firmware_names_the_fault_and_its_fix_passes(
         assert not out.exists()
 
 
+def test_ctrl_c_during_bringup_stops_the_motors_with_its_zero(tmp_path):
+    """SIGINT while a wheel is pulsed: exit 130, the last duty the firmware read a zero."""
+    harness = Harness(tmp_path / 'link').start()
+    try:
+        bringup = subprocess.Popen(
+            [sys.executable, '-m', 'wmr_control.cli.bringup', '--port', str(harness.link),
+             '--yes', '--write', str(tmp_path / 'bringup.yaml')], cwd=REPO,
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 30.0
+        while not any(change.left for change in harness.snapshot()[1]):
+            assert time.monotonic() < deadline and bringup.poll() is None, 'it never drove'
+            time.sleep(0.02)
+        time.sleep(0.3)                                  # into the ramp or the pulse
+        bringup.send_signal(signal.SIGINT)
+        _, err = bringup.communicate(timeout=20)
+        time.sleep(0.3)
+    finally:
+        if bringup.poll() is None:
+            bringup.kill()
+        harness.stop()
+    assert bringup.returncode == 130, err[-2000:]
+    assert 'interrupted: the motors are stopped' in err and 'Traceback' not in err
+    assert not (tmp_path / 'bringup.yaml').exists()
+    _assert_it_ends_on_a_zero_the_firmware_read(harness)
+
+
 def test_a_bad_fault_line_is_refused_by_the_harness(tmp_path):
     robot = tmp_path / 'robot.txt'
     robot.write_text('fault encoder_flipped left 1.0\n')
