@@ -417,6 +417,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             robot = SerialRobot(args.port, args.baud, args.connect_timeout, _ask_stdin)
     except WmrError as error:
         parser.exit(2, f'bringup: error: {error}\n')
+    except KeyboardInterrupt:
+        parser.exit(130, 'bringup: interrupted before anything moved\n')
     try:
         code, diagnosis, wiring = run(robot, values, say)
     except KeyboardInterrupt:
