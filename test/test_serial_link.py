@@ -4,6 +4,7 @@ A port stand-in records what is written and can play a stalled reader (an output
 never drains); the link's writer thread is not started, so each step is the test's own.
 """
 
+import contextlib
 import logging
 import os
 import pty
@@ -261,24 +262,27 @@ def test_time_ref_is_the_firmware_clock_continuous_across_a_reconnect_of_one_boo
     assert bridge.clock.firmware_us == firmware.micros
 
 
-def test_the_link_is_down_when_no_telemetry_comes_whatever_else_does(tmp_path):
-    """A firmware that answers HELLO and pings but sends no telemetry (or garbage)."""
+@contextlib.contextmanager
+def _linked_to_a_pty_firmware(logger, each_turn):
+    """Give a SerialLink up with a firmware stand-in on a pty; closed after the block.
+
+    The stand-in answers HELLO and calls ``each_turn(master)`` every 5 ms at most.
+    """
     master, slave = pty.openpty()
     tty.setraw(slave)
-    link = SerialLink(os.ttyname(slave), 115200, 2.0, 0.3, 60.0, lambda hello: [],
-                      logging.getLogger('test'))
+    link = SerialLink(os.ttyname(slave), 115200, 2.0, 0.3, 60.0, lambda hello: [], logger)
     done = threading.Event()
 
-    def chatter():
+    def firmware():
         decoder = protocol.FrameDecoder()
         while not done.is_set():
-            ready, _, _ = select.select([master], [], [], 0.01)
+            ready, _, _ = select.select([master], [], [], 0.005)
             if ready:
-                for record in decoder.feed(os.read(master, 256)):
+                for record in decoder.feed(os.read(master, 4096)):
                     if isinstance(record, protocol.HelloRequest):
                         os.write(master, protocol.encode(protocol.Hello(0)))
-            os.write(master, protocol.encode(protocol.Pong(0, 1, 1)) + b'\x55\x13\x00')
-    thread = threading.Thread(target=chatter, daemon=True)
+            each_turn(master)
+    thread = threading.Thread(target=firmware, daemon=True)
     thread.start()
     link.start()
     try:
@@ -286,17 +290,25 @@ def test_the_link_is_down_when_no_telemetry_comes_whatever_else_does(tmp_path):
         while not link.connected and time.monotonic() < deadline:
             time.sleep(0.01)
         assert link.connected, link.last_error
-        up = time.monotonic()
-        while link.connected and time.monotonic() - up < 5.0:
-            time.sleep(0.01)
-        assert not link.connected and 'no telemetry for 0.3 s' in link.last_error
-        assert time.monotonic() - up < 0.3 + 0.2
+        yield link
     finally:
         done.set()
         link.stop()
         thread.join(timeout=2)
         os.close(master)
         os.close(slave)
+
+
+def test_the_link_is_down_when_no_telemetry_comes_whatever_else_does():
+    """A firmware that answers HELLO and pings but sends no telemetry (or garbage)."""
+    def chatter(master):
+        os.write(master, protocol.encode(protocol.Pong(0, 1, 1)) + b'\x55\x13\x00')
+    with _linked_to_a_pty_firmware(logging.getLogger('test'), chatter) as link:
+        up = time.monotonic()
+        while link.connected and time.monotonic() - up < 5.0:
+            time.sleep(0.01)
+        assert not link.connected and 'no telemetry for 0.3 s' in link.last_error
+        assert time.monotonic() - up < 0.3 + 0.2
 
 
 def test_one_drop_is_one_line_with_its_true_cause_however_fast_duties_come(monkeypatch):
@@ -316,8 +328,6 @@ def test_one_drop_is_one_line_with_its_true_cause_however_fast_duties_come(monke
                 closing.set()
                 time.sleep(0.05)
     monkeypatch.setattr(serial, 'Serial', SlowToClose)
-    master, slave = pty.openpty()
-    tty.setraw(slave)
     said = []
 
     class Said(logging.Handler):
@@ -326,28 +336,14 @@ def test_one_drop_is_one_line_with_its_true_cause_however_fast_duties_come(monke
     logger = logging.getLogger('test.one_drop')
     logger.addHandler(Said())
     logger.propagate = False
-    link = SerialLink(os.ttyname(slave), 115200, 2.0, 0.3, 60.0, lambda hello: [], logger)
-    done, silent = threading.Event(), threading.Event()
+    silent = threading.Event()
+    seq = [0]
 
-    def firmware():
-        decoder, seq = protocol.FrameDecoder(), 0
-        while not done.is_set():
-            ready, _, _ = select.select([master], [], [], 0.005)
-            if ready:
-                for record in decoder.feed(os.read(master, 4096)):
-                    if isinstance(record, protocol.HelloRequest):
-                        os.write(master, protocol.encode(protocol.Hello(0)))
-            if not silent.is_set():
-                seq = (seq + 1) & 0xFF
-                os.write(master, protocol.encode(protocol.Telemetry(seq)))
-    thread = threading.Thread(target=firmware, daemon=True)
-    thread.start()
-    link.start()
-    try:
-        deadline = time.monotonic() + 5.0
-        while not link.connected and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert link.connected, link.last_error
+    def telemetry(master):
+        if not silent.is_set():
+            seq[0] = (seq[0] + 1) & 0xFF
+            os.write(master, protocol.encode(protocol.Telemetry(seq[0])))
+    with _linked_to_a_pty_firmware(logger, telemetry) as link:
         silent.set()
         deadline = time.monotonic() + 3.0
         while time.monotonic() < deadline and not (closing.is_set() and not link.connected):
@@ -356,12 +352,6 @@ def test_one_drop_is_one_line_with_its_true_cause_however_fast_duties_come(monke
         for _ in range(100):                 # on through the close and after it
             link.send_duty(duty(1, 0.2))
             time.sleep(0.001)
-    finally:
-        done.set()
-        link.stop()
-        thread.join(timeout=2)
-        os.close(master)
-        os.close(slave)
     assert closing.is_set()
     drops = [line for line in said if 'retrying' in line or 'reconnecting' in line]
     assert len(drops) == 1 and 'no telemetry for 0.3 s' in drops[0], said
