@@ -282,3 +282,25 @@ def test_the_wiring_picture_is_what_its_description_draws_and_its_pins_are_the_f
     assert result.returncode == 0, result.stderr
     assert drawn.read_bytes() == (REPO / 'docs' / 'figures' / 'wiring.svg').read_bytes(), \
         'docs/figures/wiring.svg is stale: run python tools/draw_wiring.py'
+
+
+def test_a_robot_that_sends_no_telemetry_is_said_not_waited_for():
+    """The link is up but no frame comes: a LinkError naming it, in bounded time."""
+    from wmr_control.cli.bringup import CONFIG, LinkError, robot_values, run
+
+    class Silent:
+        battery_V = None
+
+        def drive(self, duty, seconds, until=None):
+            return []
+
+        def mark(self):
+            pass
+
+        def seen(self, question):
+            return None
+
+        def stop(self):
+            pass
+    with pytest.raises(LinkError, match='sent no telemetry'):
+        run(Silent(), robot_values(CONFIG), lambda text: None)

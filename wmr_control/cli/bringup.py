@@ -238,6 +238,8 @@ def _pulses(robot, wiring: Wiring, say: Callable[[str], None]) -> Tuple[List[Pul
 
 def _started(samples: List[Sample]) -> bool:
     """Tell whether either channel's counts have moved START_COUNTS since the first sample."""
+    if not samples:
+        return False
     first, last = samples[0], samples[-1]
     return max(abs(last[1] - first[1]), abs(last[2] - first[2])) >= START_COUNTS
 
@@ -245,7 +247,7 @@ def _started(samples: List[Sample]) -> bool:
 def _settle(robot, zero: Callable[[float], Tuple[float, float]]) -> List[Sample]:
     """Hold zero duty until no count changes for SETTLE_S (SETTLE_MAX_S at most)."""
     samples: List[Sample] = []
-    while len(samples) * SAMPLE_S < SETTLE_MAX_S:
+    for _ in range(int(round(SETTLE_MAX_S / SETTLE_S))):
         chunk = robot.drive(zero, SETTLE_S)
         samples += chunk
         if chunk and chunk[0][1:] == chunk[-1][1:]:
