@@ -45,7 +45,8 @@ from wmr_sim.base_loop import (BaseRun, commands_ending_saturated, ENCODER_LAG_S
                                pure_pursuit_driver, reversals_against, run_base,
                                shaped_rise_time, step_driver, step_response, teleop_driver,
                                velocity_rms)
-from wmr_sim.plant import counts_for_duties, EncoderParams, Plant, PlantParams
+from wmr_sim.compiled import counts_for_duties
+from wmr_sim.plant import EncoderParams, Plant, PlantParams
 
 MODEL_ROBOT, MODEL_MOTOR = RobotParams(), MotorParams()
 COUNTS_PER_REV = 3200

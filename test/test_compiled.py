@@ -47,9 +47,13 @@ def _assert_same_log(python, compiled):
     for index, name in enumerate(LOG_COLUMNS):
         assert_allclose(compiled.samples[:, index], python.samples[:, index], rtol=0,
                         atol=1e-9, err_msg=name)
+    if python.estimates is None:
+        assert compiled.estimates is None
+    else:   # configuration d: its estimates after every period
+        assert_allclose(compiled.estimates, python.estimates, rtol=1e-9, atol=1e-12)
 
 
-@pytest.mark.parametrize('config', ['b', 'c'])
+@pytest.mark.parametrize('config', ['b', 'c', 'd'])
 @pytest.mark.parametrize('tracked_point', ['P', 'C'])
 @pytest.mark.parametrize('trajectory', [FigureEight(), Cut(Square(), 60.0),
                                         Backward(FigureEight())],
@@ -61,6 +65,8 @@ def test_the_compiled_loop_logs_what_the_python_loop_logs(config, tracked_point,
     python = simulate(trajectory, loop)
     compiled = simulate(trajectory, loop, engine='numba')
     _assert_same_log(python, compiled)
+    if config == 'd':   # its model is not the plant's: the estimates move
+        assert np.abs(python.estimates[-1] - python.estimates[0]).max() > 1e-3
     expected, metrics = python.metrics(), compiled.metrics()
     assert metrics.keys() == expected.keys()
     for key, value in expected.items():
@@ -80,15 +86,26 @@ def test_every_plant_and_controller_feature_is_compiled(feature):
     assert np.abs(python.samples - simulate(FigureEight(), loop).samples).max() > 1e-6
 
 
-def test_the_compiled_loop_at_the_paper_gains_and_one_khz():
-    loop = LoopConfig(config='c', rate_hz=1000.0, duration_s=3.0)
+@pytest.mark.parametrize('config', ['b', 'c', 'd'])
+@pytest.mark.parametrize('delay_steps', [1, 3])
+def test_a_delayed_command_is_compiled(config, delay_steps):
+    loop = dataclasses.replace(FULL, config=config, command_delay_steps=delay_steps)
+    python = simulate(FigureEight(), loop)
+    _assert_same_log(python, simulate(FigureEight(), loop, engine='numba'))
+    undelayed = simulate(FigureEight(), dataclasses.replace(loop, command_delay_steps=0))
+    assert np.abs(python.samples - undelayed.samples).max() > 1e-6
+
+
+@pytest.mark.parametrize('config', ['c', 'd'])
+def test_the_compiled_loop_at_the_paper_gains_and_one_khz(config):
+    loop = LoopConfig(config=config, rate_hz=1000.0, duration_s=3.0)
     _assert_same_log(simulate(Square(), loop), simulate(Square(), loop, engine='numba'))
 
 
 @pytest.mark.parametrize('change, named', [
-    (dict(config='a'), "configuration 'a'"), (dict(config='d'), "configuration 'd'"),
+    (dict(config='a'), "configuration 'a'"),
     (dict(measurement='encoders'), "measurement 'encoders'"),
-    (dict(command_delay_steps=2), 'a command delay'), (dict(period_jitter=0.1), 'period jitter'),
+    (dict(period_jitter=0.1), 'period jitter'),
     (dict(measurement='encoders', external_pose=ExternalPose()), 'measurement'),
 ])
 def test_the_compiled_engine_refuses_what_it_does_not_run(change, named):
@@ -159,3 +176,56 @@ def test_the_compiled_batch_is_the_numpy_batch(rng, config, tracked_point):
                         err_msg=name)
     assert np.array_equal(compiled.saturated, numpy_run.saturated)
     assert_allclose(compiled.t, numpy_run.t, rtol=0, atol=0)
+
+
+# The open-loop plant (identification's): FULL's plant, duties held 0.3 to 1 s with
+# reversals and braking, over uneven intervals, two sub-steps each.
+def _held_duties(rng, n):
+    levels = []
+    while len(levels) < n:
+        levels += [float(rng.uniform(-0.9, 0.9))] * int(rng.uniform(30, 100))
+    return np.array(levels[:n])
+
+
+@pytest.mark.parametrize('feature', [None] + sorted(set(WITHOUT) - {
+    'model mismatch', 'torque limit'}))
+def test_the_compiled_open_loop_counts_what_the_python_plant_counts(rng, feature):
+    from wmr_sim import compiled
+    from wmr_sim.plant import counts_for_duties, Plant, PlantParams
+    loop = dataclasses.replace(FULL, **WITHOUT.get(feature, {}))
+    params = PlantParams(loop.robot, loop.motor, truth=loop.truth)
+    n = 2000
+    t = np.concatenate(([0.0], np.cumsum(rng.uniform(0.005, 0.015, n))))
+    right, left = _held_duties(rng, n), _held_duties(rng, n)
+    angles = compiled.wheel_angles_for_duties(params, t, right, left, max_substep_s=0.006)
+    plant = Plant(params, max_substep_s=0.006)
+    expected = [plant.wheel_angles_rad]
+    for k in range(n):
+        plant.step(t[k + 1] - t[k], right[k], left[k])
+        expected.append(plant.wheel_angles_rad)
+    assert_allclose(angles, np.array(expected), rtol=0, atol=1e-9)
+    for python, numba in zip(counts_for_duties(params, t, right, left, 1600, 0.006),
+                             compiled.counts_for_duties(params, t, right, left, 1600, 0.006)):
+        np.testing.assert_array_equal(numba, python)
+    turned = np.diff(angles, axis=0)     # each wheel turned both ways, several turns
+    assert (turned.max(axis=0) > 0.0).all() and (turned.min(axis=0) < 0.0).all()
+    assert np.abs(angles).max() > 4 * math.pi
+
+
+@pytest.mark.parametrize('arguments, named', [
+    (dict(t_s=np.arange(5) * 0.01), 'N\\+1 times and N duties'),
+    (dict(t_s=np.array([0.0, 0.01, 0.01, 0.03])), 'the times must increase'),
+    (dict(duty_right=[0.1, math.nan, 0.1]), 'every duty must be finite'),
+    (dict(max_substep_s=0.0), 'max_substep_s'),
+])
+def test_the_compiled_open_loop_names_bad_input(arguments, named):
+    from wmr_sim import compiled
+    from wmr_sim.plant import PlantParams
+    given = dict(params=PlantParams(), t_s=np.arange(4) * 0.01, duty_right=[0.1] * 3,
+                 duty_left=[0.2] * 3)
+    given.update(arguments)
+    with pytest.raises((InvalidParameterError, InvalidCommandError), match=named):
+        compiled.wheel_angles_for_duties(**given)
+    with pytest.raises(InvalidParameterError, match="actuation='duty'"):
+        compiled.wheel_angles_for_duties(PlantParams(actuation='torque'), np.arange(4) * 0.01,
+                                         [0.1] * 3, [0.2] * 3)

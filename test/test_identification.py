@@ -91,7 +91,8 @@ def _hidden_run(rng, robot, motor, counts_per_rev=1600, noise_rad=0.0, n=6000, d
 
     Give what its encoders count, at 1600 counts per turn unless told.
     """
-    from wmr_sim.plant import Plant, PlantParams
+    from wmr_sim.compiled import wheel_angles_for_duties   # the Python plant's, faster
+    from wmr_sim.plant import PlantParams
 
     def held_levels():
         levels = []
@@ -99,15 +100,13 @@ def _hidden_run(rng, robot, motor, counts_per_rev=1600, noise_rad=0.0, n=6000, d
             levels += [rng.uniform(-0.7, 0.9)] * int(rng.uniform(30, 100))
         return np.array(levels[:n])
     duty_right, duty_left = held_levels(), held_levels()
-    plant = Plant(PlantParams(robot=robot, motor=motor))
-    scale = counts_per_rev / (2 * np.pi)
-    right, left = [0], [0]
-    for k in range(n):
-        plant.step(dt, duty_right[k], duty_left[k])
-        angle_right, angle_left = plant.wheel_angles_rad
-        right.append(np.floor((angle_right + rng.normal(0, noise_rad)) * scale))
-        left.append(np.floor((angle_left + rng.normal(0, noise_rad)) * scale))
-    return np.arange(n + 1) * dt, np.array(right), np.array(left), duty_right, duty_left
+    t = np.arange(n + 1) * dt
+    angles = wheel_angles_for_duties(PlantParams(robot=robot, motor=motor), t, duty_right,
+                                     duty_left)
+    # Drawn right then left at each step, as a sampler of the two encoders would.
+    angles[1:] += rng.normal(0, noise_rad, (n, 2))
+    counts = np.floor(angles * (counts_per_rev / (2 * np.pi)))
+    return t, counts[:, 0], counts[:, 1], duty_right, duty_left
 
 
 def _fit_hidden(rng, robot, motor, **run):

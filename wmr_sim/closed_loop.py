@@ -38,8 +38,8 @@ from wmr_sim.plant import EncoderParams, Plant, PlantParams, TrueGeometry, Wirin
 CONFIGS = ('a', 'b', 'c', 'd')
 MEASUREMENTS = ('truth', 'encoders')
 #: How ``simulate`` runs the loop: this module's Python (the reference), or the same
-#: equations compiled with numba (wmr_sim/compiled.py; configurations b and c, the truth fed
-#: back).
+#: equations compiled with numba (wmr_sim/compiled.py; configurations b, c and d, the truth
+#: fed back).
 ENGINES = ('python', 'numba')
 
 #: Columns of RunLog.samples, in order.
@@ -219,6 +219,17 @@ class IdealVelocityPlant:
         return (self.x, self.y, self.theta)
 
 
+def _adaptive(loop: LoopConfig, model_robot: RobotParams, model_motor: MotorParams,
+              dt: float) -> AdaptiveComputedTorque:
+    """Give configuration d's controller for ``loop`` (both engines start from it)."""
+    encoders = loop.measurement == 'encoders'
+    return AdaptiveComputedTorque(
+        model_robot, model_motor, loop.dynamic, AdaptationGains(),
+        torque_limit_N_m=loop.torque_limit_N_m, speeds_are_period_means=encoders,
+        resolution=SpeedResolution(loop.encoder.counts_per_rev, dt,
+                                   loop.encoder.angle_noise_std_rad) if encoders else None)
+
+
 def simulate(trajectory: Trajectory, loop: LoopConfig,
              progress: Optional[Callable[[float], None]] = None,
              plant_factory: Optional[Callable[[PlantParams, Pose], Plant]] = None,
@@ -260,12 +271,7 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
     computed_torque = ComputedTorqueController(model_robot, model_motor, loop.dynamic,
                                                loop.torque_limit_N_m)
     inversion = SteadyStateInversion(model_robot, model_motor)
-    encoders = loop.measurement == 'encoders'
-    adaptive = AdaptiveComputedTorque(
-        model_robot, model_motor, loop.dynamic, AdaptationGains(),
-        torque_limit_N_m=loop.torque_limit_N_m, speeds_are_period_means=encoders,
-        resolution=SpeedResolution(loop.encoder.counts_per_rev, dt,
-                                   loop.encoder.angle_noise_std_rad) if encoders else None)
+    adaptive = _adaptive(loop, model_robot, model_motor, dt)
     estimates = []
     # It reads the encoders whatever the controllers feed back, as a robot's bridge does
     # (a plant_factory's plant, another integrator, has none: it runs without).
@@ -367,12 +373,10 @@ def simulate(trajectory: Trajectory, loop: LoopConfig,
 
 def compiled_support(loop: LoopConfig) -> Optional[str]:
     """Say why engine='numba' cannot run ``loop`` (None: it can)."""
-    if loop.config not in ('b', 'c'):
-        return f'configuration {loop.config!r} (it runs b and c)'
+    if loop.config not in ('b', 'c', 'd'):
+        return f'configuration {loop.config!r} (it runs b, c and d)'
     if loop.measurement != 'truth':
         return f'measurement {loop.measurement!r} (it feeds the truth back)'
-    if loop.command_delay_steps:
-        return 'a command delay'
     if loop.period_jitter:
         return 'period jitter'
     if loop.external_pose is not None:
@@ -405,11 +409,14 @@ def _simulate_compiled(trajectory: Trajectory, loop: LoopConfig,
     offset = point_offset_m(model_robot, loop.tracked_point)
     start = trajectory.default_start_pose if loop.start_pose is None else loop.start_pose
     reference = compiled.reference_table(trajectory, steps, dt)
-    log = compiled.run_one(
+    learning = compiled.learning_row(_adaptive(loop, model_robot, model_motor, dt)) \
+        if loop.config == 'd' else None
+    log, estimates = compiled.run_one(
         compiled.plant_row(loop.robot, loop.motor, loop.truth.of(loop.robot)),
         compiled.controller_row(model_robot, model_motor, loop.torque_limit_N_m, offset),
         reference, loop.config, loop.kanayama, loop.dynamic, offset_pose(start, -offset), dt,
-        max(1, int(math.ceil(dt / loop.max_substep_s - 1e-9))))
+        max(1, int(math.ceil(dt / loop.max_substep_s - 1e-9))), loop.command_delay_steps,
+        learning)
     if progress is not None:
         progress(1.0)
-    return RunLog(np.column_stack([reference[:, :6], log]), loop)
+    return RunLog(np.column_stack([reference[:, :6], log]), loop, estimates)

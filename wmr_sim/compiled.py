@@ -1,17 +1,18 @@
 """The closed loop compiled with numba: the same equations as the Python simulators, faster.
 
 One kernel, ``_run_robot``, runs one robot's whole closed loop (Kanayama, then computed
-torque (c) or steady-state inversion (b), the motors, the plant's RK4 with every feature it
-has: unequal true wheels, the driver's current limit, viscous and Coulomb friction, the dead
-band, battery sag) over a reference sampled beforehand. ``run_one`` runs it for
-``closed_loop.simulate(..., engine='numba')`` and ``run_many`` for ``simulate_batch(...,
-engine='numba')``, robots spread over the cores. The Python modules stay the reference: the
-tests hold both engines equal to 1e-9 (test_compiled.py), so a change to a law there that is
-not made here fails.
+torque (c), its adaptive form (d) or steady-state inversion (b), a command delay, the
+motors, the plant's RK4 with every feature it has: unequal true wheels, the driver's current
+limit, viscous and Coulomb friction, the dead band, battery sag) over a reference sampled
+beforehand. ``run_one`` runs it for ``closed_loop.simulate(..., engine='numba')`` and
+``run_many`` for ``simulate_batch(..., engine='numba')``, robots spread over the cores.
+``wheel_angles_for_duties`` runs the plant alone, open loop, for identification. The Python
+modules stay the reference: the tests hold both engines equal to 1e-9 (test_compiled.py), so
+a change to a law there that is not made here fails.
 
-What it does not run (``closed_loop.compiled_support`` says why): configurations a and d,
-encoder odometry, command delay, period jitter and an external pose; ``simulate`` refuses
-those with engine='numba' rather than run something else.
+What it does not run (``closed_loop.compiled_support`` says why): configuration a, encoder
+odometry, period jitter, an external pose and wiring faults; ``simulate`` refuses those with
+engine='numba' rather than run something else.
 
 numba compiles the kernel on first use (a few seconds; cached next to this file after that).
 """
@@ -23,10 +24,13 @@ from typing import Optional, Sequence, Tuple
 import numba
 import numpy as np
 
+from wmr_control.core.adaptive import AdaptiveComputedTorque
 from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.trajectories import Trajectory
+from wmr_control.core.validation import check_positive
 from wmr_control.errors import InvalidCommandError, InvalidParameterError
+from wmr_sim.plant import PlantParams
 
 # Per-robot parameter rows, float64, their fields in these orders. The plant's (its true
 # wheels; DcMotor and plant.py's PlantModel) ...
@@ -65,6 +69,18 @@ def controller_rows(**values) -> np.ndarray:
     """Give the controllers' rows, shape (N, len(CONTROLLER_NAMES)), as ``plant_rows``."""
     return _rows(CONTROLLER_NAMES, values)
 
+
+#: The kernel's configurations.
+CONFIG_B, CONFIG_C, CONFIG_D = 0, 1, 2
+CONFIGS = {'b': CONFIG_B, 'c': CONFIG_C, 'd': CONFIG_D}
+# Configuration d's constants (learning_row): Gamma, the box's low and high corners, nu, the
+# dead zone [N], the window [s], the time constant [s], the initial estimates; each of five
+# in adaptive.PARAMETERS' order. And its window's state: periods, duration, start (v, w),
+# the eight integrals of _Window.terms.
+L_GAMMA, L_LOW, L_HIGH, L_NU, L_DEAD_ZONE, L_WINDOW_S, L_TIME_CONSTANT, L_ESTIMATE = (
+    0, 5, 10, 15, 16, 17, 18, 19)
+LEARNING_SIZE = 24
+L_WINDOW = 12
 
 #: Columns the kernel writes per step with a full log: closed_loop.LOG_COLUMNS less the
 #: reference's six (t, x_ref ... w_ref), which the caller has.
@@ -166,8 +182,7 @@ def _duty_for_torque(torque, speed, c):
 @numba.njit(cache=True, fastmath=_FUSED)
 def _accelerations(plant, v, w, tau0_right, tau0_left):
     # plant.py's PlantModel.rates for held drive torques, its (v_dot, w_dot); the pose rates are
-    # (v cos theta, v sin theta, w) and distance_dot is v. ``plant`` is _PlantConstants'
-    # tuple: reciprocals, since divisions on the stages' chain would cost most of the time.
+    # (v cos theta, v sin theta, w) and distance_dot is v. ``plant``: _plant_constants(p).
     (inv_r_right, inv_r_left, half_track, slope, limit, viscous, coulomb, inv_coulomb_speed,
      a, ma, inv_m, inv_inertia_p) = plant
     right_speed = (v + half_track * w) * inv_r_right
@@ -201,23 +216,179 @@ def _turned(cos_t, sin_t, theta, delta):
 
 
 @numba.njit(cache=True, fastmath=_FUSED)
-def _run_robot(p, c, reference, config_b, gains, start, dt, substeps, full, out):
+def _plant_constants(p):
+    # _accelerations' constants: reciprocals, since divisions on the stages' chain would cost
+    # most of the time.
+    mass, com = p[P_MASS], p[P_COM]
+    return (1.0 / p[P_R_RIGHT], 1.0 / p[P_R_LEFT], p[P_HALF_TRACK], p[P_GAIN] * p[P_EMF],
+            p[P_MAX_TORQUE], p[P_VISCOUS], p[P_COULOMB], 1.0 / p[P_COULOMB_SPEED], com,
+            mass * com, 1.0 / mass, 1.0 / p[P_INERTIA_P])
+
+
+@numba.njit(cache=True, fastmath=_FUSED)
+def _advance(plant, x, y, theta, v, w, distance, cos_1, sin_1, tau0_right, tau0_left, h,
+             substeps):
+    # Plant.step's classical RK4 over (x, y, theta, v, w, distance), ``substeps`` of ``h``
+    # with the drive held; (cos_1, sin_1) are the heading's, turned by each sub-step's
+    # increment after that (no library call in this loop).
+    half, sixth = 0.5 * h, h / 6.0
+    for _ in range(substeps):
+        a3, a4 = _accelerations(plant, v, w, tau0_right, tau0_left)
+        v_2, w_2 = v + half * a3, w + half * a4
+        cos_2, sin_2 = _turned(cos_1, sin_1, theta, half * w)
+        b3, b4 = _accelerations(plant, v_2, w_2, tau0_right, tau0_left)
+        v_3, w_3 = v + half * b3, w + half * b4
+        cos_3, sin_3 = _turned(cos_1, sin_1, theta, half * w_2)
+        c3, c4 = _accelerations(plant, v_3, w_3, tau0_right, tau0_left)
+        v_4, w_4 = v + h * c3, w + h * c4
+        cos_4, sin_4 = _turned(cos_1, sin_1, theta, h * w_3)
+        d3, d4 = _accelerations(plant, v_4, w_4, tau0_right, tau0_left)
+        x += sixth * (v * cos_1 + 2.0 * (v_2 * cos_2 + v_3 * cos_3) + v_4 * cos_4)
+        y += sixth * (v * sin_1 + 2.0 * (v_2 * sin_2 + v_3 * sin_3) + v_4 * sin_4)
+        turn = sixth * (w + 2.0 * (w_2 + w_3) + w_4)
+        cos_1, sin_1 = _turned(cos_1, sin_1, theta, turn)
+        theta += turn
+        distance += sixth * (v + 2.0 * (v_2 + v_3) + v_4)
+        v += sixth * (a3 + 2.0 * (b3 + c3) + d3)
+        w += sixth * (a4 + 2.0 * (b4 + c4) + d4)
+    return x, y, theta, v, w, distance
+
+
+@numba.njit(cache=True, fastmath=_FUSED)
+def _terminal_voltage(p, sag, duty_right, duty_left, v, w):
+    # plant.terminal_voltage: the battery's for the next period, from the motors' currents
+    # at this one's end (``sag``: this period's terminal voltage over the nominal).
+    wheel_right = (v + p[P_HALF_TRACK] * w) / p[P_R_RIGHT]
+    wheel_left = (v - p[P_HALF_TRACK] * w) / p[P_R_LEFT]
+    total = abs(_voltage(duty_right, p[P_BATTERY], p[P_DEADBAND], p[P_MAX_DUTY]) * sag
+                - p[P_EMF] * wheel_right) / p[P_RESISTANCE]
+    total += abs(_voltage(duty_left, p[P_BATTERY], p[P_DEADBAND], p[P_MAX_DUTY]) * sag
+                 - p[P_EMF] * wheel_left) / p[P_RESISTANCE]
+    return max(p[P_BATTERY] - p[P_BATTERY_RESISTANCE] * total, 0.0)
+
+
+@numba.njit(cache=True, fastmath=_FUSED)
+def _model_torque(duty, speed, c):
+    # DcMotor.torque_N_m on the controllers' model.
+    torque = c[C_GAIN] * (_voltage(duty, c[C_BATTERY], c[C_DEADBAND], c[C_MAX_DUTY])
+                          - c[C_EMF] * speed)
+    return min(max(torque, -c[C_MAX_TORQUE]), c[C_MAX_TORQUE])
+
+
+@numba.njit(cache=True, fastmath=_FUSED)
+def _wheel_terms(c, v, w):
+    # AdaptiveComputedTorque._wheel_terms: Y's columns 3 to 5, force row then moment row.
+    r, half_track = c[C_RADIUS], c[C_HALF_TRACK]
+    right, left = (v + half_track * w) / r, (v - half_track * w) / r
+    s_r = math.tanh(right / c[C_COULOMB_SPEED])
+    s_l = math.tanh(left / c[C_COULOMB_SPEED])
+    return (-w * w, (right + left) / r, (s_r + s_l) / r,
+            v * w, half_track * (right - left) / r, half_track * (s_r - s_l) / r)
+
+
+@numba.njit(cache=True, fastmath=_FUSED)
+def _friction_unknown(speed0, speed1, coulomb_speed):
+    # AdaptiveComputedTorque._friction_unknown
+    return min(abs(speed0), abs(speed1)) < 3.0 * coulomb_speed or (speed0 > 0.0) != (
+        speed1 > 0.0)
+
+
+@numba.njit(cache=True, fastmath=_FUSED)
+def _learn(c, learning, estimate, previous, window, v, w, dt):
+    # AdaptiveComputedTorque._learn (speeds at the periods' ends) and _update, in place on
+    # ``estimate`` and ``window``.
+    r, half_track = c[C_RADIUS], c[C_HALF_TRACK]
+    v0, w0, duty_right, duty_left = previous[0], previous[1], previous[2], previous[3]
+    right0, left0 = (v0 + half_track * w0) / r, (v0 - half_track * w0) / r
+    right1, left1 = (v + half_track * w) / r, (v - half_track * w) / r
+    speed = c[C_COULOMB_SPEED]
+    if previous[4] != 0.0 or _friction_unknown(right0, right1, speed) or _friction_unknown(
+            left0, left1, speed):
+        window[:] = 0.0
+        return
+    # _period_means: Y's terms at both ends, the model motor's torques at the mean speeds.
+    v_mean, w_mean = (v0 + v) / 2.0, (w0 + w) / 2.0
+    right, left = (v_mean + half_track * w_mean) / r, (v_mean - half_track * w_mean) / r
+    tau_right = _model_torque(duty_right, right, c)
+    tau_left = _model_torque(duty_left, left, c)
+    before = _wheel_terms(c, v0, w0)
+    after = _wheel_terms(c, v, w)
+    if window[0] == 0.0:
+        window[2], window[3] = v0, w0
+    window[0] += 1.0
+    window[1] += dt
+    for i in range(3):
+        window[4 + i] = window[4 + i] + dt * ((before[i] + after[i]) / 2.0)
+        window[7 + i] = window[7 + i] + dt * ((before[3 + i] + after[3 + i])
+                                              / (2.0 * half_track))
+    window[10] = window[10] + dt * ((tau_right + tau_left) / r)
+    window[11] = window[11] + dt * ((tau_right - tau_left) / r)
+    if window[1] + 1e-12 < learning[L_WINDOW_S]:
+        return
+    duration = window[1]
+    row0 = np.empty(5)
+    row1 = np.empty(5)
+    row0[0], row0[1] = (v - window[2]) / duration, 0.0
+    row1[0], row1[1] = 0.0, ((w - window[3]) / half_track) / duration
+    for i in range(3):
+        row0[2 + i] = window[4 + i] / duration
+        row1[2 + i] = window[7 + i] / duration
+    error0, error1 = 0.0, 0.0
+    for i in range(5):
+        error0 += row0[i] * estimate[i]
+        error1 += row1[i] * estimate[i]
+    error0 -= window[10] / duration
+    error1 -= window[11] / duration
+    window[:] = 0.0
+    size = math.hypot(error0, error1)
+    dead_zone = learning[L_DEAD_ZONE]
+    if size <= dead_zone:
+        return
+    shrink = 1.0 - dead_zone / size
+    error0, error1 = shrink * error0, shrink * error1
+    s00, s11, s01 = 0.0, 0.0, 0.0
+    for i in range(5):
+        g = learning[L_GAMMA + i]
+        s00 += g * row0[i] * row0[i]
+        s11 += g * row1[i] * row1[i]
+        s01 += g * row0[i] * row1[i]
+    s00 += learning[L_NU]
+    s11 += learning[L_NU]
+    det = s00 * s11 - s01 * s01
+    z0 = (s11 * error0 - s01 * error1) / det
+    z1 = (s00 * error1 - s01 * error0) / det
+    mu = min(1.0, duration / learning[L_TIME_CONSTANT])
+    for i in range(5):
+        moved = estimate[i] - mu * learning[L_GAMMA + i] * (row0[i] * z0 + row1[i] * z1)
+        estimate[i] = min(max(moved, learning[L_LOW + i]), learning[L_HIGH + i])
+
+
+@numba.njit(cache=True, fastmath=_FUSED)
+def _run_robot(p, c, reference, config, gains, start, dt, substeps, delay, learning, full,
+               out, estimates):
     """Run one robot's loop into ``out``, shape (steps, FULL_LOG or BATCH_LOG).
 
+    ``config``: CONFIG_B, CONFIG_C or CONFIG_D; ``delay``: the periods a duty waits before
+    the motors get it; ``learning``: configuration d's constants (learning_row), its
+    estimates after each period written to ``estimates``, shape (steps, 5).
     Return -1, or the step whose command was not finite (the caller raises).
     """
     k_x, k_y, k_theta, k_p_v, k_p_w = gains[0], gains[1], gains[2], gains[3], gains[4]
+    # Configuration d (adaptive.py's AdaptiveComputedTorque): the estimates, the previous
+    # period's (v, w, duties, saturated), the window's integrals (_Window).
+    estimate = learning[L_ESTIMATE:L_ESTIMATE + 5].copy()
+    previous = np.zeros(5)
+    has_previous = False
+    window = np.zeros(L_WINDOW)
+    pending = np.zeros((max(delay, 1), 2))      # the duties on their way to the motors
+    next_pending = 0
     x, y, theta, v, w, distance = start[0], start[1], start[2], 0.0, 0.0, 0.0
     battery = p[P_BATTERY]
     offset = c[C_OFFSET]
     r_m, l_m = c[C_RADIUS], c[C_HALF_TRACK]
     h = dt / substeps
-    half, sixth = 0.5 * h, h / 6.0
     slope = p[P_GAIN] * p[P_EMF]
-    mass, com = p[P_MASS], p[P_COM]
-    plant = (1.0 / p[P_R_RIGHT], 1.0 / p[P_R_LEFT], p[P_HALF_TRACK], slope, p[P_MAX_TORQUE],
-             p[P_VISCOUS], p[P_COULOMB], 1.0 / p[P_COULOMB_SPEED], com, mass * com, 1.0 / mass,
-             1.0 / p[P_INERTIA_P])
+    plant = _plant_constants(p)
     for k in range(reference.shape[0]):
         ref_x, ref_y, ref_theta = reference[k, 1], reference[k, 2], reference[k, 3]
         v_r, w_r, v_r_dot, w_r_dot = reference[k, 4], reference[k, 5], reference[k, 6], \
@@ -242,7 +413,7 @@ def _run_robot(p, c, reference, config_b, gains, start, dt, substeps, full, out)
         if not (math.isfinite(v_c) and math.isfinite(w_c) and math.isfinite(v)
                 and math.isfinite(w)):
             return k
-        if config_b:
+        if config == CONFIG_B:
             # SteadyStateInversion (computed_torque.py).
             right_cmd = (v_c + l_m * w_c) / r_m
             left_cmd = (v_c - l_m * w_c) / r_m
@@ -270,16 +441,30 @@ def _run_robot(p, c, reference, config_b, gains, start, dt, substeps, full, out)
                        + v_r * (k_y * e_y_dot + k_heading * cos_e * e_theta_dot))
             if not (math.isfinite(v_c_dot) and math.isfinite(w_c_dot)):
                 return k
-            m, a = c[C_MASS], c[C_COM]
             accel_v = v_c_dot + k_p_v * (v_c - v)
             accel_w = w_c_dot + k_p_w * (w_c - w)
-            force = m * accel_v - m * a * w * w
-            moment = c[C_INERTIA_P] * accel_w + m * a * v * w
-            turn = moment / l_m
-            tau_right = r_m * (force + turn) / 2.0 + _friction(
-                c[C_VISCOUS], c[C_COULOMB], c[C_COULOMB_SPEED], right_speed)
-            tau_left = r_m * (force - turn) / 2.0 + _friction(
-                c[C_VISCOUS], c[C_COULOMB], c[C_COULOMB_SPEED], left_speed)
+            if config == CONFIG_C:
+                m, a = c[C_MASS], c[C_COM]
+                force = m * accel_v - m * a * w * w
+                moment = c[C_INERTIA_P] * accel_w + m * a * v * w
+                turn = moment / l_m
+                tau_right = r_m * (force + turn) / 2.0 + _friction(
+                    c[C_VISCOUS], c[C_COULOMB], c[C_COULOMB_SPEED], right_speed)
+                tau_left = r_m * (force - turn) / 2.0 + _friction(
+                    c[C_VISCOUS], c[C_COULOMB], c[C_COULOMB_SPEED], left_speed)
+            else:
+                # AdaptiveComputedTorque.command: learn from the period that ended (none
+                # on the first command), then the computed torque with the estimates.
+                if has_previous and k > 0:
+                    _learn(c, learning, estimate, previous, window, v, w, dt)
+                f3, f4, f5, m3, m4, m5 = _wheel_terms(c, v, w)
+                force = (estimate[0] * accel_v + estimate[2] * f3 + estimate[3] * f4
+                         + estimate[4] * f5)
+                moment = (estimate[1] * accel_w + estimate[2] * m3 + estimate[3] * m4
+                          + estimate[4] * m5)
+                turn = moment / l_m
+                tau_right = r_m * (force + turn) / 2.0
+                tau_left = r_m * (force - turn) / 2.0
             torque_limit = c[C_TORQUE_LIMIT]
             cut = False
             if abs(tau_right) > torque_limit:
@@ -289,50 +474,33 @@ def _run_robot(p, c, reference, config_b, gains, start, dt, substeps, full, out)
             duty_right, sat_right = _duty_for_torque(tau_right, right_speed, c)
             duty_left, sat_left = _duty_for_torque(tau_left, left_speed, c)
             saturated = cut or sat_right or sat_left
+            if config == CONFIG_D:
+                previous[0], previous[1], previous[2], previous[3] = v, w, duty_right, \
+                    duty_left
+                previous[4] = 1.0 if saturated else 0.0
+                has_previous = True
+                estimates[k, :] = estimate
+        applied_right, applied_left = duty_right, duty_left
+        if delay > 0:
+            applied_right, applied_left = pending[next_pending, 0], pending[next_pending, 1]
+            pending[next_pending, 0], pending[next_pending, 1] = duty_right, duty_left
+            next_pending = (next_pending + 1) % delay
         # The plant (plant.py's Plant.step): the duty held over the period, RK4 sub-steps.
         sag = battery / p[P_BATTERY]
-        tau0_right = p[P_GAIN] * _voltage(duty_right, p[P_BATTERY], p[P_DEADBAND],
+        tau0_right = p[P_GAIN] * _voltage(applied_right, p[P_BATTERY], p[P_DEADBAND],
                                           p[P_MAX_DUTY]) * sag
-        tau0_left = p[P_GAIN] * _voltage(duty_left, p[P_BATTERY], p[P_DEADBAND],
+        tau0_left = p[P_GAIN] * _voltage(applied_left, p[P_BATTERY], p[P_DEADBAND],
                                          p[P_MAX_DUTY]) * sag
         theta_before, distance_before = theta, distance
         true_x, true_y, true_v, true_w = px, py, v, w
-        # cos and sin of the heading at each sub-step's start: the controller's at the first,
-        # then turned by each sub-step's increment (no library call in this loop).
-        cos_1, sin_1 = cos_t, sin_t
-        for _ in range(substeps):
-            # Classical RK4 over (x, y, theta, v, w, distance), as Plant.step's.
-            a3, a4 = _accelerations(plant, v, w, tau0_right, tau0_left)
-            v_2, w_2 = v + half * a3, w + half * a4
-            cos_2, sin_2 = _turned(cos_1, sin_1, theta, half * w)
-            b3, b4 = _accelerations(plant, v_2, w_2, tau0_right, tau0_left)
-            v_3, w_3 = v + half * b3, w + half * b4
-            cos_3, sin_3 = _turned(cos_1, sin_1, theta, half * w_2)
-            c3, c4 = _accelerations(plant, v_3, w_3, tau0_right, tau0_left)
-            v_4, w_4 = v + h * c3, w + h * c4
-            cos_4, sin_4 = _turned(cos_1, sin_1, theta, h * w_3)
-            d3, d4 = _accelerations(plant, v_4, w_4, tau0_right, tau0_left)
-            x += sixth * (v * cos_1 + 2.0 * (v_2 * cos_2 + v_3 * cos_3) + v_4 * cos_4)
-            y += sixth * (v * sin_1 + 2.0 * (v_2 * sin_2 + v_3 * sin_3) + v_4 * sin_4)
-            turn = sixth * (w + 2.0 * (w_2 + w_3) + w_4)
-            cos_1, sin_1 = _turned(cos_1, sin_1, theta, turn)
-            theta += turn
-            distance += sixth * (v + 2.0 * (v_2 + v_3) + v_4)
-            v += sixth * (a3 + 2.0 * (b3 + c3) + d3)
-            w += sixth * (a4 + 2.0 * (b4 + c4) + d4)
+        x, y, theta, v, w, distance = _advance(plant, x, y, theta, v, w, distance, cos_t, sin_t,
+                                               tau0_right, tau0_left, h, substeps)
         along = (distance - distance_before) / dt
         turning = p[P_HALF_TRACK] * (theta - theta_before) / dt
         delivered_right = tau0_right - slope * (along + turning) / p[P_R_RIGHT]
         delivered_left = tau0_left - slope * (along - turning) / p[P_R_LEFT]
         if p[P_BATTERY_RESISTANCE] > 0.0:
-            # The terminal voltage for the next period, from the currents at this one's end.
-            wheel_right = (v + p[P_HALF_TRACK] * w) / p[P_R_RIGHT]
-            wheel_left = (v - p[P_HALF_TRACK] * w) / p[P_R_LEFT]
-            total = abs(_voltage(duty_right, p[P_BATTERY], p[P_DEADBAND], p[P_MAX_DUTY]) * sag
-                        - p[P_EMF] * wheel_right) / p[P_RESISTANCE]
-            total += abs(_voltage(duty_left, p[P_BATTERY], p[P_DEADBAND], p[P_MAX_DUTY]) * sag
-                         - p[P_EMF] * wheel_left) / p[P_RESISTANCE]
-            battery = max(p[P_BATTERY] - p[P_BATTERY_RESISTANCE] * total, 0.0)
+            battery = _terminal_voltage(p, sag, applied_right, applied_left, v, w)
         if full:
             row = out[k]
             row[0], row[1], row[2], row[3], row[4] = true_x, true_y, heading, true_v, true_w
@@ -349,11 +517,13 @@ def _run_robot(p, c, reference, config_b, gains, start, dt, substeps, full, out)
 
 
 @numba.njit(cache=True, parallel=True, fastmath=_FUSED)
-def _run_robots(plants, controllers, reference, config_b, gains, starts, dt, substeps, out,
+def _run_robots(plants, controllers, reference, config, gains, starts, dt, substeps, out,
                 failed):
+    learning = np.zeros(LEARNING_SIZE)      # b and c: nothing learnt, nothing delayed
+    estimates = np.empty((1, 5))
     for i in numba.prange(plants.shape[0]):
-        failed[i] = _run_robot(plants[i], controllers[i], reference, config_b, gains,
-                               starts[i], dt, substeps, False, out[i])
+        failed[i] = _run_robot(plants[i], controllers[i], reference, config, gains,
+                               starts[i], dt, substeps, 0, learning, False, out[i], estimates)
 
 
 def _gains(kanayama, dynamic) -> np.ndarray:
@@ -367,16 +537,41 @@ def _refuse_non_finite(step: int, dt_s: float, robot: str = '') -> None:
         'command is refused; check the controller upstream and the measurements it gets')
 
 
+def learning_row(adaptive: AdaptiveComputedTorque) -> np.ndarray:
+    """Give configuration d's constants, shape (LEARNING_SIZE,), from its Python controller."""
+    constants = adaptive.learning_constants()
+    row = np.concatenate([constants['gamma'], constants['low'], constants['high'],
+                          [constants['nu'], constants['dead_zone_N'], constants['window_s'],
+                           constants['time_constant_s']], constants['estimate']])
+    assert row.size == LEARNING_SIZE
+    return row
+
+
 def run_one(plant: np.ndarray, controller: np.ndarray, reference: np.ndarray, config: str,
-            kanayama, dynamic, start_p: Sequence[float], dt_s: float,
-            substeps: int) -> np.ndarray:
-    """Run one robot; give its full log, shape (steps, FULL_LOG)."""
-    out = np.empty((reference.shape[0], FULL_LOG))
-    failed = _run_robot(plant, controller, reference, config == 'b', _gains(kanayama, dynamic),
-                        np.asarray(start_p, dtype=float), dt_s, substeps, True, out)
+            kanayama, dynamic, start_p: Sequence[float], dt_s: float, substeps: int,
+            delay_steps: int = 0,
+            learning: Optional[np.ndarray] = None) -> Tuple[np.ndarray, Optional[np.ndarray]]:
+    """Run one robot; give its full log, shape (steps, FULL_LOG), and d's estimates.
+
+    ``learning``: learning_row's, for configuration d (its estimates after each period,
+    shape (steps, 5), are given then; else None).
+    """
+    if config not in CONFIGS:
+        raise InvalidParameterError(f'the compiled loop runs configurations {tuple(CONFIGS)}, '
+                                    f'got {config!r}')
+    if (config == 'd') != (learning is not None):
+        raise InvalidParameterError('configuration d needs its learning_row, b and c none')
+    steps = reference.shape[0]
+    out = np.empty((steps, FULL_LOG))
+    estimates = np.empty((steps if config == 'd' else 1, 5))
+    failed = _run_robot(plant, controller, reference, CONFIGS[config],
+                        _gains(kanayama, dynamic), np.asarray(start_p, dtype=float), dt_s,
+                        substeps, int(delay_steps),
+                        np.zeros(LEARNING_SIZE) if learning is None else learning, True, out,
+                        estimates)
     if failed >= 0:
         _refuse_non_finite(failed, dt_s)
-    return out
+    return out, estimates if config == 'd' else None
 
 
 def run_many(plants: np.ndarray, controllers: np.ndarray, reference: np.ndarray, config: str,
@@ -386,9 +581,76 @@ def run_many(plants: np.ndarray, controllers: np.ndarray, reference: np.ndarray,
     n = plants.shape[0]
     out = np.empty((n, reference.shape[0], BATCH_LOG))
     failed = np.full(n, -1, dtype=np.int64)
-    _run_robots(plants, controllers, reference, config == 'b', _gains(kanayama, dynamic),
+    if config not in ('b', 'c'):
+        raise InvalidParameterError(f'the compiled batch runs configurations b and c, got '
+                                    f'{config!r}')
+    _run_robots(plants, controllers, reference, CONFIGS[config], _gains(kanayama, dynamic),
                 starts_p, dt_s, substeps, out, failed)
     bad = np.flatnonzero(failed >= 0)
     if bad.size:
         _refuse_non_finite(int(failed[bad[0]]), dt_s, f' (robot {int(bad[0])})')
     return out
+
+
+@numba.njit(cache=True, fastmath=_FUSED)
+def _wheel_angles(p, t, duty_right, duty_left, max_substep, out):
+    # plant.counts_for_duties' plant, open loop: at rest at t[0], each duty held over its
+    # interval; ``out[k]`` = the true (right, left) wheel angles at t[k].
+    x, y, theta, v, w, distance = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    battery = p[P_BATTERY]
+    plant = _plant_constants(p)
+    out[0, 0], out[0, 1] = 0.0, 0.0
+    for k in range(duty_right.shape[0]):
+        dt = t[k + 1] - t[k]
+        substeps = max(1, int(math.ceil(dt / max_substep - 1e-9)))
+        sag = battery / p[P_BATTERY]
+        tau0_right = p[P_GAIN] * _voltage(duty_right[k], p[P_BATTERY], p[P_DEADBAND],
+                                          p[P_MAX_DUTY]) * sag
+        tau0_left = p[P_GAIN] * _voltage(duty_left[k], p[P_BATTERY], p[P_DEADBAND],
+                                         p[P_MAX_DUTY]) * sag
+        x, y, theta, v, w, distance = _advance(plant, x, y, theta, v, w, distance,
+                                               math.cos(theta), math.sin(theta), tau0_right,
+                                               tau0_left, dt / substeps, substeps)
+        if p[P_BATTERY_RESISTANCE] > 0.0:
+            battery = _terminal_voltage(p, sag, duty_right[k], duty_left[k], v, w)
+        out[k + 1, 0] = (distance + p[P_HALF_TRACK] * theta) / p[P_R_RIGHT]
+        out[k + 1, 1] = (distance - p[P_HALF_TRACK] * theta) / p[P_R_LEFT]
+
+
+def wheel_angles_for_duties(params: PlantParams, t_s: Sequence[float],
+                            duty_right: Sequence[float], duty_left: Sequence[float],
+                            max_substep_s: float = 1e-3) -> np.ndarray:
+    """Give the true (right, left) wheel angles [rad], shape (N+1, 2), of a driven robot.
+
+    As plant.counts_for_duties (at rest at t_s[0], the duty held over each of the N
+    intervals of ``t_s``), compiled: the same angles to 1e-9 rad.
+    """
+    check_positive('wheel_angles_for_duties', 'max_substep_s', max_substep_s)
+    if params.actuation != 'duty':
+        raise InvalidParameterError('wheel_angles_for_duties drives the motors by duty: give '
+                                    f"PlantParams(actuation='duty'), not {params.actuation!r}")
+    t = np.asarray(t_s, dtype=float)
+    right = np.asarray(duty_right, dtype=float)
+    left = np.asarray(duty_left, dtype=float)
+    if not (t.ndim == right.ndim == left.ndim == 1 and right.size == left.size == t.size - 1):
+        raise InvalidParameterError(
+            f'wheel_angles_for_duties needs N+1 times and N duties per wheel, got {t.shape}, '
+            f'{right.shape} and {left.shape}')
+    if not (np.all(np.isfinite(right)) and np.all(np.isfinite(left))):
+        raise InvalidCommandError('wheel_angles_for_duties: every duty must be finite')
+    if not np.all(np.diff(t) > 0.0):
+        raise InvalidParameterError('wheel_angles_for_duties: the times must increase')
+    out = np.empty((t.size, 2))
+    _wheel_angles(plant_row(params.robot, params.motor, params.truth.of(params.robot)), t,
+                  right, left, max_substep_s, out)
+    return out
+
+
+def counts_for_duties(params: PlantParams, t_s: Sequence[float], duty_right: Sequence[float],
+                      duty_left: Sequence[float], counts_per_rev: int,
+                      max_substep_s: float = 1e-3) -> Tuple[np.ndarray, np.ndarray]:
+    """Give plant.counts_for_duties' encoder counts (right, left), compiled."""
+    check_positive('counts_for_duties', 'counts_per_rev', counts_per_rev)
+    angles = wheel_angles_for_duties(params, t_s, duty_right, duty_left, max_substep_s)
+    counts = np.floor(angles * (counts_per_rev / (2.0 * math.pi))).astype(np.int64)
+    return counts[:, 0], counts[:, 1]

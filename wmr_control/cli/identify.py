@@ -205,7 +205,8 @@ def simulator(robot_guess: RobotParams, motor_guess: MotorParams, counts_per_rev
 
     It runs the identified model on given duties, at the same encoder resolution.
     """
-    from wmr_sim.plant import counts_for_duties, PlantParams
+    from wmr_sim.compiled import counts_for_duties   # the Python plant's counts, faster
+    from wmr_sim.plant import PlantParams
 
     def simulate(theta, deadband, t_s, duty_right, duty_left):
         fit = DutyFit(np.asarray(theta), np.zeros(5), float(deadband), 0.0, 0.0, 0.0, 0)

@@ -29,7 +29,8 @@ from wmr_control.core.motor import MotorParams
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.trajectory_catalog import make_trajectory
 from wmr_sim.closed_loop import fastest_engine, LoopConfig, simulate
-from wmr_sim.plant import counts_for_duties, EncoderParams, PlantParams
+from wmr_sim.compiled import counts_for_duties
+from wmr_sim.plant import EncoderParams, PlantParams
 
 NOMINAL_ROBOT = RobotParams(viscous_friction_N_m_s=0.02, coulomb_friction_N_m=0.1)
 NOMINAL_MOTOR = MotorParams()

@@ -112,7 +112,7 @@ def _trajectory(args) -> Trajectory:
 def run_record(args, trajectory: Trajectory, loop: LoopConfig, label: str) -> Dict:
     """Simulate and return the JSON record {config, metrics} (and the log under '_log')."""
     progress = None if args.quiet else Progress(label)
-    # Compiled where it can be (b and c on the true state): the same log to 1e-9, faster.
+    # Compiled where it can be (b, c and d on the true state): the same log to 1e-9, faster.
     log = simulate(trajectory, loop, progress, engine=fastest_engine(loop))
     config = loop.to_dict()
     config.update(trajectory=args.trajectory, time_scale=args.time_scale,
@@ -291,7 +291,8 @@ def report_blocks(quiet: bool = True) -> Dict[str, str]:
                             controller_robot=RobotParams(), controller_motor=MotorParams())
             loop_c = dataclasses.replace(_loop_config(args, 'c'), **mismatch)
             c = simulate(trajectory, loop_c, engine=fastest_engine(loop_c))
-            d = simulate(trajectory, dataclasses.replace(_loop_config(args, 'd'), **mismatch))
+            loop_d = dataclasses.replace(_loop_config(args, 'd'), **mismatch)
+            d = simulate(trajectory, loop_d, engine=fastest_engine(loop_d))
             c_rms = c.metrics()['rms_position_error_m']
             d_rms = d.metrics()['rms_position_error_m']
             ends = [f'{value:.4g} ({100 * (value / want - 1):+.0f} %)'

@@ -34,7 +34,7 @@ zone (what the sensors cannot resolve) moves nothing.
 
 from dataclasses import dataclass, replace
 import math
-from typing import List, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 from wmr_control.core.computed_torque import _clip, _require_finite, DynamicGains, WheelCommand
 from wmr_control.core.motor import DcMotor, MotorParams
@@ -332,6 +332,18 @@ class AdaptiveComputedTorque:
     def parameters(self) -> Tuple[float, ...]:
         """Give the estimates in PARAMETERS order."""
         return tuple(self.estimate)
+
+    def learning_constants(self) -> Dict[str, object]:
+        """Give what the learning uses, for the compiled loop (wmr_sim/compiled.py).
+
+        ``gamma``, ``low``, ``high`` (the box) and ``estimate`` in PARAMETERS order; ``nu``
+        [N^2], ``dead_zone_N``, ``window_s``, ``time_constant_s``.
+        """
+        return {'gamma': list(self._gamma), 'low': list(self._low), 'high': list(self._high),
+                'nu': self._nu, 'dead_zone_N': self.adaptation.dead_zone_N,
+                'window_s': self.adaptation.window_s,
+                'time_constant_s': self.adaptation.time_constant_s,
+                'estimate': list(self.estimate)}
 
 
 class _Window:
