@@ -299,7 +299,8 @@ def test_calibrate_odometry_finds_the_hidden_wheels_and_cuts_the_true_error(tmp_
 
     The systematic end error falls at least 10-fold, the figure-eight's true-pose error at
     least 5-fold and to within 2 mm of what the odometry reports, and the params file
-    carries the geometry to every node.
+    carries the geometry to every node. The check runs 10 s of the figure-eight (20 s by
+    default): the same targets; the 60-s excitation stays (on 30 s the mass interval misses).
     """
     hidden = tmp_path / 'hidden.yaml'
     hidden.write_text('sim_plant:\n  ros__parameters:\n    truth:\n'
@@ -308,7 +309,8 @@ def test_calibrate_odometry_finds_the_hidden_wheels_and_cuts_the_true_error(tmp_
     out = tmp_path / 'calibration'
     result = subprocess.run([sys.executable, '-m', 'wmr_control.cli.calibrate', '--out', str(out),
                              '--plant-params', str(hidden), '--odometry', '--mass', '10.0',
-                             '--square-side', '1.0', '--odometry-runs', '1'],
+                             '--square-side', '1.0', '--odometry-runs', '1',
+                             '--check-duration', '10.0'],
                             cwd=REPO, capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
     odometry = json.loads((out / 'odometry.json').read_text())

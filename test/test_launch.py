@@ -306,3 +306,13 @@ def test_every_node_exits_within_2_s_of_sigint_under_load_zero_commanded_first(r
     assert not slow, (slow, [err[-1500:] for _, err in outputs])
     assert all(process.returncode == 0 for process in processes)
     assert list(duties.last.data) == [0.0, 0.0]          # the last word to the motors
+
+
+def test_the_real_launch_check_says_what_it_needs_without_the_ros2_tools(tmp_path):
+    """tools/ctrl_c_real_launch.py (a check by hand) names what is missing, starting nothing."""
+    result = subprocess.run([sys.executable, 'tools/ctrl_c_real_launch.py', '1'], cwd=REPO,
+                            capture_output=True, text=True, timeout=60,
+                            env={'PATH': '/usr/bin:/bin', 'ROS2_TOOLS': str(tmp_path)})
+    assert result.returncode == 2
+    assert 'set ROS2_TOOLS to a folder holding venv/' in result.stderr
+    assert 'Traceback' not in result.stderr
