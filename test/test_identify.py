@@ -299,8 +299,9 @@ def test_calibrate_odometry_finds_the_hidden_wheels_and_cuts_the_true_error(tmp_
 
     The systematic end error falls at least 10-fold, the figure-eight's true-pose error at
     least 5-fold and to within 2 mm of what the odometry reports, and the params file
-    carries the geometry to every node. The check runs 10 s of the figure-eight (20 s by
-    default): the same targets; the 60-s excitation stays (on 30 s the mass interval misses).
+    carries the geometry to every node. Squares of 0.5 m (as through the firmware) and 10 s
+    of the figure-eight (2 m and 20 s by default) meet the same targets; the 60-s excitation
+    stays (on 30 s the mass interval missed the truth).
     """
     hidden = tmp_path / 'hidden.yaml'
     hidden.write_text('sim_plant:\n  ros__parameters:\n    truth:\n'
@@ -309,7 +310,7 @@ def test_calibrate_odometry_finds_the_hidden_wheels_and_cuts_the_true_error(tmp_
     out = tmp_path / 'calibration'
     result = subprocess.run([sys.executable, '-m', 'wmr_control.cli.calibrate', '--out', str(out),
                              '--plant-params', str(hidden), '--odometry', '--mass', '10.0',
-                             '--square-side', '1.0', '--odometry-runs', '1',
+                             '--square-side', '0.5', '--odometry-runs', '1',
                              '--check-duration', '10.0'],
                             cwd=REPO, capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
