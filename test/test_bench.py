@@ -18,6 +18,8 @@ TINY = {
                             'step_v', '--short'],
     'bench_batch': ['--robots', '3', '--seconds', '0.2'],
     'bench_bringup': ['--robots', 'exact', '--faults', 'motor_reversed'],
+    'bench_busy_host': ['--busy', '1', '--seconds', '2', '--cases',
+                        'board raised, loop raised'],
     'bench_calibrate': ['--robots', '1', '--backend', 'sim', '--excitation-duration', '20'],
     'bench_path': ['--paths', 'hidden', '--levels', '40', '--repeats', '1'],
     'bench_closed_loop': ['--horizon', '0.02', '--repeats', '1', '--full', '0.05'],
@@ -33,11 +35,11 @@ TINY = {
     'bench_viewer': ['--seconds', '4'],
 }
 # Those that build or run the firmware (simavr, or its C on the host).
-FIRMWARE = {'bench_base_firmware', 'bench_firmware', 'bench_fuzz', 'bench_identification',
-            'bench_serial'}
+FIRMWARE = {'bench_base_firmware', 'bench_busy_host', 'bench_firmware', 'bench_fuzz',
+            'bench_identification', 'bench_serial'}
 # Those that run a pipeline at real time (real_time_factor 1): they take the time they
 # simulate, and a second test beside them would slow what they measure.
-REAL_TIME = {'bench_pipeline', 'bench_recorder', 'bench_viewer'}
+REAL_TIME = {'bench_busy_host', 'bench_pipeline', 'bench_recorder', 'bench_viewer'}
 
 
 def test_every_bench_script_has_a_tiny_run_here():

@@ -717,6 +717,25 @@ def test_calibrate_through_the_firmware_on_a_busy_host_keeps_the_board_on_time(
     assert math.isfinite(after['rms_position_error_m'])
 
 
+def test_the_figure_eight_through_the_firmware_beside_four_busy_processes_stays_within_2_mm(
+        tmp_path, ros_domain):
+    """Issue 35's target: four processes spin at normal priority beside the whole loop.
+
+    The tracker raises itself (SCHED_FIFO, as root here) and says so. The harness, the
+    robot's own board, runs above them all as a board on its own silicon does
+    (bench/bench_busy_host.py; left among the spinners, simavr itself falls behind).
+    Scored on the true pose (a motion capture of the harness): within 2 mm steady RMS,
+    saturated at most 5 % of the time. (Not raised, the loop met it in some runs, not all:
+    docs/BENCHMARKS.md.)
+    """
+    from bench.bench_busy_host import CASES, run_case
+    row = run_case(*CASES['board raised, loop raised'], busy=4, seconds=20.0, folder=tmp_path,
+                   domain=ros_domain)
+    assert row['priority'].startswith('SCHED_FIFO 50 ('), row
+    assert row['metrics']['true_rms_position_error_m'] <= 0.002, row
+    assert row['metrics']['saturation_fraction'] <= 0.05, row
+
+
 def test_the_firmware_reports_the_battery_and_the_bridge_publishes_it_as_it_sags(tmp_path,
                                                                                  ros_domain):
     from sensor_msgs.msg import BatteryState

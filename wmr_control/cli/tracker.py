@@ -45,7 +45,7 @@ from wmr_control.core.robot import offset_pose, TRACKED_POINTS
 from wmr_control.core.trajectories import Trajectory
 from wmr_control.errors import WmrError
 from wmr_control.nodes.recorder import recording_spinner
-from wmr_control.ros import params as ros_params
+from wmr_control.ros import params as ros_params, scheduling
 from wmr_control.ros.convert import external_pose, odometry_pose, POSE_TYPES, stamp_to_ns
 from wmr_control.ros.runtime import (FollowingSubscription, init_context, lean_subscription,
                                      signals_stop, spin_nodes, start_error_message,
@@ -60,6 +60,7 @@ TRUE_POSE_GAP_S = 0.25
 START_MARGIN_S = 0.5
 
 SPECS = [
+    scheduling.REALTIME_PRIORITY,
     ros_params.Spec('trajectory', 'figure8', 'square, figure8, circle, excitation (for '
                     'identify), csv:FILE (timed waypoints t,x,y) or path:FILE (waypoints x,y, '
                     'timed to be the fastest the motors follow)'),
@@ -486,6 +487,9 @@ def main(args=None) -> int:
             # A recording that fails stops the robot: no driving on while data is lost.
             recorder.on_failure = lambda reason: stop.set('a recording failure')
         latch = _stop_on_a_wheel_fault(tracker.pipeline, stop)
+        # On a robot the loop asks for the CPU (the recorder's thread, started next, too);
+        # a simulated robot's clock waits for the loop.
+        scheduling.claim(tracker, on_real_time=tracker.values['backend'] == 'serial')
         background = ([recording_spinner(context, recorder)]
                       if recorder is not None else [])
         spin_nodes(context, order, stop=stop, until=tracker.finished, background=background)

@@ -57,12 +57,14 @@ from wmr_control.errors import InvalidCommandError
 from wmr_control.ros import params as ros_params
 from wmr_control.ros.convert import ns_to_stamp, odometry_velocity, stamp_to_ns, WHEEL_JOINTS
 from wmr_control.ros.runtime import lean_publisher, lean_subscription, run_node, TwistSubscription
+from wmr_control.ros.scheduling import REALTIME_PRIORITY
 
 MODES = ('computed_torque', 'inversion', 'adaptive')
 #: The longest step the shaped profile takes between two odometry messages [s].
 MAX_SHAPING_STEP_S = 0.1
 
 SPECS = [
+    REALTIME_PRIORITY,
     ros_params.Spec('mode', 'computed_torque', 'computed_torque (config c), inversion '
                     '(config b: velocity to duty by steady-state motor inversion) or adaptive '
                     '(config d: computed torque learning its model)', choices=MODES),

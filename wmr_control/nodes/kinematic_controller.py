@@ -43,6 +43,7 @@ from wmr_control.ros.convert import (external_pose, ns_to_stamp, odometry_pose,
                                      trajectory_samples)
 from wmr_control.ros.runtime import (FollowingSubscription, lean_publisher, lean_subscription,
                                      run_node)
+from wmr_control.ros.scheduling import REALTIME_PRIORITY
 
 SPECS = [
     ros_params.Spec('k_x', 10.0, 'Kanayama gain on the along-track error [1/s]', 1e-6, 1e4),
@@ -64,6 +65,7 @@ SPECS = [
                     'follows the external one [s]; 0: at once (a raw correction, with jumps)',
                     0.0, 600.0),
     ros_params.FRAME_PREFIX,
+    REALTIME_PRIORITY,
 ]
 
 #: How much odometry to keep for matching an external pose's stamp [ns].

@@ -51,6 +51,7 @@ from wmr_control.io import protocol
 from wmr_control.ros import params as ros_params
 from wmr_control.ros.convert import fill_odometry, ns_to_stamp, robot_urdf, WHEEL_JOINTS
 from wmr_control.ros.runtime import lean_publisher, lean_subscription, OdometryOutputs, run_node
+from wmr_control.ros.scheduling import REALTIME_PRIORITY
 from wmr_control.ros.supervision import FaultLatch
 
 SPECS = [
@@ -77,6 +78,7 @@ SPECS = [
     ros_params.Spec('odom_frame', 'odom', 'frame of the odometry pose'),
     ros_params.Spec('base_frame', 'base_link', 'frame of the robot'),
     ros_params.FRAME_PREFIX,
+    REALTIME_PRIORITY,
     ros_params.ENABLE_ODOM_TF,
     ros_params.Spec('warn_hold', 10.0, '/diagnostics stays at WARN this long after a reset, a '
                     'refused command, a NACK or lost telemetry [s]', 0.0, 3600.0),

@@ -24,6 +24,7 @@ from wmr_control.core.trajectory_catalog import make_trajectory
 from wmr_control.ros import params as ros_params
 from wmr_control.ros.convert import path_message, reference_messages, trajectory_message
 from wmr_control.ros.runtime import lean_publisher, run_node
+from wmr_control.ros.scheduling import REALTIME_PRIORITY
 
 SPECS = [
     ros_params.Spec('trajectory', 'figure8', 'reference: square, figure8, circle, excitation '
@@ -42,6 +43,7 @@ SPECS = [
                     'after the node has started (its trajectory built) [s]', 0.0, 600.0),
     ros_params.Spec('frame_id', 'odom', 'frame of the reference poses', read_only=True),
     ros_params.FRAME_PREFIX,
+    REALTIME_PRIORITY,
     ros_params.Spec('path_spacing', 0.5, 'time between poses of reference_path [s]', 1e-3,
                     1e3),
 ] + ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS   # path:FILE is timed to the model

@@ -33,7 +33,7 @@ from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
 from wmr_control.errors import InvalidParameterError, WmrError
-from wmr_control.ros import params as ros_params
+from wmr_control.ros import params as ros_params, scheduling
 from wmr_control.ros.convert import odometry_transform
 
 
@@ -397,5 +397,7 @@ def run_node(node_class, args: Optional[Sequence[str]] = None) -> int:
             rclpy.shutdown(context=context)
             raise
         ros_params.warn_about_typos(node)
+        if node.has_parameter(scheduling.REALTIME_PRIORITY.name):
+            scheduling.claim(node)        # a node of the loop: the CPU when the host is busy
         spin_nodes(context, [node], stop=stop)
     return 0
