@@ -4,8 +4,8 @@
 
 The tracker (backend serial, configuration c, the default robot) drives the firmware in
 simavr while ``--busy`` processes spin at normal priority. Each case says who runs above
-them: the board (the harness at SCHED_FIFO 60, as a board on its own silicon is never
-starved by the host) and the loop (the tracker's realtime_priority: 50 raises it, as root
+them: the board (the harness at SCHED_FIFO 60, as tests run it: a board on its own silicon
+is never starved by the host) and the loop (the tracker's realtime_priority: 50 raises it, as root
 here; 0 leaves it at normal priority). Scored on the true pose, a motion capture of the
 harness: steady RMS and max error, the saturated share of the steps; and the harness's
 largest lag behind real time.
@@ -34,10 +34,7 @@ CASES = {
 def run_case(board_raised: bool, loop_priority: int, busy: int, seconds: float,
              folder: Path, domain: int) -> Dict:
     """Run one case; give the tracker's metrics, its CPU-priority line and the harness lag."""
-    harness = Harness(folder / 'link').start()
-    if board_raised:
-        for tid in os.listdir(f'/proc/{harness.process.pid}/task'):
-            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(60))
+    harness = Harness(folder / 'link', raised=board_raised).start()
     spinners = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
                 for _ in range(busy)]
     report = folder / 'run.json'

@@ -111,13 +111,30 @@ class Lag(NamedTuple):
     peak_us: float     # how far behind at most
 
 
+def _board_priority() -> None:
+    """In the harness's process before it runs: SCHED_FIFO 60 where permitted."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(BOARD_PRIORITY))
+    except PermissionError:
+        pass        # as a host without the permission runs it: shared with the host's load
+
+
+#: The harness's SCHED_FIFO priority: above the host's loop (50).
+BOARD_PRIORITY = 60
+
+
 class Harness:
     """One simulated robot on a pty whose link path is ours alone."""
 
     def __init__(self, link: Path, elf: Path = ELF, driver: str = 'pwm_dir',
                  robot: Optional[Path] = None, eeprom: Optional[Path] = None,
-                 fast: bool = False, pose_period_us: Optional[int] = None):
+                 fast: bool = False, pose_period_us: Optional[int] = None,
+                 raised: bool = True):
         self.link = Path(link)
+        # A board runs on its own silicon: the host's load never slows it. So the harness
+        # asks for SCHED_FIFO 60, above the host's loop (50, wmr_control/ros/scheduling.py),
+        # where permitted; never unpaced (it would keep a core).
+        self.raised = raised and not fast
         self.pose_period_us = pose_period_us     # the true state this often (10 ms if None)
         self.fast = fast           # unpaced: as fast as simavr runs, not real time
         self.eeprom = eeprom       # an image file that survives the run (a power cycle)
@@ -156,8 +173,9 @@ class Harness:
         # the harness on a full one, and the simulated board with it.
         self.events = self.link.with_name(self.link.name + '.events')
         with open(self.events, 'w') as events:
-            self.process = subprocess.Popen(command, stdout=events,
-                                            stderr=subprocess.PIPE, text=True)
+            self.process = subprocess.Popen(command, stdout=events, stderr=subprocess.PIPE,
+                                            text=True, preexec_fn=_board_priority
+                                            if self.raised else None)
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
         deadline = time.monotonic() + 10

@@ -299,8 +299,21 @@ def _linked_to_a_pty_firmware(logger, each_turn):
         os.close(slave)
 
 
-def test_the_link_is_down_when_no_telemetry_comes_whatever_else_does():
-    """A firmware that answers HELLO and pings but sends no telemetry (or garbage)."""
+def test_the_link_is_down_when_no_telemetry_comes_whatever_else_does(monkeypatch):
+    """A firmware that answers HELLO and pings but sends no telemetry (or garbage).
+
+    Whoever reads the link down reads why: the cause is kept before ``connected`` falls
+    (it once fell first, and /diagnostics could say a link down for no reason).
+    """
+    causes_when_down = []
+
+    def seen(link, value):
+        if link.__dict__.get('connected') and not value:
+            causes_when_down.append(link.last_error)
+        link.__dict__['connected'] = value
+    monkeypatch.setattr(SerialLink, 'connected', property(
+        lambda link: link.__dict__.get('connected', False), seen), raising=False)
+
     def chatter(master):
         os.write(master, protocol.encode(protocol.Pong(0, 1, 1)) + b'\x55\x13\x00')
     with _linked_to_a_pty_firmware(logging.getLogger('test'), chatter) as link:
@@ -309,6 +322,8 @@ def test_the_link_is_down_when_no_telemetry_comes_whatever_else_does():
             time.sleep(0.01)
         assert not link.connected and 'no telemetry for 0.3 s' in link.last_error
         assert time.monotonic() - up < 0.3 + 0.2
+    assert causes_when_down and all('no telemetry for 0.3 s' in cause
+                                    for cause in causes_when_down), causes_when_down
 
 
 def test_one_drop_is_one_line_with_its_true_cause_however_fast_duties_come(monkeypatch):

@@ -237,6 +237,8 @@ class SerialLink:
                 with serial.Serial(self.port, self.baud, timeout=0.01, write_timeout=0.1) as port:
                     try:
                         self._session(port)
+                    except (serial.SerialException, OSError) as error:
+                        self._say(error)      # its cause, before the link reads down
                     finally:
                         # Down before the port closes: no write may reach a closed port (it
                         # would say the drop a second time, with a false cause).
@@ -244,14 +246,18 @@ class SerialLink:
                             self.connected = False
                             self._port = None
             except (serial.SerialException, OSError) as error:
-                if self.connected or self.last_error != str(error):
-                    self.logger.warning(f'serial link {self.port}: {error}; retrying every '
-                                        f'{self.reconnect_period_s:g} s')
-                self.last_error = str(error)
+                self._say(error)              # the port would not open, or not close
             with self._write_lock:
                 self.connected = False
                 self._port = None
             self._stop.wait(self.reconnect_period_s)
+
+    def _say(self, error: Exception) -> None:
+        """Keep why the link is not up; log it when it was up or the reason is new."""
+        if self.connected or self.last_error != str(error):
+            self.logger.warning(f'serial link {self.port}: {error}; retrying every '
+                                f'{self.reconnect_period_s:g} s')
+        self.last_error = str(error)
 
     def _handshake(self, port) -> protocol.Hello:
         port.reset_input_buffer()
