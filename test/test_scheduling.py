@@ -117,13 +117,16 @@ def test_what_a_users_limits_grant_is_taken_in_order(rtprio, lowest_nice, expect
         assert host.given == {11: expected, 12: expected} and got.threads == 2
 
 
-def _node_scheduling(executable, extra, ros_domain, tmp_path):
-    """Start a node of the loop; give (the CPU-priority line it logged, its threads' policies)."""
+def _node_scheduling(executable, extra, ros_domain, tmp_path, prefix=()):
+    """Start a node of the loop; give (the CPU-priority line it logged, its threads' policies).
+
+    ``prefix``: what the node is started under (setpriv, to take the permission away).
+    """
     log = tmp_path / f'{executable}.log'
     with log.open('w') as out:
         process = subprocess.Popen(
-            [sys.executable, '-m', executable, '--ros-args'] + extra, cwd=REPO, stdout=out,
-            stderr=subprocess.STDOUT)
+            list(prefix) + [sys.executable, '-m', executable, '--ros-args'] + extra, cwd=REPO,
+            stdout=out, stderr=subprocess.STDOUT)
     try:
         deadline = time.monotonic() + 30.0
         while 'CPU priority:' not in log.read_text():
@@ -172,22 +175,8 @@ def test_on_simulated_time_or_when_told_not_to_nothing_is_raised(setting, why, r
 
 
 def test_a_node_without_the_permission_warns_and_runs(ros_domain, tmp_path):
-    log = tmp_path / 'bridge.log'
-    with log.open('w') as out:
-        process = subprocess.Popen(
-            ['setpriv', '--bounding-set=-sys_nice', sys.executable, '-m',
-             'wmr_control.nodes.serial_bridge', '--ros-args', '-p', 'port:=/nonexistent/tty'],
-            cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
-    try:
-        deadline = time.monotonic() + 30.0
-        while 'CPU priority:' not in log.read_text():
-            assert process.poll() is None and time.monotonic() < deadline, log.read_text()
-            time.sleep(0.05)
-        process.send_signal(signal.SIGINT)
-        assert process.wait(timeout=15) == 0, log.read_text()
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
-    line = next(text for text in log.read_text().splitlines() if 'CPU priority:' in text)
+    line, policies = _node_scheduling('wmr_control.nodes.serial_bridge',
+                                      ['-p', 'port:=/nonexistent/tty'], ros_domain, tmp_path,
+                                      prefix=['setpriv', '--bounding-set=-sys_nice'])
     assert 'WARN' in line and 'CPU priority: normal (no permission' in line
+    assert policies == {os.SCHED_OTHER}
