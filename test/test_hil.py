@@ -32,6 +32,13 @@ from wmr_control.nodes.serial_bridge import SerialBridge
 # fall behind (issue 19), so these run alone (tools/test.sh).
 pytestmark = [pytest.mark.serial, pytest.mark.firmware]
 
+#: The firmware's slew limit (config.h WMR_SLEW_PER_MS): of full duty per 1 kHz tick.
+SLEW_PER_TICK = 0.1
+#: From a frame's last byte to its handling at most (wmr_firmware.ino, set_duty) [ms].
+FRAME_ALLOWANCE_MS = 2.0
+#: The harness reads the outputs every STEP_US (firmware/sim/harness.c) [ms].
+OUTPUT_SAMPLE_MS = 0.05
+
 
 @pytest.fixture(scope='module', autouse=True)
 def firmware():
@@ -375,8 +382,10 @@ def test_kill_9_of_the_bridge_while_driving_stops_the_motors_within_200_ms(tmp_p
 def _assert_it_ends_on_a_zero_the_firmware_read(harness) -> None:
     """Every duty after the last that moved is a zero, read off the wire, and it stops them.
 
-    At zero by that command, not by the watchdog (200 ms later): as fast as the slew limit
-    (0.1 of full duty a millisecond) takes the largest duty down, plus one 1 kHz tick.
+    At zero by that command, not by the watchdog (which zeroes at once, 200 ms later): down
+    the slew limit, 0.1 of full duty per 1 kHz tick, so in as many ticks as that takes the
+    largest duty, after at most the 2 ms the firmware allows a frame's way through the UART
+    and its loop (the watchdog's spare; a frame was once handled 1.01 ms after its last byte).
     """
     _, pwm, received = harness.snapshot()
     duties = [frame for frame in received if isinstance(frame.record, protocol.SetDuty)]
@@ -385,8 +394,16 @@ def _assert_it_ends_on_a_zero_the_firmware_read(harness) -> None:
     assert zeros and all(frame.record.left == frame.record.right == 0 for frame in zeros)
     assert zeros[0].taken_us is not None                    # read off the wire, not lost
     stop = first_stop_after(pwm, moving[-1].sim_us)
-    fastest = max(max(abs(change.left), abs(change.right)) for change in pwm) / 0.1 + 1.0
-    assert stop is not None and (stop.sim_us - zeros[0].sim_us) / 1000 <= fastest
+    assert stop is not None
+    down = [change for change in pwm if zeros[0].sim_us < change.sim_us <= stop.sim_us]
+    before = [change for change in pwm if change.sim_us <= zeros[0].sim_us][-1]
+    for earlier, later in zip([before] + down, down):    # the slew's steps, not one jump
+        assert abs(earlier.left - later.left) <= SLEW_PER_TICK + 1e-3
+        assert abs(earlier.right - later.right) <= SLEW_PER_TICK + 1e-3
+    largest = max(max(abs(change.left), abs(change.right)) for change in pwm)
+    ticks = math.ceil(largest / SLEW_PER_TICK - 1e-6)
+    allowed_ms = ticks + FRAME_ALLOWANCE_MS + OUTPUT_SAMPLE_MS
+    assert (stop.sim_us - zeros[0].sim_us) / 1000 <= allowed_ms
 
 
 def test_ctrl_c_of_the_bridge_beside_two_busy_processes_stops_the_motors_with_its_zero(

@@ -266,6 +266,17 @@ def test_the_simulated_pipeline_runs_as_its_launch_file_says_and_tracks(ros_doma
         assert code == 0, err[-2000:]
 
 
+def native_stacks(pid: int) -> str:
+    """Give every thread's stack of process ``pid`` as gdb prints it (tools/setup.sh has gdb)."""
+    try:
+        result = subprocess.run(['gdb', '-p', str(pid), '-batch', '-ex', 'thread apply all bt 30'],
+                                capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired) as error:
+        return f'no stacks: {error}'
+    frames = [line for line in result.stdout.splitlines() if line.startswith(('#', 'Thread'))]
+    return '\n'.join(frames) or f'no stacks: {result.stderr[-500:]}'
+
+
 def test_every_node_exits_within_2_s_of_sigint_under_load_zero_commanded_first(ros_domain,
                                                                                tmp_path):
     """As `ros2 launch` ends: SIGINT to every process at once, both cores busy meanwhile."""
@@ -296,6 +307,10 @@ def test_every_node_exits_within_2_s_of_sigint_under_load_zero_commanded_first(r
             ros.executor.spin_once(timeout_sec=0.01)
         ros.spin_for(0.5)
     finally:
+        # Where a process that has not ended is stuck, native frames too (seen once: in
+        # rcl_node_fini, not reproduced in 250 runs since).
+        stacks = {process.args[2]: native_stacks(process.pid) for process in processes
+                  if process.poll() is None}
         for process in hogs + processes:
             if process.poll() is None:
                 process.kill()
@@ -303,7 +318,7 @@ def test_every_node_exits_within_2_s_of_sigint_under_load_zero_commanded_first(r
         ros.close()
     slow = {process.args[2]: exits.get(process.pid) for process in processes
             if exits.get(process.pid) is None or exits[process.pid] > 2.0}
-    assert not slow, (slow, [err[-1500:] for _, err in outputs])
+    assert not slow, (slow, stacks, [err[-1500:] for _, err in outputs])
     assert all(process.returncode == 0 for process in processes)
     assert list(duties.last.data) == [0.0, 0.0]          # the last word to the motors
 

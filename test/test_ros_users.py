@@ -1021,6 +1021,58 @@ def test_a_plan_that_takes_a_second_to_time_is_followed_as_if_timed_at_once(
     assert in_a_second <= at_once + 5e-3, (at_once, in_a_second)
 
 
+def test_a_replan_late_on_a_clock_that_ran_slow_is_timed_again_on_time(ros, monkeypatch):
+    """The second try foresees the timing's cost on the host's clock if that was longer.
+
+    A simulated clock runs slow on a busy host, then at real time: the first try cost 0.1 s
+    of it (0.2 s of the host's), the second 0.3 s. Foreseen from the 0.1 s, the second try
+    joined 0.25 s ahead and came late (the robot's reference jumps).
+    """
+    from nav_msgs.msg import Path as PathMessage
+    from rclpy.time import Time
+    from rosgraph_msgs.msg import Clock as ClockMessage
+    from wmr_control.nodes import path_to_trajectory
+    original, tries = path_to_trajectory.timed_plan, []
+    timer = ros.add(path_to_trajectory.PathToTrajectory(context=ros.context, parameter_overrides=[
+        Parameter('use_sim_time', value=True)]))
+    planner = ros.node('planner_server')
+    clock_pub = planner.create_publisher(ClockMessage, '/clock', 10)
+    plan_pub = planner.create_publisher(PathMessage, 'plan', 10)
+
+    def advance(ns, wall_s):
+        """On the timing thread: the clock on by ``ns`` while the host's goes ``wall_s``."""
+        ns += timer.get_clock().now().nanoseconds
+        time.sleep(wall_s)
+        clock_pub.publish(ClockMessage(clock=Time(nanoseconds=ns).to_msg()))
+        deadline = time.monotonic() + 10.0
+        while timer.get_clock().now().nanoseconds != ns and time.monotonic() < deadline:
+            time.sleep(0.001)                     # the main thread's spin takes it in
+
+    def slow_then_real_time(*args, **kwargs):
+        tries.append(len(tries))
+        if len(tries) == 2:
+            advance(100_000_000, 0.2)
+        elif len(tries) == 3:
+            advance(300_000_000, 0.3)
+        return original(*args, **kwargs)
+    monkeypatch.setattr(path_to_trajectory, 'timed_plan', slow_then_real_time)
+    assert ros.spin_until(lambda: plan_pub.get_subscription_count() > 0
+                          and clock_pub.get_subscription_count() > 0)
+    clock_pub.publish(ClockMessage(clock=Time(nanoseconds=10**9).to_msg()))
+    assert ros.spin_until(lambda: timer.get_clock().now().nanoseconds == 10**9, 10.0)
+    plan_pub.publish(plan_message(TO_THE_GOAL))
+    assert ros.spin_until(lambda: timer.plans == 1, 10.0)
+    start, first = timer.current
+    under_way = start + 10**9
+    clock_pub.publish(ClockMessage(clock=Time(nanoseconds=under_way).to_msg()))
+    assert ros.spin_until(lambda: timer.get_clock().now().nanoseconds == under_way, 10.0)
+    robot = first.sample(1.0)
+    plan_pub.publish(plan_message([(robot.x_m, robot.y_m)] + TO_THE_GOAL[2:]))
+    assert ros.spin_until(lambda: timer.plans == 2, 20.0)
+    assert len(tries) == 3 and timer.late == 0
+    assert timer.current[0] >= under_way + 400_000_000 + 50_000_000
+
+
 def test_path_to_trajectory_takes_its_parameters(ros):
     """Every parameter with a value other than its default: the plan timed accordingly."""
     from nav_msgs.msg import Path as PathMessage

@@ -8,9 +8,10 @@ venv="${WMR_VENV:-$root/.venv}"
 python="${WMR_PYTHON:-python3}"
 
 # Debian packages: the AVR toolchain and simulator for the firmware, a host C compiler for
-# the harness and the codec's tests, cmake and a C++ compiler for tf2_msgs, and venv support.
+# the harness and the codec's tests, cmake and a C++ compiler for tf2_msgs, venv support, and
+# gdb (a test names where a process that does not exit is stuck).
 apt_packages=(gcc-avr avr-libc arduino-core-avr simavr libsimavr-dev libelf-dev pkg-config make
-              gcc g++ libc6-dev cmake)
+              gcc g++ libc6-dev cmake gdb)
 "$python" -c 'import ensurepip, venv' 2>/dev/null || apt_packages+=(python3-venv)
 missing=()
 for package in "${apt_packages[@]}"; do

@@ -184,8 +184,10 @@ class PathToTrajectory(Node):
         reference moves on meanwhile. Where none moves (the first plan, or the last one
         done), t = 0 is JOIN_MARGIN_NS after the plan is out (start None). Else the plan joins the
         reference where it will be twice the last timing's cost ahead, and starts there; if
-        the timing took longer, it is done again from further ahead, once. None: where it
-        joins, the plan is a replan on arrival (the robot is nearly at its goal), kept to.
+        the timing took longer, it is done again from further ahead, once: twice what it
+        cost, on the node's clock or the host's, the longer (a simulated clock may have run
+        slow or stood still during it, then run at real time). None: where it joins, the
+        plan is a replan on arrival (the robot is nearly at its goal), kept to.
         """
         clock = self.get_clock()
         if not self._moving(received_ns):
@@ -194,8 +196,9 @@ class PathToTrajectory(Node):
             return None, trajectory
         plan = self._plan_poses(msg)
         ahead_ns = 2 * self._timing_ns + JOIN_MARGIN_NS
-        for attempt in range(2):
-            begun = clock.now().nanoseconds
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        for _ in range(2):
+            begun, steady_begun = clock.now().nanoseconds, steady.now().nanoseconds
             join = begun + ahead_ns
             # Joined later than it came, the lead-in may reach the goal: kept to, then.
             if self._arriving(plan, join):
@@ -205,7 +208,8 @@ class PathToTrajectory(Node):
             self._timing_ns = done - begun
             if done + JOIN_MARGIN_NS <= join:
                 return join, trajectory
-            ahead_ns = 2 * self._timing_ns + JOIN_MARGIN_NS
+            ahead_ns = 2 * max(self._timing_ns, steady.now().nanoseconds - steady_begun) \
+                + JOIN_MARGIN_NS
         self.late += 1
         self.get_logger().warning(
             f'timing the plan took {self._timing_ns * 1e-9:.2f} s, longer than foreseen '
