@@ -3,7 +3,8 @@
     python -m bench.bench_duty_latency [--count 2000] [--rate 100]
 
 The serial_bridge node runs in this process against a stand-in firmware on a pty (it answers
-HELLO and sends telemetry at 100 Hz, so the bridge is as busy as on a robot). A second node
+HELLO and sends telemetry at 100 Hz echoing the last duty's seq, as the firmware does, so the
+bridge is as busy as on a robot and sends each duty once the last is echoed). A second node
 publishes wheel_duty at --rate; a thread on the pty's other end timestamps the arrival of
 each SET_DUTY frame. The latency is arrival minus publish: an upper bound of the bridge's
 own share (receipt to UART), since it also holds the DDS hop and the executor's wake-up.
@@ -41,7 +42,7 @@ class FakeFirmware:
         decoder = protocol.FrameDecoder()
         os.set_blocking(self.master, False)
         next_telemetry = time.monotonic()
-        seq = 0
+        seq = last_duty_seq = 0
         while not self._stop.is_set():
             try:
                 data = os.read(self.master, 4096)
@@ -53,10 +54,12 @@ class FakeFirmware:
                     os.write(self.master, protocol.encode(protocol.Hello(0, boot_count=1)))
                 elif isinstance(record, protocol.SetDuty):
                     self.arrivals.setdefault(record.left, now)
+                    last_duty_seq = record.seq
             if time.monotonic() >= next_telemetry:
                 next_telemetry += 0.01
                 os.write(self.master, protocol.encode(protocol.Telemetry(
-                    seq & 0xFF, micros=(seq * 10000) & 0xFFFFFFFF)))
+                    seq & 0xFF, micros=(seq * 10000) & 0xFFFFFFFF,
+                    last_duty_seq=last_duty_seq)))
                 seq += 1
             time.sleep(0.0002)
 

@@ -379,6 +379,51 @@ def test_kill_9_of_the_bridge_while_driving_stops_the_motors_within_200_ms(tmp_p
         harness.stop()
 
 
+@pytest.mark.parametrize('rate_hz', [200, 1000])
+def test_a_board_that_stops_reading_gets_one_stale_duty_at_most_and_stops_in_the_watchdog(
+        tmp_path, ros_domain, rate_hz):
+    """The board stalls 300 ms (simavr stopped), the bridge killed 250 ms in, a driver on.
+
+    The driver publishes at ``rate_hz`` throughout. A pty reports an empty output buffer
+    whatever it holds: 51-88 SET_DUTY frames queued behind such a stall reached the firmware
+    after it, and the motors ran 263-311 ms past the kill. Now one duty is on its way until
+    the firmware's telemetry echoes it.
+    """
+    harness = Harness(tmp_path / 'link').start()
+    bridge = subprocess.Popen([sys.executable, '-m', 'wmr_control.nodes.serial_bridge',
+                               '--ros-args', '-p', f'port:={harness.link}'], cwd=REPO,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ros = RosHarness(ros_domain)
+    try:
+        driver, duty = _duty_driver(ros)
+        _drive_until_the_motors_turn(harness, ros, duty)
+        harness.process.send_signal(signal.SIGSTOP)
+        stalled = time.monotonic()
+        while time.monotonic() - stalled < 0.25:
+            duty.publish(Float64MultiArray(data=[0.5, 0.5]))
+            ros.spin_for(1.0 / rate_hz)
+        bridge.kill()
+        bridge.wait(timeout=10)
+        time.sleep(max(0.3 - (time.monotonic() - stalled), 0.0))
+        resumed = time.monotonic_ns()
+        harness.process.send_signal(signal.SIGCONT)
+        time.sleep(1.0)                                # the board's 200 ms and more
+        _, pwm, received = harness.snapshot()
+    finally:
+        harness.process.send_signal(signal.SIGCONT)
+        if bridge.poll() is None:
+            bridge.kill()
+        ros.close()
+        harness.stop()
+    duties = [frame for frame in received if isinstance(frame.record, protocol.SetDuty)]
+    stale = [frame for frame in duties if frame.wall_ns >= resumed]
+    assert len(stale) <= 1, len(stale)
+    stop = first_stop_after(pwm, duties[-1].sim_us)
+    assert stop is not None, 'the motors kept running'
+    # In the board's time: at zero no later than the watchdog's 200 ms after the last duty.
+    assert (stop.sim_us - duties[-1].sim_us) / 1000 <= 200.0
+
+
 def _assert_it_ends_on_a_zero_the_firmware_read(harness) -> None:
     """Every duty after the last that moved is a zero, read off the wire, and it stops them.
 

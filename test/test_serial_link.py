@@ -53,24 +53,29 @@ def wait_for_the_wire(link: SerialLink) -> None:
     time.sleep(link._duty_interval_ns * 1e-9 * 1.5)
 
 
+def echo(link: SerialLink, port: FakePort) -> None:
+    """Play a telemetry frame from a firmware that acted on the last duty written."""
+    link.heard_acted(port.frames[-1].seq)
+
+
 def test_a_flood_of_duties_leaves_one_on_the_wire_and_the_newest_waiting():
-    """1000 duties in a burst (a 1 kHz publisher's second, at once): the wire's pace goes out."""
+    """1000 duties in a burst (a 1 kHz publisher's second, at once): one out, the newest next."""
     port = FakePort()
     link = connected_link(port)
-    start = time.monotonic_ns()
     for k in range(1000):
         link.send_duty(duty(k % 256, k / 1000.0))
-    elapsed_ns = time.monotonic_ns() - start
-    assert port.frames[0].left == 0                                  # the first, at once
-    assert len(port.frames) <= 1 + elapsed_ns // link._duty_interval_ns
-    assert link.dropped_duties == 1000 - len(port.frames) - 1       # one waits, the newest
+    assert [frame.left for frame in port.frames] == [0]            # the first, at once
+    assert link.dropped_duties == 998                               # one waits, the newest
     wait_for_the_wire(link)
+    assert not link._send_pending_duty()        # its time has come, but no echo of the first
+    echo(link, port)
     assert link._send_pending_duty()
     assert port.frames[-1].left == duty(0, 0.999).left
     assert link._pending_duty is None
 
 
 def test_duties_go_out_at_half_the_wire_at_most():
+    """A firmware that echoes each duty at once: the wire's spacing is what holds them."""
     port = FakePort()
     link = connected_link(port)
     frame_s = len(protocol.encode(duty(0, 0.5))) * 10 / 115200
@@ -78,15 +83,43 @@ def test_duties_go_out_at_half_the_wire_at_most():
     while time.monotonic() - start < 0.2:
         link.send_duty(duty(1, 0.5))
         link._send_pending_duty()
+        echo(link, port)
     sent_per_s = len(port.frames) / (time.monotonic() - start)
     assert sent_per_s <= 1.0 / (2.0 * frame_s) * 1.05
     assert sent_per_s >= 1.0 / (2.0 * frame_s) * 0.5      # and the wire is still used
+
+
+@pytest.mark.parametrize('rate_hz', [200, 1000])
+def test_a_reader_stalled_behind_an_empty_looking_buffer_gets_one_duty_only(rate_hz):
+    """A pty says 0 bytes waiting whatever it holds: the firmware's echo is what counts.
+
+    Behind a stalled reader 51-88 duties queued on a pty and reached the firmware after the
+    stall. Now one is on its way until telemetry echoes it, or until LOST_AFTER telemetry
+    frames came without it (it did not arrive whole; counted).
+    """
+    port = FakePort()                      # out_waiting stays 0, as a pty's does
+    link = connected_link(port)
+    for k in range(int(0.3 * rate_hz)):    # 0.3 s of a driver at rate_hz, no telemetry
+        link.send_duty(duty(k % 256, 0.2))
+        link._next_duty_ns = 0             # as if the wire's spacing had passed each time
+        link._send_pending_duty()
+    assert len(port.frames) == 1
+    for _ in range(SerialLink.LOST_AFTER - 1):
+        link.heard_acted(250)              # telemetry again, echoing an older duty
+        assert not link._send_pending_duty()
+    link.heard_acted(250)
+    assert link.lost_duties == 1 and link._send_pending_duty() and len(port.frames) == 2
+    echo(link, port)
+    link._next_duty_ns = 0
+    link.send_duty(duty(7, 0.3))
+    assert len(port.frames) == 3 and link.lost_duties == 1   # echoed: the next goes at once
 
 
 def test_a_stalled_reader_gets_no_more_duties_and_then_only_the_newest():
     port = FakePort()
     link = connected_link(port)
     link.send_duty(duty(1, 0.1))
+    echo(link, port)
     port.out_waiting = 15                     # the far end stopped reading
     for k in range(50):
         if k % 10 == 0:

@@ -114,20 +114,24 @@ class Connected:
 class SerialLink:
     """The port, its reading thread, and writes from any thread under one lock.
 
-    No stale command can queue on the way to the motors. Duties go out at most every
-    ``DUTY_SPACING`` frame times of the wire (at ``baud``: half its capacity at most), and
-    only while the port's output buffer is empty where the driver can tell: the far end
-    drains faster than the bridge fills, so at most one frame is ever on its way. A newer
-    duty that comes meanwhile takes the place of the one waiting (newest wins, the older
-    counted in ``dropped_duties``) and a writer thread sends it when its time comes. A write
-    can then not block. Other records (pings, settings) are skipped, and counted in
-    ``skipped_writes``, when the buffer holds more than ``OUTPUT_BACKLOG`` bytes. The output
-    is discarded on every (re)connection and before the last zero duty at stop, which goes
-    out until the firmware's telemetry says it acted on it (bounded) before the port closes.
+    No stale command can queue on the way to the motors. At most one duty is on its way: the
+    next goes once the firmware's telemetry has echoed the last one's seq (what the OS
+    reports is not enough: a pty's out_waiting is always 0), or once ``LOST_AFTER``
+    telemetry frames came without it (it did not arrive whole: counted in ``lost_duties``).
+    Duties also go out at most every ``DUTY_SPACING`` frame times of the wire (at ``baud``:
+    half its capacity at most), and only while the port's output buffer is empty where the
+    driver can tell. A newer duty that comes meanwhile takes the place of the one waiting
+    (newest wins, the older counted in ``dropped_duties``) and a writer thread sends it when
+    its time comes. A write can then not block. Other records (pings, settings) are skipped,
+    and counted in ``skipped_writes``, when the buffer holds more than ``OUTPUT_BACKLOG``
+    bytes. The output is discarded on every (re)connection and before the last zero duty at
+    stop, which goes out until the firmware's telemetry says it acted on it (bounded) before
+    the port closes.
     """
 
     OUTPUT_BACKLOG = 64
     DUTY_SPACING = 2.0
+    LOST_AFTER = 3
 
     def __init__(self, port: str, baud: int, hello_timeout_s: float, link_timeout_s: float,
                  reconnect_period_s: float, on_connect, logger):
@@ -148,7 +152,11 @@ class SerialLink:
         self._duty_interval_ns = int(self.DUTY_SPACING * len(protocol.encode(
             protocol.SetDuty(0, 0, 0))) * 10 * 1e9 / baud)   # 10 bits a byte on the wire
         self.dropped_duties = 0
+        self.lost_duties = 0
         self.skipped_writes = 0
+        # The seq of the duty written and not yet echoed, and the telemetry frames since.
+        self._in_flight: Optional[int] = None
+        self._telemetry_since_write = 0
         self._write_lock = threading.Lock()
         self._duty_waiting = threading.Condition(self._write_lock)
         # The seq of the last SET_DUTY the firmware says it acted on (its telemetry's).
@@ -190,19 +198,21 @@ class SerialLink:
         if self._pending_duty is None:
             return True
         now = time.monotonic_ns()
-        if port is None or now < self._next_duty_ns or self._backlog(port) > 0:
+        if port is None or now < self._next_duty_ns or self._in_flight is not None or \
+                self._backlog(port) > 0:
             return False
         record, self._pending_duty = self._pending_duty, None
         self._next_duty_ns = now + self._duty_interval_ns
-        self._write(port, record)
+        if self._write(port, record):
+            self._in_flight, self._telemetry_since_write = record.seq, 0
         return True
 
     def _write_pending(self) -> None:
         """Run the duty-writing thread: send a waiting duty when the wire is free for it."""
         with self._write_lock:
             while not self._stop.is_set():
-                if self._send_pending_duty():
-                    self._duty_waiting.wait(0.1)            # until the next one waits
+                if self._send_pending_duty() or self._in_flight is not None:
+                    self._duty_waiting.wait(0.1)     # until the next waits, or the echo came
                 else:
                     delay = (self._next_duty_ns - time.monotonic_ns()) * 1e-9
                     self._duty_waiting.wait(min(max(delay, 0.0005), 0.01))
@@ -281,6 +291,7 @@ class SerialLink:
                           f'{protocol.PROTOCOL_VERSION}: flash the matching firmware')
         with self._write_lock:
             self._pending_duty = None         # a duty from before the link was up is stale
+            self._in_flight = None
             for record in self.on_connect(hello):
                 port.write(protocol.encode(record))
             self._port = port
@@ -307,7 +318,8 @@ class SerialLink:
                                  if isinstance(record, protocol.Telemetry)]
                     if telemetry:
                         last_heard = time.monotonic()
-                        self.heard_acted(telemetry[-1].last_duty_seq)
+                    for frame in telemetry:
+                        self.heard_acted(frame.last_duty_seq)
             # Whatever else comes (pongs, garbage), only telemetry keeps the link up.
             if time.monotonic() - last_heard > self.link_timeout_s:
                 raise OSError(f'no telemetry for {self.link_timeout_s:g} s')
@@ -315,7 +327,18 @@ class SerialLink:
             raise OSError(self.last_error or 'link lost')
 
     def heard_acted(self, duty_seq: int) -> None:
-        """Take the seq of the last SET_DUTY the firmware acted on, from its telemetry."""
+        """Take the seq of the last SET_DUTY the firmware acted on, from a telemetry frame."""
+        with self._write_lock:
+            if self._in_flight is not None:
+                if duty_seq == self._in_flight:
+                    self._in_flight = None
+                else:
+                    self._telemetry_since_write += 1
+                    if self._telemetry_since_write >= self.LOST_AFTER:
+                        self._in_flight = None
+                        self.lost_duties += 1
+                if self._in_flight is None:
+                    self._duty_waiting.notify()
         with self._acted:
             self.acted_duty_seq = duty_seq
             self._acted.notify_all()
@@ -682,6 +705,7 @@ class SerialBridge(Node):
         else:
             status.level, status.message = DiagnosticStatus.OK, 'link up'
         values = dict(self.stats, dropped_duties=self.link.dropped_duties,
+                      lost_duties=self.link.lost_duties,
                       skipped_writes=self.link.skipped_writes, connected=self.link.connected,
                       connections=self.link.connections,
                       host_frame_errors=self.link.decoder.errors, held_by_fault=self.latch.held)
