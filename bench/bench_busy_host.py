@@ -7,14 +7,16 @@ simavr while ``--busy`` processes spin at normal priority. Each case says who ru
 them: the board (the harness at SCHED_FIFO 60, as tests run it: a board on its own silicon
 is never starved by the host) and the loop (the tracker's realtime_priority: 50 raises it, as root
 here; 0 leaves it at normal priority). Scored on the true pose, a motion capture of the
-harness: steady RMS and max error, the saturated share of the steps; and the harness's
-largest lag behind real time.
+harness: steady RMS and max error, the saturated share of the steps; the harness's largest
+lag behind real time; and whether the loop stopped the robot itself, too late for it
+(dynamic_controller's ``late_stop``: the tracker then exits 1 and says why).
 """
 
 import argparse
 import json
 import os
 from pathlib import Path
+import re
 import subprocess
 import sys
 import tempfile
@@ -53,26 +55,41 @@ def run_case(board_raised: bool, loop_priority: int, busy: int, seconds: float,
             spinner.kill()
             spinner.wait(timeout=10)
         harness.stop()
-    if result.returncode != 0:
+    stopped = result.returncode == 1 and 'too late for the loop' in result.stderr
+    steps = re.search(r'stopped by a host too late after (\d+) control steps', result.stderr)
+    if result.returncode != 0 and not stopped:
         raise RuntimeError(f'the tracker failed ({result.returncode}): {result.stderr[-2000:]}')
     priority = next((line.split('CPU priority: ', 1)[1] for line in result.stderr.splitlines()
                      if 'CPU priority: ' in line), 'not said')
     return {'metrics': json.loads(report.read_text())['metrics'], 'priority': priority,
-            'max_lag_ms': lag_ms}
+            'max_lag_ms': lag_ms, 'stopped': stopped,
+            'stopped_after_steps': int(steps.group(1)) if steps else None}
 
 
 def table(rows: Sequence[Dict]) -> str:
     """Give the rows as a markdown table."""
     lines = ['| case | loop got | steady RMS, true pose [mm] | max [mm] | saturated steps | '
-             'harness max lag [ms] |', '|---|---|---|---|---|---|']
+             'harness max lag [ms] | the loop stopped it |', '|---|---|---|---|---|---|---|']
     for row in rows:
         metrics = row['metrics']
-        lines.append(
-            f"| {row['case']} | {row['priority']} | "
-            f"{metrics['true_rms_position_error_m'] * 1e3:.3f} | "
-            f"{metrics['true_max_position_error_m'] * 1e3:.3f} | "
-            f"{100 * metrics['saturation_fraction']:.1f} % | {row['max_lag_ms']:.1f} |")
+        if metrics is None:
+            scores = '- | - | -'
+        elif row['stopped']:           # cut short: its errors say nothing of the tracking
+            scores = f"- | - | {100 * metrics['saturation_fraction']:.1f} %"
+        else:
+            scores = (f"{metrics['true_rms_position_error_m'] * 1e3:.3f} | "
+                      f"{metrics['true_max_position_error_m'] * 1e3:.3f} | "
+                      f"{100 * metrics['saturation_fraction']:.1f} %")
+        lines.append(f"| {row['case']} | {row['priority']} | {scores} | "
+                     f"{row['max_lag_ms']:.1f} | {_stopped(row)} |")
     return '\n'.join(lines)
+
+
+def _stopped(row: Dict) -> str:
+    if not row['stopped']:
+        return 'no'
+    steps = row['stopped_after_steps']
+    return 'yes, too late' + ('' if steps is None else f', after {steps} control steps')
 
 
 def main(argv=None) -> int:

@@ -798,6 +798,23 @@ def test_the_figure_eight_through_the_firmware_beside_four_busy_processes_stays_
     assert row['metrics']['saturation_fraction'] <= 0.05, row
 
 
+def test_a_loop_left_at_normal_priority_beside_four_busy_processes_tracks_or_stops_itself(
+        tmp_path, ros_domain):
+    """Issue 35's other target: the loop not raised (realtime_priority 0) among the spinners.
+
+    Either it tracks as the raised loop does (within 2 mm, at most 5 % saturated), or
+    dynamic_controller finds the host too late for it and stops the robot, saying so (the
+    tracker's exit 1). Never a robot rocking into saturation while everything says OK.
+    """
+    from bench.bench_busy_host import CASES, run_case
+    row = run_case(*CASES['board raised, loop normal'], busy=4, seconds=20.0, folder=tmp_path,
+                   domain=ros_domain)
+    assert row['priority'].startswith('normal'), row
+    if not row['stopped']:
+        assert row['metrics']['true_rms_position_error_m'] <= 0.002, row
+        assert row['metrics']['saturation_fraction'] <= 0.05, row
+
+
 def test_the_firmware_reports_the_battery_and_the_bridge_publishes_it_as_it_sags(tmp_path,
                                                                                  ros_domain):
     from sensor_msgs.msg import BatteryState

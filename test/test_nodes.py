@@ -163,6 +163,45 @@ def test_commands_that_leave_long_after_their_odometry_are_counted_and_warned(
             status.message
 
 
+@pytest.mark.parametrize('late_stop', [None, 0.0], ids=['default 0.1 s', 'off'])
+def test_a_host_too_late_for_the_loop_stops_the_motors_until_clear_fault(ros, late_stop):
+    """Odometry and its answers 150 ms late for a second: zero duty, ERROR, a deliberate act.
+
+    Past about 0.12 s the default loop rocks the robot where it should stand (a loaded host
+    beside four busy processes: 346 mm RMS, saturated 75 % of the time).
+    """
+    from std_srvs.srv import Trigger
+    overrides = [Parameter('cmd_timeout', value=5.0)] + (
+        [] if late_stop is None else [Parameter('late_stop', value=late_stop)])
+    controller, driver, publishers, duty, _ = _dynamic_controller_and_driver(ros, overrides)
+    diagnostics = Collector(driver, DiagnosticArray, '/diagnostics')
+    clear = driver.create_client(Trigger, '/dynamic_controller/clear_fault')
+    assert ros.spin_until(clear.service_is_ready, 10.0)
+    for count in range(1, 101):                  # 100 Hz for a second, each 150 ms late
+        _publish_measurement_and_command(driver, *publishers, v_c=0.3, age_s=0.15)
+        assert ros.spin_until(lambda: len(duty) >= count)
+        ros.spin_for(0.005)
+    if late_stop == 0.0:
+        assert controller.latch.fault is None and duty.last.data[0] > 0.0
+        return
+    fault = controller.latch.fault
+    assert fault is not None and fault.worst_s >= 0.15
+    assert list(duty.last.data) == [0.0, 0.0] and controller.latch.held > 0
+
+    def error_named():
+        return any(status.level == DiagnosticStatus.ERROR and 'too late for the loop' in
+                   status.message for message in diagnostics.messages
+                   for status in message.status)
+    assert ros.spin_until(error_named, 5.0)
+    answer = clear.call_async(Trigger.Request())
+    assert ros.spin_until(answer.done, 5.0)
+    assert answer.result().success and controller.latch.fault is None
+    count = len(duty)
+    _publish_measurement_and_command(driver, *publishers, v_c=0.3)     # the host keeps up
+    assert ros.spin_until(lambda: len(duty) > count)
+    assert duty.last.data[0] > 0.0
+
+
 def test_speed_limits_clamp_and_count(ros, dynamic_setup):
     controller, driver, publishers, duty, torque = dynamic_setup
     result = controller.set_parameters([Parameter('max_v', value=0.1)])

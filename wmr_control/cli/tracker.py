@@ -486,7 +486,7 @@ def main(args=None) -> int:
         if recorder is not None:
             # A recording that fails stops the robot: no driving on while data is lost.
             recorder.on_failure = lambda reason: stop.set('a recording failure')
-        latch = _stop_on_a_wheel_fault(tracker.pipeline, stop)
+        latches = _stop_on_a_fault(tracker.pipeline, stop)
         # On a robot the loop asks for the CPU (the recorder's thread, started next, too);
         # a simulated robot's clock waits for the loop.
         scheduling.claim(tracker, on_real_time=tracker.values['backend'] == 'serial')
@@ -507,9 +507,10 @@ def main(args=None) -> int:
     if recorder is not None and recorder.failed:
         sys.stderr.write(f'tracker: error: {recorder.failed}\n')
         return 1
-    if latch is not None and latch.fault is not None:
-        sys.stderr.write(f'tracker: error: the motors were stopped: {latch.fault.message}\n')
-        return 1
+    for latch in latches:
+        if latch.fault is not None:
+            sys.stderr.write(f'tracker: error: the motors were stopped: {latch.fault.message}\n')
+            return 1
     if tracker.timed_out and not tracker.serial:
         sys.stderr.write('tracker: error: the simulation went 2 s past the end of the run '
                          "without the last step's tracking error, torque and delivered torque "
@@ -525,19 +526,25 @@ def main(args=None) -> int:
     return 0
 
 
-def _stop_on_a_wheel_fault(pipeline, stop: StopRequest):
-    """End the run when the back end's supervisor stops the motors; give its FaultLatch."""
-    latch = getattr(pipeline.bridge or pipeline.sim, 'latch', None)
-    if latch is None:
-        return None
-    said = latch.on_change
+def _stop_on_a_fault(pipeline, stop: StopRequest) -> list:
+    """End the run when a latch stops the motors; give the FaultLatches watched.
 
+    The back end's supervisor (a wheel fault) and dynamic_controller's (a host too late).
+    """
+    watched = [(getattr(pipeline.bridge or pipeline.sim, 'latch', None), 'a wheel fault'),
+               (getattr(pipeline.dynamic, 'latch', None), 'a host too late')]
+    for latch, why in watched:
+        if latch is not None:
+            latch.on_change = _stopping(latch, latch.on_change, stop, why)
+    return [latch for latch, _ in watched if latch is not None]
+
+
+def _stopping(latch, said, stop: StopRequest, why: str):
     def on_change():
         said()
         if latch.fault is not None:
-            stop.set('a wheel fault')
-    latch.on_change = on_change
-    return latch
+            stop.set(why)
+    return on_change
 
 
 if __name__ == '__main__':

@@ -30,7 +30,10 @@ stands until the timeout). Speed and acceleration limits clamp commands (and cou
 ``max_torque`` clips torques; duty saturates at the driver's limit. 0 means no limit. A
 wheel command that leaves more than ``late_command`` after the odometry it answers is counted
 late (a loaded host: past about 0.1 s the default loop rocks the robot where it should stand),
-and a second of mostly late ones is a warning.
+and a second of mostly late ones is a warning. More than half of any 0.5 s of commands leaving
+more than ``late_stop`` after their odometry stops the motors (core/lateness.py): an ERROR on
+/diagnostics that names the delay, zero duty answering every odometry until
+``~/clear_fault`` (std_srvs/Trigger), the deliberate act once the host keeps up.
 """
 
 import math
@@ -49,6 +52,7 @@ from wmr_control.core.adaptive import (AdaptiveComputedTorque, PARAMETERS as ADA
                                        SpeedResolution)
 from wmr_control.core.computed_torque import (ComputedTorqueController, DynamicGains,
                                               SteadyStateInversion, WheelCommand, ZERO_COMMAND)
+from wmr_control.core.lateness import LatenessGuard, LatenessLimits
 from wmr_control.core.limits import CommandLimits, SpeedLimiter
 from wmr_control.core.shaping import (BASE_GAINS, BASE_K_I, CmdVelReference, CmdVelShaper,
                                       counted_speed_lag_s, ShapedCommand, ShapingParams,
@@ -58,6 +62,7 @@ from wmr_control.ros import params as ros_params
 from wmr_control.ros.convert import ns_to_stamp, odometry_velocity, stamp_to_ns, WHEEL_JOINTS
 from wmr_control.ros.runtime import lean_publisher, lean_subscription, run_node, TwistSubscription
 from wmr_control.ros.scheduling import REALTIME_PRIORITY
+from wmr_control.ros.supervision import FaultLatch
 
 MODES = ('computed_torque', 'inversion', 'adaptive')
 #: The longest step the shaped profile takes between two odometry messages [s].
@@ -127,7 +132,12 @@ STARTUP_SPECS = [ros_params.Spec('use_stamped', True, 'read cmd_vel as TwistStam
                                  read_only=True),
                  ros_params.Spec('battery_compensation', True, 'map torque to duty with the '
                                  'measured battery voltage (the battery topic) when there is '
-                                 'one, instead of motor.battery_voltage', read_only=True)]
+                                 'one, instead of motor.battery_voltage', read_only=True),
+                 ros_params.Spec('late_stop', LatenessLimits.stop_after_s, 'more than half of '
+                                 'any 0.5 s of wheel commands leaving more than this long '
+                                 'after their odometry stop the motors until ~/clear_fault '
+                                 '(the default loop rocks the robot from about 0.12 s) [s]; '
+                                 '0: never', 0.0, 10.0, read_only=True)]
 
 
 class Settings:
@@ -206,6 +216,10 @@ class DynamicController(Node):
         self.shutting_down = False
         self.battery_V: Optional[float] = None     # measured, when the battery topic has one
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        late_stop = float(self.get_parameter('late_stop').value)
+        self.latch = FaultLatch(self, LatenessGuard(LatenessLimits(late_stop))
+                                if late_stop > 0 else None, self._fault_changed,
+                                ok='wheel commands on time')
         self.add_on_set_parameters_callback(ros_params.validating_callback(
             self, SPECS, Settings, self._apply))
 
@@ -430,6 +444,10 @@ class DynamicController(Node):
 
         ``driver``: the command is a driver's (held): the shaped reference and its gains.
         """
+        if self.latch.hold():
+            self._last_applied_stamp = stamp
+            self._publish(stamp, ZERO_COMMAND)   # the motors stay at zero, the loop steps on
+            return
         dt = 0.0 if self._last_applied_stamp is None else (stamp - self._last_applied_stamp) * 1e-9
         v, w = measured
         reference = self.settings.reference
@@ -468,6 +486,10 @@ class DynamicController(Node):
             if self._worst_lateness_ns is None or lateness > self._worst_lateness_ns:
                 self._worst_lateness_ns = lateness
             self.counters['late'] += int(lateness > self.settings.late_command_ns)
+            if isinstance(self.latch.supervisor, LatenessGuard):
+                self.latch.report(self.latch.supervisor.update(stamp * 1e-9, lateness * 1e-9))
+            if self.latch.fault is not None:
+                return
         if self._stopped:         # after the command is out: a log call takes a while
             self.get_logger().info('commands and odometry present: driving')
             self._stopped = False
@@ -501,6 +523,12 @@ class DynamicController(Node):
             self._stopped = True
         self.limiter.reset()
         self._publish(self.get_clock().now().nanoseconds, ZERO_COMMAND)
+
+    def _fault_changed(self) -> None:
+        """At a fault the motors at zero at once; at a fault and a clear, /diagnostics."""
+        if self.latch.fault is not None:
+            self._stop('the host is too late for the loop')
+        self.diagnostics_callback()
 
     def watchdog_callback(self) -> None:
         """Zero torque, once, when cmd_vel has gone stale."""
@@ -537,7 +565,8 @@ class DynamicController(Node):
                               for name, value in zip(ADAPTED, self.settings.adaptive.parameters())]
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [status]
+        array.status = [status, self.latch.status('dynamic_controller: loop timing',
+                                                  'wmr_control')]
         self.diagnostics_publisher.publish(array)
 
     def health(self, before: Dict[str, int]) -> Tuple[bytes, List[str]]:
