@@ -228,8 +228,11 @@ def test_telemetry_duty_is_the_mean_at_the_pins_over_its_interval(robot):
             # Allowed: the frame's rounding (1/10000), and a shift of the interval's swing by
             # 80 us: the harness sees a change at its next 50 us step, the tick's pins change
             # up to 20 us after its compare match, micros() steps by 4 us (and its prescaler).
-            levels = [getattr(change, side) for change in pwm
-                      if start - 1000 <= change.sim_us <= end + 1000]
+            # The swing counts the level in force as the window opens (the one before its
+            # first change): a single slew step inside it swings by a whole step.
+            earlier = [getattr(change, side) for change in pwm if change.sim_us < start - 1000]
+            levels = earlier[-1:] + [getattr(change, side) for change in pwm
+                                     if start - 1000 <= change.sim_us <= end + 1000]
             swing = max(levels, default=0.0) - min(levels, default=0.0)
             excess.append(abs(error) - (80.0 / (end - start) * swing + 1e-4))
     assert len(excess) > 80

@@ -341,6 +341,13 @@ def test_bad_wheel_duty_is_counted_and_never_reaches_the_firmware(board):
         for message in diagnostics.messages for status in message.status), 5.0)
 
 
+def _bridge_process(harness, stderr=subprocess.DEVNULL) -> subprocess.Popen:
+    """Start serial_bridge on the harness's link as a process of its own (stderr as text)."""
+    return subprocess.Popen([sys.executable, '-m', 'wmr_control.nodes.serial_bridge',
+                             '--ros-args', '-p', f'port:={harness.link}'], cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=stderr, text=True)
+
+
 def _drive_until_the_motors_turn(harness, ros, publisher, duty=(0.5, 0.5)):
     """Publish ``duty`` until the bridge process drives the motors, then half a second more."""
     deadline = time.monotonic() + 30.0
@@ -352,9 +359,7 @@ def _drive_until_the_motors_turn(harness, ros, publisher, duty=(0.5, 0.5)):
 
 def test_kill_9_of_the_bridge_while_driving_stops_the_motors_within_200_ms(tmp_path, ros_domain):
     harness = Harness(tmp_path / 'link').start()
-    bridge = subprocess.Popen([sys.executable, '-m', 'wmr_control.nodes.serial_bridge',
-                               '--ros-args', '-p', f'port:={harness.link}'], cwd=REPO,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    bridge = _bridge_process(harness)
     ros = RosHarness(ros_domain)
     try:
         driver, duty = _duty_driver(ros)
@@ -390,9 +395,7 @@ def test_a_board_that_stops_reading_gets_one_stale_duty_at_most_and_stops_in_the
     the firmware's telemetry echoes it.
     """
     harness = Harness(tmp_path / 'link').start()
-    bridge = subprocess.Popen([sys.executable, '-m', 'wmr_control.nodes.serial_bridge',
-                               '--ros-args', '-p', f'port:={harness.link}'], cwd=REPO,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    bridge = _bridge_process(harness)
     ros = RosHarness(ros_domain)
     try:
         driver, duty = _duty_driver(ros)
@@ -460,9 +463,7 @@ def test_ctrl_c_of_the_bridge_beside_two_busy_processes_stops_the_motors_with_it
     while the bridge stops, as a planner would.
     """
     harness = Harness(tmp_path / 'link').start()
-    bridge = subprocess.Popen([sys.executable, '-m', 'wmr_control.nodes.serial_bridge',
-                               '--ros-args', '-p', f'port:={harness.link}'], cwd=REPO,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    bridge = _bridge_process(harness, stderr=subprocess.PIPE)
     busy = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(2)]
     ros = RosHarness(ros_domain)
     try:
@@ -843,9 +844,7 @@ def test_kill_9_of_the_bridge_under_a_1_khz_publisher_stops_the_motors_within_th
         tmp_path, ros_domain):
     """A publisher faster than the link builds no queue: nothing stale outlives the bridge."""
     harness = Harness(tmp_path / 'link').start()
-    bridge = subprocess.Popen([sys.executable, '-m', 'wmr_control.nodes.serial_bridge',
-                               '--ros-args', '-p', f'port:={harness.link}'], cwd=REPO,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    bridge = _bridge_process(harness)
     ros = RosHarness(ros_domain)
     try:
         driver, duty = _duty_driver(ros)

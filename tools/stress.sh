@@ -19,6 +19,7 @@ FRAGILE=(
   'test/test_ros_users.py::test_teleop_drives_the_simulated_base_started_as_the_readme_says'
   'test/test_serial_link.py::test_stop_closes_the_port_once_the_firmware_says_it_acted_on_the_zero'
   'test/test_hil.py::test_stamps_follow_the_firmware_clock_and_wheel_telemetry_has_counts_and_duty'
+  'test/test_hil.py::test_ctrl_c_of_the_bridge_beside_two_busy_processes_stops_the_motors_with_its_zero'
 )
 if [ "$#" -gt 0 ]; then FRAGILE=("$@"); fi
 log=$(mktemp -d)

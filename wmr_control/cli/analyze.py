@@ -66,7 +66,9 @@ def read_run(bag: Path) -> Run:
                 topic = channel.topic
                 if topic == '/diagnostics':
                     for status in msg.status:
-                        if status.name.startswith('dynamic_controller'):
+                        # Its counters' status (not its loop-timing one, which has none).
+                        if status.name.startswith('dynamic_controller') and \
+                                any(kv.key == 'commands' for kv in status.values):
                             run.counters = {kv.key: int(kv.value) for kv in status.values
                                             if kv.value.lstrip('-').isdigit()}
                     continue
