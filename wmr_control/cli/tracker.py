@@ -540,6 +540,7 @@ def _stop_on_a_fault(pipeline, stop: StopRequest) -> list:
 
 
 def _stopping(latch, said, stop: StopRequest, why: str):
+    """Give an on_change that says what ``said`` did, then ends the run at a fault."""
     def on_change():
         said()
         if latch.fault is not None:

@@ -217,8 +217,8 @@ class DynamicController(Node):
         self.battery_V: Optional[float] = None     # measured, when the battery topic has one
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         late_stop = float(self.get_parameter('late_stop').value)
-        self.latch = FaultLatch(self, LatenessGuard(LatenessLimits(late_stop))
-                                if late_stop > 0 else None, self._fault_changed,
+        self.lateness = LatenessGuard(LatenessLimits(late_stop)) if late_stop > 0 else None
+        self.latch = FaultLatch(self, self.lateness, self._fault_changed,
                                 ok='wheel commands on time')
         self.add_on_set_parameters_callback(ros_params.validating_callback(
             self, SPECS, Settings, self._apply))
@@ -486,8 +486,8 @@ class DynamicController(Node):
             if self._worst_lateness_ns is None or lateness > self._worst_lateness_ns:
                 self._worst_lateness_ns = lateness
             self.counters['late'] += int(lateness > self.settings.late_command_ns)
-            if isinstance(self.latch.supervisor, LatenessGuard):
-                self.latch.report(self.latch.supervisor.update(stamp * 1e-9, lateness * 1e-9))
+            if self.lateness is not None:
+                self.latch.report(self.lateness.update(stamp * 1e-9, lateness * 1e-9))
             if self.latch.fault is not None:
                 return
         if self._stopped:         # after the command is out: a log call takes a while
