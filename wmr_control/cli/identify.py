@@ -286,7 +286,8 @@ def params_yaml(robot: RobotParams, motor: MotorParams, comment: str) -> str:
 
 def plot_fit(bag: Path, robot: RobotParams, path: Path) -> None:
     """Measured against predicted wheel torque sum and difference (fit quality)."""
-    from wmr_control.cli.report import plt
+    from wmr_control.cli.report import pyplot
+    plt = pyplot()
     stamps, speeds, torques, _ = read_wheels(bag)
     dt = float(np.median(np.diff(stamps)))
     r, half_track = robot.wheel_radius_m, robot.half_track_m

@@ -6,11 +6,20 @@ matplotlib is used with its non-interactive Agg back end; nothing here opens a w
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence
 
-import matplotlib
+import numpy as np
 
-matplotlib.use('Agg')
-import matplotlib.pyplot as plt  # noqa: E402  (the back end must be chosen first)
-import numpy as np  # noqa: E402
+
+def pyplot():
+    """Give matplotlib.pyplot on the Agg back end, imported on first use.
+
+    Most processes that import this module never draw (a tracker run without ``plot``):
+    matplotlib would add 0.6 s to each one's start.
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot
+    return matplotlib.pyplot
+
 
 CONFIG_TITLES = {
     'a': '(a) kinematic, ideal velocity plant',
@@ -80,15 +89,17 @@ def metrics_table(metrics_by_run: Mapping[str, Mapping[str, Optional[float]]]) -
 
 def _columns(runs: Mapping[str, Signals], rows: int, title: str):
     # One y-scale per row across the configurations, so that they compare at a glance.
-    figure, axes = plt.subplots(rows, len(runs), figsize=(4.6 * len(runs), 2.6 * rows + 0.6),
-                                squeeze=False, sharex='row', sharey='row')
+    figure, axes = pyplot().subplots(rows, len(runs),
+                                     figsize=(4.6 * len(runs), 2.6 * rows + 0.6),
+                                     squeeze=False, sharex='row', sharey='row')
     figure.suptitle(title)
     return figure, axes
 
 
 def plot_paths(runs: Mapping[str, Signals], path: Path, title: str) -> None:
     """x-y path of the tracked point against the reference (Figs. 5, 8, 11, 12)."""
-    figure, axes = plt.subplots(1, len(runs), figsize=(4.6 * len(runs), 4.8), squeeze=False)
+    figure, axes = pyplot().subplots(1, len(runs), figsize=(4.6 * len(runs), 4.8),
+                                     squeeze=False)
     figure.suptitle(title)
     for axis, (name, run) in zip(axes[0], runs.items()):
         axis.plot(run['x_ref'], run['y_ref'], 'k--', linewidth=1.0, label='reference')
@@ -176,8 +187,8 @@ def plot_torques(runs: Mapping[str, Signals], path: Path, title: str) -> None:
 def plot_estimates(t_s: np.ndarray, estimates: np.ndarray, names: Sequence[str], path: Path,
                    title: str, needed: Optional[Sequence[float]] = None) -> None:
     """Plot configuration (d)'s estimates over time (shape (N, 5)), and what is needed."""
-    figure, axes = plt.subplots(len(names), 1, figsize=(7.0, 1.6 * len(names) + 0.8),
-                                sharex=True, squeeze=False)
+    figure, axes = pyplot().subplots(len(names), 1, figsize=(7.0, 1.6 * len(names) + 0.8),
+                                     sharex=True, squeeze=False)
     figure.suptitle(title)
     for row, name in enumerate(names):
         axis = axes[row][0]
@@ -199,7 +210,7 @@ def plot_summary(path: Path, title: str, t_s: np.ndarray, position_error_m: np.n
     Shapes: ``t_s``, ``position_error_m`` (N,); ``robot_xy``, ``reference_xy`` (M, 2) of the
     tracked point; ``duty_t_s`` (K,), ``duties`` (K, 2) left, right (K may be 0).
     """
-    figure, axes = plt.subplots(1, 3, figsize=(15.0, 4.6))
+    figure, axes = pyplot().subplots(1, 3, figsize=(15.0, 4.6))
     figure.suptitle(title)
     path_axis, error_axis, duty_axis = axes
     if len(reference_xy):
@@ -238,7 +249,7 @@ def plot_summary(path: Path, title: str, t_s: np.ndarray, position_error_m: np.n
 def _save(figure, path: Path) -> None:
     figure.tight_layout()
     figure.savefig(path, dpi=110)
-    plt.close(figure)
+    pyplot().close(figure)
 
 
 FIGURES = (('path.png', plot_paths, 'x-y path'),

@@ -22,7 +22,7 @@ from typing import Callable, Dict, List, Sequence, Tuple
 import numpy as np
 
 from wmr_control.cli.progress import Progress
-from wmr_control.cli.report import plt
+from wmr_control.cli.report import pyplot
 from wmr_control.core.identification import fit_from_counts, to_params_from_duty
 from wmr_control.core.metrics import position_figure
 from wmr_control.core.motor import MotorParams
@@ -204,7 +204,7 @@ def monte_carlo(draws: int, trajectory_name: str, duration_s: float, settle_time
 
 def plot_monte_carlo(result: Dict, path: Path) -> None:
     """Box plot of the RMS errors per controller (log scale)."""
-    figure, axis = plt.subplots(figsize=(6.4, 4.0))
+    figure, axis = pyplot().subplots(figsize=(6.4, 4.0))
     data = [result['rms_position_error_m'][c] for c in CONTROLLERS]
     axis.boxplot(data)
     axis.set_xticks(range(1, len(data) + 1),
@@ -215,12 +215,12 @@ def plot_monte_carlo(result: Dict, path: Path) -> None:
     axis.grid(True, which='both', alpha=0.3)
     figure.tight_layout()
     figure.savefig(path, dpi=110)
-    plt.close(figure)
+    pyplot().close(figure)
 
 
 def plot_factor(name: str, sweep: Dict, path: Path) -> None:
     """Error against the factor's value, one line per controller."""
-    figure, axis = plt.subplots(figsize=(6.4, 4.0))
+    figure, axis = pyplot().subplots(figsize=(6.4, 4.0))
     for controller in CONTROLLERS:
         axis.plot(sweep['values'], sweep['results'][controller]['rms_position_error_m'],
                   marker='o', label=controller)
@@ -232,7 +232,7 @@ def plot_factor(name: str, sweep: Dict, path: Path) -> None:
     axis.legend(fontsize=8)
     figure.tight_layout()
     figure.savefig(path, dpi=110)
-    plt.close(figure)
+    pyplot().close(figure)
 
 
 def sweep_values(name: str, samples: int) -> List[float]:
