@@ -69,17 +69,20 @@ def run_case(board_raised: bool, loop_priority: int, busy: int, seconds: float,
 def table(rows: Sequence[Dict]) -> str:
     """Give the rows as a markdown table."""
     lines = ['| case | loop got | steady RMS, true pose [mm] | max [mm] | saturated steps | '
-             'harness max lag [ms] | the loop stopped it |', '|---|---|---|---|---|---|---|']
+             'worst second saturated | harness max lag [ms] | the loop stopped it |',
+             '|---|---|---|---|---|---|---|---|']
     for row in rows:
         metrics = row['metrics']
+        saturated = '' if metrics is None else (
+            f"{100 * metrics['saturation_fraction']:.1f} % | "
+            f"{100 * metrics['worst_second_saturation_fraction']:.1f} %")
         if metrics is None:
-            scores = '- | - | -'
+            scores = '- | - | - | -'
         elif row['stopped']:           # cut short: its errors say nothing of the tracking
-            scores = f"- | - | {100 * metrics['saturation_fraction']:.1f} %"
+            scores = f'- | - | {saturated}'
         else:
             scores = (f"{metrics['true_rms_position_error_m'] * 1e3:.3f} | "
-                      f"{metrics['true_max_position_error_m'] * 1e3:.3f} | "
-                      f"{100 * metrics['saturation_fraction']:.1f} %")
+                      f"{metrics['true_max_position_error_m'] * 1e3:.3f} | {saturated}")
         lines.append(f"| {row['case']} | {row['priority']} | {scores} | "
                      f"{row['max_lag_ms']:.1f} | {_stopped(row)} |")
     return '\n'.join(lines)

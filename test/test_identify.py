@@ -264,7 +264,7 @@ def test_calibrate_refuses_a_bad_argument_before_anything_moves(tmp_path, argume
 
 
 def test_calibrate_reads_the_simulated_robot_as_rcl_gives_it_to_sim_plant(tmp_path):
-    from wmr_control.cli.calibrate import simulated_robot
+    from wmr_control.cli.pipeline import simulated_robot
     from wmr_control.errors import InvalidParameterError
     params = tmp_path / 'robot.yaml'
     params.write_text('/**:\n  ros__parameters:\n    robot:\n      mass: 14.3\n'

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from wmr_control.core.metrics import convergence_time_s, tracking_metrics
+from wmr_control.core.metrics import (convergence_time_s, tracking_metrics,
+                                      worst_window_fraction, WorstWindowShare)
 
 
 def test_convergence_time_is_the_last_crossing_into_the_band():
@@ -29,6 +30,45 @@ def test_metrics_of_known_signals():
     assert metrics['control_effort_N2m2s'] == pytest.approx(5.0 * 10.0)
     assert metrics['peak_torque_Nm'] == 2.0
     assert metrics['saturation_fraction'] == pytest.approx(0.1)
+
+
+@pytest.mark.parametrize('saturated_s, worst', [
+    ([], 0.0), ([(3.0, 3.05)], 0.05), ([(3.0, 3.05), (3.5, 3.55)], 0.1),
+    ([(3.0, 3.05), (4.5, 4.55)], 0.05), ([(0.0, 0.5)], 0.5), ([(9.5, 10.0)], 0.5)],
+    ids=['never', 'one burst', 'two in a second', 'two seconds apart', 'at the start',
+         'at the end'])
+def test_the_worst_second_is_the_largest_share_in_any_second(saturated_s, worst):
+    """Issue 35: never saturated more than 5 % of any second (100 Hz steps, 10 s)."""
+    t = np.arange(1001) * 0.01
+    flags = np.zeros(t.size, dtype=bool)
+    for start, end in saturated_s:
+        flags[(t >= start - 1e-9) & (t < end - 1e-9)] = True
+    assert worst_window_fraction(t, flags, 1.0) == pytest.approx(worst, abs=0.01)
+    metrics = tracking_metrics(t, np.zeros(t.size), np.zeros(t.size), None, flags, 1.0)
+    assert metrics['worst_second_saturation_fraction'] == worst_window_fraction(t, flags, 1.0)
+    # The whole run's share hides a burst the worst second shows.
+    assert metrics['saturation_fraction'] <= metrics['worst_second_saturation_fraction']
+
+
+def test_a_run_shorter_than_the_window_is_one_window():
+    t = np.arange(10) * 0.01
+    assert worst_window_fraction(t, t < 0.03, 1.0) == pytest.approx(0.3)
+    streamed = WorstWindowShare(1.0)
+    assert streamed.value is None
+    for stamp, flag in zip(t, t < 0.03):
+        streamed.update(float(stamp), bool(flag))
+    assert streamed.value == pytest.approx(0.3)
+
+
+def test_the_worst_window_streamed_is_the_batch_one(rng):
+    """dynamic_controller's streamed figure is the study's, on jittered stamps and bursts."""
+    for _ in range(20):
+        t = np.cumsum(rng.uniform(0.005, 0.015, 400))
+        flags = rng.uniform(size=t.size) < rng.uniform(0.0, 0.3)
+        streamed = WorstWindowShare(1.0)
+        for stamp, flag in zip(t, flags):
+            streamed.update(float(stamp), bool(flag))
+        assert streamed.value == pytest.approx(worst_window_fraction(t, flags, 1.0), abs=1e-12)
 
 
 def test_settle_time_past_the_end_is_refused():

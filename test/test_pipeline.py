@@ -14,6 +14,7 @@ from std_msgs.msg import Float64MultiArray
 
 from ros_helpers import Collector, RosHarness
 from wmr_control.cli import study
+from wmr_control.errors import InvalidParameterError
 from wmr_control.io.bag import read_summary
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -144,17 +145,21 @@ def test_a_true_pose_source_that_lags_still_covers_the_whole_run(ros_domain, tmp
 def test_adaptive_on_encoder_odometry_agrees_with_the_study(ros_domain, tmp_path, noise_rad):
     """Run config d on encoder odometry (and noisy encoders) as the study does.
 
-    Its dead zone and period-mean learning are the study's: the metrics agree to 1e-9.
+    Its dead zone and period-mean learning are the study's: the metrics agree to 1e-9. The
+    noisy robot's seed is in its params file (the tracker's own not set): the file's holds.
     """
     params = tmp_path / 'noise.yaml'
-    params.write_text('sim_plant:\n  ros__parameters:\n    encoder:\n'
-                      f'      noise: {noise_rad!r}\n')
+    seeded = noise_rad > 0.0
+    params.write_text('sim_plant:\n  ros__parameters:\n' + ('    seed: 3\n' if seeded else '')
+                      + f'    encoder:\n      noise: {noise_rad!r}\n')
     tracker_json, study_json = tmp_path / 'tracker.json', tmp_path / 'study.json'
     code, _, err = _finish(_start('wmr_control.cli.tracker', 'trajectory:=figure8', 'config:=d',
-                                  'measurement:=encoders', 'seed:=3', 'duration:=20.0',
+                                  'measurement:=encoders', 'duration:=20.0',
                                   'settle_time:=5.0', 'real_time_factor:=0.0',
-                                  f'params_file:={params}', f'json:={tracker_json}'), 120.0)
+                                  f'params_file:={params}', f'json:={tracker_json}',
+                                  *([] if seeded else ['seed:=3'])), 120.0)
     assert code == 0, err[-3000:]
+    assert json.loads(tracker_json.read_text())['config']['seed'] == 3
     study.main(['run', '--trajectory', 'figure8', '--config', 'd', '--duration', '20',
                 '--settle-time', '5', '--measurement', 'encoders', '--seed', '3',
                 '--encoder-noise', repr(noise_rad), '--json', str(study_json), '--quiet'])
@@ -220,6 +225,71 @@ def test_tracker_agrees_with_the_study_when_the_model_is_not_the_robot(
     for key in ('rms_position_error_m', 'max_position_error_m', 'iae_position_m_s',
                 'control_effort_N2m2s', 'commanded_peak_torque_Nm'):
         assert from_ros[key] == pytest.approx(expected[key], rel=1e-9), key
+
+
+ROBOT_FILE = ('/**:\n  ros__parameters:\n    robot:\n      com_offset: 0.04\n'
+              'sim_plant:\n  ros__parameters:\n    robot:\n      mass: 12.5\n'
+              '    truth:\n      right_wheel_radius: 0.0502\n      left_wheel_radius: 0.0499\n'
+              '    encoder:\n      counts_per_rev: 1200\n      noise: 0.002\n')
+
+
+def test_study_run_simulates_the_robot_file_the_tracker_drives(ros_domain, tmp_path):
+    """Issue 36: `study run --plant-params` takes the tracker's robot file, to 1e-9.
+
+    sim_plant's section is the robot alone (a mass the model does not know, unequal true
+    wheels, other encoders with noise), /** every node's (the tracked point's offset).
+    """
+    params = tmp_path / 'robot.yaml'
+    params.write_text(ROBOT_FILE)
+    tracker_json, study_json = tmp_path / 'tracker.json', tmp_path / 'study.json'
+    code, _, err = _finish(_start('wmr_control.cli.tracker', 'trajectory:=figure8', 'config:=c',
+                                  'tracked_point:=C', 'measurement:=encoders', 'seed:=4',
+                                  'duration:=15.0', 'settle_time:=5.0', 'real_time_factor:=0.0',
+                                  f'params_file:={params}', f'json:={tracker_json}'), 120.0)
+    assert code == 0, err[-3000:]
+    assert study.main(['run', '--trajectory', 'figure8', '--config', 'c', '--tracked-point',
+                       'C', '--measurement', 'encoders', '--seed', '4', '--duration', '15',
+                       '--settle-time', '5', '--plant-params', str(params), '--json',
+                       str(study_json), '--quiet']) == 0
+    from_ros = json.loads(tracker_json.read_text())['metrics']
+    from_study = json.loads(study_json.read_text())['metrics']
+    for key in ('rms_position_error_m', 'max_position_error_m', 'true_rms_position_error_m',
+                'control_effort_N2m2s'):
+        assert from_ros[key] == pytest.approx(from_study[key], rel=1e-9), key
+    # The default robot is another run: the file was read, not ignored.
+    study.main(['run', '--trajectory', 'figure8', '--config', 'c', '--tracked-point', 'C',
+                '--measurement', 'encoders', '--seed', '4', '--duration', '15',
+                '--settle-time', '5', '--json', str(study_json), '--quiet'])
+    default = json.loads(study_json.read_text())['metrics']
+    assert default['true_rms_position_error_m'] != pytest.approx(
+        from_study['true_rms_position_error_m'], rel=1e-3)
+
+
+@pytest.mark.parametrize('text, named', [
+    ('sim_plant:\n  ros__parameters:\n    robot:\n      mas: 11.5\n', "'robot.mass'"),
+    ('/**:\n  ros__parameters:\n    truth:\n      half_track: 0.3\n', None),
+    ('sim_plant:\n  ros__parameters:\n    seed: 3\n', 'give --seed instead'),
+    ('sim_plant:\n  ros__parameters:\n    lockstep: false\n', "sim_plant's node setting"),
+    ('kinematic_controller:\n  ros__parameters:\n    k_x: 5.0\n', 'a section for '),
+    ('sim_plant:\n  ros__parameters:\n    encoder:\n      noise: 0.01\n',
+     'differs from --encoder-noise'),
+], ids=['typo', 'truth under /**', 'seed', 'node setting', 'another node', 'two noises'])
+def test_study_run_uses_or_refuses_every_key_of_a_robot_file(tmp_path, capsys, text, named):
+    params = tmp_path / 'robot.yaml'
+    params.write_text(text)
+    arguments = ['run', '--trajectory', 'square', '--duration', '2', '--quiet',
+                 '--measurement', 'encoders', '--encoder-noise', '0.002',
+                 '--plant-params', str(params)]
+    if named is None:                     # used: the robot's true half track is 0.3 m
+        out = tmp_path / 'run.json'
+        assert study.main(arguments + ['--json', str(out)]) == 0
+        assert json.loads(out.read_text())['config']['truth']['half_track_m'] == 0.3
+        return
+    with pytest.raises(SystemExit) as exit_info:
+        study.main(arguments)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert named in err and '--plant-params' in err and 'Traceback' not in err, err
 
 
 # The nodes as separate processes, exactly as launch/sim.launch.xml (and docs/INTERFACES.md)
@@ -322,6 +392,33 @@ def test_a_typo_on_the_tracker_command_line_is_an_error_naming_the_closest(
     code, _, err = _finish(process, 60.0)
     assert code == 2 and f"'{key}'" in err and hint in err, err[-2000:]
     assert 'Traceback' not in err
+
+
+@pytest.mark.parametrize('file, given, outcome', [
+    ({'sim_plant': {'seed': 7}}, {}, {'seed': 7}),
+    ({'**': {'seed': 7}}, {}, {'seed': 7}),
+    ({'sim_plant': {'seed': 7}}, {'seed': 5}, "sim_plant's seed 7 differs"),
+    ({'sim_plant': {'seed': 5}}, {'seed': 5}, {'seed': 5}),
+    ({'sim_plant': {'rate': 50.0}}, {}, "sim_plant's rate 50.0 differs from the tracker's 100.0"),
+    ({'**': {'measurement': 'encoders'}}, {}, '-p measurement:=encoders'),
+    ({'sim_plant': {'rate': 100}}, {}, {'rate': 100.0}),
+], ids=['file seed', '/** seed', 'both seeds', 'same seeds', 'file rate', 'file measurement',
+        'same rate'])
+def test_a_robot_file_value_the_tracker_sets_holds_or_is_refused_never_dropped(file, given,
+                                                                               outcome):
+    """Issue 36: the tracker's seed silently overrode the params file's sim_plant seed."""
+    from wmr_control.cli.pipeline import Pipeline
+    values = {'params_file': 'robot.yaml', 'backend': 'sim', 'rate': 100.0,
+              'real_time_factor': 0.0, 'measurement': 'truth', 'seed': 0, **given}
+    own = {name: values[name] for name in ('rate', 'real_time_factor', 'measurement', 'seed')}
+    pipeline = Pipeline(None, values, file, given=given)
+    if isinstance(outcome, str):
+        with pytest.raises(InvalidParameterError) as refused:
+            pipeline.file_or_tracker('sim_plant', own)
+        assert outcome in str(refused.value) and 'robot.yaml' in str(refused.value)
+    else:
+        chosen = pipeline.file_or_tracker('sim_plant', own)
+        assert chosen == {**own, **outcome}
 
 
 def test_a_namespace_proof_section_of_the_tracker_params_file_takes_effect(ros_domain,

@@ -24,7 +24,7 @@ ever, only say so at INFO: the controllers may still be starting).
 
 import math
 import sys
-from typing import Any, Dict, Optional
+from typing import Any, Dict, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
@@ -95,6 +95,23 @@ SPECS = [
 ] + ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS
 
 
+def simulated_plant(values: Dict[str, Any]) -> Tuple[PlantParams, EncoderParams,
+                                                     Tuple[WiringFault, ...]]:
+    """Give the simulated robot that sim_plant's parameter ``values`` describe.
+
+    Its body and motors (robot.*, motor.*), true wheels (truth.*), encoders (encoder.*) and
+    wiring fault (fault.*): what sim_plant simulates and `study run --plant-params` too.
+    """
+    robot = ros_params.robot_params(values)
+    truth = TrueGeometry(float(values['truth.right_wheel_radius']),
+                         float(values['truth.left_wheel_radius']),
+                         float(values['truth.half_track']))
+    encoder = EncoderParams(int(values['encoder.counts_per_rev']), float(values['encoder.noise']))
+    faults = () if values['fault.kind'] == 'none' else (WiringFault(
+        values['fault.kind'], values['fault.wheel'], float(values['fault.from'])),)
+    return PlantParams(robot, ros_params.motor_params(values), truth=truth), encoder, faults
+
+
 class SimPlant(Node):
     """The simulated robot."""
 
@@ -150,8 +167,8 @@ class SimPlant(Node):
                          'them')
 
     def _build(self, values: Dict[str, Any]) -> None:
-        self.robot = ros_params.robot_params(values)
-        self.motor = ros_params.motor_params(values)
+        params, self.encoder, faults = simulated_plant(values)
+        self.robot, self.motor = params.robot, params.motor
         self.kinematic = values['model'] == 'kinematic'
         self.dt_ns = int(round(1e9 / float(values['rate'])))
         self.real_time = float(values['real_time_factor']) > 0
@@ -165,18 +182,10 @@ class SimPlant(Node):
         self.odom_frame = values['frame_prefix'] + values['odom_frame']
         self.base_frame = values['frame_prefix'] + values['base_frame']
         start = ros_params.pose_param(values, 'start')
-        self.encoder = EncoderParams(int(values['encoder.counts_per_rev']),
-                                     float(values['encoder.noise']))
         if self.kinematic:
             self.plant = IdealVelocityPlant(start)
         else:
-            truth = TrueGeometry(float(values['truth.right_wheel_radius']),
-                                 float(values['truth.left_wheel_radius']),
-                                 float(values['truth.half_track']))
-            faults = () if values['fault.kind'] == 'none' else (WiringFault(
-                values['fault.kind'], values['fault.wheel'], float(values['fault.from'])),)
-            self.plant = Plant(PlantParams(self.robot, self.motor, truth=truth), start,
-                               self.encoder, float(values['max_substep']),
+            self.plant = Plant(params, start, self.encoder, float(values['max_substep']),
                                seed=int(values['seed']), faults=faults)
         self.odometry: Optional[EncoderOdometry] = None
         self._applied = (0.0, 0.0)

@@ -44,6 +44,7 @@ class Run:
         self.torques: Dict[int, tuple] = {}
         self.joint_efforts: Dict[int, tuple] = {}   # sim_plant's: delivered torques
         self.counters: Optional[Dict[str, int]] = None
+        self.worst_second_saturated: Optional[float] = None   # its share, as last reported
         self.run: Dict[str, object] = {}
 
 
@@ -71,6 +72,10 @@ def read_run(bag: Path) -> Run:
                                 any(kv.key == 'commands' for kv in status.values):
                             run.counters = {kv.key: int(kv.value) for kv in status.values
                                             if kv.value.lstrip('-').isdigit()}
+                            run.worst_second_saturated = next(
+                                (float(kv.value) for kv in status.values
+                                 if kv.key == 'worst_second_saturated'
+                                 and kv.value.replace('.', '', 1).isdigit()), None)
                     continue
                 stamp = stamp_to_ns(msg.header.stamp)
                 # The first message of a stamp is the one answering that control step; a
@@ -149,6 +154,7 @@ def metrics(run: Run, settle_time_s: Optional[float] = None) -> Dict[str, Option
     counters = run.counters
     result['saturation_fraction'] = (counters['saturated'] / counters['commands']
                                      if counters and counters.get('commands') else 0.0)
+    result['worst_second_saturation_fraction'] = run.worst_second_saturated or 0.0
     return result
 
 

@@ -404,7 +404,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if out.exists() and out.is_dir():
             raise InvalidParameterError(f'--write {out} is a folder: give a file name')
         if args.backend == 'sim':
-            from wmr_control.cli.calibrate import simulated_robot
+            from wmr_control.cli.pipeline import simulated_robot
             simulated = dict(values)
             if args.plant_params:
                 simulated.update(simulated_robot(args.plant_params))

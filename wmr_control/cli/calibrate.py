@@ -42,7 +42,7 @@ from typing import List, Optional, Sequence
 import yaml
 
 from wmr_control.cli import calibrate_odometry, identify
-from wmr_control.cli.pipeline import load_params_file
+from wmr_control.cli.pipeline import simulated_robot
 from wmr_control.cli.study import check_writable
 from wmr_control.core.robot import RobotParams
 from wmr_control.core.trajectory_catalog import make_trajectory
@@ -66,37 +66,6 @@ def _run_tracker(arguments: List[str], what: str, logs: Path) -> None:
 def _params_file(path: Path, sections: dict) -> Path:
     path.write_text(yaml.safe_dump(sections, sort_keys=False), encoding='utf-8')
     return path
-
-
-def simulated_robot(path: str) -> dict:
-    """Give sim_plant's robot from a params file as rcl would: ``/**``, then ``sim_plant``.
-
-    Every key is used or refused: under ``/**`` (the layout config/wmr_control.yaml uses)
-    and in the ``sim_plant`` section, each must be one sim_plant declares (robot.*, motor.*,
-    encoder.*, truth.*, ...; a typo is refused with the closest name), and a section for
-    any other node is refused (the file is the simulated robot, nothing else).
-    """
-    from wmr_control.cli.pipeline import not_declared
-    from wmr_sim.sim_plant import SPECS    # rclpy only when a simulated robot is asked for
-    declared = sorted(spec.name for spec in SPECS)
-    try:
-        sections = load_params_file(path)
-    except InvalidParameterError as error:
-        raise InvalidParameterError(str(error).replace('params_file', '--plant-params', 1)) \
-            from None
-    others = sorted(set(sections) - {'**', 'sim_plant'})
-    if others:
-        raise InvalidParameterError(f'--plant-params {path}: a section for {", ".join(others)}'
-                                    ': the simulated robot takes /** and sim_plant only')
-    robot = {}
-    for section in ('**', 'sim_plant'):
-        for name, value in sections.get(section, {}).items():
-            if name not in declared:
-                raise InvalidParameterError(f'--plant-params {path}: under '
-                                            f'{"/**" if section == "**" else section}: '
-                                            + not_declared(name, declared, 'sim_plant'))
-            robot[name] = value
-    return robot
 
 
 def _check(args) -> None:

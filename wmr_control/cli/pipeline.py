@@ -12,7 +12,7 @@ The run itself (when to start and stop, what was heard, the metrics) is the trac
 import difflib
 import math
 from pathlib import Path
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, Iterable, List, Optional
 
 from rclpy.context import Context
 from rclpy.node import Node
@@ -28,7 +28,7 @@ from wmr_control.nodes.recorder import Recorder
 from wmr_control.nodes.serial_bridge import SerialBridge
 from wmr_control.nodes.trajectory_publisher import TrajectoryPublisher
 from wmr_control.ros import params as ros_params
-from wmr_sim.sim_plant import SimPlant
+from wmr_sim.sim_plant import SimPlant, SPECS as SIM_PLANT_SPECS
 
 
 def load_params_file(path: str) -> Dict[str, Dict[str, Any]]:
@@ -97,6 +97,35 @@ def check_overrides(nodes: List[Node]) -> None:
         raise InvalidParameterError('; '.join(problems))
 
 
+def simulated_robot(path: str) -> dict:
+    """Give sim_plant's robot from a params file as rcl would: ``/**``, then ``sim_plant``.
+
+    Every key is used or refused: under ``/**`` (the layout config/wmr_control.yaml uses)
+    and in the ``sim_plant`` section, each must be one sim_plant declares (robot.*, motor.*,
+    encoder.*, truth.*, ...; a typo is refused with the closest name), and a section for
+    any other node is refused (the file is the simulated robot, nothing else).
+    """
+    declared = sorted(spec.name for spec in SIM_PLANT_SPECS)
+    try:
+        sections = load_params_file(path)
+    except InvalidParameterError as error:
+        raise InvalidParameterError(str(error).replace('params_file', '--plant-params', 1)) \
+            from None
+    others = sorted(set(sections) - {'**', 'sim_plant'})
+    if others:
+        raise InvalidParameterError(f'--plant-params {path}: a section for {", ".join(others)}'
+                                    ': the simulated robot takes /** and sim_plant only')
+    robot = {}
+    for section in ('**', 'sim_plant'):
+        for name, value in sections.get(section, {}).items():
+            if name not in declared:
+                raise InvalidParameterError(f'--plant-params {path}: under '
+                                            f'{"/**" if section == "**" else section}: '
+                                            + not_declared(name, declared, 'sim_plant'))
+            robot[name] = value
+    return robot
+
+
 class Pipeline:
     """The run's nodes, built from the tracker's values and the params file's sections.
 
@@ -106,10 +135,11 @@ class Pipeline:
     """
 
     def __init__(self, context: Context, values: Dict[str, Any],
-                 file_params: Dict[str, Dict[str, Any]]):
+                 file_params: Dict[str, Dict[str, Any]], given: Iterable[str] = ()):
         self.context = context
         self.values = values
         self.file_params = file_params
+        self.given = frozenset(given)       # the tracker's parameters the user set
         self.serial = values['backend'] == 'serial'
         self.nodes: List[Node] = []
         self.trajectory: Optional[Trajectory] = None
@@ -260,14 +290,38 @@ class Pipeline:
                 'serial_bridge', {'port': self.values['port'], 'start.x': start[0],
                                   'start.y': start[1], 'start.theta': start[2]}))
             return self.bridge
+        own = {'rate': float(self.values['rate']),
+               'real_time_factor': float(self.values['real_time_factor']),
+               'measurement': self.values['measurement'], 'seed': int(self.values['seed'])}
         self.sim = SimPlant(context=self.context, parameter_overrides=self.overrides(
-            'sim_plant', {'model': 'kinematic' if config == 'a' else 'dynamic',
-                          'rate': float(self.values['rate']),
-                          'real_time_factor': float(self.values['real_time_factor']),
+            'sim_plant', {**self.file_or_tracker('sim_plant', own),
+                          'model': 'kinematic' if config == 'a' else 'dynamic',
                           'start.x': start[0], 'start.y': start[1], 'start.theta': start[2],
-                          'measurement': self.values['measurement'],
-                          'seed': int(self.values['seed']), 'autostart': False}))
+                          'autostart': False}))
         return self.sim
+
+    def file_or_tracker(self, node_name: str, own: Dict[str, Any]) -> Dict[str, Any]:
+        """Give the tracker's ``own`` values for a node, or refuse the file's that differ.
+
+        The tracker runs every node at its rate, real_time_factor and measurement: a file
+        value of the node's (its section or /**) that differs is refused, never dropped.
+        The seed is the robot's alone: the file's holds unless the tracker's was set too.
+        """
+        in_file = dict(self.file_params.get('**', {}))
+        in_file.update(self.file_params.get(node_name, {}))
+        chosen = dict(own)
+        for name, value in own.items():
+            if name not in in_file:
+                continue
+            if name == 'seed' and name not in self.given:
+                chosen[name] = in_file[name]
+            elif in_file[name] != value:
+                raise InvalidParameterError(
+                    f"params_file {self.values['params_file']}: {node_name}'s {name} "
+                    f"{in_file[name]!r} differs from the tracker's {value!r}: give the "
+                    f"tracker -p {name}:={in_file[name]} (it sets every node's), or drop "
+                    'it from the file')
+        return chosen
 
     def connected(self) -> bool:
         """Tell whether every node hears the others (and the recorder every topic)."""

@@ -77,10 +77,58 @@ def _loop_config(args, config: str, **changes) -> LoopConfig:
         raise InvalidParameterError(
             f'--encoder-noise {args.encoder_noise:g} acts on the encoders, which the '
             'controllers read only with --measurement encoders')
-    return LoopConfig(config=config, tracked_point=args.tracked_point, rate_hz=args.rate,
-                      duration_s=args.duration, seed=args.seed, start_pose=args.start_pose,
-                      settle_time_s=args.settle_time, measurement=args.measurement,
-                      encoder=EncoderParams(angle_noise_std_rad=args.encoder_noise), **changes)
+    fields = dict(config=config, tracked_point=args.tracked_point, rate_hz=args.rate,
+                  duration_s=args.duration, seed=args.seed, start_pose=args.start_pose,
+                  settle_time_s=args.settle_time, measurement=args.measurement,
+                  encoder=EncoderParams(angle_noise_std_rad=args.encoder_noise))
+    fields.update(changes)
+    return LoopConfig(**fields)
+
+
+#: sim_plant's parameters that are the study's options: a robot file may not set them.
+STUDY_OPTIONS = {'seed': '--seed', 'rate': '--rate', 'measurement': '--measurement',
+                 'start.x': '--start-pose', 'start.y': '--start-pose',
+                 'start.theta': '--start-pose'}
+#: sim_plant's parameters that describe the robot (the rest are the node's settings).
+ROBOT_FILE_KEYS = ('robot.', 'motor.', 'truth.', 'fault.', 'encoder.', 'max_substep',
+                   'supervisor')
+
+
+def plant_file(path: str, encoder_noise_rad: float) -> Dict:
+    """Give the LoopConfig fields of the simulated robot in a params file, as the tracker would.
+
+    sim_plant takes /** and its own section (the robot it simulates); the controllers take
+    /** only (their model): a robot that only sim_plant's section describes is one the model
+    does not know. Every key is used or refused (InvalidParameterError naming it).
+    """
+    from wmr_control.cli.pipeline import load_params_file, simulated_robot
+    from wmr_control.ros import params as ros_params
+    from wmr_sim.sim_plant import SPECS, simulated_plant   # rclpy only when a file is given
+    given = simulated_robot(path)        # a typo or another node's section is refused there
+    for name in sorted(given):
+        if name in STUDY_OPTIONS:
+            raise InvalidParameterError(f"--plant-params {path}: {name} is the study's own "
+                                        f'option: give {STUDY_OPTIONS[name]} instead')
+        if not name.startswith(ROBOT_FILE_KEYS):
+            raise InvalidParameterError(f"--plant-params {path}: {name} is sim_plant's node "
+                                        'setting, not the robot: the study has none')
+    if 'encoder.noise' in given and encoder_noise_rad and \
+            float(given['encoder.noise']) != encoder_noise_rad:
+        raise InvalidParameterError(f'--plant-params {path}: encoder.noise '
+                                    f"{given['encoder.noise']!r} differs from --encoder-noise "
+                                    f'{encoder_noise_rad!r}: give one')
+    values = {spec.name: spec.default for spec in SPECS}
+    values['encoder.noise'] = encoder_noise_rad
+    values.update(given)
+    plant, encoder, faults = simulated_plant(values)
+    shared = load_params_file(path).get('**', {})
+    model = {spec.name: shared.get(spec.name, spec.default)
+             for spec in ros_params.ROBOT_SPECS + ros_params.MOTOR_SPECS}
+    return dict(robot=plant.robot, motor=plant.motor, truth=plant.truth, encoder=encoder,
+                faults=faults, max_substep_s=float(values['max_substep']),
+                supervisor=bool(values['supervisor']),
+                controller_robot=ros_params.robot_params(model),
+                controller_motor=ros_params.motor_params(model))
 
 
 def check_writable(path, what: str) -> None:
@@ -145,7 +193,8 @@ def command_run(args) -> int:
     if args.json:
         check_writable(Path(args.json), '--json')
     trajectory = _trajectory(args)
-    record = run_record(args, trajectory, _loop_config(args, args.config),
+    robot = plant_file(args.plant_params, args.encoder_noise) if args.plant_params else {}
+    record = run_record(args, trajectory, _loop_config(args, args.config, **robot),
                         f'{args.trajectory} ({args.config}, {args.tracked_point})')
     print_metrics(record['metrics'])
     if args.json:
@@ -352,6 +401,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(run, None)
     run.add_argument('--config', choices=CONFIGS, default='c')
     run.add_argument('--json', default=None, help='write {config, metrics} to this file')
+    run.add_argument('--plant-params', default=None, metavar='FILE',
+                     help="the simulated robot, a params file as the tracker's params_file "
+                     "(/** for every node, sim_plant's section for the robot alone)")
     run.set_defaults(handler=command_run)
     compare = commands.add_parser('compare', help='(a) to (d) side by side, with figures')
     _add_common(compare, 'square')

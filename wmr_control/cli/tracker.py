@@ -165,7 +165,8 @@ class Tracker(Node):
                 reliability=ReliabilityPolicy.RELIABLE))
             lean_subscription(self, Float64MultiArray, 'wheel_duty', self.wheel_duty_callback,
                               1000)
-        self.pipeline = Pipeline(self.context, self.values, self.file_params)
+        self.pipeline = Pipeline(self.context, self.values, self.file_params,
+                                 given=getattr(self, '_parameter_overrides', {}))
         self.serial = self.pipeline.serial
         # Clock time of the trajectory's t = 0: sim time 0, or start_delay after the
         # trajectory_publisher is built (build_pipeline).
@@ -383,6 +384,8 @@ class Tracker(Node):
         metrics['saturation_fraction'] = (
             counters['saturated'] / counters['commands'] if counters and counters['commands']
             else 0.0)
+        worst = self.pipeline.dynamic.saturation.value if self.pipeline.dynamic else None
+        metrics['worst_second_saturation_fraction'] = 0.0 if worst is None else worst
         return metrics
 
     def true_errors(self, stamps: List[int]) -> Optional[np.ndarray]:
@@ -442,7 +445,10 @@ class Tracker(Node):
                   'time_scale': float(values['time_scale']),
                   'duration_s': self.end_ns * 1e-9,
                   'settle_time_s': float(values['settle_time']),
-                  'measurement': values['measurement'], 'seed': int(values['seed']),
+                  'measurement': values['measurement'],
+                  # The simulated robot's (a params file may set it), else the tracker's.
+                  'seed': int(self.pipeline.sim.get_parameter('seed').value
+                              if self.pipeline.sim is not None else values['seed']),
                   'backend': values['backend'],
                   'real_time_factor': float(values['real_time_factor']),
                   'params_file': values['params_file'], 'record': values['record'],
