@@ -797,6 +797,7 @@ def test_the_figure_eight_through_the_firmware_beside_four_busy_processes_stays_
     assert row['priority'].startswith('SCHED_FIFO 50 ('), row
     assert row['metrics']['true_rms_position_error_m'] <= 0.002, row
     assert row['metrics']['saturation_fraction'] <= 0.05, row
+    assert row['metrics']['worst_second_saturation_fraction'] <= 0.05, row
 
 
 def test_a_loop_left_at_normal_priority_beside_four_busy_processes_tracks_or_stops_itself(
@@ -805,7 +806,8 @@ def test_a_loop_left_at_normal_priority_beside_four_busy_processes_tracks_or_sto
 
     Either it tracks as the raised loop does (within 2 mm, at most 5 % saturated), or
     dynamic_controller finds the host too late for it and stops the robot, saying so (the
-    tracker's exit 1). Never a robot rocking into saturation while everything says OK.
+    tracker's exit 1). Never a robot rocking into saturation while everything says OK:
+    either way no second from convergence on is more than 5 % saturated.
     """
     from bench.bench_busy_host import CASES, run_case
     row = run_case(*CASES['board raised, loop normal'], busy=4, seconds=20.0, folder=tmp_path,
@@ -814,6 +816,7 @@ def test_a_loop_left_at_normal_priority_beside_four_busy_processes_tracks_or_sto
     if not row['stopped']:
         assert row['metrics']['true_rms_position_error_m'] <= 0.002, row
         assert row['metrics']['saturation_fraction'] <= 0.05, row
+    assert row['metrics']['worst_second_saturation_fraction'] <= 0.05, row
 
 
 def test_the_firmware_reports_the_battery_and_the_bridge_publishes_it_as_it_sags(tmp_path,

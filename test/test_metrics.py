@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from wmr_control.core.metrics import (convergence_time_s, tracking_metrics,
-                                      worst_window_fraction, WorstWindowShare)
+                                      worst_window_fraction)
 
 
 def test_convergence_time_is_the_last_crossing_into_the_band():
@@ -53,22 +53,19 @@ def test_the_worst_second_is_the_largest_share_in_any_second(saturated_s, worst)
 def test_a_run_shorter_than_the_window_is_one_window():
     t = np.arange(10) * 0.01
     assert worst_window_fraction(t, t < 0.03, 1.0) == pytest.approx(0.3)
-    streamed = WorstWindowShare(1.0)
-    assert streamed.value is None
-    for stamp, flag in zip(t, t < 0.03):
-        streamed.update(float(stamp), bool(flag))
-    assert streamed.value == pytest.approx(0.3)
 
 
-def test_the_worst_window_streamed_is_the_batch_one(rng):
-    """dynamic_controller's streamed figure is the study's, on jittered stamps and bursts."""
-    for _ in range(20):
-        t = np.cumsum(rng.uniform(0.005, 0.015, 400))
-        flags = rng.uniform(size=t.size) < rng.uniform(0.0, 0.3)
-        streamed = WorstWindowShare(1.0)
-        for stamp, flag in zip(t, flags):
-            streamed.update(float(stamp), bool(flag))
-        assert streamed.value == pytest.approx(worst_window_fraction(t, flags, 1.0), abs=1e-12)
+def test_the_worst_second_counts_from_convergence_on():
+    """The start onto a far reference (the paper's initial error) is not a host's burst."""
+    t = np.arange(1001) * 0.01
+    error = np.where(t < 0.5, 0.2, 0.001)          # converged at 0.5 s
+    flags = (t < 0.2) | ((t >= 5.0) & (t < 5.08))
+    metrics = tracking_metrics(t, error, np.zeros(t.size), None, flags, 1.0)
+    assert metrics['convergence_time_s'] == 0.5
+    assert metrics['worst_second_saturation_fraction'] == pytest.approx(0.08)
+    # Never converged: the whole run counts, its start too.
+    metrics = tracking_metrics(t, np.full(t.size, 0.2), np.zeros(t.size), None, flags, 1.0)
+    assert metrics['worst_second_saturation_fraction'] == pytest.approx(0.2)
 
 
 def test_settle_time_past_the_end_is_refused():

@@ -312,7 +312,7 @@ def test_analyze_agrees_with_what_the_tracker_printed(recorded, tmp_path, capsys
     from_bag = json.loads((tmp_path / 'analysis' / 'metrics.json').read_text())
     metrics = next(iter(from_bag.values()))['metrics']
     for key, value in report['metrics'].items():
-        if value is None or isinstance(value, bool):
+        if value is None or isinstance(value, (bool, list)):     # list: saturated spans
             assert metrics[key] == value, key
         else:
             assert metrics[key] == pytest.approx(value, rel=1e-12, abs=1e-15), key

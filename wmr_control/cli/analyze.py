@@ -4,7 +4,8 @@
 
 Each argument is a bag folder (or its .mcap file) recorded by ``tracker -p record:=...`` or by
 ``recorder``. The metrics are computed from the topics (tracking_error, wheel_torque, and
-the dynamic controller's last /diagnostics counters for the saturated fraction), over the
+the dynamic controller's last /diagnostics counters for the saturated fraction, the
+tracker's run record for which steps saturated), over the
 control steps up to the end of the run that the tracker wrote into the bag; so they equal
 what the tracker printed for the same run. Several bags give a side-by-side comparison.
 """
@@ -44,7 +45,6 @@ class Run:
         self.torques: Dict[int, tuple] = {}
         self.joint_efforts: Dict[int, tuple] = {}   # sim_plant's: delivered torques
         self.counters: Optional[Dict[str, int]] = None
-        self.worst_second_saturated: Optional[float] = None   # its share, as last reported
         self.run: Dict[str, object] = {}
 
 
@@ -72,10 +72,6 @@ def read_run(bag: Path) -> Run:
                                 any(kv.key == 'commands' for kv in status.values):
                             run.counters = {kv.key: int(kv.value) for kv in status.values
                                             if kv.value.lstrip('-').isdigit()}
-                            run.worst_second_saturated = next(
-                                (float(kv.value) for kv in status.values
-                                 if kv.key == 'worst_second_saturated'
-                                 and kv.value.replace('.', '', 1).isdigit()), None)
                     continue
                 stamp = stamp_to_ns(msg.header.stamp)
                 # The first message of a stamp is the one answering that control step; a
@@ -144,8 +140,12 @@ def metrics(run: Run, settle_time_s: Optional[float] = None) -> Dict[str, Option
         delivered = np.array([run.joint_efforts.get(later, (math.nan, math.nan))
                               for later in after])
     resolution = run.run.get('resolution_m')
+    # The tracker's record says which steps saturated (no topic does: wheel_duty has no stamp).
+    spans = run.run.get('saturation_intervals_s')
+    saturated = None if spans is None else np.array(
+        [any(start <= time < end for start, end in spans) for time in t])
     result = tracking_metrics(t, np.hypot(errors[:, 0], errors[:, 1]), errors[:, 2], delivered,
-                              None, min(settle, t[-1]), commanded_torques_N_m=torques,
+                              saturated, min(settle, t[-1]), commanded_torques_N_m=torques,
                               resolution_m=None if resolution is None else float(resolution))
     true_errors = _true_errors(run, stamps)
     if true_errors is not None:
@@ -154,7 +154,6 @@ def metrics(run: Run, settle_time_s: Optional[float] = None) -> Dict[str, Option
     counters = run.counters
     result['saturation_fraction'] = (counters['saturated'] / counters['commands']
                                      if counters and counters.get('commands') else 0.0)
-    result['worst_second_saturation_fraction'] = run.worst_second_saturated or 0.0
     return result
 
 

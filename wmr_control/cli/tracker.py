@@ -163,8 +163,11 @@ class Tracker(Node):
             lean_subscription(self, Odometry, 'reference', self.reference_callback, QoSProfile(
                 depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                 reliability=ReliabilityPolicy.RELIABLE))
-            lean_subscription(self, Float64MultiArray, 'wheel_duty', self.wheel_duty_callback,
-                              1000)
+        # Which control steps drove a wheel at the duty limit (the worst second's share).
+        self.saturated_at: Dict[int, bool] = {}
+        self._torque_latest_ns: Optional[int] = None
+        self._max_duty: Optional[float] = None
+        lean_subscription(self, Float64MultiArray, 'wheel_duty', self.wheel_duty_callback, 1000)
         self.pipeline = Pipeline(self.context, self.values, self.file_params,
                                  given=getattr(self, '_parameter_overrides', {}))
         self.serial = self.pipeline.serial
@@ -253,8 +256,9 @@ class Tracker(Node):
     def wheel_torque_callback(self, msg: JointState) -> None:
         """Keep the commanded torques (right, left) by stamp."""
         if len(msg.effort) == 2 and not self.done:
-            self.torques[stamp_to_ns(msg.header.stamp) - self.t0_ns] = (msg.effort[1],
-                                                                        msg.effort[0])
+            stamp = stamp_to_ns(msg.header.stamp) - self.t0_ns
+            self.torques[stamp] = (msg.effort[1], msg.effort[0])
+            self._torque_latest_ns = stamp
 
     def ground_truth_callback(self, msg: Odometry) -> None:
         """Keep the plant's true pose of P by stamp."""
@@ -284,9 +288,20 @@ class Tracker(Node):
         self.reference_poses[stamp_to_ns(msg.header.stamp) - self.t0_ns] = odometry_pose(msg)
 
     def wheel_duty_callback(self, msg: Float64MultiArray) -> None:
-        """Keep (latest control step, left, right) duties (for the summary figure)."""
-        if len(msg.data) == 2 and not self.done and self._latest_ns >= 0:
+        """Keep whether the step drove a wheel at the duty limit; the duties for the figure."""
+        if len(msg.data) != 2 or self.done:
+            return
+        if self.values['plot'] and self._latest_ns >= 0:
             self.duties.append((self._latest_ns, msg.data[0], msg.data[1]))
+        dynamic = self.pipeline.dynamic
+        if dynamic is None or self._torque_latest_ns is None:
+            return
+        if self._max_duty is None:
+            self._max_duty = float(dynamic.get_parameter('motor.max_duty').value)
+        # dynamic_controller publishes a step's duty just after its stamped wheel_torque.
+        stamp = self._torque_latest_ns
+        self.saturated_at[stamp] = self.saturated_at.get(stamp, False) or \
+            max(abs(msg.data[0]), abs(msg.data[1])) >= self._max_duty
 
     def plot(self, path: str) -> None:
         """Write the summary figure of what was heard: path, |e| (log scale), duties."""
@@ -365,7 +380,9 @@ class Tracker(Node):
             return None
         t = np.array(stamps) * 1e-9
         errors = np.array([self.errors[stamp] for stamp in stamps])
-        commanded = delivered = saturated = None
+        commanded = delivered = None
+        # Configuration a has no duty: never saturated.
+        saturated = np.array([self.saturated_at.get(stamp, False) for stamp in stamps])
         if self.pipeline.dynamic is not None:
             commanded = np.array([self.torques.get(stamp, (math.nan, math.nan))
                                   for stamp in stamps])
@@ -384,8 +401,6 @@ class Tracker(Node):
         metrics['saturation_fraction'] = (
             counters['saturated'] / counters['commands'] if counters and counters['commands']
             else 0.0)
-        worst = self.pipeline.dynamic.saturation.value if self.pipeline.dynamic else None
-        metrics['worst_second_saturation_fraction'] = 0.0 if worst is None else worst
         return metrics
 
     def true_errors(self, stamps: List[int]) -> Optional[np.ndarray]:
@@ -430,8 +445,11 @@ class Tracker(Node):
     def stop(self) -> None:
         """At the end of the run: say in the bag what the run was."""
         if self.pipeline.recorder is not None:
-            config = self.record()['config']
+            record = self.record()
+            config = record['config']
             config['complete'] = self.done
+            # Which steps saturated: no topic stamps it (wheel_duty has no header).
+            config['saturation_intervals_s'] = record['metrics']['saturation_intervals_s']
             config['com_offset_m'] = self.pipeline.com_offset_m()
             config['resolution_m'] = self.pipeline.resolution_m()
             self.pipeline.recorder.add_run_metadata({key: json.dumps(value)

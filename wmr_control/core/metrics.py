@@ -6,7 +6,6 @@ torques the motors delivered (what a torque sensor at the wheel would read), wit
 commanded ones beside them: a motor at its duty or current limit delivers less than asked.
 """
 
-import collections
 import math
 from typing import Any, Dict, List, Optional
 
@@ -140,8 +139,14 @@ def tracking_metrics(t_s: np.ndarray, position_error_m: np.ndarray,
         flags = np.asarray(saturated, dtype=float) > 0.5
         metrics['saturation_fraction'] = float(np.mean(flags))
         metrics['saturation_intervals_s'] = intervals_s(t_s, flags)
-    metrics['worst_second_saturation_fraction'] = (
-        None if saturated is None else worst_window_fraction(t_s, flags, 1.0))
+    metrics['worst_second_saturation_fraction'] = None
+    if saturated is not None:
+        # From convergence on: the start onto a reference far from the robot (the paper's
+        # initial error) is no host's doing. A run that never converges counts whole.
+        converged = metrics['convergence_time_s']
+        since = 0 if converged is None else int(np.searchsorted(t_s, converged))
+        metrics['worst_second_saturation_fraction'] = worst_window_fraction(
+            t_s[since:], flags[since:], 1.0)
     return metrics
 
 
@@ -150,7 +155,7 @@ def worst_window_fraction(t_s: np.ndarray, flags: np.ndarray, window_s: float) -
 
     ``t_s`` (N,) increasing, ``flags`` (N,) bool. A window [t_k, t_k + window_s) starts at
     each sample and counts once a later sample has reached its end; a run that never spans
-    a window is one window. WorstWindowShare gives the same, a sample at a time.
+    a window is one window.
     """
     t_s = np.asarray(t_s, dtype=float)
     counted = np.concatenate(([0], np.cumsum(np.asarray(flags, dtype=bool))))
@@ -159,40 +164,6 @@ def worst_window_fraction(t_s: np.ndarray, flags: np.ndarray, window_s: float) -
         return float(counted[-1] / t_s.size)
     ends = np.searchsorted(t_s, t_s[starts] + window_s - WINDOW_EDGE_S, side='left')
     return float(np.max((counted[ends] - counted[starts]) / (ends - starts)))
-
-
-class WorstWindowShare:
-    """The largest share of flagged samples in any window so far, updated a sample at a time.
-
-    worst_window_fraction's windows, kept in a queue one window long: for a node that
-    cannot keep its whole run (dynamic_controller's saturated commands).
-    """
-
-    def __init__(self, window_s: float = 1.0):
-        self.window_s = window_s
-        self._window: collections.deque = collections.deque()   # (t_s, flag), one window
-        self._flagged = 0                   # flags in _window
-        self._worst: Optional[float] = None
-        self._samples = 0
-        self._all_flagged = 0
-
-    def update(self, t_s: float, flag: bool) -> None:
-        """Add the sample at ``t_s`` [s] (not before the last one)."""
-        while self._window and self._window[0][0] + self.window_s - WINDOW_EDGE_S <= t_s:
-            share = self._flagged / len(self._window)      # the oldest one's window is whole
-            self._worst = share if self._worst is None else max(self._worst, share)
-            self._flagged -= self._window.popleft()[1]
-        self._window.append((t_s, bool(flag)))
-        self._flagged += bool(flag)
-        self._samples += 1
-        self._all_flagged += bool(flag)
-
-    @property
-    def value(self) -> Optional[float]:
-        """Give the worst window's share (the whole run's if none is whole yet; None: empty)."""
-        if self._worst is not None:
-            return self._worst
-        return self._all_flagged / self._samples if self._samples else None
 
 
 def true_pose_metrics(t_s: np.ndarray, true_errors: np.ndarray, settle_time_s: float,

@@ -54,7 +54,6 @@ from wmr_control.core.computed_torque import (ComputedTorqueController, DynamicG
                                               SteadyStateInversion, WheelCommand, ZERO_COMMAND)
 from wmr_control.core.lateness import LatenessGuard, LatenessLimits
 from wmr_control.core.limits import CommandLimits, SpeedLimiter
-from wmr_control.core.metrics import WorstWindowShare
 from wmr_control.core.shaping import (BASE_GAINS, BASE_K_I, CmdVelReference, CmdVelShaper,
                                       counted_speed_lag_s, ShapedCommand, ShapingParams,
                                       VelocityIntegral)
@@ -197,8 +196,6 @@ class DynamicController(Node):
         self.counters = {'commands': 0, 'saturated': 0, 'rejected_non_finite': 0, 'limited': 0,
                          'timeouts': 0, 'missing_feedforward': 0, 'late': 0}
         self._reported_counters = dict(self.counters)   # at the last /diagnostics
-        # The largest share of saturated commands in any second of odometry stamps so far.
-        self.saturation = WorstWindowShare(1.0)
         # The most a wheel command has left after its odometry since the last report [ns].
         self._worst_lateness_ns: Optional[int] = None
         self._odom: Dict[int, Tuple[float, float]] = {}
@@ -481,7 +478,6 @@ class DynamicController(Node):
         self._saturated = command.saturated
         self.counters['commands'] += 1
         self.counters['saturated'] += int(command.saturated)
-        self.saturation.update(stamp * 1e-9, command.saturated)
         self._publish(stamp, command)
         if stamp in self._odom:
             # It answers that odometry: the host's share of the loop's delay, which past about
@@ -561,10 +557,6 @@ class DynamicController(Node):
             key='worst_lateness_ms', value='no command answered an odometry' if
             self._worst_lateness_ns is None else f'{self._worst_lateness_ns * 1e-6:.1f}'))
         self._worst_lateness_ns = None
-        worst = self.saturation.value
-        status.values.append(KeyValue(
-            key='worst_second_saturated', value='no command yet' if worst is None
-            else f'{worst:.3f}'))
         status.values.append(KeyValue(key='battery_V', value='not measured (motor.'
                                       'battery_voltage)' if self.battery_V is None
                                       else f'{self.battery_V:.3f}'))
