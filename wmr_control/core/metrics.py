@@ -135,12 +135,11 @@ def tracking_metrics(t_s: np.ndarray, position_error_m: np.ndarray,
     metrics['commanded_peak_torque_Nm'] = peak_torque
     metrics['saturation_fraction'] = None
     metrics['saturation_intervals_s'] = None
+    metrics['worst_second_saturation_fraction'] = None
     if saturated is not None:
         flags = np.asarray(saturated, dtype=float) > 0.5
         metrics['saturation_fraction'] = float(np.mean(flags))
         metrics['saturation_intervals_s'] = intervals_s(t_s, flags)
-    metrics['worst_second_saturation_fraction'] = None
-    if saturated is not None:
         # From convergence on: the start onto a reference far from the robot (the paper's
         # initial error) is no host's doing. A run that never converges counts whole.
         converged = metrics['convergence_time_s']
